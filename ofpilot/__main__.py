@@ -1,0 +1,5 @@
+import sys
+
+from ofpilot.cli import main
+
+sys.exit(main())

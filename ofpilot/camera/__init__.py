@@ -1,0 +1,1 @@
+"""Camera edge: frame sources (OpenCV capture, replayed video, the simulator's renderer)."""

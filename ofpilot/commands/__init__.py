@@ -1,0 +1,1 @@
+"""Subcommands of the ``ofpilot`` CLI; each module exposes ``register(subparsers)``."""

@@ -1,0 +1,87 @@
+"""The one configuration object: TOML file + ``OFPILOT_*`` environment, validated by pydantic.
+
+Built once in ``main`` and passed down; nothing reads it at import time. Environment variables
+override the file, nested with a double underscore: ``OFPILOT_FLOW__ALPHA=10``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from ofpilot.camera.config import CameraConfig
+from ofpilot.errors import ConfigError
+from ofpilot.flow.config import FlowConfig
+from ofpilot.guidance.config import GuidanceConfig
+from ofpilot.link.config import LinkConfig
+from ofpilot.record.config import RecordConfig
+
+ENV_PREFIX = "OFPILOT_"
+
+
+class OfpilotConfig(BaseModel):
+    """Every setting of ofpilot, one section per module."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    flow: FlowConfig = Field(default_factory=FlowConfig)
+    guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
+    link: LinkConfig = Field(default_factory=LinkConfig)
+    record: RecordConfig = Field(default_factory=RecordConfig)
+
+
+class _EnvOverlay(BaseSettings, OfpilotConfig):
+    """``OfpilotConfig`` read from keyword arguments (the file) with the environment on top."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, env_nested_delimiter="__", extra="forbid", frozen=True
+    )
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (env_settings, init_settings)
+
+
+def format_validation_error(err: ValidationError, *, origin: str) -> str:
+    """One line per offending field: ``origin: flow.alpha: Input should be greater than 0``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+        lines.append(f"{origin}: {loc}: {e['msg']} (got {e.get('input')!r})")
+    return "\n".join(lines)
+
+
+def load_config(path: Path | str | None = None, *, use_environment: bool = True) -> OfpilotConfig:
+    """Read, merge and validate the configuration; raise ``ConfigError`` naming every bad field.
+
+    With ``use_environment`` the ``OFPILOT_*`` variables of ``os.environ`` override the file.
+    """
+    data: dict[str, Any] = {}
+    origin = "defaults"
+    if path is not None:
+        p = Path(path)
+        origin = str(p)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: config file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    try:
+        if use_environment:
+            return OfpilotConfig.model_validate(_EnvOverlay(**data).model_dump())
+        return OfpilotConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, origin=origin)) from None

@@ -1,0 +1,1 @@
+"""Optical flow core: Horn-Schunck, windows, EOF, derotation. Pure: no I/O, no clocks."""

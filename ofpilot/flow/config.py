@@ -1,0 +1,48 @@
+"""Flow configuration (SPEC §2)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class FlowConfig(BaseModel):
+    """How frames become a ``FlowSample``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    method: Literal["horn_schunck", "dis"] = Field(
+        "horn_schunck", description="Flow method: Horn-Schunck (the paper) or OpenCV DIS."
+    )
+    width_px: int = Field(160, gt=7, description="Processing width, pixels.")
+    height_px: int = Field(120, gt=7, description="Processing height, pixels.")
+    blur_px: float = Field(
+        0.0, ge=0, description="Gaussian blur sigma before flow, pixels (0 = off)."
+    )
+    alpha: float = Field(
+        8.0, gt=0, description="HS smoothness weight alpha (eq 8), intensity units."
+    )
+    iterations: int = Field(60, gt=0, description="HS iterations per level (eqs 9-10).")
+    warm_start: bool = Field(False, description="Start HS from the previous field.")
+    pyramid_levels: int = Field(
+        1, ge=1, le=6, description="Coarse-to-fine levels (1 = single scale, the paper)."
+    )
+    derotate: bool = Field(
+        False, description="Subtract the rotational flow predicted from body rates (off = paper)."
+    )
+    horizontal_bands: int = Field(
+        5, ge=1, description="Horizontal bands; the window is one of them."
+    )
+    horizontal_band_index: int = Field(2, ge=0, description="Which horizontal band (0 = top).")
+    vertical_bands: int = Field(5, ge=1, description="Vertical bands; the window is one of them.")
+    vertical_band_index: int = Field(2, ge=0, description="Which vertical band (0 = left).")
+    eta_exclusion_radius_px: float = Field(
+        4.0, ge=0, description="EOF ignores pixels this close to the principal point, pixels."
+    )
+    texture_threshold: float = Field(
+        4.0,
+        ge=0,
+        description="Gradient magnitude a pixel needs to count as textured, "
+        "intensity units (0-255) per pixel.",
+    )

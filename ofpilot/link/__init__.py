@@ -1,0 +1,1 @@
+"""Autopilot link: PX4 (MAVSDK) and ArduPilot (pymavlink) behind one async interface."""

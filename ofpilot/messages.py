@@ -1,0 +1,203 @@
+"""The messages that cross module boundaries.
+
+Every field carries its unit in its name. Frames are NED (x north, y east, z down) and yaw is
+clockwise from north, as PX4 and ArduPilot use. Every message carries the time its data was
+sampled (``*_s`` on the injected monotonic clock of the process that made it); nothing here
+reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True, slots=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics at one image size.
+
+    ``fx_px``/``fy_px`` are focal lengths in pixels, ``cx_px``/``cy_px`` the principal point
+    (pixel coordinates, origin at the centre of the top-left pixel).
+    """
+
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+
+    @classmethod
+    def from_hfov(cls, *, width_px: int, height_px: int, hfov_rad: float) -> CameraIntrinsics:
+        """Square pixels, principal point at the image centre, from the horizontal field of view."""
+        if not (0.0 < hfov_rad < math.pi):
+            raise ValueError(f"hfov_rad must be in (0, pi), got {hfov_rad!r}")
+        if width_px <= 0 or height_px <= 0:
+            raise ValueError(f"image size must be positive, got {width_px}x{height_px}")
+        f = (width_px / 2.0) / math.tan(hfov_rad / 2.0)
+        return cls(width_px, height_px, f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0)
+
+    def scaled(self, width_px: int, height_px: int) -> CameraIntrinsics:
+        """The same camera after resizing the image to ``width_px`` x ``height_px``."""
+        sx = width_px / self.width_px
+        sy = height_px / self.height_px
+        return CameraIntrinsics(
+            width_px,
+            height_px,
+            self.fx_px * sx,
+            self.fy_px * sy,
+            (self.cx_px + 0.5) * sx - 0.5,
+            (self.cy_px + 0.5) * sy - 0.5,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class BodyRates:
+    """Body angular rates (FRD body frame: x forward, y right, z down), rad/s."""
+
+    roll_rate_rad_s: float
+    pitch_rate_rad_s: float
+    yaw_rate_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class FlowSample:
+    """What the flow step reports for one frame pair (SPEC §2 units).
+
+    Balance magnitudes are angular rates (rad/s): mean over the half-window's pixels of
+    |pixel flow| x frame rate / focal length. EOF values are inverse time-to-contact (1/s):
+    mean over the half-window's pixels of (F·r)/|r|^2 (eq 18), F in px/s, r in px from the
+    principal point, pixels closer than the exclusion radius left out. ``texture_*`` is the
+    fraction (0..1) of the half-window's pixels whose gradient energy passes the texture
+    threshold. ``quality`` is 0..1; ``valid`` False means the numbers must not be trusted and
+    ``reason`` says why.
+    """
+
+    t_prev_s: float
+    t_curr_s: float
+    m_left_rad_s: float
+    m_right_rad_s: float
+    m_up_rad_s: float
+    m_down_rad_s: float
+    eta_left_1_s: float
+    eta_right_1_s: float
+    eta_sum_1_s: float
+    texture_left: float
+    texture_right: float
+    texture_up: float
+    texture_down: float
+    quality: float
+    valid: bool = True
+    reason: str | None = None
+    derotated: bool = False
+    method: str = "horn_schunck"
+    compute_time_s: float = 0.0
+
+    @property
+    def dt_s(self) -> float:
+        return self.t_curr_s - self.t_prev_s
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Vehicle state as telemetry reports it (local NED, relative to the autopilot's origin)."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    vn_m_s: float
+    ve_m_s: float
+    vd_m_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    roll_rate_rad_s: float = 0.0
+    pitch_rate_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+    @property
+    def climb_rate_m_s(self) -> float:
+        return -self.vd_m_s
+
+    @property
+    def altitude_m(self) -> float:
+        return -self.down_m
+
+    @property
+    def body_rates(self) -> BodyRates:
+        return BodyRates(self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s)
+
+    def is_finite(self) -> bool:
+        return all(
+            math.isfinite(v)
+            for v in (
+                self.time_s,
+                self.north_m,
+                self.east_m,
+                self.down_m,
+                self.vn_m_s,
+                self.ve_m_s,
+                self.vd_m_s,
+                self.roll_rad,
+                self.pitch_rad,
+                self.yaw_rad,
+                self.roll_rate_rad_s,
+                self.pitch_rate_rad_s,
+                self.yaw_rate_rad_s,
+            )
+        )
+
+
+SetpointKind = Literal["guidance", "hold"]
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A position + yaw setpoint in local NED. ``kind`` says whether it carries a guidance
+    decision or only holds the vehicle where it is (hold-here)."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    yaw_rad: float
+    kind: SetpointKind = "guidance"
+
+
+@dataclass(frozen=True, slots=True)
+class Waypoint:
+    """A goal in local NED with its acceptance radius."""
+
+    north_m: float
+    east_m: float
+    down_m: float
+    acceptance_radius_m: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A guidance decision: the commanded rates and the setpoint they imply (eqs 28-31).
+
+    ``terms`` holds every intermediate quantity of the tick (errors, derivatives, weights,
+    per-strategy rates) by name, for the log.
+    """
+
+    time_s: float
+    yaw_rate_rad_s: float
+    climb_rate_m_s: float
+    setpoint: Setpoint
+    terms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    """Guidance declines to decide: the vehicle should hold where it is."""
+
+    time_s: float
+    reason: str
+    terms: dict[str, float] = field(default_factory=dict)
+
+
+GuidanceOutput = Command | Hold

@@ -1,0 +1,1 @@
+"""Recorder: everything to MCAP; log review tools."""

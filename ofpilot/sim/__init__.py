@@ -1,0 +1,1 @@
+"""The built-in simulator: textured worlds, camera renderer, vehicle model, lockstep loop."""
