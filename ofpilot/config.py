@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from ofpilot.camera.config import CameraConfig
+from ofpilot.daemon.config import DaemonConfig
 from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
@@ -33,6 +34,7 @@ class OfpilotConfig(BaseModel):
     guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
     link: LinkConfig = Field(default_factory=LinkConfig)
     record: RecordConfig = Field(default_factory=RecordConfig)
+    daemon: DaemonConfig = Field(default_factory=DaemonConfig)
 
 
 class _EnvOverlay(BaseSettings, OfpilotConfig):

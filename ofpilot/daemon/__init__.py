@@ -1,0 +1,1 @@
+"""The daemon: camera -> flow worker -> guidance -> setpoint streamer -> autopilot."""
