@@ -1,14 +1,214 @@
-"""Guidance configuration (SPEC §2)."""
+"""Guidance configuration (SPEC §2): every gain, threshold, gate and limit of the hybrid law.
+
+Units follow SPEC §2: balance magnitudes M in rad/s (angular flow rate, window means), EOF η in
+1/s (inverse time-to-contact, window means), heading in rad, heights in m, rates per second.
+Every field states its unit in its name or description.
+
+Where the defaults come from
+----------------------------
+The defaults are the scales a closed-loop prototype found workable in these units (SPEC §2,
+"What a closed-loop prototype showed"): thresholds η_eta,0 ≈ 0.3 1/s and η_wp,0 ≈ 0.2 1/s with
+sigmoid slopes 20; balance gains ≈ 3; frontal gain ≈ 1.5 (below ~1.2 the turn does not saturate
+fast enough); a small waypoint heading gain ≈ 0.15 so the goal does not pull the vehicle through
+an inner corner; derivative gains at 0.3·k_P (k_D = k_P kicked on noisy 1 Hz flow). The vertical
+balance gains reuse the horizontal balance scale (the prototype did not tune them separately),
+and eq 15's climb-rate weighting is 1 s/m, not the paper's 1000 (which, with climb rate in m/s,
+switches vertical balance off in practice). Limits are indoor values for a small multirotor.
+They are a starting point for tuning in the simulator, not tuned values.
+
+The paper's own numbers are in the ``paper`` preset (``ofpilot/presets/paper.toml``); they are
+tied to the paper's image size, frame rate and pixel sums, and do not port to these units.
+"""
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class GuidanceConfig(BaseModel):
     """Gains, thresholds and limits of the hybrid law (eqs 14-32)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    rate_hz: float = Field(1.0, gt=0, description="Guidance tick rate, Hz.")
-    cruise_speed_m_s: float = Field(1.0, gt=0, description="Cruise speed r_c, m/s.")
+    # --- rates and eqs 30-31 ---------------------------------------------------------------
+    rate_hz: float = Field(
+        1.0,
+        gt=0,
+        description="Guidance tick rate, Hz. The setpoint of eqs 30-31 looks one "
+        "period (1/rate_hz, s) ahead.",
+    )
+    cruise_speed_m_s: float = Field(
+        1.0, gt=0, description="Cruise speed, m/s: r_c of eq 30 (forward distance per second)."
+    )
+
+    # --- horizontal balance, eq 14 -----------------------------------------------------------
+    k_p_rl: float = Field(
+        3.0,
+        ge=0,
+        description="Eq 14 k_P,rl: yaw rate per e_rl = M_left - M_right, "
+        "(rad/s)/(rad/s), dimensionless.",
+    )
+    k_d_rl: float = Field(
+        0.9, ge=0, description="Eq 14 k_D,rl: yaw rate per d(e_rl)/dt, (rad/s)/(rad/s^2) = s."
+    )
+
+    # --- vertical balance, eqs 15-16 ---------------------------------------------------------
+    vertical_balance: bool = Field(
+        True, description="Switch: vertical balance (eqs 15-16) adds to the climb rate."
+    )
+    k_p_m_s_m: float = Field(
+        1.0,
+        ge=0,
+        description="Eq 15 k_P,m: weighting of the measured |climb rate| that damps "
+        "e_ud, s/m (paper: 1000, which switches vertical balance off at m/s scales).",
+    )
+    k_p_ud: float = Field(
+        3.0,
+        ge=0,
+        description="Eq 16 k_P,ud: climb rate per e_m,ud (M_down - M_up damped), "
+        "(m/s)/(rad/s) = m/rad.",
+    )
+    k_d_ud: float = Field(
+        0.9, ge=0, description="Eq 16 k_D,ud: climb rate per d(e_m,ud)/dt, (m/s)/(rad/s^2)."
+    )
+
+    # --- frontal avoidance, eqs 19-20 and 32 --------------------------------------------------
+    k_p_eta: float = Field(
+        1.5, ge=0, description="Eq 19 k_P,eta: yaw rate per η_sum, (rad/s)/(1/s) = rad."
+    )
+    k_d_eta: float = Field(
+        0.45, ge=0, description="Eq 19 k_D,eta: yaw rate per d(η_sum)/dt, (rad/s)/(1/s^2) = rad·s."
+    )
+    yaw_rate_compensator: bool = Field(
+        True,
+        description="Switch: eq 32 yaw-rate compensator k_psi·(measured yaw rate) in the "
+        "frontal term.",
+    )
+    k_psi: float = Field(
+        -0.3,
+        le=0,
+        description="Eq 32 k_psi (negative): frontal yaw rate per measured yaw rate, "
+        "(rad/s)/(rad/s), dimensionless. The paper gives no value.",
+    )
+    eta_direction_deadband_1_s: float = Field(
+        0.01,
+        ge=0,
+        description="Frontal turn direction: |η_left - η_right| at or below this "
+        "keeps the previous direction instead of flipping on noise, 1/s.",
+    )
+    default_turn: Literal["right", "left"] = Field(
+        "right",
+        description="Frontal turn direction when there is no previous direction and the "
+        "EOF difference is inside the deadband (a wall straight ahead).",
+    )
+
+    # --- waypoint guidance, eqs 21-24 ---------------------------------------------------------
+    k_p_wp_psi: float = Field(
+        0.15, ge=0, description="Eq 21 k_P,wp,psi: yaw rate per heading error, (rad/s)/rad = 1/s."
+    )
+    k_d_wp_psi: float = Field(
+        0.045,
+        ge=0,
+        description="Eq 21 k_D,wp,psi: yaw rate per d(heading error)/dt, "
+        "(rad/s)/(rad/s), dimensionless.",
+    )
+    k_p_wp_h: float = Field(
+        0.5, ge=0, description="Eq 22 k_P,wp,h: climb rate per height error, (m/s)/m = 1/s."
+    )
+    k_d_wp_h: float = Field(
+        0.15,
+        ge=0,
+        description="Eq 22 k_D,wp,h: climb rate per d(height error)/dt, "
+        "(m/s)/(m/s), dimensionless.",
+    )
+
+    # --- sigmoid weights, eqs 25-27 -----------------------------------------------------------
+    k_eta: float = Field(
+        20.0, gt=0, description="Eqs 25-26 slope k_eta of σ_rl/σ_eta, per (1/s) of η_sum, i.e. s."
+    )
+    eta_eta0_1_s: float = Field(
+        0.3, ge=0, description="Eqs 25-26 threshold η_eta,0: η_sum where σ_rl = σ_eta = 1/2, 1/s."
+    )
+    k_wp: float = Field(
+        20.0, gt=0, description="Eq 27 slope k_wp of σ_wp, per (1/s) of η_sum, i.e. s."
+    )
+    eta_wp0_1_s: float = Field(
+        0.2, ge=0, description="Eq 27 threshold η_wp,0: η_sum where σ_wp = 1/2, 1/s."
+    )
+
+    # --- derivatives ---------------------------------------------------------------------------
+    derivative_time_constant_s: float = Field(
+        1.0,
+        ge=0,
+        description="Every PD derivative is a finite difference over the measured "
+        "time between ticks, then a first-order low-pass with this time constant, s (0 = none).",
+    )
+    max_tick_gap_s: float = Field(
+        3.0,
+        gt=0,
+        description="Ticks further apart than this start the derivatives afresh "
+        "(no derivative term on that tick), s.",
+    )
+
+    # --- input gates ---------------------------------------------------------------------------
+    max_sample_age_s: float = Field(
+        1.5,
+        gt=0,
+        description="Flow samples whose newer frame is older than this at the tick "
+        "are stale and left out, s.",
+    )
+    min_quality: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Flow samples with quality below this (0..1) are left out "
+        "(0 = gate off until the flow's quality figure is characterised).",
+    )
+    texture_gate: bool = Field(
+        True,
+        description="Switch: hold when the horizontal window's textured fraction is below "
+        "min_texture_fraction; vertical balance pauses when the vertical window's is.",
+    )
+    min_texture_fraction: float = Field(
+        0.1,
+        ge=0,
+        le=1,
+        description="Texture gate: least fraction (0..1) of a half-window's "
+        "pixels with gradient energy (mean over the tick's samples; min of the two halves).",
+    )
+    max_vehicle_state_age_s: float = Field(
+        0.5, gt=0, description="A vehicle state older than this at the tick is stale: hold, s."
+    )
+
+    # --- limits ---------------------------------------------------------------------------------
+    max_yaw_rate_rad_s: float = Field(
+        1.0, gt=0, description="Commanded yaw rate limit (both directions), rad/s."
+    )
+    max_climb_rate_m_s: float = Field(0.5, gt=0, description="Commanded climb rate limit, m/s.")
+    max_descent_rate_m_s: float = Field(
+        0.5, gt=0, description="Commanded descent rate limit (a positive number), m/s."
+    )
+    min_altitude_m: float = Field(
+        -1.0,
+        description="Altitude band floor: least setpoint altitude above the origin "
+        "(the pose at engage), m; negative = below the engage height.",
+    )
+    max_altitude_m: float = Field(
+        3.0, description="Altitude band ceiling: greatest setpoint altitude above the origin, m."
+    )
+
+    @model_validator(mode="after")
+    def _band_is_ordered(self) -> GuidanceConfig:
+        if not self.min_altitude_m < self.max_altitude_m:
+            raise ValueError(
+                f"min_altitude_m ({self.min_altitude_m}) must be below max_altitude_m "
+                f"({self.max_altitude_m})"
+            )
+        return self
+
+    @property
+    def period_s(self) -> float:
+        """Guidance period 1/rate_hz, s: the dt of eqs 30-31."""
+        return 1.0 / self.rate_hz

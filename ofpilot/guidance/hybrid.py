@@ -1,0 +1,395 @@
+"""The hybrid guidance law (paper §3, eqs 14-32) as a small state object with one ``step``."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from ofpilot.guidance.aggregate import AggregateResult, HoldReason, aggregate_samples
+from ofpilot.guidance.config import GuidanceConfig
+from ofpilot.guidance.derivative import FilteredDerivative
+from ofpilot.guidance.law import (
+    bearing_rad,
+    blend_yaw_rate_rad_s,
+    clamp,
+    damped_vertical_error_rad_s,
+    frontal_avoidance,
+    horizontal_balance_rad_s,
+    limit_climb_rate_m_s,
+    sigmoid_weights,
+    turn_direction,
+    vertical_balance_m_s,
+    waypoint_climb_rate_m_s,
+    waypoint_yaw_rate_rad_s,
+    wrap_angle_rad,
+)
+from ofpilot.guidance.setpoint import guidance_setpoint
+from ofpilot.messages import Command, FlowSample, Hold, VehicleState, Waypoint
+
+
+def _validate_waypoints(waypoints: Sequence[Waypoint]) -> tuple[Waypoint, ...]:
+    route = tuple(waypoints)
+    for i, wp in enumerate(route):
+        if not isinstance(wp, Waypoint):
+            raise TypeError(f"waypoints[{i}] must be a Waypoint, got {type(wp).__name__}")
+        for name in ("north_m", "east_m", "down_m", "acceptance_radius_m"):
+            value = getattr(wp, name)
+            if not math.isfinite(value):
+                raise ValueError(f"waypoints[{i}].{name} must be finite, got {value!r}")
+        if wp.acceptance_radius_m <= 0.0:
+            raise ValueError(
+                f"waypoints[{i}].acceptance_radius_m must be positive, "
+                f"got {wp.acceptance_radius_m!r}"
+            )
+    return route
+
+
+def _count_terms(result: AggregateResult) -> dict[str, float]:
+    return {
+        "n_samples": float(result.n_samples),
+        "n_samples_used": float(result.n_used),
+        "n_samples_invalid": float(result.n_invalid),
+        "n_samples_non_finite": float(result.n_non_finite),
+        "n_samples_stale": float(result.n_stale),
+        "n_samples_low_quality": float(result.n_low_quality),
+    }
+
+
+class Guidance:
+    """The paper's hybrid law: balance, frontal avoidance and waypoint guidance, blended.
+
+    One :meth:`step` per guidance tick takes the flow samples since the previous tick and the
+    latest vehicle state and returns a ``Command`` (rates and the eq 30-31 setpoint) or a
+    ``Hold(reason)`` (reasons: :class:`~ofpilot.guidance.aggregate.HoldReason`). The object
+    keeps only what the law needs between ticks: the derivative histories, the last frontal
+    turn direction, the previous tick's time and the active waypoint. Pure: time comes in as
+    ``t_s``; nothing here reads a clock or does I/O.
+
+    Parameters
+    ----------
+    config
+        Gains, gates and limits.
+    waypoints
+        The route in the same local NED frame as the vehicle state (m), visited in order. An
+        empty route flies on obstacle avoidance alone (no waypoint terms) and never reaches a
+        goal.
+    origin_down_m
+        ``down_m`` of the origin the altitude band is measured from (the pose at engage), m.
+
+    Raises
+    ------
+    TypeError, ValueError
+        A waypoint that is not a ``Waypoint``, holds NaN/inf or has a non-positive acceptance
+        radius; a non-finite origin.
+    """
+
+    def __init__(
+        self,
+        config: GuidanceConfig,
+        waypoints: Sequence[Waypoint],
+        *,
+        origin_down_m: float = 0.0,
+    ) -> None:
+        if not isinstance(config, GuidanceConfig):
+            raise TypeError(f"config must be a GuidanceConfig, got {type(config).__name__}")
+        self._config = config
+        self._route = _validate_waypoints(waypoints)
+        self._origin_down_m = self._checked_origin(origin_down_m)
+        self._index = 0
+        tau = config.derivative_time_constant_s
+        self._d_rl = FilteredDerivative(tau)
+        self._d_ud = FilteredDerivative(tau)
+        self._d_eta = FilteredDerivative(tau)
+        self._d_psi = FilteredDerivative(tau, wrap_angle=True)
+        self._d_h = FilteredDerivative(tau)
+        self._last_tick_s: float | None = None
+        self._direction: int | None = None
+
+    @staticmethod
+    def _checked_origin(origin_down_m: float) -> float:
+        if not math.isfinite(origin_down_m):
+            raise ValueError(f"origin_down_m must be finite, got {origin_down_m!r}")
+        return float(origin_down_m)
+
+    # --- state --------------------------------------------------------------------------------
+
+    @property
+    def config(self) -> GuidanceConfig:
+        return self._config
+
+    @property
+    def waypoints(self) -> tuple[Waypoint, ...]:
+        return self._route
+
+    @property
+    def origin_down_m(self) -> float:
+        """``down_m`` of the altitude band's origin, m."""
+        return self._origin_down_m
+
+    @property
+    def active_waypoint(self) -> Waypoint | None:
+        """The waypoint being flown to; ``None`` with an empty route or once the goal is reached."""
+        return self._route[self._index] if self._index < len(self._route) else None
+
+    @property
+    def active_waypoint_index(self) -> int:
+        """Index of the active waypoint; -1 when there is none."""
+        return self._index if self._index < len(self._route) else -1
+
+    @property
+    def goal_reached(self) -> bool:
+        """True once the last waypoint of a non-empty route was reached."""
+        return bool(self._route) and self._index >= len(self._route)
+
+    def reset(self, *, origin_down_m: float | None = None) -> None:
+        """Forget the derivative history and the frontal turn direction.
+
+        The first tick after a reset (as after a ``Hold``) has no derivative term. The route
+        position is kept. ``origin_down_m``, when given, moves the altitude band's origin (a
+        fresh engage).
+        """
+        if origin_down_m is not None:
+            self._origin_down_m = self._checked_origin(origin_down_m)
+        self._forget_history()
+
+    def _forget_history(self) -> None:
+        for d in (self._d_rl, self._d_ud, self._d_eta, self._d_psi, self._d_h):
+            d.reset()
+        self._last_tick_s = None
+        self._direction = None
+
+    def _hold(self, t_s: float, reason: HoldReason, terms: dict[str, float]) -> Hold:
+        self._forget_history()
+        finite_terms = {k: v for k, v in terms.items() if math.isfinite(v)}
+        return Hold(time_s=t_s if math.isfinite(t_s) else 0.0, reason=reason, terms=finite_terms)
+
+    def _advance_route(self, vehicle: VehicleState) -> None:
+        switched = False
+        while self._index < len(self._route):
+            wp = self._route[self._index]
+            distance = math.dist(
+                (vehicle.north_m, vehicle.east_m, vehicle.down_m),
+                (wp.north_m, wp.east_m, wp.down_m),
+            )
+            if distance > wp.acceptance_radius_m:
+                break
+            self._index += 1
+            switched = True
+        if switched:
+            # The errors jump to the new waypoint's: no derivative kick from the switch.
+            self._d_psi.reset()
+            self._d_h.reset()
+
+    # --- the tick ------------------------------------------------------------------------------
+
+    def step(
+        self, *, t_s: float, samples: Sequence[FlowSample], vehicle: VehicleState
+    ) -> Command | Hold:
+        """One guidance tick.
+
+        Parameters
+        ----------
+        t_s
+            Tick time, s, on the clock that stamps the samples and the vehicle state.
+        samples
+            Every flow sample since the previous tick, oldest first (aggregation:
+            :mod:`ofpilot.guidance.aggregate`).
+        vehicle
+            The latest vehicle state (local NED).
+
+        Returns
+        -------
+        Command or Hold
+            ``Command`` with the limited yaw and climb rates and the eq 30-31 setpoint one
+            period ahead; or ``Hold`` with a :class:`HoldReason`. Both carry ``terms``
+            (:data:`ofpilot.guidance.terms.TERMS`). A hold forgets the derivative history.
+        """
+        cfg = self._config
+        terms: dict[str, float] = {"waypoint_index": float(self.active_waypoint_index)}
+        if not (math.isfinite(t_s) and vehicle.is_finite()):
+            return self._hold(t_s, HoldReason.NON_FINITE_INPUT, terms)
+        if t_s - vehicle.time_s > cfg.max_vehicle_state_age_s:
+            return self._hold(t_s, HoldReason.VEHICLE_STATE_STALE, terms)
+        if self._last_tick_s is not None and t_s <= self._last_tick_s:
+            return self._hold(t_s, HoldReason.TIME_NOT_ADVANCING, terms)
+
+        self._advance_route(vehicle)
+        terms["waypoint_index"] = float(self.active_waypoint_index)
+        if self.goal_reached:
+            return self._hold(t_s, HoldReason.GOAL_REACHED, terms)
+
+        result = aggregate_samples(samples, t_s=t_s, config=cfg)
+        terms.update(_count_terms(result))
+        flow = result.aggregate
+        if flow is None:
+            assert result.reason is not None
+            return self._hold(t_s, result.reason, terms)
+        terms.update(
+            m_left_rad_s=flow.m_left_rad_s,
+            m_right_rad_s=flow.m_right_rad_s,
+            m_up_rad_s=flow.m_up_rad_s,
+            m_down_rad_s=flow.m_down_rad_s,
+            eta_left_1_s=flow.eta_left_1_s,
+            eta_right_1_s=flow.eta_right_1_s,
+            eta_sum_1_s=flow.eta_sum_1_s,
+            texture_left=flow.texture_left,
+            texture_right=flow.texture_right,
+            texture_up=flow.texture_up,
+            texture_down=flow.texture_down,
+            quality=flow.quality,
+            flow_age_s=flow.newest_age_s,
+            texture_horizontal_min=min(flow.texture_left, flow.texture_right),
+            texture_vertical_min=min(flow.texture_up, flow.texture_down),
+        )
+        if cfg.texture_gate and terms["texture_horizontal_min"] < cfg.min_texture_fraction:
+            return self._hold(t_s, HoldReason.LOW_TEXTURE, terms)
+
+        # Derivatives difference against the previous tick over the measured dt; a fresh start
+        # (first tick, after a hold or reset, or after a gap) has none.
+        dt: float | None = None
+        if self._last_tick_s is not None and t_s - self._last_tick_s <= cfg.max_tick_gap_s:
+            dt = t_s - self._last_tick_s
+        terms["dt_s"] = dt if dt is not None else 0.0
+        terms["derivative_active"] = 1.0 if dt is not None else 0.0
+
+        # Horizontal balance, eq 14.
+        e_rl = flow.m_left_rad_s - flow.m_right_rad_s
+        e_rl_dot = self._d_rl.update(value=e_rl, dt_s=dt)
+        yaw_balance = horizontal_balance_rad_s(
+            e_rl_rad_s=e_rl, e_rl_dot_rad_s2=e_rl_dot, config=cfg
+        )
+
+        # Vertical balance, eqs 15-16; paused (and its derivative restarted) when switched off
+        # or when the vertical window is too bare to trust.
+        e_ud = flow.m_down_rad_s - flow.m_up_rad_s
+        e_m_ud = damped_vertical_error_rad_s(
+            e_ud_rad_s=e_ud, climb_rate_m_s=vehicle.climb_rate_m_s, config=cfg
+        )
+        vertical_active = cfg.vertical_balance and not (
+            cfg.texture_gate and terms["texture_vertical_min"] < cfg.min_texture_fraction
+        )
+        if vertical_active:
+            e_m_ud_dot = self._d_ud.update(value=e_m_ud, dt_s=dt)
+            climb_balance = vertical_balance_m_s(
+                e_m_ud_rad_s=e_m_ud, e_m_ud_dot_rad_s2=e_m_ud_dot, config=cfg
+            )
+        else:
+            self._d_ud.reset()
+            e_m_ud_dot = 0.0
+            climb_balance = 0.0
+
+        # Frontal avoidance, eqs 19-20 with the eq 32 compensator.
+        e_eta = flow.eta_left_1_s - flow.eta_right_1_s
+        self._direction = turn_direction(e_eta_1_s=e_eta, previous=self._direction, config=cfg)
+        eta_sum_dot = self._d_eta.update(value=flow.eta_sum_1_s, dt_s=dt)
+        frontal = frontal_avoidance(
+            direction=self._direction,
+            eta_sum_1_s=flow.eta_sum_1_s,
+            eta_sum_dot_1_s2=eta_sum_dot,
+            measured_yaw_rate_rad_s=vehicle.yaw_rate_rad_s,
+            config=cfg,
+        )
+
+        # Waypoint guidance, eqs 21-24.
+        wp = self.active_waypoint
+        if wp is not None:
+            bearing = bearing_rad(
+                from_north_m=vehicle.north_m,
+                from_east_m=vehicle.east_m,
+                to_north_m=wp.north_m,
+                to_east_m=wp.east_m,
+            )
+            distance = math.dist(
+                (vehicle.north_m, vehicle.east_m, vehicle.down_m),
+                (wp.north_m, wp.east_m, wp.down_m),
+            )
+            e_psi = wrap_angle_rad(bearing - vehicle.yaw_rad)  # eq 23, the short way round
+            e_h = vehicle.down_m - wp.down_m  # eq 24: h_wp - h_c with h = -down
+            e_psi_dot = self._d_psi.update(value=e_psi, dt_s=dt)
+            e_h_dot = self._d_h.update(value=e_h, dt_s=dt)
+            yaw_waypoint = waypoint_yaw_rate_rad_s(
+                e_psi_rad=e_psi, e_psi_dot_rad_s=e_psi_dot, config=cfg
+            )
+            climb_waypoint = waypoint_climb_rate_m_s(e_h_m=e_h, e_h_dot_m_s=e_h_dot, config=cfg)
+        else:
+            bearing = distance = e_psi = e_h = e_psi_dot = e_h_dot = 0.0
+            yaw_waypoint = climb_waypoint = 0.0
+
+        # Blend (eqs 25-29) and limit.
+        weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
+        yaw_blend = blend_yaw_rate_rad_s(
+            weights=weights,
+            balance_rad_s=yaw_balance,
+            frontal_rad_s=frontal.yaw_rate_rad_s,
+            waypoint_rad_s=yaw_waypoint,
+        )
+        yaw_cmd = clamp(yaw_blend, -cfg.max_yaw_rate_rad_s, cfg.max_yaw_rate_rad_s)
+        climb_sum = climb_balance + climb_waypoint  # eq 29: no weights on the climb rate
+        altitude = self._origin_down_m - vehicle.down_m
+        period = cfg.period_s
+        climb_cmd = limit_climb_rate_m_s(
+            climb_rate_m_s=climb_sum, altitude_m=altitude, period_s=period, config=cfg
+        )
+        setpoint = guidance_setpoint(
+            vehicle=vehicle,
+            yaw_rate_rad_s=yaw_cmd,
+            climb_rate_m_s=climb_cmd,
+            t_s=t_s,
+            period_s=period,
+            cruise_speed_m_s=cfg.cruise_speed_m_s,
+        )
+
+        terms.update(
+            e_rl_rad_s=e_rl,
+            e_rl_dot_rad_s2=e_rl_dot,
+            yaw_rate_balance_rad_s=yaw_balance,
+            e_ud_rad_s=e_ud,
+            e_m_ud_rad_s=e_m_ud,
+            e_m_ud_dot_rad_s2=e_m_ud_dot,
+            climb_rate_balance_m_s=climb_balance,
+            vertical_balance_active=1.0 if vertical_active else 0.0,
+            e_eta_1_s=e_eta,
+            eta_sum_dot_1_s2=eta_sum_dot,
+            turn_direction=float(self._direction),
+            yaw_rate_compensation_rad_s=frontal.compensation_rad_s,
+            yaw_rate_frontal_rad_s=frontal.yaw_rate_rad_s,
+            waypoint_bearing_rad=bearing,
+            waypoint_distance_m=distance,
+            e_psi_rad=e_psi,
+            e_psi_dot_rad_s=e_psi_dot,
+            yaw_rate_waypoint_rad_s=yaw_waypoint,
+            e_h_m=e_h,
+            e_h_dot_m_s=e_h_dot,
+            climb_rate_waypoint_m_s=climb_waypoint,
+            sigma_rl=weights.sigma_rl,
+            sigma_eta=weights.sigma_eta,
+            sigma_wp=weights.sigma_wp,
+            yaw_rate_blend_rad_s=yaw_blend,
+            yaw_rate_cmd_rad_s=yaw_cmd,
+            climb_rate_sum_m_s=climb_sum,
+            climb_rate_cmd_m_s=climb_cmd,
+            yaw_rate_measured_rad_s=vehicle.yaw_rate_rad_s,
+            climb_rate_measured_m_s=vehicle.climb_rate_m_s,
+            altitude_m=altitude,
+            altitude_setpoint_m=self._origin_down_m - setpoint.down_m,
+            heading_setpoint_rad=setpoint.yaw_rad,
+            period_s=period,
+        )
+        outputs = (
+            yaw_cmd,
+            climb_cmd,
+            setpoint.north_m,
+            setpoint.east_m,
+            setpoint.down_m,
+            setpoint.yaw_rad,
+        )
+        if not all(math.isfinite(v) for v in (*outputs, *terms.values())):
+            return self._hold(t_s, HoldReason.NON_FINITE_OUTPUT, terms)
+        self._last_tick_s = t_s
+        return Command(
+            time_s=t_s,
+            yaw_rate_rad_s=yaw_cmd,
+            climb_rate_m_s=climb_cmd,
+            setpoint=setpoint,
+            terms=terms,
+        )

@@ -1,0 +1,118 @@
+"""From commanded rates to a position + yaw setpoint (eqs 30-31), and its re-projection."""
+
+from __future__ import annotations
+
+import math
+
+from ofpilot.guidance.law import wrap_angle_rad
+from ofpilot.messages import Command, Setpoint, VehicleState
+
+
+def guidance_setpoint(
+    *,
+    vehicle: VehicleState,
+    yaw_rate_rad_s: float,
+    climb_rate_m_s: float,
+    t_s: float,
+    period_s: float,
+    cruise_speed_m_s: float,
+) -> Setpoint:
+    """Eqs 30-31: the setpoint one guidance period ahead of the current pose.
+
+    ψ_d = ψ_c + ψ̇_d·dt (eq 31); P_d = P_c + r_c·dt·[cos ψ_d, sin ψ_d] horizontally with r_c the
+    cruise speed (eq 30, north = cos, east = sin for yaw clockwise from north); the height
+    rises by climb·dt, so ``down_m`` falls by it. ``dt`` is ``period_s``.
+    """
+    heading = vehicle.yaw_rad + yaw_rate_rad_s * period_s
+    step_m = cruise_speed_m_s * period_s
+    return Setpoint(
+        time_s=t_s,
+        north_m=vehicle.north_m + step_m * math.cos(heading),
+        east_m=vehicle.east_m + step_m * math.sin(heading),
+        down_m=vehicle.down_m - climb_rate_m_s * period_s,
+        yaw_rad=wrap_angle_rad(heading),
+        kind="guidance",
+    )
+
+
+def project_setpoint(
+    command: Command,
+    vehicle: VehicleState,
+    *,
+    t_s: float,
+    lookahead_s: float,
+    cruise_speed_m_s: float,
+) -> Setpoint:
+    """Re-anchor a guidance command's setpoint at the current pose, for the streamer.
+
+    Between guidance ticks the streamer may re-send the last command's setpoint unchanged, or
+    re-project it from the pose telemetry reports now (SPEC §2). Re-projection keeps the
+    tick's decision and invents none:
+
+    * heading: the decided heading ψ_d (``command.setpoint.yaw_rad``), unchanged;
+    * horizontal: ``cruise_speed_m_s · lookahead_s`` metres ahead of the current position
+      along ψ_d, so the vehicle keeps a steady speed instead of stopping at the tick's point;
+    * vertical: the current height plus ``command.climb_rate_m_s · lookahead_s``, but never
+      past the tick's decided height (``command.setpoint.down_m``, already inside the altitude
+      band) in the direction of the climb; with a zero climb rate the decided height itself.
+
+    Parameters
+    ----------
+    command
+        The latest guidance command (its setpoint and climb rate are used).
+    vehicle
+        The current vehicle state (local NED, m; yaw rad).
+    t_s
+        Stamp of the new setpoint, s.
+    lookahead_s
+        How far ahead to place the setpoint, s (> 0); the guidance period is the natural value.
+    cruise_speed_m_s
+        Forward speed r_c, m/s (>= 0).
+
+    Returns
+    -------
+    Setpoint
+        ``kind="guidance"``, stamped ``t_s``.
+
+    Raises
+    ------
+    ValueError
+        If any number is NaN/inf, ``lookahead_s <= 0`` or ``cruise_speed_m_s < 0`` (the
+        streamer falls back to hold-here).
+    """
+    if not vehicle.is_finite():
+        raise ValueError("project_setpoint: vehicle state holds NaN or inf")
+    sp = command.setpoint
+    for name, value in (
+        ("t_s", t_s),
+        ("lookahead_s", lookahead_s),
+        ("cruise_speed_m_s", cruise_speed_m_s),
+        ("command.climb_rate_m_s", command.climb_rate_m_s),
+        ("command.setpoint.down_m", sp.down_m),
+        ("command.setpoint.yaw_rad", sp.yaw_rad),
+    ):
+        if not math.isfinite(value):
+            raise ValueError(f"project_setpoint: {name} must be finite, got {value!r}")
+    if lookahead_s <= 0.0:
+        raise ValueError(f"project_setpoint: lookahead_s must be positive, got {lookahead_s!r}")
+    if cruise_speed_m_s < 0.0:
+        raise ValueError(
+            f"project_setpoint: cruise_speed_m_s must be >= 0, got {cruise_speed_m_s!r}"
+        )
+    step_m = cruise_speed_m_s * lookahead_s
+    climb = command.climb_rate_m_s
+    projected_down = vehicle.down_m - climb * lookahead_s
+    if climb > 0.0:
+        down = max(projected_down, sp.down_m)  # up = smaller down: not above the decided height
+    elif climb < 0.0:
+        down = min(projected_down, sp.down_m)  # not below the decided height
+    else:
+        down = sp.down_m
+    return Setpoint(
+        time_s=t_s,
+        north_m=vehicle.north_m + step_m * math.cos(sp.yaw_rad),
+        east_m=vehicle.east_m + step_m * math.sin(sp.yaw_rad),
+        down_m=down,
+        yaw_rad=sp.yaw_rad,
+        kind="guidance",
+    )
