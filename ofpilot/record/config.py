@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -12,3 +14,47 @@ class RecordConfig(BaseModel):
 
     enabled: bool = Field(True, description="Write an MCAP log.")
     directory: str = Field("logs", description="Directory for MCAP files.")
+    rotate_size_mib: float = Field(
+        512.0, gt=0, description="Start a new file once the current one reaches this size, MiB."
+    )
+    rotate_time_s: float = Field(
+        0.0, ge=0, description="Start a new file after this much log time, s (0 = never)."
+    )
+    jpeg_quality: int = Field(
+        75, ge=1, le=100, description="JPEG quality of recorded camera frames (1-100)."
+    )
+    frame_decimation: int = Field(
+        1, ge=1, description="Record every N-th camera frame (1 = every frame)."
+    )
+    prepared_frames: bool = Field(
+        True,
+        description="Record the exact processed gray frames the flow consumed (lossless PNG); "
+        "replay needs them.",
+    )
+    chunk_size_kib: int = Field(
+        128,
+        ge=1,
+        description="MCAP chunk size, KiB. A killed writer loses at most the open chunk.",
+    )
+    max_chunk_age_s: float = Field(
+        2.0,
+        ge=0,
+        description="Close the open chunk once it holds this much log time, s (0 = by size "
+        "only). Bounds what a power cut loses.",
+    )
+    compression: Literal["zstd", "lz4", "none"] = Field("zstd", description="Chunk compression.")
+    flow_overlay: bool = Field(
+        True, description="Record the flow field as foxglove.ImageAnnotations line overlays."
+    )
+    flow_overlay_step_px: int = Field(
+        8, ge=1, description="Grid step of the flow overlay arrows, processing-size pixels."
+    )
+    flow_overlay_scale: float = Field(
+        4.0, gt=0, description="Arrow length per pixel of flow in the overlay (dimensionless)."
+    )
+    queue_size: int = Field(
+        512,
+        ge=1,
+        description="Threaded recorder: records waiting for the writer thread; beyond this "
+        "new records are dropped (and counted).",
+    )

@@ -1,0 +1,227 @@
+"""``ThreadedRecorder``: the recorder off the event loop.
+
+Same writing methods as ``Recorder``; each call only stamps the record, copies any image and
+hands it to a bounded queue (``put_nowait``), so it never blocks the caller. A writer thread
+encodes (JPEG/PNG/JSON) and writes. When the queue is full the record is dropped and counted;
+the writer reports drops as ``recorder.dropped`` events in the log (at most once per second of
+log time) and as a structlog warning.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import structlog
+
+from ofpilot.messages import (
+    BodyRates,
+    CameraIntrinsics,
+    FlowSample,
+    GuidanceOutput,
+    Setpoint,
+    VehicleState,
+    Waypoint,
+)
+from ofpilot.record.config import RecordConfig
+from ofpilot.record.writer import Recorder
+
+log = structlog.get_logger("ofpilot.record")
+
+_STOP = object()
+_STAMPED = frozenset(
+    ("frame", "prepared_frame", "flow_sample", "guidance", "telemetry", "setpoint", "event")
+)
+DROP_REPORT_INTERVAL_S = 1.0
+
+
+class ThreadedRecorder:
+    """A ``Recorder`` driven by its own writer thread through a bounded queue.
+
+    Parameters
+    ----------
+    recorder
+        The recorder to drive; it is used from the writer thread only from now on.
+    clock
+        Injected clock (s) stamping ``log_time`` at hand-over; ``None``: log time = sample time.
+    queue_size
+        Records that may wait; beyond this, new records are dropped.
+    """
+
+    def __init__(
+        self,
+        recorder: Recorder,
+        *,
+        clock: Callable[[], float] | None = None,
+        queue_size: int = 512,
+    ) -> None:
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be >= 1, got {queue_size}")
+        self._rec = recorder
+        self._clock = clock
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._lock = threading.Lock()
+        self._dropped = 0
+        self._reported = 0
+        self._last_report_s: float | None = None
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="ofpilot-recorder", daemon=True)
+        self._thread.start()
+
+    @classmethod
+    def open(
+        cls,
+        target: str | Path,
+        *,
+        config: RecordConfig,
+        resolved_config: Mapping[str, Any] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> ThreadedRecorder:
+        """``Recorder.open`` plus the writer thread; ``config.queue_size`` bounds the queue."""
+        rec = Recorder.open(target, config=config, resolved_config=resolved_config)
+        return cls(rec, clock=clock, queue_size=config.queue_size)
+
+    # --- bookkeeping ------------------------------------------------------------------------
+
+    @property
+    def dropped(self) -> int:
+        """Records dropped so far because the queue was full."""
+        return self._dropped
+
+    @property
+    def paths(self) -> list[Path]:
+        return self._rec.paths
+
+    def _submit(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+        if self._closed:
+            raise RuntimeError("recorder is closed")
+        if self._clock is not None and name in _STAMPED and "log_time_s" not in kwargs:
+            kwargs["log_time_s"] = self._clock()
+        try:
+            self._queue.put_nowait((name, args, kwargs))
+        except queue.Full:
+            with self._lock:
+                self._dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            if self._error is not None:
+                continue  # keep draining so producers never block; the error is raised on close
+            name, args, kwargs = item
+            try:
+                getattr(self._rec, name)(*args, **kwargs)
+                self._report_drops(args, kwargs)
+            except Exception as e:
+                self._error = e
+                log.error("recorder.failed", error=repr(e), record=name)
+
+    def _report_drops(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+        with self._lock:
+            total = self._dropped
+        if total == self._reported:
+            return
+        t_s = kwargs.get("log_time_s")
+        if t_s is None:
+            t_s = _record_time(args)
+        if t_s is None:
+            return
+        if self._last_report_s is not None and t_s - self._last_report_s < DROP_REPORT_INTERVAL_S:
+            return
+        new = total - self._reported
+        self._reported = total
+        self._last_report_s = t_s
+        log.warning("recorder.dropped", dropped=new, dropped_total=total)
+        self._rec.event(t_s, "recorder.dropped", dropped=new, dropped_total=total)
+
+    def close(self, *, timeout_s: float | None = 10.0) -> None:
+        """Write everything queued, finish the file and stop the thread. Raises the writer
+        thread's error, if it had one."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise TimeoutError(f"recorder writer did not finish within {timeout_s} s")
+        self._rec.close()
+        if self._error is not None:
+            raise RuntimeError(f"recorder writer failed: {self._error!r}") from self._error
+
+    def __enter__(self) -> ThreadedRecorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # --- the writing methods (see Recorder for their meaning) -------------------------------
+
+    def metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._submit("metadata", (name, dict(data)), {})
+
+    def intrinsics(self, intrinsics: CameraIntrinsics) -> None:
+        self._submit("intrinsics", (intrinsics,), {})
+
+    def waypoints(self, t_s: float, waypoints: Sequence[Waypoint]) -> None:
+        self._submit("waypoints", (t_s, tuple(waypoints)), {})
+
+    def frame(self, t_s: float, image: np.ndarray) -> None:
+        # Copy: the caller may reuse its buffer for the next capture.
+        self._submit("frame", (t_s, np.array(image, copy=True)), {})
+
+    def prepared_frame(
+        self, t_s: float, gray: np.ndarray, *, body_rates: BodyRates | None = None
+    ) -> None:
+        self._submit("prepared_frame", (t_s, np.array(gray, copy=True)), {"body_rates": body_rates})
+
+    def flow_sample(
+        self, sample: FlowSample, field: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> None:
+        if field is not None:
+            field = (np.array(field[0], copy=True), np.array(field[1], copy=True))
+        self._submit("flow_sample", (sample, field), {})
+
+    def guidance(
+        self,
+        output: GuidanceOutput,
+        *,
+        samples: Iterable[FlowSample] | None = None,
+        vehicle: VehicleState | None = None,
+    ) -> None:
+        s = tuple(samples) if samples is not None else None
+        self._submit("guidance", (output,), {"samples": s, "vehicle": vehicle})
+
+    def telemetry(self, state: VehicleState) -> None:
+        self._submit("telemetry", (state,), {})
+
+    def setpoint(self, sp: Setpoint) -> None:
+        self._submit("setpoint", (sp,), {})
+
+    def event(self, t_s: float, name: str, **fields: Any) -> None:
+        self._submit("event", (t_s, name), dict(fields))
+
+
+def _record_time(args: tuple[Any, ...]) -> float | None:
+    """The sample time of a queued record (first argument: a time or a stamped message)."""
+    if not args:
+        return None
+    a = args[0]
+    if isinstance(a, int | float):
+        return float(a)
+    for attr in ("time_s", "t_curr_s"):
+        if hasattr(a, attr):
+            return float(getattr(a, attr))
+    return None

@@ -1,0 +1,552 @@
+"""``Recorder``: one flight to MCAP, readable in Foxglove and by ``ofpilot log``.
+
+Written with the ``mcap`` library; Foxglove's well-known types (CompressedImage, ImageAnnotations,
+PoseInFrame, FrameTransform) are encoded by foxglove-sdk as protobuf, ofpilot's own messages as
+JSON with a JSON Schema. Every message carries two ns stamps: ``publish_time`` is the time the
+data was sampled (the message's own ``*_s`` field, on the injected clock), ``log_time`` the time
+the recorder received it (the injected ``clock`` if one is given, else the sample time).
+
+Crash safety: chunks are small (``chunk_size_kib``) and closed at least every
+``max_chunk_age_s`` of log time, so a killed writer loses at most the open chunk; the file is
+rotated by size/time, and each file repeats the configuration, metadata and waypoints so it
+stands on its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import cv2
+import numpy as np
+from foxglove.messages import (
+    Color,
+    CompressedImage,
+    FrameTransform,
+    ImageAnnotations,
+    Point2,
+    PointsAnnotation,
+    PointsAnnotationType,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    Timestamp,
+    Vector3,
+)
+from mcap.writer import CompressionType, Writer
+
+from ofpilot import __version__
+from ofpilot.messages import (
+    BodyRates,
+    CameraIntrinsics,
+    FlowSample,
+    GuidanceOutput,
+    Setpoint,
+    VehicleState,
+    Waypoint,
+)
+from ofpilot.record import codec
+from ofpilot.record.config import RecordConfig
+
+PROFILE = ""  # no ROS profile: Foxglove reads the schema encodings directly
+LIBRARY = f"ofpilot {__version__}"
+
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+
+_FOXGLOVE_TYPES: dict[str, Any] = {
+    codec.TOPIC_FRAME: CompressedImage,
+    codec.TOPIC_PREPARED: CompressedImage,
+    codec.TOPIC_OVERLAY: ImageAnnotations,
+    codec.TOPIC_POSE: PoseInFrame,
+    codec.TOPIC_TF: FrameTransform,
+}
+
+# NED (child) expressed in ENU "world" (parent): 180 deg about (1, 1, 0)/sqrt(2).
+_NED_IN_ENU = Quaternion(x=math.sqrt(0.5), y=math.sqrt(0.5), z=0.0, w=0.0)
+_OVERLAY_COLOR = Color(r=0.1, g=1.0, b=0.2, a=1.0)
+
+
+def _stamp(t_ns: int) -> Timestamp:
+    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
+
+
+def quaternion_from_euler(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quaternion:
+    """Body (FRD) orientation in NED from ZYX Euler angles, as a Foxglove quaternion."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return Quaternion(
+        x=sr * cp * cy - cr * sp * sy,
+        y=cr * sp * cy + sr * cp * sy,
+        z=cr * cp * sy - sr * sp * cy,
+        w=cr * cp * cy + sr * sp * sy,
+    )
+
+
+def _check_image(image: np.ndarray, *, name: str, gray_only: bool = False) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+        raise ValueError(
+            f"{name} must be a uint8 numpy array, got {getattr(image, 'dtype', image)}"
+        )
+    ok_color = image.ndim == 3 and image.shape[2] in (1, 3) and not gray_only
+    if not (image.ndim == 2 or ok_color) or image.size == 0:
+        want = "(H, W)" if gray_only else "(H, W) gray or (H, W, 3) BGR"
+        raise ValueError(f"{name} must be a non-empty {want} array, got shape {image.shape}")
+    return image
+
+
+def flow_overlay(
+    field: tuple[np.ndarray, np.ndarray], *, t_ns: int, step_px: int, scale: float
+) -> ImageAnnotations:
+    """The flow field ``(u, v)`` (px/frame, shape (H, W)) as arrow segments on a grid.
+
+    Drawn in the processing image's pixel coordinates: view it over ``/flow/prepared``.
+    """
+    u, v = field
+    if u.shape != v.shape or u.ndim != 2:
+        raise ValueError(f"flow field must be two (H, W) arrays, got {u.shape} and {v.shape}")
+    h, w = u.shape
+    ys, xs = np.mgrid[step_px // 2 : h : step_px, step_px // 2 : w : step_px]
+    du = np.nan_to_num(u[ys, xs]) * scale
+    dv = np.nan_to_num(v[ys, xs]) * scale
+    seg = np.stack([xs, ys, xs + du, ys + dv], axis=-1).reshape(-1, 4).astype(float)
+    points = []
+    for x0, y0, x1, y1 in seg.tolist():
+        points.append(Point2(x=x0, y=y0))
+        points.append(Point2(x=x1, y=y1))
+    stamp = _stamp(t_ns)
+    return ImageAnnotations(
+        timestamp=stamp,
+        points=[
+            PointsAnnotation(
+                timestamp=stamp,
+                type=PointsAnnotationType.LineList,
+                points=points,
+                outline_color=_OVERLAY_COLOR,
+                thickness=1.0,
+            )
+        ],
+    )
+
+
+class _Target:
+    """Where the bytes go: one caller-owned stream, or rotating files in a directory."""
+
+    def __init__(self, stream: IO[bytes] | None, path: Path | None) -> None:
+        self._stream = stream
+        self._path = path
+        self.index = 0
+        self.paths: list[Path] = []
+
+    @property
+    def can_rotate(self) -> bool:
+        return self._path is not None
+
+    def next(self) -> IO[bytes]:
+        if self._stream is not None:
+            return self._stream
+        assert self._path is not None
+        path = self._path
+        if self.index > 0:
+            path = path.with_name(f"{path.stem}-{self.index:03d}{path.suffix}")
+        self.index += 1
+        self.paths.append(path)
+        return open(path, "xb")  # closed by Recorder._finish_file
+
+    def owns_streams(self) -> bool:
+        return self._path is not None
+
+
+class Recorder:
+    """Writes one flight to MCAP. Explicit lifecycle: construct (or ``open``), write, ``close``.
+
+    Parameters
+    ----------
+    stream
+        Binary stream to write to (e.g. ``io.BytesIO`` in tests); the caller closes it. No
+        rotation. Use :meth:`open` to write files.
+    config
+        Recorder settings.
+    resolved_config
+        The whole resolved configuration (``OfpilotConfig.model_dump(mode="json")``); written
+        as the first message of every file.
+    clock
+        Injected clock (s) stamping ``log_time``; ``None`` stamps log time = sample time.
+
+    Every writing method takes ``log_time_s`` (keyword) to override the log stamp; the threaded
+    recorder uses it to stamp records when they are handed over, not when they are written.
+    Times must be finite and non-negative (MCAP stamps are unsigned ns).
+    """
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        *,
+        config: RecordConfig,
+        resolved_config: Mapping[str, Any] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        self._init(_Target(stream, None), config, resolved_config, clock)
+
+    @classmethod
+    def open(
+        cls,
+        target: str | Path,
+        *,
+        config: RecordConfig,
+        resolved_config: Mapping[str, Any] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> Recorder:
+        """Record to a file: ``target`` is a ``*.mcap`` path, or a directory in which a file
+        named ``ofpilot-YYYYmmddTHHMMSSZ.mcap`` (UTC) is created. Rotated files get ``-001``,
+        ``-002`` ... suffixes. Never overwrites an existing file (``FileExistsError``)."""
+        p = Path(target)
+        if p.suffix != ".mcap":
+            p.mkdir(parents=True, exist_ok=True)
+            p = p / f"ofpilot-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.mcap"
+        else:
+            p.parent.mkdir(parents=True, exist_ok=True)
+        self = cls.__new__(cls)
+        self._init(_Target(None, p), config, resolved_config, clock)
+        return self
+
+    def _init(
+        self,
+        target: _Target,
+        config: RecordConfig,
+        resolved_config: Mapping[str, Any] | None,
+        clock: Callable[[], float] | None,
+    ) -> None:
+        self._target = target
+        self._cfg = config
+        self._resolved = dict(resolved_config) if resolved_config is not None else {}
+        self._clock = clock
+        self._closed = False
+        self._frame_count = 0
+        self._metadata: dict[str, dict[str, str]] = {}
+        self._waypoints: bytes | None = None
+        self._jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), config.jpeg_quality]
+        # PNG level 1: lossless like every level, and the cheapest to encode.
+        self._png_params = [int(cv2.IMWRITE_PNG_COMPRESSION), 1]
+        self._start_file()
+
+    # --- file lifecycle ---------------------------------------------------------------------
+
+    def _start_file(self) -> None:
+        self._stream = self._target.next()
+        self._writer = Writer(
+            self._stream,
+            chunk_size=self._cfg.chunk_size_kib * 1024,
+            compression=_COMPRESSION[self._cfg.compression],
+        )
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        self._file_start_ns: int | None = None
+        self._chunk_start_ns: int | None = None
+        self._tf_written = False
+        self._bytes_base = self._stream.tell()
+        for name, data in self._metadata.items():
+            self._writer.add_metadata(name, data)
+
+    def _finish_file(self) -> None:
+        self._writer.finish()
+        self._stream.flush()
+        if self._target.owns_streams():
+            self._stream.close()
+
+    @property
+    def paths(self) -> list[Path]:
+        """Files written so far (empty when writing to a caller's stream)."""
+        return list(self._target.paths)
+
+    @property
+    def frames_seen(self) -> int:
+        return self._frame_count
+
+    def close(self) -> None:
+        """Finish the file (summary, footer). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._finish_file()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # --- low level --------------------------------------------------------------------------
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is not None:
+            return cid
+        if topic in _FOXGLOVE_TYPES:
+            s = _FOXGLOVE_TYPES[topic].get_schema()
+            sid = self._writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+            cid = self._writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=sid
+            )
+        else:
+            name, schema = codec.JSON_CHANNELS[topic]
+            sid = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=codec.dumps(schema)
+            )
+            cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._channels[topic] = cid
+        self._sequence[cid] = 0
+        return cid
+
+    def _log_ns(self, publish_ns: int, log_time_s: float | None) -> int:
+        if log_time_s is not None:
+            return codec.time_ns(log_time_s)
+        if self._clock is not None:
+            return codec.time_ns(self._clock())
+        return publish_ns
+
+    def _write(self, topic: str, data: bytes, *, publish_ns: int, log_ns: int) -> None:
+        if self._closed:
+            raise RuntimeError("recorder is closed")
+        self._maybe_rotate(log_ns)
+        self._ensure_started(log_ns)
+        self._add(topic, data, publish_ns, log_ns)
+
+    def _ensure_started(self, log_ns: int) -> None:
+        if self._file_start_ns is not None:
+            return
+        self._file_start_ns = log_ns
+        # The whole resolved configuration is the first message of every file.
+        self._add(codec.TOPIC_CONFIG, codec.dumps(self._resolved), log_ns, log_ns)
+        if self._waypoints is not None:
+            self._add(codec.TOPIC_WAYPOINTS, self._waypoints, log_ns, log_ns)
+
+    def _add(self, topic: str, data: bytes, publish_ns: int, log_ns: int) -> None:
+        cid = self._channel(topic)
+        seq = self._sequence[cid] + 1
+        self._sequence[cid] = seq
+        self._writer.add_message(cid, log_ns, data, publish_ns, seq)
+        if self._chunk_start_ns is None:
+            self._chunk_start_ns = log_ns
+        age_ns = self._cfg.max_chunk_age_s * 1e9
+        if age_ns > 0 and log_ns - self._chunk_start_ns >= age_ns:
+            # Close the chunk and push it to the OS so a kill loses at most this much time.
+            self._writer.flush()
+            self._chunk_start_ns = None
+
+    def _maybe_rotate(self, log_ns: int) -> None:
+        if not self._target.can_rotate or self._file_start_ns is None:
+            return
+        size = self._stream.tell() - self._bytes_base
+        too_big = size >= self._cfg.rotate_size_mib * 1024 * 1024
+        rt = self._cfg.rotate_time_s
+        too_old = rt > 0 and log_ns - self._file_start_ns >= rt * 1e9
+        if too_big or too_old:
+            self._finish_file()
+            self._start_file()
+
+    # --- the public writing methods ---------------------------------------------------------
+
+    def metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """An MCAP metadata record (e.g. ``"ofpilot.world"`` with ``{"toml": ...}``); repeated
+        in every rotated file."""
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"metadata name must be a non-empty string, got {name!r}")
+        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        if bad:
+            raise ValueError(f"metadata {name!r}: keys and values must be strings, bad keys {bad}")
+        if self._closed:
+            raise RuntimeError("recorder is closed")
+        self._metadata[name] = dict(data)
+        self._writer.add_metadata(name, dict(data))
+
+    def intrinsics(self, intrinsics: CameraIntrinsics) -> None:
+        """The camera intrinsics the flow ran with (metadata ``"ofpilot.camera"``); replay uses
+        them instead of re-deriving them from the configuration."""
+        self.metadata("ofpilot.camera", {k: repr(v) for k, v in codec.to_dict(intrinsics).items()})
+
+    def waypoints(self, t_s: float, waypoints: Sequence[Waypoint]) -> None:
+        """The mission guidance flies (repeated at the start of every rotated file)."""
+        data = codec.dumps({"time_s": t_s, "waypoints": [codec.to_dict(w) for w in waypoints]})
+        self._waypoints = data
+        if self._closed:
+            raise RuntimeError("recorder is closed")
+        ns = codec.time_ns(t_s)
+        self._maybe_rotate(ns)
+        if self._file_start_ns is None:
+            self._ensure_started(ns)  # writes the waypoints right after the configuration
+        else:
+            self._add(codec.TOPIC_WAYPOINTS, data, ns, ns)
+
+    def frame(self, t_s: float, image: np.ndarray, *, log_time_s: float | None = None) -> bool:
+        """A camera frame (uint8 (H, W) gray or (H, W, 3) BGR) as JPEG ``foxglove.CompressedImage``
+        on ``/camera/image``; only every ``frame_decimation``-th call is recorded. Returns
+        whether this frame was recorded."""
+        _check_image(image, name="frame")
+        n = self._frame_count
+        self._frame_count += 1
+        if n % self._cfg.frame_decimation:
+            return False
+        ok, buf = cv2.imencode(".jpg", image, self._jpeg_params)
+        if not ok:
+            raise ValueError(f"JPEG encoding failed for a frame of shape {image.shape}")
+        self._image(codec.TOPIC_FRAME, t_s, buf.tobytes(), "jpeg", log_time_s)
+        return True
+
+    def prepared_frame(
+        self,
+        t_s: float,
+        gray: np.ndarray,
+        *,
+        body_rates: BodyRates | None = None,
+        log_time_s: float | None = None,
+    ) -> None:
+        """The exact processed frame the flow consumed (uint8 (H, W)), lossless PNG on
+        ``/flow/prepared``, plus the body rates handed to the flow step with it (replay
+        feeds both back bit for bit)."""
+        if not self._cfg.prepared_frames:
+            return
+        _check_image(gray, name="prepared frame", gray_only=True)
+        ok, buf = cv2.imencode(".png", gray, self._png_params)
+        if not ok:
+            raise ValueError(f"PNG encoding failed for a frame of shape {gray.shape}")
+        self._image(codec.TOPIC_PREPARED, t_s, buf.tobytes(), "png", log_time_s)
+        if body_rates is not None:
+            ns = codec.time_ns(t_s)
+            data = codec.dumps({"t_s": t_s, "body_rates": codec.to_dict(body_rates)})
+            self._write(
+                codec.TOPIC_BODY_RATES, data, publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
+            )
+
+    def _image(
+        self, topic: str, t_s: float, data: bytes, fmt: str, log_time_s: float | None
+    ) -> None:
+        ns = codec.time_ns(t_s)
+        msg = CompressedImage(
+            timestamp=_stamp(ns), frame_id=codec.FRAME_CAMERA, data=data, format=fmt
+        )
+        self._write(topic, msg.encode(), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s))
+
+    def flow_sample(
+        self,
+        sample: FlowSample,
+        field: tuple[np.ndarray, np.ndarray] | None = None,
+        *,
+        log_time_s: float | None = None,
+    ) -> None:
+        """A ``FlowSample`` on ``/flow/sample`` (JSON), stamped with ``t_curr_s``; with
+        ``field`` = (u, v) and ``flow_overlay`` on, the field as arrows on ``/flow/overlay``."""
+        if not isinstance(sample, FlowSample):
+            raise TypeError(f"flow_sample expects a FlowSample, got {type(sample).__name__}")
+        ns = codec.time_ns(sample.t_curr_s)
+        log_ns = self._log_ns(ns, log_time_s)
+        self._write(codec.TOPIC_FLOW, codec.dumps(sample), publish_ns=ns, log_ns=log_ns)
+        if field is not None and self._cfg.flow_overlay:
+            ann = flow_overlay(
+                field,
+                t_ns=ns,
+                step_px=self._cfg.flow_overlay_step_px,
+                scale=self._cfg.flow_overlay_scale,
+            )
+            self._write(codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=log_ns)
+
+    def guidance(
+        self,
+        output: GuidanceOutput,
+        *,
+        samples: Iterable[FlowSample] | None = None,
+        vehicle: VehicleState | None = None,
+        log_time_s: float | None = None,
+    ) -> None:
+        """A guidance tick (``Command`` or ``Hold``, every term) on ``/guidance/output``.
+
+        Pass the tick's inputs (the flow samples and the telemetry it consumed) so replay
+        feeds guidance exactly the same ones; they are recorded by their time stamps."""
+        d = codec.guidance_to_dict(output)
+        if samples is not None or vehicle is not None:
+            d["inputs"] = {
+                "sample_t_curr_s": [s.t_curr_s for s in samples or ()],
+                "vehicle_time_s": vehicle.time_s if vehicle is not None else None,
+            }
+        ns = codec.time_ns(output.time_s)
+        self._write(
+            codec.TOPIC_GUIDANCE, codec.dumps(d), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
+        )
+
+    def telemetry(self, state: VehicleState, *, log_time_s: float | None = None) -> None:
+        """Vehicle state on ``/vehicle/state`` (JSON), plus ``foxglove.PoseInFrame`` on
+        ``/vehicle/pose`` and the ``local_ned -> base_link`` ``FrameTransform`` on ``/tf``."""
+        if not isinstance(state, VehicleState):
+            raise TypeError(f"telemetry expects a VehicleState, got {type(state).__name__}")
+        ns = codec.time_ns(state.time_s)
+        log_ns = self._log_ns(ns, log_time_s)
+        self._write(codec.TOPIC_TELEMETRY, codec.dumps(state), publish_ns=ns, log_ns=log_ns)
+        stamp = _stamp(ns)
+        position = Vector3(x=state.north_m, y=state.east_m, z=state.down_m)
+        q = quaternion_from_euler(
+            roll_rad=state.roll_rad, pitch_rad=state.pitch_rad, yaw_rad=state.yaw_rad
+        )
+        pose = PoseInFrame(
+            timestamp=stamp, frame_id=codec.FRAME_NED, pose=Pose(position=position, orientation=q)
+        )
+        self._write(codec.TOPIC_POSE, pose.encode(), publish_ns=ns, log_ns=log_ns)
+        if not self._tf_written:
+            self._tf_written = True
+            static = FrameTransform(
+                timestamp=stamp,
+                parent_frame_id=codec.FRAME_WORLD,
+                child_frame_id=codec.FRAME_NED,
+                translation=Vector3(x=0.0, y=0.0, z=0.0),
+                rotation=_NED_IN_ENU,
+            )
+            self._write(codec.TOPIC_TF, static.encode(), publish_ns=ns, log_ns=log_ns)
+        tf = FrameTransform(
+            timestamp=stamp,
+            parent_frame_id=codec.FRAME_NED,
+            child_frame_id=codec.FRAME_BODY,
+            translation=position,
+            rotation=q,
+        )
+        self._write(codec.TOPIC_TF, tf.encode(), publish_ns=ns, log_ns=log_ns)
+
+    def setpoint(self, sp: Setpoint, *, log_time_s: float | None = None) -> None:
+        """A setpoint as sent to the autopilot, on ``/setpoint`` (``kind`` says guidance or
+        hold-here)."""
+        if not isinstance(sp, Setpoint):
+            raise TypeError(f"setpoint expects a Setpoint, got {type(sp).__name__}")
+        ns = codec.time_ns(sp.time_s)
+        self._write(
+            codec.TOPIC_SETPOINT,
+            codec.dumps(sp),
+            publish_ns=ns,
+            log_ns=self._log_ns(ns, log_time_s),
+        )
+
+    def event(
+        self, t_s: float, name: str, *, log_time_s: float | None = None, **fields: Any
+    ) -> None:
+        """A named event (mode change, fault, engage, drop report) with free-form fields, on
+        ``/events``. Fault events are named ``fault.<what>`` by convention."""
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"event name must be a non-empty string, got {name!r}")
+        ns = codec.time_ns(t_s)
+        data = codec.dumps(_event(t_s, name, fields))
+        self._write(codec.TOPIC_EVENT, data, publish_ns=ns, log_ns=self._log_ns(ns, log_time_s))
+
+
+def _event(t_s: float, name: str, fields: Mapping[str, Any]) -> dict[str, Any]:
+    return {"time_s": t_s, "name": name, "fields": dict(fields)}
