@@ -1,0 +1,410 @@
+"""A forward pinhole camera rendered by vectorised ray casting (NumPy).
+
+Frames: the camera is x right, y down, z forward; the body is FRD (x forward, y right, z down);
+the world is local NED. The camera sits at the body origin, pitched up by ``mount_pitch_rad``
+about the body y axis; the vehicle's roll / pitch / yaw (ZYX) rotate it, so tilt from
+acceleration is seen in the image.
+
+Every solid is an oriented box, so one slab test per box and axis (in the box's local frame)
+finds each ray's entry distance; floors and ceilings are half-spaces. Per world the renderer
+precomputes the box arrays, the per-face shading and the texture atlas; per camera the ray
+directions. Per frame it costs a handful of (rays x boxes x 3) array passes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ofpilot.messages import CameraIntrinsics
+from ofpilot.sim.textures import MIP_LEVELS, TILE_PX, make_tile
+from ofpilot.sim.world import World
+
+_LIGHT = np.array([0.35, 0.55, 0.76])
+"""Direction (NED) *towards* which faces are darkest; faces are shaded 0.7..1.0 by it."""
+BACKGROUND = 0
+
+
+def rotation_ned_from_body(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """(3, 3) NED-from-FRD-body rotation, ZYX Euler angles."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def rotation_body_from_camera(*, mount_pitch_rad: float) -> np.ndarray:
+    """(3, 3) FRD-body-from-camera rotation for a forward camera pitched up by the mount angle."""
+    # Camera axes in body coordinates: x right = body y, y down = body z, z forward = body x.
+    axes = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    c, s = math.cos(mount_pitch_rad), math.sin(mount_pitch_rad)
+    # Nose-up about body y: forward (1, 0, 0) -> (c, 0, -s).
+    pitch_up = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return pitch_up @ axes
+
+
+class Renderer:
+    """Renders 8-bit grayscale frames of ``world`` as seen by a camera with ``intrinsics``.
+
+    Parameters
+    ----------
+    world : World
+        The world to render.
+    intrinsics : CameraIntrinsics
+        Pinhole intrinsics at the render size (``width_px`` x ``height_px``).
+    mount_pitch_rad : float
+        Camera mount pitch, rad, positive nose-up.
+    """
+
+    def __init__(
+        self, world: World, *, intrinsics: CameraIntrinsics, mount_pitch_rad: float = 0.0
+    ) -> None:
+        self.world = world
+        self.intrinsics = intrinsics
+        self.r_body_cam = rotation_body_from_camera(mount_pitch_rad=mount_pitch_rad)
+        k = intrinsics
+        jj, ii = np.meshgrid(np.arange(k.width_px), np.arange(k.height_px))
+        d = np.stack(
+            [(jj - k.cx_px) / k.fx_px, (ii - k.cy_px) / k.fy_px, np.ones_like(jj, float)], -1
+        ).reshape(-1, 3)
+        self._dirs_cam = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float64)
+        # Angle one pixel subtends, rad: with the hit distance it gives the pixel's footprint.
+        self._pixel_rad = 1.0 / k.fx_px
+
+        names = sorted(world.spec.textures)
+        tex_index = {n: i for i, n in enumerate(names)}
+        tiles = [make_tile(world.spec.textures[n]) for n in names]
+        self._atlas = np.stack([t.levels for t in tiles])  # (T, L, S, S) uint8
+        self._texels_per_m = np.array([TILE_PX / t.tile_m for t in tiles], dtype=np.float64)
+        self._texel_m = np.array([t.texel_m for t in tiles], dtype=np.float64)
+
+        solids = world.solids
+        self._n_box = len(solids)
+        self._centres = np.zeros((0, 3), dtype=np.float64)
+        self._rots = np.zeros((0, 3, 3), dtype=np.float64)
+        self._halves = np.zeros((0, 3), dtype=np.float64)
+        self._box_tex = np.zeros(0, dtype=np.int64)
+        self._shade = np.zeros((0, 3, 2), dtype=np.float64)
+        if solids:
+            self._centres = np.array([s.centre_ned for s in solids], dtype=np.float64)
+            rots = np.array([s.rotation for s in solids], dtype=np.float64)  # (B, 3, 3)
+            self._rots = rots
+            # d_local = R^T d for every box at once: d @ [R_0 | R_1 | ...]  (3, 3B).
+            self._rot_cat = np.concatenate(list(rots), axis=1)
+            self._halves = np.array([s.half_m for s in solids], dtype=np.float64)
+            self._box_tex = np.array([tex_index[s.texture] for s in solids], dtype=np.int64)
+            # Shade of each face: (B, 3 axes, 2 signs); the face normal is +-R[:, axis].
+            shade = np.empty((len(solids), 3, 2), dtype=np.float64)
+            for b, r in enumerate(rots):
+                for a in range(3):
+                    for si, sign in enumerate((-1.0, 1.0)):
+                        n = sign * r[:, a]
+                        shade[b, a, si] = 0.85 - 0.15 * float(n @ _LIGHT)
+            self._shade = shade
+        planes = world.planes
+        self._plane_down = np.array([p.down_m for p in planes], dtype=np.float64)
+        self._plane_floor = np.array([p.kind == "floor" for p in planes])
+        self._plane_tex = np.array([tex_index[p.texture] for p in planes], dtype=np.int64)
+        self._plane_shade = np.where(self._plane_floor, 0.85 - 0.15, 0.85 + 0.15).astype(np.float64)
+
+    def camera_rotation(self, *, roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+        """(3, 3) NED-from-camera rotation for a body attitude."""
+        r_nb = rotation_ned_from_body(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
+        return np.asarray(r_nb @ self.r_body_cam)
+
+    def render(
+        self,
+        *,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+    ) -> np.ndarray:
+        """The frame seen from a body pose (NED metres, ZYX Euler radians).
+
+        Returns
+        -------
+        numpy.ndarray
+            (height_px, width_px) uint8 grayscale.
+        """
+        k = self.intrinsics
+        r_wc = self.camera_rotation(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
+        origin = np.array([north_m, east_m, down_m], dtype=np.float64)
+        out = np.empty(k.width_px * k.height_px, dtype=np.uint8)
+        _cast(
+            self._dirs_cam,
+            r_wc,
+            origin,
+            self._centres,
+            self._rots,
+            self._halves,
+            self._box_tex,
+            self._shade,
+            self._plane_down,
+            self._plane_floor,
+            self._plane_tex,
+            self._plane_shade,
+            self._atlas,
+            self._texels_per_m,
+            self._texel_m,
+            self._pixel_rad,
+            out,
+        )
+        return out.reshape(k.height_px, k.width_px)
+
+    def render_reference(
+        self,
+        *,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+    ) -> np.ndarray:
+        """The same frame as ``render`` by whole-array NumPy passes (the reference the fast
+        kernel is tested against); (height_px, width_px) uint8."""
+        k = self.intrinsics
+        r_wc = self.camera_rotation(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
+        dirs = self._dirs_cam @ r_wc.T.astype(np.float64)  # (N, 3) NED
+        origin = np.array([north_m, east_m, down_m], dtype=np.float64)
+        n_rays = dirs.shape[0]
+        rows = np.arange(n_rays)
+
+        t_best = np.full(n_rays, np.inf, dtype=np.float64)
+        u = np.zeros(n_rays, dtype=np.float64)
+        v = np.zeros(n_rays, dtype=np.float64)
+        tex = np.zeros(n_rays, dtype=np.int64)
+        shade = np.ones(n_rays, dtype=np.float64)
+        cos_inc = np.ones(n_rays, dtype=np.float64)
+
+        if self._n_box:
+            nb = self._n_box
+            d_loc = (dirs @ self._rot_cat).reshape(n_rays, nb, 3)
+            o_loc = np.einsum("bj,bji->bi", origin - self._centres, self._rots)  # (B, 3)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / d_loc
+                ta = (-self._halves - o_loc) * inv
+                tb = (self._halves - o_loc) * inv
+            t_near = np.fmin(ta, tb).max(axis=2)
+            t_far = np.fmax(ta, tb).min(axis=2)
+            hit = (t_near <= t_far) & (t_far > 0)
+            t_hit = np.where(hit, np.maximum(t_near, 0.0), np.inf)
+            box = t_hit.argmin(axis=1)
+            t_box = t_hit[rows, box]
+            got = np.isfinite(t_box)
+            if got.any():
+                idx = np.nonzero(got)[0]
+                b = box[idx]
+                t = t_box[idx]
+                p_loc = o_loc[b] + t[:, None] * d_loc[idx, b]
+                h = self._halves[b]
+                axis = np.abs(p_loc / h).argmax(axis=1)
+                sign = (np.take_along_axis(p_loc, axis[:, None], 1)[:, 0] > 0).astype(np.int64)
+                # Face coordinates from the corner: x-faces (y, up), y-faces (x, up),
+                # z-faces (x, y); "up" is -z so brick rows stay horizontal on walls.
+                q = p_loc + h
+                up = 2 * h[:, 2] - q[:, 2]
+                u[idx] = np.where(axis == 0, q[:, 1], q[:, 0])
+                v[idx] = np.where(axis == 2, q[:, 1], up)
+                tex[idx] = self._box_tex[b]
+                shade[idx] = self._shade[b, axis, sign]
+                cos_inc[idx] = np.abs(np.take_along_axis(d_loc[idx, b], axis[:, None], 1)[:, 0])
+                t_best[idx] = t
+
+        if len(self._plane_down):
+            dd = dirs[:, 2:3]  # (N, 1) down component
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t_pl = (self._plane_down[None, :] - origin[2]) / dd  # (N, P)
+            # A floor is seen looking down from above it, a ceiling looking up from below.
+            above = origin[2] < self._plane_down
+            ok = np.where(self._plane_floor, (dd > 0) & above, (dd < 0) & ~above) & (t_pl > 0)
+            t_pl = np.where(ok, t_pl, np.inf)
+            pi = t_pl.argmin(axis=1)
+            tp = t_pl[rows, pi]
+            closer = tp < t_best
+            if closer.any():
+                idx = np.nonzero(closer)[0]
+                t = tp[idx]
+                hit_pt = origin[None, :2] + t[:, None] * dirs[idx, :2]
+                u[idx] = hit_pt[:, 0]
+                v[idx] = hit_pt[:, 1]
+                tex[idx] = self._plane_tex[pi[idx]]
+                shade[idx] = self._plane_shade[pi[idx]]
+                cos_inc[idx] = np.abs(dirs[idx, 2])
+                t_best[idx] = t
+
+        seen = np.isfinite(t_best)
+        # Texture level: the pixel's footprint on the surface in texels, as a power of two.
+        footprint_m = np.where(seen, t_best, 0.0) * self._pixel_rad / np.maximum(cos_inc, 0.15)
+        with np.errstate(divide="ignore"):
+            level = np.log2(np.maximum(footprint_m / self._texel_m[tex], 1e-6))
+        level = np.clip(np.rint(level), 0, MIP_LEVELS - 1).astype(np.int64)
+        scale = self._texels_per_m[tex]
+        mask = TILE_PX - 1
+        iu = np.floor(u * scale).astype(np.int64) & mask
+        iv = np.floor(v * scale).astype(np.int64) & mask
+        val = self._atlas[tex, level, iv, iu].astype(np.float64) * shade
+        img = np.where(seen, val, BACKGROUND)
+        return np.clip(img, 0, 255).astype(np.uint8).reshape(k.height_px, k.width_px)
+
+
+@njit(cache=True)
+def _cast(
+    dirs_cam: np.ndarray,
+    r_wc: np.ndarray,
+    origin: np.ndarray,
+    centres: np.ndarray,
+    rots: np.ndarray,
+    halves: np.ndarray,
+    box_tex: np.ndarray,
+    box_shade: np.ndarray,
+    plane_down: np.ndarray,
+    plane_floor: np.ndarray,
+    plane_tex: np.ndarray,
+    plane_shade: np.ndarray,
+    atlas: np.ndarray,
+    texels_per_m: np.ndarray,
+    texel_m: np.ndarray,
+    pixel_rad: float,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    nb = centres.shape[0]
+    n_planes = plane_down.shape[0]
+    mask = atlas.shape[2] - 1
+    n_levels = atlas.shape[1]
+    # Camera origin in every box's local frame, once per frame.
+    o_loc = np.empty((nb, 3))
+    for b in range(nb):
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += rots[b, j, i] * (origin[j] - centres[b, j])
+            o_loc[b, i] = acc
+    d = np.empty(3)
+    dl = np.empty(3)
+    best_dl = np.empty(3)
+    for n in range(dirs_cam.shape[0]):
+        for i in range(3):
+            d[i] = (
+                r_wc[i, 0] * dirs_cam[n, 0]
+                + r_wc[i, 1] * dirs_cam[n, 1]
+                + r_wc[i, 2] * dirs_cam[n, 2]
+            )
+        t_best = np.inf
+        best_b = -1
+        best_axis = 0
+        for b in range(nb):
+            for i in range(3):
+                dl[i] = rots[b, 0, i] * d[0] + rots[b, 1, i] * d[1] + rots[b, 2, i] * d[2]
+            t_near = -np.inf
+            t_far = np.inf
+            axis = 0
+            for i in range(3):
+                h = halves[b, i]
+                o = o_loc[b, i]
+                if dl[i] != 0.0:
+                    ta = (-h - o) / dl[i]
+                    tb = (h - o) / dl[i]
+                    lo = ta if ta < tb else tb
+                    hi = tb if ta < tb else ta
+                elif -h <= o <= h:
+                    lo = -np.inf
+                    hi = np.inf
+                else:
+                    lo = np.inf
+                    hi = -np.inf
+                if lo > t_near:
+                    t_near = lo
+                    axis = i
+                if hi < t_far:
+                    t_far = hi
+            if t_near <= t_far and t_far > 0.0:
+                t = t_near if t_near > 0.0 else 0.0
+                if t < t_best:
+                    t_best = t
+                    best_b = b
+                    best_axis = axis
+                    best_dl[0] = dl[0]
+                    best_dl[1] = dl[1]
+                    best_dl[2] = dl[2]
+        u = 0.0
+        v = 0.0
+        tex = 0
+        shade = 1.0
+        cos_inc = 1.0
+        if best_b >= 0:
+            b = best_b
+            qx = o_loc[b, 0] + t_best * best_dl[0] + halves[b, 0]
+            qy = o_loc[b, 1] + t_best * best_dl[1] + halves[b, 1]
+            qz = o_loc[b, 2] + t_best * best_dl[2] + halves[b, 2]
+            up = 2.0 * halves[b, 2] - qz
+            a = best_axis
+            # Re-derive the face from the hit point (the slab axis can tie at edges).
+            px = abs(qx - halves[b, 0]) / halves[b, 0]
+            py = abs(qy - halves[b, 1]) / halves[b, 1]
+            pz = abs(qz - halves[b, 2]) / halves[b, 2]
+            if px >= py and px >= pz:
+                a = 0
+            elif py >= pz:
+                a = 1
+            else:
+                a = 2
+            if a == 0:
+                u = qy
+                v = up
+                sgn = 1 if qx - halves[b, 0] > 0 else 0
+            elif a == 1:
+                u = qx
+                v = up
+                sgn = 1 if qy - halves[b, 1] > 0 else 0
+            else:
+                u = qx
+                v = qy
+                sgn = 1 if qz - halves[b, 2] > 0 else 0
+            tex = box_tex[b]
+            shade = box_shade[b, a, sgn]
+            cos_inc = abs(best_dl[a])
+        for p in range(n_planes):
+            dd = d[2]
+            above = origin[2] < plane_down[p]
+            ok = (dd > 0.0 and above) if plane_floor[p] else (dd < 0.0 and not above)
+            if ok:
+                t = (plane_down[p] - origin[2]) / dd
+                if 0.0 < t < t_best:
+                    t_best = t
+                    u = origin[0] + t * d[0]
+                    v = origin[1] + t * d[1]
+                    tex = plane_tex[p]
+                    shade = plane_shade[p]
+                    cos_inc = abs(dd)
+        if t_best == np.inf:
+            out[n] = 0
+            continue
+        if cos_inc < 0.15:
+            cos_inc = 0.15
+        footprint = t_best * pixel_rad / cos_inc
+        ratio = footprint / texel_m[tex]
+        level = 0
+        if ratio > 1e-6:
+            lf = np.rint(np.log2(ratio))
+            level = int(lf) if lf > 0 else 0
+        if level > n_levels - 1:
+            level = n_levels - 1
+        scale = texels_per_m[tex]
+        iu = int(np.floor(u * scale)) & mask
+        iv = int(np.floor(v * scale)) & mask
+        val = atlas[tex, level, iv, iu] * shade
+        if val > 255.0:
+            val = 255.0
+        out[n] = np.uint8(val)

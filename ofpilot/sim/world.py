@@ -1,0 +1,449 @@
+"""Simulated worlds as data files: textured boxes, ramps and floor/ceiling planes.
+
+A world is a TOML file validated with pydantic on load; a bad file raises ``WorldError`` naming
+the offending field (``boxes.3.size_m: ...``). Coordinates in the file are local north / east /
+**up** in metres (people describe rooms by height above the floor); internally, and everywhere a
+world meets the vehicle, positions are NED (down = -up).
+
+Primitives:
+
+* ``[[boxes]]``: a box given by ``center_m`` + ``size_m`` (north, east, up) or by ``min_m`` /
+  ``max_m`` corners, optionally rotated by ``yaw_deg`` (about up, clockwise from north seen from
+  above, as NED yaw), ``pitch_deg`` (nose-up positive) and ``roll_deg``;
+* ``[[ramps]]``: a sloped slab whose top surface rises from ``start_up_m`` at ``start_m`` to
+  ``end_up_m`` at ``end_m`` (both (north, east) points), ``width_m`` wide; it is stored as a
+  pitched and yawed box, so rendering and distance treat every solid the same way;
+* ``[[planes]]``: an infinite ``floor`` or ``ceiling`` at ``up_m``.
+
+Every solid names a texture from ``[textures.NAME]`` (procedural, seeded: ``brick``, ``noise``,
+``checker``, with a ``scale_m``). ``[start]`` gives the start pose and its Gaussian spread in the
+start frame (x along the start yaw, y to its right, z up); ``[[waypoints]]`` the goal(s);
+``time_limit_s`` and ``collision_radius_m`` complete the run; ``[paper]`` optionally holds the
+paper's Table 1 values for this map.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ofpilot.errors import OfpilotError
+from ofpilot.messages import Waypoint
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class WorldError(OfpilotError, ValueError):
+    """A world file is missing, not TOML, or fails validation; the message names the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class TextureSpec(_Strict):
+    """A procedural texture. ``scale_m`` is the brick length, the noise feature size or the
+    checker square, metres."""
+
+    kind: Literal["brick", "noise", "checker"]
+    scale_m: float = Field(0.4, gt=0.005, le=20.0)
+    seed: int = Field(0, ge=0)
+    contrast: float = Field(1.0, gt=0, le=2.0, description="Contrast multiplier (1 = nominal).")
+    brightness: float = Field(0.5, ge=0.05, le=0.95, description="Mean intensity, 0..1.")
+
+
+class BoxSpec(_Strict):
+    name: str = ""
+    center_m: Vec3 | None = None
+    size_m: Vec3 | None = None
+    min_m: Vec3 | None = None
+    max_m: Vec3 | None = None
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    texture: str
+    collide: bool = Field(True, description="Counts for collision and minimum distance.")
+
+    @model_validator(mode="after")
+    def _one_geometry(self) -> BoxSpec:
+        by_centre = self.center_m is not None and self.size_m is not None
+        by_corners = self.min_m is not None and self.max_m is not None
+        if by_centre == by_corners:
+            raise ValueError("give either center_m + size_m or min_m + max_m")
+        if self.size_m is not None and min(self.size_m) <= 0:
+            raise ValueError(f"size_m must be positive, got {self.size_m}")
+        if (
+            self.min_m is not None
+            and self.max_m is not None
+            and any(lo >= hi for lo, hi in zip(self.min_m, self.max_m, strict=True))
+        ):
+            raise ValueError(f"min_m {self.min_m} must be below max_m {self.max_m}")
+        return self
+
+    def centre_size(self) -> tuple[list[float], list[float]]:
+        if self.center_m is not None and self.size_m is not None:
+            return list(self.center_m), list(self.size_m)
+        assert self.min_m is not None
+        assert self.max_m is not None
+        c = [(a + b) / 2 for a, b in zip(self.min_m, self.max_m, strict=True)]
+        s = [b - a for a, b in zip(self.min_m, self.max_m, strict=True)]
+        return c, s
+
+
+class RampSpec(_Strict):
+    name: str = ""
+    start_m: Vec2 = Field(description="(north, east) where the slope starts, m.")
+    end_m: Vec2 = Field(description="(north, east) where the slope ends, m.")
+    start_up_m: float = 0.0
+    end_up_m: float
+    width_m: float = Field(gt=0)
+    thickness_m: float = Field(0.3, gt=0)
+    texture: str
+    collide: bool = True
+
+    @model_validator(mode="after")
+    def _has_length(self) -> RampSpec:
+        if math.hypot(self.end_m[0] - self.start_m[0], self.end_m[1] - self.start_m[1]) < 1e-3:
+            raise ValueError("start_m and end_m must differ")
+        return self
+
+
+class PlaneSpec(_Strict):
+    name: str = ""
+    kind: Literal["floor", "ceiling"]
+    up_m: float
+    texture: str
+    collide: bool = True
+
+
+class StartSpec(_Strict):
+    """Start pose (mean) and its Gaussian spread in the start frame (x forward, y right, z up)."""
+
+    north_m: float = 0.0
+    east_m: float = 0.0
+    up_m: float = Field(1.5, gt=0)
+    yaw_deg: float = 0.0
+    sd_x_m: float = Field(0.0, ge=0)
+    sd_y_m: float = Field(0.0, ge=0)
+    sd_z_m: float = Field(0.0, ge=0)
+    sd_yaw_deg: float = Field(0.0, ge=0)
+
+
+class WaypointSpec(_Strict):
+    north_m: float
+    east_m: float
+    up_m: float = Field(gt=0)
+    acceptance_radius_m: float = Field(0.75, gt=0)
+
+
+class PaperSpec(_Strict):
+    """The paper's Table 1 values for this map (reference only)."""
+
+    success_rate: float = Field(ge=0, le=1)
+    min_distance_mean_m: float = Field(ge=0)
+    min_distance_sd_m: float = Field(ge=0)
+
+
+class WorldSpec(_Strict):
+    name: str = Field(min_length=1)
+    description: str = ""
+    time_limit_s: float = Field(60.0, gt=0)
+    collision_radius_m: float = Field(0.499, gt=0)
+    textures: dict[str, TextureSpec] = Field(min_length=1)
+    boxes: list[BoxSpec] = Field(default_factory=list)
+    ramps: list[RampSpec] = Field(default_factory=list)
+    planes: list[PlaneSpec] = Field(default_factory=list)
+    start: StartSpec = Field(default_factory=StartSpec)
+    waypoints: list[WaypointSpec] = Field(min_length=1)
+    paper: PaperSpec | None = None
+
+    @model_validator(mode="after")
+    def _textures_exist(self) -> WorldSpec:
+        groups: tuple[tuple[str, list[BoxSpec] | list[RampSpec] | list[PlaneSpec]], ...] = (
+            ("boxes", self.boxes),
+            ("ramps", self.ramps),
+            ("planes", self.planes),
+        )
+        for group, items in groups:
+            for i, it in enumerate(items):
+                if it.texture not in self.textures:
+                    raise ValueError(
+                        f"{group}.{i}.texture: unknown texture {it.texture!r} "
+                        f"(defined: {sorted(self.textures)})"
+                    )
+        if not (self.boxes or self.ramps or self.planes):
+            raise ValueError("a world needs at least one box, ramp or plane")
+        return self
+
+
+def _rot_ned(yaw_rad: float, pitch_rad: float, roll_rad: float) -> np.ndarray:
+    """World(NED)-from-local rotation, ZYX Euler (the aerospace convention)."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True, slots=True)
+class Solid:
+    """An oriented box in NED: ``centre_ned`` (3,), ``rotation`` (3, 3) world-from-local,
+    ``half_m`` (3,) half extents along local (forward, right, down) axes."""
+
+    name: str
+    centre_ned: np.ndarray
+    rotation: np.ndarray
+    half_m: np.ndarray
+    texture: str
+    collide: bool
+
+    def corners_ned(self) -> np.ndarray:
+        """The 8 corners, (8, 3) NED metres."""
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        return np.asarray(self.centre_ned + (signs * self.half_m) @ self.rotation.T)
+
+
+@dataclass(frozen=True, slots=True)
+class Plane:
+    """A horizontal plane at ``down_m`` (NED); ``kind`` says which side is solid."""
+
+    name: str
+    kind: Literal["floor", "ceiling"]
+    down_m: float
+    texture: str
+    collide: bool
+
+
+@dataclass(frozen=True, slots=True)
+class StartPose:
+    north_m: float
+    east_m: float
+    down_m: float
+    yaw_rad: float
+
+
+def _hull(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Convex hull, counter-clockwise (Andrew's monotone chain)."""
+    pts = sorted(set(points))
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple[float, float]] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
+            lower.pop()
+        lower.append(p)
+    upper: list[tuple[float, float]] = []
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
+
+
+class World:
+    """A validated world: solids and planes in NED, textures, start distribution, waypoints.
+
+    Build with ``parse_world_toml`` or ``load_world``; ``source_text`` keeps the file text so a
+    log can carry the world it was flown in.
+    """
+
+    def __init__(self, spec: WorldSpec, *, source_text: str = "") -> None:
+        self.spec = spec
+        self.source_text = source_text
+        solids: list[Solid] = []
+        for b in spec.boxes:
+            c, s = b.centre_size()
+            solids.append(
+                Solid(
+                    b.name,
+                    np.array([c[0], c[1], -c[2]]),
+                    # File pitch is nose-up positive; NED pitch about the east axis is too.
+                    _rot_ned(
+                        math.radians(b.yaw_deg), math.radians(b.pitch_deg), math.radians(b.roll_deg)
+                    ),
+                    np.array(s) / 2.0,
+                    b.texture,
+                    b.collide,
+                )
+            )
+        for r in spec.ramps:
+            dn, de = r.end_m[0] - r.start_m[0], r.end_m[1] - r.start_m[1]
+            run = math.hypot(dn, de)
+            rise = r.end_up_m - r.start_up_m
+            slope_len = math.hypot(run, rise)
+            pitch = math.atan2(rise, run)
+            yaw = math.atan2(de, dn)
+            rot = _rot_ned(yaw, pitch, 0.0)
+            # Top-surface midpoint, then half a thickness down along the slab's local "down".
+            top_mid = np.array(
+                [
+                    (r.start_m[0] + r.end_m[0]) / 2,
+                    (r.start_m[1] + r.end_m[1]) / 2,
+                    -(r.start_up_m + r.end_up_m) / 2,
+                ]
+            )
+            centre = top_mid + rot @ np.array([0.0, 0.0, r.thickness_m / 2])
+            solids.append(
+                Solid(
+                    r.name,
+                    centre,
+                    rot,
+                    np.array([slope_len / 2, r.width_m / 2, r.thickness_m / 2]),
+                    r.texture,
+                    r.collide,
+                )
+            )
+        self.solids: tuple[Solid, ...] = tuple(solids)
+        self.planes: tuple[Plane, ...] = tuple(
+            Plane(p.name, p.kind, -p.up_m, p.texture, p.collide) for p in spec.planes
+        )
+        self.waypoints: tuple[Waypoint, ...] = tuple(
+            Waypoint(w.north_m, w.east_m, -w.up_m, w.acceptance_radius_m) for w in spec.waypoints
+        )
+        # Arrays for the vectorised distance query (collide=True only).
+        cs = [s for s in self.solids if s.collide]
+        self._centres = np.array([s.centre_ned for s in cs]).reshape(-1, 3)
+        self._rots = np.array([s.rotation for s in cs]).reshape(-1, 3, 3)
+        self._halves = np.array([s.half_m for s in cs]).reshape(-1, 3)
+        self._floors = np.array([p.down_m for p in self.planes if p.collide and p.kind == "floor"])
+        self._ceilings = np.array(
+            [p.down_m for p in self.planes if p.collide and p.kind == "ceiling"]
+        )
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def time_limit_s(self) -> float:
+        return self.spec.time_limit_s
+
+    @property
+    def collision_radius_m(self) -> float:
+        return self.spec.collision_radius_m
+
+    def distance_m(self, north_m: float, east_m: float, down_m: float) -> float:
+        """Distance from a point (NED, m) to the nearest colliding surface, m.
+
+        Negative inside a solid (minus the depth). Exact for every primitive: each solid is an
+        oriented box (distance in its local frame), each plane a half-space.
+        """
+        p = np.array([north_m, east_m, down_m])
+        best = math.inf
+        if len(self._centres):
+            local = np.abs(np.einsum("bji,bj->bi", self._rots, p - self._centres)) - self._halves
+            outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
+            inside = np.minimum(local.max(axis=1), 0.0)
+            best = float((outside + inside).min())
+        if len(self._floors):
+            # A floor at down_f is solid below it (down > down_f): distance = down_f - down.
+            best = min(best, float((self._floors - down_m).min()))
+        if len(self._ceilings):
+            best = min(best, float((down_m - self._ceilings).min()))
+        return best
+
+    def sample_start(self, rng: np.random.Generator) -> StartPose:
+        """Draw a start pose: x, y (start frame) and z (up) Gaussian around the mean."""
+        s = self.spec.start
+        yaw = math.radians(s.yaw_deg)
+        dx = rng.normal(0.0, s.sd_x_m) if s.sd_x_m > 0 else 0.0
+        dy = rng.normal(0.0, s.sd_y_m) if s.sd_y_m > 0 else 0.0
+        dz = rng.normal(0.0, s.sd_z_m) if s.sd_z_m > 0 else 0.0
+        dyaw = rng.normal(0.0, math.radians(s.sd_yaw_deg)) if s.sd_yaw_deg > 0 else 0.0
+        north = s.north_m + dx * math.cos(yaw) - dy * math.sin(yaw)
+        east = s.east_m + dx * math.sin(yaw) + dy * math.cos(yaw)
+        return StartPose(north, east, -(s.up_m + dz), yaw + dyaw)
+
+    def mean_start(self) -> StartPose:
+        s = self.spec.start
+        return StartPose(s.north_m, s.east_m, -s.up_m, math.radians(s.yaw_deg))
+
+    def top_view_polygons(self) -> list[list[tuple[float, float]]]:
+        """Each solid seen from above: convex outline as (north_m, east_m) vertices."""
+        out = []
+        for s in self.solids:
+            c = s.corners_ned()
+            out.append(_hull([(float(n), float(e)) for n, e, _ in c]))
+        return out
+
+    def side_view_polygons(self) -> list[list[tuple[float, float]]]:
+        """Each solid seen from the side (looking east): outline as (north_m, up_m) vertices;
+        floors and ceilings as thin bands across the solids' north extent."""
+        out = []
+        for s in self.solids:
+            c = s.corners_ned()
+            out.append(_hull([(float(n), float(-d)) for n, _, d in c]))
+        if self.solids:
+            allc = np.concatenate([s.corners_ned() for s in self.solids])
+            n0, n1 = float(allc[:, 0].min()), float(allc[:, 0].max())
+            for p in self.planes:
+                up = -p.down_m
+                band = 0.05 if p.kind == "ceiling" else -0.05
+                out.append([(n0, up), (n1, up), (n1, up + band), (n0, up + band)])
+        return out
+
+    def bounds_ned(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds of all solids, ((3,), (3,)) NED metres."""
+        if not self.solids:
+            return np.full(3, -10.0), np.full(3, 10.0)
+        allc = np.concatenate([s.corners_ned() for s in self.solids])
+        return allc.min(axis=0), allc.max(axis=0)
+
+
+def _format(err: ValidationError, origin: str) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+        msg = e["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        lines.append(f"{origin}: {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_world_toml(text: str, *, origin: str = "<world>") -> World:
+    """Parse and validate a world from TOML text; ``WorldError`` names every bad field."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise WorldError(f"{origin}: not valid TOML: {e}") from None
+    try:
+        spec = WorldSpec.model_validate(data)
+    except ValidationError as e:
+        raise WorldError(_format(e, origin)) from None
+    return World(spec, source_text=text)
+
+
+def builtin_world_names() -> list[str]:
+    """Names of the worlds shipped inside the package."""
+    root = resources.files("ofpilot.sim") / "worlds"
+    return sorted(p.name[: -len(".toml")] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_world(name_or_path: str | Path) -> World:
+    """A built-in world by name (``l-shape``) or a world file by path."""
+    s = str(name_or_path)
+    root = resources.files("ofpilot.sim") / "worlds"
+    builtin = root / f"{s}.toml"
+    if "/" not in s and not s.endswith(".toml") and builtin.is_file():
+        return parse_world_toml(builtin.read_text(encoding="utf-8"), origin=f"{s}.toml")
+    p = Path(s)
+    if not p.is_file():
+        raise WorldError(
+            f"{s}: no such world file or built-in world (built-in: {builtin_world_names()})"
+        )
+    return parse_world_toml(p.read_text(encoding="utf-8"), origin=str(p))
