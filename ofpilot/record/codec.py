@@ -249,6 +249,7 @@ WAYPOINTS_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {
         "time_s": {"type": "number"},
+        "origin_down_m": {"type": "number"},
         "waypoints": {"type": "array", "items": dataclass_schema(Waypoint)},
     },
 }

@@ -88,8 +88,11 @@ class FlowInput:
 
 @dataclass(frozen=True, slots=True)
 class Waypoints:
+    """The route (and altitude origin) a new ``Guidance`` was constructed with."""
+
     time_s: float
     waypoints: tuple[Waypoint, ...]
+    origin_down_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,7 +127,7 @@ def _decode_json(topic: str, data: bytes) -> Any:
         return FlowInput(float(d["t_s"]), codec.from_dict(BodyRates, d["body_rates"]))
     if topic == codec.TOPIC_WAYPOINTS:
         wps = tuple(codec.from_dict(Waypoint, w) for w in d["waypoints"])
-        return Waypoints(float(d["time_s"]), wps)
+        return Waypoints(float(d["time_s"]), wps, float(d.get("origin_down_m", 0.0)))
     return d
 
 
@@ -206,15 +209,10 @@ class LogReader:
         """Every MCAP metadata record by name (the last one wins)."""
         return {r.name: dict(r.metadata) for r in self._records() if isinstance(r, Metadata)}
 
-    def entries(
-        self, topics: Iterable[str] | None = None, *, decode: bool = True
-    ) -> Iterator[Entry]:
-        """Messages in file order (= log-time order for ofpilot's writer), decoded.
-
-        JSON channels decode to ofpilot's messages (``FlowSample``, ``VehicleState``,
-        ``Setpoint``, ``GuidanceRecord``, ``Event``, ``FlowInput``, ``Waypoints``, the config
-        dict); image channels to ``Frame``; other protobuf channels to protobuf messages.
-        With ``decode=False`` every value is the raw payload bytes."""
+    def messages(
+        self, topics: Iterable[str] | None = None
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """Raw ``(schema, channel, message)`` records in file order (``mcap`` types)."""
         wanted = set(topics) if topics is not None else None
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
@@ -229,12 +227,23 @@ class LogReader:
                     raise LogError(f"{self.path}: message on unknown channel {rec.channel_id}")
                 if wanted is not None and ch.topic not in wanted:
                     continue
-                value: Any = rec.data
-                if decode:
-                    value = self._decode(ch, schemas.get(ch.schema_id), rec.data)
-                yield Entry(ch.topic, rec.log_time * 1e-9, rec.publish_time * 1e-9, value)
+                yield schemas.get(ch.schema_id), ch, rec
 
-    def _decode(self, ch: Channel, schema: Schema | None, data: bytes) -> Any:
+    def entries(
+        self, topics: Iterable[str] | None = None, *, decode: bool = True
+    ) -> Iterator[Entry]:
+        """Messages in file order (= log-time order for ofpilot's writer), decoded.
+
+        JSON channels decode to ofpilot's messages (``FlowSample``, ``VehicleState``,
+        ``Setpoint``, ``GuidanceRecord``, ``Event``, ``FlowInput``, ``Waypoints``, the config
+        dict); image channels to ``Frame``; other protobuf channels to protobuf messages.
+        With ``decode=False`` every value is the raw payload bytes."""
+        for schema, ch, rec in self.messages(topics):
+            value: Any = self.decode(ch, schema, rec.data) if decode else rec.data
+            yield Entry(ch.topic, rec.log_time * 1e-9, rec.publish_time * 1e-9, value)
+
+    def decode(self, ch: Channel, schema: Schema | None, data: bytes) -> Any:
+        """One payload of channel ``ch`` decoded as :meth:`entries` does."""
         if ch.message_encoding == "json":
             return _decode_json(ch.topic, data)
         if ch.message_encoding == "protobuf" and schema is not None:

@@ -175,8 +175,10 @@ class ThreadedRecorder:
     def intrinsics(self, intrinsics: CameraIntrinsics) -> None:
         self._submit("intrinsics", (intrinsics,), {})
 
-    def waypoints(self, t_s: float, waypoints: Sequence[Waypoint]) -> None:
-        self._submit("waypoints", (t_s, tuple(waypoints)), {})
+    def waypoints(
+        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+    ) -> None:
+        self._submit("waypoints", (t_s, tuple(waypoints)), {"origin_down_m": origin_down_m})
 
     def frame(self, t_s: float, image: np.ndarray) -> None:
         # Copy: the caller may reuse its buffer for the next capture.

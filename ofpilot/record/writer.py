@@ -379,9 +379,19 @@ class Recorder:
         them instead of re-deriving them from the configuration."""
         self.metadata("ofpilot.camera", {k: repr(v) for k, v in codec.to_dict(intrinsics).items()})
 
-    def waypoints(self, t_s: float, waypoints: Sequence[Waypoint]) -> None:
-        """The mission guidance flies (repeated at the start of every rotated file)."""
-        data = codec.dumps({"time_s": t_s, "waypoints": [codec.to_dict(w) for w in waypoints]})
+    def waypoints(
+        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+    ) -> None:
+        """The route a ``Guidance`` was constructed with, and its ``origin_down_m`` (m);
+        record it whenever a new ``Guidance`` is made (replay does the same). Repeated at the
+        start of every rotated file."""
+        data = codec.dumps(
+            {
+                "time_s": t_s,
+                "origin_down_m": origin_down_m,
+                "waypoints": [codec.to_dict(w) for w in waypoints],
+            }
+        )
         self._waypoints = data
         if self._closed:
             raise RuntimeError("recorder is closed")

@@ -1,0 +1,371 @@
+"""Replay a recorded flight through the same flow and guidance code.
+
+Open loop: the recorded prepared frames (with the body rates handed over with them) go through
+a fresh ``FlowEstimator``; the replayed flow samples and the recorded telemetry go through a
+fresh ``Guidance`` at the recorded tick times. With the recorded configuration every sample and
+every command must come out identical (the core is deterministic); with a new configuration the
+report says what would have changed on the recorded trajectory (the vehicle does not fly
+differently: the telemetry is what was recorded).
+
+How the inputs are matched: a tick recorded with its inputs (``Recorder.guidance(...,
+samples=, vehicle=)``) gets exactly those samples (by ``t_curr_s``) and that telemetry sample
+(by ``time_s``); otherwise every sample with ``t_curr_s`` in (previous tick, tick] and the
+latest telemetry at or before the tick. A ``Waypoints`` record starts a new ``Guidance``; an
+event named ``guidance.reset`` (field ``origin_down_m`` optional) calls ``Guidance.reset``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from ofpilot.camera.config import CameraConfig
+from ofpilot.errors import OfpilotError
+from ofpilot.flow.config import FlowConfig
+from ofpilot.guidance.config import GuidanceConfig
+from ofpilot.messages import (
+    BodyRates,
+    CameraIntrinsics,
+    FlowSample,
+    GuidanceOutput,
+    VehicleState,
+    Waypoint,
+)
+from ofpilot.record import codec
+from ofpilot.record.reader import (
+    Event,
+    FlowInput,
+    Frame,
+    GuidanceRecord,
+    LogError,
+    LogReader,
+    Waypoints,
+    intrinsics_from_metadata,
+)
+
+RESET_EVENT = "guidance.reset"
+
+
+class ReplayError(OfpilotError, ValueError):
+    """The log cannot be replayed (no configuration, nothing to replay, bad config)."""
+
+
+class _Estimator(Protocol):
+    def update(
+        self, prepared: Any, *, t_s: float, body_rates: BodyRates | None = None
+    ) -> FlowSample | None: ...
+
+
+class _Guidance(Protocol):
+    def step(
+        self, *, t_s: float, samples: Sequence[FlowSample], vehicle: VehicleState
+    ) -> GuidanceOutput: ...
+
+    def reset(self, *, origin_down_m: float | None = None) -> None: ...
+
+
+EstimatorFactory = Callable[[FlowConfig, CameraIntrinsics], _Estimator]
+GuidanceFactory = Callable[[GuidanceConfig, Sequence[Waypoint], float], _Guidance]
+
+
+def _default_estimator(config: FlowConfig, intrinsics: CameraIntrinsics) -> _Estimator:
+    from ofpilot.flow import FlowEstimator  # type: ignore[attr-defined,unused-ignore]
+
+    est: _Estimator = FlowEstimator(config, intrinsics)
+    return est
+
+
+def _default_guidance(
+    config: GuidanceConfig, waypoints: Sequence[Waypoint], origin_down_m: float
+) -> _Guidance:
+    from ofpilot.guidance import Guidance
+
+    g: _Guidance = Guidance(config, waypoints, origin_down_m=origin_down_m)
+    return g
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayConfig:
+    """The sections of the configuration replay needs."""
+
+    camera: CameraConfig
+    flow: FlowConfig
+    guidance: GuidanceConfig
+
+    @classmethod
+    def from_resolved(cls, data: Mapping[str, Any], *, origin: str) -> ReplayConfig:
+        try:
+            return cls(
+                camera=CameraConfig.model_validate(data.get("camera", {})),
+                flow=FlowConfig.model_validate(data.get("flow", {})),
+                guidance=GuidanceConfig.model_validate(data.get("guidance", {})),
+            )
+        except ValueError as e:
+            raise ReplayError(f"{origin}: configuration does not validate: {e}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class Difference:
+    """One place where the replay differs from the recording."""
+
+    time_s: float
+    channel: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"t={self.time_s:.3f} s {self.channel}: {self.detail}"
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayReport:
+    frames: int
+    """Prepared frames fed to the flow estimator."""
+    flow_samples: int
+    """Samples the replayed estimator produced."""
+    flow_compared: int
+    flow_mismatches: int
+    guidance_ticks: int
+    guidance_mismatches: int
+    decision_changes: int
+    """Ticks where command vs hold (or the hold reason) changed."""
+    differences: tuple[Difference, ...]
+    """The first ``max_differences`` flow differences, then the first guidance ones."""
+    outputs: tuple[GuidanceOutput, ...]
+    """Every replayed guidance output."""
+    notes: tuple[str, ...] = ()
+
+    @property
+    def identical(self) -> bool:
+        return self.flow_mismatches == 0 and self.guidance_mismatches == 0
+
+    def summary(self) -> str:
+        lines = [
+            f"flow: {self.frames} prepared frames -> {self.flow_samples} samples, "
+            f"{self.flow_compared} compared, {self.flow_mismatches} differ",
+            f"guidance: {self.guidance_ticks} ticks, {self.guidance_mismatches} differ "
+            f"({self.decision_changes} change command/hold)",
+        ]
+        lines += [f"note: {n}" for n in self.notes]
+        if self.identical:
+            lines.append("identical to the recording")
+        else:
+            lines.append("first differences:")
+            lines += [f"  {d}" for d in self.differences]
+        return "\n".join(lines)
+
+
+def _sample_key(s: FlowSample) -> dict[str, Any]:
+    d = codec.loads(codec.dumps(s))
+    d.pop("compute_time_s", None)  # wall time of the step: not part of the result
+    out: dict[str, Any] = d
+    return out
+
+
+def _diff_dicts(a: Mapping[str, Any], b: Mapping[str, Any], *, limit: int = 4) -> str:
+    parts = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            inner = _diff_dicts(va, vb, limit=limit)
+            if inner:
+                parts.append(f"{k}.{{{inner}}}")
+        elif va != vb:
+            parts.append(f"{k} {va!r} -> {vb!r}")
+        if len(parts) >= limit:
+            parts.append("...")
+            break
+    return ", ".join(parts)
+
+
+def _decision(d: Mapping[str, Any]) -> str:
+    return "command" if d["kind"] == "command" else f"hold({d['reason']})"
+
+
+def replay_log(
+    reader: LogReader,
+    *,
+    config: ReplayConfig | None = None,
+    estimator_factory: EstimatorFactory | None = None,
+    guidance_factory: GuidanceFactory | None = None,
+    max_differences: int = 10,
+) -> ReplayReport:
+    """Replay ``reader``'s flight; see the module docstring.
+
+    Parameters
+    ----------
+    reader
+        The log.
+    config
+        ``None``: the recorded configuration; else the configuration to try.
+    estimator_factory, guidance_factory
+        The flow and guidance implementations (default: ``ofpilot.flow.FlowEstimator`` and
+        ``ofpilot.guidance.Guidance``).
+    max_differences
+        How many differences to keep for the report.
+
+    Raises
+    ------
+    ReplayError
+        No recorded configuration (and none given), or nothing to replay.
+    LogError
+        The file cannot be read.
+    """
+    make_est = estimator_factory or _default_estimator
+    make_guid = guidance_factory or _default_guidance
+    notes: list[str] = []
+    diffs: dict[str, list[Difference]] = {"flow": [], "guidance": []}
+
+    def note_diff(d: Difference) -> None:
+        if len(diffs[d.channel]) < max_differences:
+            diffs[d.channel].append(d)
+
+    meta = reader.metadata()
+    recorded_cfg: dict[str, Any] | None = None
+    for e in reader.entries([codec.TOPIC_CONFIG]):
+        recorded_cfg = e.value
+        break
+    if config is None:
+        if not recorded_cfg:
+            raise ReplayError(f"{reader.path}: no recorded configuration; pass --config")
+        config = ReplayConfig.from_resolved(recorded_cfg, origin=str(reader.path))
+    if "ofpilot.camera" in meta:
+        intrinsics = intrinsics_from_metadata(meta["ofpilot.camera"])
+    else:
+        intrinsics = config.camera.intrinsics()
+        notes.append("no recorded camera intrinsics: derived from the camera configuration")
+
+    # Phase 1: flow. The body rates record follows its prepared frame (same t_s).
+    estimator = make_est(config.flow, intrinsics)
+    replayed: dict[float, FlowSample] = {}
+    recorded: dict[float, FlowSample] = {}
+    frames = 0
+    pending: Frame | None = None
+    flow_compared = flow_mismatches = 0
+
+    def run(frame: Frame, rates: BodyRates | None) -> None:
+        nonlocal frames
+        frames += 1
+        s = estimator.update(frame.image(), t_s=frame.t_s, body_rates=rates)
+        if s is not None:
+            replayed[s.t_curr_s] = s
+
+    topics = [codec.TOPIC_PREPARED, codec.TOPIC_BODY_RATES, codec.TOPIC_FLOW]
+    for e in reader.entries(topics):
+        v = e.value
+        if isinstance(v, Frame):
+            if pending is not None:
+                run(pending, None)
+            pending = v
+        elif isinstance(v, FlowInput):
+            if pending is not None and pending.t_s == v.t_s:
+                run(pending, v.body_rates)
+                pending = None
+        elif isinstance(v, FlowSample):
+            recorded[v.t_curr_s] = v
+    if pending is not None:
+        run(pending, None)
+
+    for t in sorted(recorded):
+        rec = recorded[t]
+        if t not in replayed:
+            if frames:
+                flow_mismatches += 1
+                flow_compared += 1
+                note_diff(Difference(t, "flow", "recorded sample has no replayed counterpart"))
+            continue
+        flow_compared += 1
+        a, b = _sample_key(rec), _sample_key(replayed[t])
+        if a != b:
+            flow_mismatches += 1
+            note_diff(Difference(t, "flow", _diff_dicts(a, b)))
+        # Guidance sees the recorded compute time, as it did in flight.
+        replayed[t] = dataclasses.replace(replayed[t], compute_time_s=rec.compute_time_s)
+    if frames == 0:
+        notes.append("no prepared frames recorded: guidance replayed on the recorded flow samples")
+        replayed = dict(recorded)
+    samples_t = sorted(replayed)
+
+    # Phase 2: guidance, on the replayed samples and the recorded telemetry.
+    telemetry: dict[float, VehicleState] = {}
+    tel_times: list[float] = []
+    guidance: _Guidance | None = None
+    outputs: list[GuidanceOutput] = []
+    ticks = mismatches = decision_changes = 0
+    prev_tick: float | None = None
+    topics = [codec.TOPIC_TELEMETRY, codec.TOPIC_GUIDANCE, codec.TOPIC_WAYPOINTS, codec.TOPIC_EVENT]
+    for e in reader.entries(topics):
+        v = e.value
+        if isinstance(v, VehicleState):
+            telemetry[v.time_s] = v
+            if not tel_times or v.time_s >= tel_times[-1]:
+                tel_times.append(v.time_s)
+            else:
+                bisect.insort(tel_times, v.time_s)
+        elif isinstance(v, Waypoints):
+            guidance = make_guid(config.guidance, v.waypoints, v.origin_down_m)
+        elif isinstance(v, Event) and v.name == RESET_EVENT and guidance is not None:
+            origin = v.fields.get("origin_down_m")
+            guidance.reset(origin_down_m=None if origin is None else float(origin))
+        elif isinstance(v, GuidanceRecord):
+            if guidance is None:
+                notes.append("no mission recorded: replayed with an empty route")
+                guidance = make_guid(config.guidance, (), 0.0)
+            t = v.output.time_s
+            if v.sample_t_curr_s is not None:
+                samples = [replayed[s] for s in v.sample_t_curr_s if s in replayed]
+            else:
+                lo = bisect.bisect_right(samples_t, prev_tick) if prev_tick is not None else 0
+                hi = bisect.bisect_right(samples_t, t)
+                samples = [replayed[s] for s in samples_t[lo:hi]]
+            prev_tick = t
+            vehicle: VehicleState | None = None
+            if v.vehicle_time_s is not None:
+                vehicle = telemetry.get(v.vehicle_time_s)
+            if vehicle is None:
+                i = bisect.bisect_right(tel_times, t)
+                vehicle = telemetry[tel_times[i - 1]] if i else None
+            ticks += 1
+            if vehicle is None:
+                mismatches += 1
+                note_diff(Difference(t, "guidance", "no telemetry before the tick: not replayed"))
+                continue
+            out = guidance.step(t_s=t, samples=samples, vehicle=vehicle)
+            outputs.append(out)
+            a = {k: val for k, val in v.raw.items() if k != "inputs"}
+            b = codec.loads(codec.dumps(codec.guidance_to_dict(out)))
+            if a != b:
+                mismatches += 1
+                if _decision(a) != _decision(b):
+                    decision_changes += 1
+                    detail = f"{_decision(a)} -> {_decision(b)}"
+                else:
+                    detail = _diff_dicts(a, b)
+                note_diff(Difference(t, "guidance", detail))
+    if frames == 0 and ticks == 0:
+        raise ReplayError(f"{reader.path}: nothing to replay (no prepared frames, no guidance)")
+    return ReplayReport(
+        frames=frames,
+        flow_samples=len(replayed) if frames else 0,
+        flow_compared=flow_compared,
+        flow_mismatches=flow_mismatches,
+        guidance_ticks=ticks,
+        guidance_mismatches=mismatches,
+        decision_changes=decision_changes,
+        differences=tuple(diffs["flow"] + diffs["guidance"]),
+        outputs=tuple(outputs),
+        notes=tuple(notes),
+    )
+
+
+__all__ = [
+    "RESET_EVENT",
+    "Difference",
+    "LogError",
+    "ReplayConfig",
+    "ReplayError",
+    "ReplayReport",
+    "replay_log",
+]
