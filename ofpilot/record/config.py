@@ -47,7 +47,7 @@ class RecordConfig(BaseModel):
         True, description="Record the flow field as foxglove.ImageAnnotations line overlays."
     )
     flow_overlay_step_px: int = Field(
-        8, ge=1, description="Grid step of the flow overlay arrows, processing-size pixels."
+        16, ge=1, description="Grid step of the flow overlay arrows, processing-size pixels."
     )
     flow_overlay_scale: float = Field(
         4.0, gt=0, description="Arrow length per pixel of flow in the overlay (dimensionless)."

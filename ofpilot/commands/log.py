@@ -1,0 +1,144 @@
+"""``ofpilot log info|plot|export|replay FILE``: review a recorded flight."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ofpilot.errors import OfpilotError
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "log",
+        help="review an MCAP flight log: info, plot, export, replay",
+        description="Review an MCAP flight log written by ofpilot. A file whose writer was "
+        "killed has no footer: pass --recover to read it up to its last complete chunk.",
+    )
+    log_sub = p.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+
+    def add(name: str, help_: str, description: str) -> argparse.ArgumentParser:
+        q: argparse.ArgumentParser = log_sub.add_parser(name, help=help_, description=description)
+        q.add_argument("file", type=Path, help="the .mcap log")
+        q.add_argument(
+            "--recover",
+            action="store_true",
+            help="read a truncated log (writer killed) up to its last complete chunk",
+        )
+        return q
+
+    q = add(
+        "info",
+        "duration, channels, counts, rates, faults, config digest",
+        "Print what the log holds: duration, every channel with its count, rate and size, "
+        "guidance decisions, events and faults, and a digest of the recorded configuration.",
+    )
+    q.set_defaults(func=run_info)
+
+    q = add(
+        "plot",
+        "PNG figures: trajectory, EOF, weights, flow differences, yaw rate, altitude",
+        "Write PNG figures: the trajectory from above and from the side (with the world's "
+        "obstacles when the log came from the simulator), and against time η_sum with the "
+        "sigmoid thresholds, σ_rl/σ_eta/σ_wp, M_left−M_right and M_down−M_up, commanded vs "
+        "measured yaw rate, and altitude.",
+    )
+    q.add_argument("--out", type=Path, default=None, help="output directory (default: beside FILE)")
+    q.set_defaults(func=run_plot)
+
+    q = add(
+        "export",
+        "CSV of the scalar channels",
+        "Write one CSV per scalar channel (flow samples, guidance ticks with every term, "
+        "vehicle state, setpoints, events) into a directory.",
+    )
+    q.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: FILE without .mcap)"
+    )
+    q.set_defaults(func=run_export)
+
+    q = add(
+        "replay",
+        "re-run recorded frames and telemetry through flow and guidance",
+        "Run the recorded prepared frames and telemetry through the same flow and guidance "
+        "code. With the recorded configuration every flow sample and guidance output must be "
+        "identical (exit 1 if not); with --config NEW.toml it reports what would have changed "
+        "on the recorded trajectory (open loop: the vehicle does not fly differently).",
+    )
+    q.add_argument("--config", type=Path, default=None, help="TOML configuration to try instead")
+    q.add_argument(
+        "--max-differences", type=int, default=10, help="differences to list per channel"
+    )
+    q.set_defaults(func=run_replay)
+
+
+def _fail(e: Exception) -> int:
+    print(f"ofpilot log: {e}", file=sys.stderr)
+    return 1
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from ofpilot.record.reader import LogReader
+    from ofpilot.record.summary import summarize
+
+    try:
+        print(summarize(LogReader(args.file, recover=args.recover)).format())
+    except OfpilotError as e:
+        return _fail(e)
+    return 0
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from ofpilot.record.plot import plot_log
+    from ofpilot.record.reader import LogReader
+
+    try:
+        reader = LogReader(args.file, recover=args.recover)
+        paths, notes = plot_log(reader, args.out or args.file.parent)
+    except OfpilotError as e:
+        return _fail(e)
+    for n in notes:
+        print(f"note: {n}", file=sys.stderr)
+    for p in paths:
+        print(p)
+    return 0 if paths else 1
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from ofpilot.record.export import export_csv
+    from ofpilot.record.reader import LogReader
+
+    out = args.out or args.file.with_suffix("")
+    try:
+        counts = export_csv(LogReader(args.file, recover=args.recover), out)
+    except OfpilotError as e:
+        return _fail(e)
+    for name, n in counts.items():
+        print(f"{out / name}: {n} rows")
+    return 0 if counts else 1
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from ofpilot.config import load_config
+    from ofpilot.record.reader import LogReader
+    from ofpilot.record.replay import ReplayConfig, replay_log
+
+    config = None
+    if args.config is not None:
+        cfg = load_config(args.config)  # ConfigError: exit 2 naming the field (cli.main)
+        config = ReplayConfig(camera=cfg.camera, flow=cfg.flow, guidance=cfg.guidance)
+    try:
+        report = replay_log(
+            LogReader(args.file, recover=args.recover),
+            config=config,
+            max_differences=args.max_differences,
+        )
+    except OfpilotError as e:
+        return _fail(e)
+    print(("with " + str(args.config) if config else "with the recorded configuration") + ":")
+    print(report.summary())
+    if config is None and not report.identical:
+        return 1
+    return 0
