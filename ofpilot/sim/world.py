@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -167,7 +168,7 @@ class WorldSpec(_Strict):
 
     @model_validator(mode="after")
     def _textures_exist(self) -> WorldSpec:
-        groups: tuple[tuple[str, list[BoxSpec] | list[RampSpec] | list[PlaneSpec]], ...] = (
+        groups: tuple[tuple[str, Sequence[BoxSpec | RampSpec | PlaneSpec]], ...] = (
             ("boxes", self.boxes),
             ("ramps", self.ramps),
             ("planes", self.planes),

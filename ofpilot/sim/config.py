@@ -1,0 +1,192 @@
+"""Simulator configuration: the same flow / guidance / camera / record sections as the daemon,
+plus what only the simulator has (render size and noise, vehicle parameters, loop rates, the
+setpoint re-projection switch, a time limit).
+
+The sim flies with the ``tuned`` preset (``ofpilot/presets/tuned.toml``) unless told otherwise;
+``paper`` keeps the paper-literal numbers for comparison. A sim TOML file holds any of the
+``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of ``OfpilotConfig`` plus
+``[sim]`` (the fields of ``SimSettings``) and ``[sim.vehicle]`` (``VehicleConfig``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ofpilot.camera.config import CameraConfig
+from ofpilot.config import OfpilotConfig, format_validation_error
+from ofpilot.errors import ConfigError
+from ofpilot.flow.config import FlowConfig
+from ofpilot.guidance.config import GuidanceConfig
+from ofpilot.messages import CameraIntrinsics
+from ofpilot.record.config import RecordConfig
+from ofpilot.sim.vehicle import VehicleParams
+
+_VP = VehicleParams()
+
+
+class VehicleConfig(BaseModel):
+    """The simulated vehicle (``ofpilot.sim.vehicle.VehicleParams``, named after PX4's
+    parameters)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mpc_xy_p: float = Field(_VP.mpc_xy_p, gt=0, description="MPC_XY_P, 1/s.")
+    mpc_z_p: float = Field(_VP.mpc_z_p, gt=0, description="MPC_Z_P, 1/s.")
+    mpc_xy_vel_max_m_s: float = Field(_VP.mpc_xy_vel_max_m_s, gt=0, description="m/s.")
+    mpc_z_vel_max_up_m_s: float = Field(_VP.mpc_z_vel_max_up_m_s, gt=0, description="m/s.")
+    mpc_z_vel_max_dn_m_s: float = Field(_VP.mpc_z_vel_max_dn_m_s, gt=0, description="m/s.")
+    mpc_acc_hor_m_s2: float = Field(_VP.mpc_acc_hor_m_s2, gt=0, description="m/s^2.")
+    mpc_acc_up_max_m_s2: float = Field(_VP.mpc_acc_up_max_m_s2, gt=0, description="m/s^2.")
+    mpc_acc_down_max_m_s2: float = Field(_VP.mpc_acc_down_max_m_s2, gt=0, description="m/s^2.")
+    mc_yaw_p: float = Field(_VP.mc_yaw_p, gt=0, description="MC_YAW_P, 1/s.")
+    mpc_yawrauto_max_deg_s: float = Field(
+        math.degrees(_VP.mpc_yawrauto_max_rad_s), gt=0, description="MPC_YAWRAUTO_MAX, deg/s."
+    )
+    tau_vel_s: float = Field(_VP.tau_vel_s, gt=0, description="Velocity time constant, s.")
+    tau_yaw_s: float = Field(_VP.tau_yaw_s, gt=0, description="Yaw-rate time constant, s.")
+    tilt_from_accel: bool = Field(
+        _VP.tilt_from_accel, description="Lean into acceleration (the camera sees it)."
+    )
+
+    def params(self) -> VehicleParams:
+        d = self.model_dump()
+        d["mpc_yawrauto_max_rad_s"] = math.radians(d.pop("mpc_yawrauto_max_deg_s"))
+        return VehicleParams(**d)
+
+
+class SimSettings(BaseModel):
+    """What only the simulator has."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    render_width_px: int = Field(160, ge=16, description="Rendered frame width, pixels.")
+    render_height_px: int = Field(120, ge=12, description="Rendered frame height, pixels.")
+    noise_sd: float = Field(
+        2.0, ge=0, description="Gaussian sensor noise per pixel, SD in intensity units (0-255)."
+    )
+    brightness_sd: float = Field(
+        0.02,
+        ge=0,
+        le=0.5,
+        description="Frame-to-frame brightness change: SD of a per-frame gain around 1.",
+    )
+    physics_hz: float = Field(
+        40.0,
+        gt=0,
+        description="Vehicle-model step rate, Hz; flow, stream and guidance rates must divide it.",
+    )
+    stream_hz: float = Field(
+        20.0, gt=0, description="Setpoint stream rate, Hz (as the daemon's streamer)."
+    )
+    reproject_setpoints: bool = Field(
+        True,
+        description="Switch: between guidance ticks re-project the last command from the "
+        "current pose at stream rate (off = eq 30 only at the tick, re-sent unchanged).",
+    )
+    reproject_lookahead_s: float | None = Field(
+        None, gt=0, description="Re-projection lookahead, s (None = one guidance period)."
+    )
+    time_limit_s: float | None = Field(
+        None, gt=0, description="Flight time limit, s (None = the world's)."
+    )
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+
+
+class SimConfig(BaseModel):
+    """Everything one simulated flight needs; frozen."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    flow: FlowConfig = Field(default_factory=FlowConfig)
+    guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
+    record: RecordConfig = Field(default_factory=RecordConfig)
+    sim: SimSettings = Field(default_factory=SimSettings)
+
+    @model_validator(mode="after")
+    def _rates_divide(self) -> SimConfig:
+        for name, hz in (
+            ("camera.fps_hz", self.camera.fps_hz),
+            ("sim.stream_hz", self.sim.stream_hz),
+            ("guidance.rate_hz", self.guidance.rate_hz),
+        ):
+            ratio = self.sim.physics_hz / hz
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(
+                    f"{name} ({hz} Hz) must divide sim.physics_hz ({self.sim.physics_hz} Hz)"
+                )
+        return self
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """The camera at render size: field of view and principal point from ``[camera]``."""
+        return self.camera.intrinsics().scaled(self.sim.render_width_px, self.sim.render_height_px)
+
+    def ofpilot_config(self) -> OfpilotConfig:
+        """The daemon-shaped part (what a log records as the resolved configuration)."""
+        return OfpilotConfig(
+            camera=self.camera, flow=self.flow, guidance=self.guidance, record=self.record
+        )
+
+    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> SimConfig:
+        """A copy with some fields replaced: ``{"flow": {"derotate": True}, ...}``; validated."""
+        data = self.model_dump()
+        for section, values in overrides.items():
+            _merge(data.setdefault(section, {}), values)
+        try:
+            return SimConfig.model_validate(data)
+        except ValidationError as e:
+            raise ConfigError(format_validation_error(e, origin="overrides")) from None
+
+
+def _merge(into: dict[str, Any], values: dict[str, Any]) -> None:
+    for k, v in values.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+
+
+DEFAULT_PRESET = "tuned"
+
+
+def load_sim_config(
+    *, preset: str | None = DEFAULT_PRESET, path: str | Path | None = None
+) -> SimConfig:
+    """The sim configuration: defaults, then the named preset's sections, then the file's.
+
+    ``ConfigError`` names every bad field. Environment variables are not read: a simulated
+    flight is reproducible from its arguments alone.
+    """
+    data: dict[str, Any] = {}
+    if preset is not None:
+        from ofpilot.presets import preset_path
+
+        try:
+            p = preset_path(preset)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+        _merge(data, tomllib.loads(p.read_text(encoding="utf-8")))
+    origin = f"preset {preset}" if preset else "defaults"
+    if path is not None:
+        p = Path(path)
+        origin = str(p)
+        try:
+            _merge(data, tomllib.loads(p.read_text(encoding="utf-8")))
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: config file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    # Sections the daemon has and the sim does not use (link, daemon, ...) are left out;
+    # anything else is a mistake and is named.
+    known = set(SimConfig.model_fields)
+    daemon_only = set(OfpilotConfig.model_fields) - known
+    data = {k: v for k, v in data.items() if k not in daemon_only}
+    try:
+        return SimConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, origin=origin)) from None
