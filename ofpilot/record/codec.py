@@ -217,6 +217,7 @@ GUIDANCE_SCHEMA: dict[str, Any] = {
             "properties": {
                 "sample_t_curr_s": {"type": "array", "items": {"type": "number"}},
                 "vehicle_time_s": {"type": ["number", "null"]},
+                "vehicle": {**dataclass_schema(VehicleState), "type": ["object", "null"]},
             },
         },
     },

@@ -68,6 +68,7 @@ class GuidanceRecord:
     output: GuidanceOutput
     sample_t_curr_s: tuple[float, ...] | None = None
     vehicle_time_s: float | None = None
+    vehicle: VehicleState | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
@@ -119,6 +120,11 @@ def _decode_json(topic: str, data: bytes) -> Any:
             output=codec.guidance_from_dict(d),
             sample_t_curr_s=tuple(inputs["sample_t_curr_s"]) if inputs else None,
             vehicle_time_s=inputs.get("vehicle_time_s") if inputs else None,
+            vehicle=(
+                codec.from_dict(VehicleState, inputs["vehicle"])
+                if inputs and inputs.get("vehicle")
+                else None
+            ),
             raw=d,
         )
     if topic == codec.TOPIC_EVENT:

@@ -8,10 +8,11 @@ report says what would have changed on the recorded trajectory (the vehicle does
 differently: the telemetry is what was recorded).
 
 How the inputs are matched: a tick recorded with its inputs (``Recorder.guidance(...,
-samples=, vehicle=)``) gets exactly those samples (by ``t_curr_s``) and that telemetry sample
-(by ``time_s``); otherwise every sample with ``t_curr_s`` in (previous tick, tick] and the
-latest telemetry at or before the tick. A ``Waypoints`` record starts a new ``Guidance``; an
-event named ``guidance.reset`` (field ``origin_down_m`` optional) calls ``Guidance.reset``.
+samples=, vehicle=)``) gets exactly those samples (by ``t_curr_s``) and that vehicle state;
+otherwise every sample with ``t_curr_s`` in (previous tick, tick] and the latest telemetry at
+or before the tick. A ``Waypoints`` record starts a new ``Guidance`` (without one, the route is
+the recorded world's waypoints, else empty); an event named ``guidance.reset`` (field
+``origin_down_m`` optional) calls ``Guidance.reset``.
 """
 
 from __future__ import annotations
@@ -184,6 +185,20 @@ def _decision(d: Mapping[str, Any]) -> str:
     return "command" if d["kind"] == "command" else f"hold({d['reason']})"
 
 
+def _fallback_route(meta: Mapping[str, Mapping[str, str]]) -> tuple[tuple[Waypoint, ...], str]:
+    """No ``Waypoints`` record: the simulated world's waypoints, else an empty route."""
+    world = meta.get("ofpilot.world", {})
+    if "toml" in world:
+        try:
+            from ofpilot.sim.world import parse_world_toml
+
+            wps = tuple(parse_world_toml(world["toml"]).waypoints)
+            return wps, "no mission recorded: replayed with the recorded world's waypoints"
+        except Exception as e:  # a broken world only costs the route
+            return (), f"no mission recorded and the world does not parse ({e}): empty route"
+    return (), "no mission recorded: replayed with an empty route"
+
+
 def replay_log(
     reader: LogReader,
     *,
@@ -311,8 +326,9 @@ def replay_log(
             guidance.reset(origin_down_m=None if origin is None else float(origin))
         elif isinstance(v, GuidanceRecord):
             if guidance is None:
-                notes.append("no mission recorded: replayed with an empty route")
-                guidance = make_guid(config.guidance, (), 0.0)
+                route, why = _fallback_route(meta)
+                notes.append(why)
+                guidance = make_guid(config.guidance, route, 0.0)
             t = v.output.time_s
             if v.sample_t_curr_s is not None:
                 samples = [replayed[s] for s in v.sample_t_curr_s if s in replayed]
@@ -321,8 +337,8 @@ def replay_log(
                 hi = bisect.bisect_right(samples_t, t)
                 samples = [replayed[s] for s in samples_t[lo:hi]]
             prev_tick = t
-            vehicle: VehicleState | None = None
-            if v.vehicle_time_s is not None:
+            vehicle = v.vehicle
+            if vehicle is None and v.vehicle_time_s is not None:
                 vehicle = telemetry.get(v.vehicle_time_s)
             if vehicle is None:
                 i = bisect.bisect_right(tel_times, t)

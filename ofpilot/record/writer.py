@@ -484,13 +484,15 @@ class Recorder:
     ) -> None:
         """A guidance tick (``Command`` or ``Hold``, every term) on ``/guidance/output``.
 
-        Pass the tick's inputs (the flow samples and the telemetry it consumed) so replay
-        feeds guidance exactly the same ones; they are recorded by their time stamps."""
+        Pass the tick's inputs (the flow samples and the vehicle state it consumed) so replay
+        feeds guidance exactly the same ones: the samples by their ``t_curr_s``, the vehicle
+        state whole."""
         d = codec.guidance_to_dict(output)
         if samples is not None or vehicle is not None:
             d["inputs"] = {
                 "sample_t_curr_s": [s.t_curr_s for s in samples or ()],
                 "vehicle_time_s": vehicle.time_s if vehicle is not None else None,
+                "vehicle": codec.to_dict(vehicle) if vehicle is not None else None,
             }
         ns = codec.time_ns(output.time_s)
         self._write(
