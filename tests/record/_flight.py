@@ -1,0 +1,144 @@
+"""A tiny synthetic flight for the recorder tests: seeded texture frames and hand-written
+telemetry, flown through an estimator and a guidance object into a recorder."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ofpilot.messages import (
+    BodyRates,
+    Command,
+    FlowSample,
+    Hold,
+    Setpoint,
+    VehicleState,
+    Waypoint,
+)
+
+WAYPOINTS = (Waypoint(20.0, 0.0, -1.5), Waypoint(20.0, 10.0, -1.5))
+
+
+def texture(seed: int, *, height: int = 240, width: int = 320) -> np.ndarray:
+    """Smooth seeded noise (BGR uint8): compresses like a real scene, not like white noise."""
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (height // 8, width // 8, 3), dtype=np.uint8)
+    big = cv2.resize(small, (width * 2, height), interpolation=cv2.INTER_CUBIC)
+    return cv2.GaussianBlur(big, (5, 5), 1.5)
+
+
+def vehicle_state(t_s: float) -> VehicleState:
+    """North at 1 m/s, a slow weave in yaw, a little bob in height."""
+    yaw = 0.2 * math.sin(0.5 * t_s)
+    return VehicleState(
+        time_s=t_s,
+        north_m=t_s,
+        east_m=0.1 * math.sin(0.3 * t_s),
+        down_m=-1.5 - 0.05 * math.sin(t_s),
+        vn_m_s=1.0,
+        ve_m_s=0.03 * math.cos(0.3 * t_s),
+        vd_m_s=-0.05 * math.cos(t_s),
+        roll_rad=0.01,
+        pitch_rad=-0.02,
+        yaw_rad=yaw,
+        yaw_rate_rad_s=0.1 * math.cos(0.5 * t_s),
+    )
+
+
+class FakeEstimator:
+    """Deterministic stand-in with the FlowEstimator interface: statistics of the frame pair."""
+
+    def __init__(self, config: Any = None, intrinsics: Any = None, *, gain: float = 1.0) -> None:
+        self._prev: np.ndarray | None = None
+        self._prev_t = 0.0
+        self.gain = gain
+
+    def update(
+        self, prepared: np.ndarray, *, t_s: float, body_rates: BodyRates | None = None
+    ) -> FlowSample | None:
+        prev, prev_t = self._prev, self._prev_t
+        self._prev, self._prev_t = prepared.astype(np.float64), t_s
+        if prev is None:
+            return None
+        d = (self._prev - prev) * self.gain / 255.0
+        h, w = d.shape
+        left, right = float(np.abs(d[:, : w // 2]).mean()), float(np.abs(d[:, w // 2 :]).mean())
+        up, down = float(np.abs(d[: h // 2]).mean()), float(np.abs(d[h // 2 :]).mean())
+        yaw = body_rates.yaw_rate_rad_s if body_rates is not None else 0.0
+        return FlowSample(
+            t_prev_s=prev_t,
+            t_curr_s=t_s,
+            m_left_rad_s=left + yaw,
+            m_right_rad_s=right,
+            m_up_rad_s=up,
+            m_down_rad_s=down,
+            eta_left_1_s=left * 2,
+            eta_right_1_s=right * 2,
+            eta_sum_1_s=left + right,
+            texture_left=1.0,
+            texture_right=1.0,
+            texture_up=1.0,
+            texture_down=1.0,
+            quality=1.0,
+            compute_time_s=0.001 * (t_s % 0.01),  # a "wall time" replay must ignore
+        )
+
+
+def gray(frame: np.ndarray, size: tuple[int, int] = (160, 120)) -> np.ndarray:
+    return cv2.resize(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), size, interpolation=cv2.INTER_AREA)
+
+
+def fly(
+    recorder: Any,
+    *,
+    estimator: Any,
+    guidance: Any,
+    prepare: Callable[[np.ndarray], np.ndarray] = gray,
+    seconds: float = 4.0,
+    fps_hz: float = 8.0,
+    telemetry_hz: float = 16.0,
+    guidance_hz: float = 1.0,
+    seed: int = 7,
+    t0_s: float = 10.0,
+) -> list[Command | Hold]:
+    """Drive one synthetic flight; returns the guidance outputs in order."""
+    tex = texture(seed)
+    recorder.waypoints(t0_s, WAYPOINTS)
+    steps = round(seconds * telemetry_hz)
+    per_frame = round(telemetry_hz / fps_hz)
+    per_tick = round(telemetry_hz / guidance_hz)
+    pending: list[FlowSample] = []
+    outputs: list[Command | Hold] = []
+    recorder.event(t0_s, "mode", mode="OFFBOARD")
+    for k in range(steps + 1):
+        t = t0_s + k / telemetry_hz
+        vs = vehicle_state(t)
+        recorder.telemetry(vs)
+        if k % per_frame == 0:
+            shift = 3 * (k // per_frame)
+            frame = np.ascontiguousarray(tex[:, shift : shift + 320])
+            prepared = prepare(frame)
+            rates = vs.body_rates
+            sample = estimator.update(prepared, t_s=t, body_rates=rates)
+            recorder.frame(t, frame)
+            recorder.prepared_frame(t, prepared, body_rates=rates)
+            if sample is not None:
+                recorder.flow_sample(sample)
+                pending.append(sample)
+        if k % per_tick == 0 and k > 0:
+            out = guidance.step(t_s=t, samples=list(pending), vehicle=vs)
+            recorder.guidance(out, samples=pending, vehicle=vs)
+            pending = []
+            outputs.append(out)
+            sp = (
+                out.setpoint
+                if isinstance(out, Command)
+                else Setpoint(t, vs.north_m, vs.east_m, vs.down_m, vs.yaw_rad, "hold")
+            )
+            recorder.setpoint(sp)
+    recorder.event(t0_s + seconds, "fault.camera_stall", stalled_s=0.5)
+    return outputs
