@@ -1,10 +1,15 @@
-"""Flow configuration (SPEC §2)."""
+"""Flow configuration (SPEC §2).
+
+The camera mount pitch used by derotation is not repeated here: it belongs to the camera
+(``camera.mount_pitch_deg``) and is passed to ``flow_sample`` / ``FlowEstimator`` as
+``mount_pitch_rad``.
+"""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class FlowConfig(BaseModel):
@@ -46,3 +51,19 @@ class FlowConfig(BaseModel):
         description="Gradient magnitude a pixel needs to count as textured, "
         "intensity units (0-255) per pixel.",
     )
+
+    @model_validator(mode="after")
+    def _bands_exist(self) -> FlowConfig:
+        if self.horizontal_band_index >= self.horizontal_bands:
+            raise ValueError(
+                f"horizontal_band_index {self.horizontal_band_index} must be < "
+                f"horizontal_bands {self.horizontal_bands}"
+            )
+        if self.vertical_band_index >= self.vertical_bands:
+            raise ValueError(
+                f"vertical_band_index {self.vertical_band_index} must be < "
+                f"vertical_bands {self.vertical_bands}"
+            )
+        if self.horizontal_bands > self.height_px or self.vertical_bands > self.width_px:
+            raise ValueError("more bands than pixel rows/columns at the processing size")
+        return self

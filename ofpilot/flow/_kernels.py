@@ -1,0 +1,268 @@
+"""Numba kernels of the Horn-Schunck solver (the hot path, SPEC §7). Private: no validation here.
+
+Layout and arithmetic
+---------------------
+Images are float32, C-contiguous, shape (H, W). The flow fields live in *padded* arrays of shape
+(H, W + 2) whose first and last column repeat their neighbours (replicate border = the
+zero-normal-derivative boundary condition of HS); rows outside the image are clamped.
+
+Per pixel the data term is folded into three float32 coefficients (``_coefficients``)::
+
+    s = 1 / sqrt(alpha^2 + Ix^2 + Iy^2),   a = Ix s,   b = Iy s,   c = It s
+
+so that eqs 9-10 become, with ū, v̄ the classic HS average (1/6 edge, 1/12 corner neighbours)::
+
+    t = a ū + b v̄ + c,   u' = ū - a t,   v' = v̄ - b t
+
+which is algebraically eqs 9-10 (Ix (Ix ū + Iy v̄ + It) / (alpha^2 + Ix^2 + Iy^2) = a t) and reads
+3 coefficient arrays instead of 4 (28 bytes and 26 flops per pixel per iteration).
+
+Temporal blocking
+-----------------
+A Jacobi iteration of row i needs rows i-1, i, i+1 of the previous iterate, so ``block``
+iterations can run as a wavefront down the image: at step r, iterate k (1..block) updates row
+r - k + 1, reading iterate k-1 from a ring of three rows. Only the input and the output of a sweep
+touch full-size arrays; the intermediate iterates live in a few rows that stay in cache. Every
+pixel sees exactly the same operations in the same order whatever the block depth, so the result
+is bit-identical to ``block=1`` (the plain single-sweep kernel).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# fastmath stays off: results must match the reference to < 1e-4 px and replay bit for bit.
+
+
+@njit(cache=True, fastmath=False)
+def _gradients(
+    prev: np.ndarray, curr: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Ix, Iy: central differences of the mean frame (replicate border); It = curr - prev."""
+    h, w = prev.shape
+    ix = np.empty((h, w), np.float32)
+    iy = np.empty((h, w), np.float32)
+    it = np.empty((h, w), np.float32)
+    quarter = np.float32(0.25)
+    for i in range(h):
+        im = max(i - 1, 0)
+        ip = min(i + 1, h - 1)
+        for j in range(w):
+            jm = max(j - 1, 0)
+            jp = min(j + 1, w - 1)
+            # 0.5 * d/dx of 0.5 * (prev + curr)
+            ix[i, j] = quarter * ((prev[i, jp] + curr[i, jp]) - (prev[i, jm] + curr[i, jm]))
+            iy[i, j] = quarter * ((prev[ip, j] + curr[ip, j]) - (prev[im, j] + curr[im, j]))
+            it[i, j] = curr[i, j] - prev[i, j]
+    return ix, iy, it
+
+
+@njit(cache=True, fastmath=False)
+def _coefficients(
+    ix: np.ndarray, iy: np.ndarray, it: np.ndarray, alpha2: float
+) -> np.ndarray:  # pragma: no cover - compiled
+    """The folded data-term coefficients, (3, H, W) float32: a, b, c (module docstring)."""
+    h, w = ix.shape
+    coef = np.empty((3, h, w), np.float32)
+    al2 = np.float32(alpha2)
+    one = np.float32(1.0)
+    for i in range(h):
+        for j in range(w):
+            gx = ix[i, j]
+            gy = iy[i, j]
+            s = one / np.sqrt(al2 + gx * gx + gy * gy)
+            coef[0, i, j] = gx * s
+            coef[1, i, j] = gy * s
+            coef[2, i, j] = it[i, j] * s
+    return coef
+
+
+@njit(cache=True, fastmath=False)
+def _row_update(
+    store: np.ndarray,
+    coef: np.ndarray,
+    i: int,
+    r_up: int,
+    r_mid: int,
+    r_dn: int,
+    r_out: int,
+) -> None:  # pragma: no cover - compiled
+    """One HS iteration (eqs 9-10) of image row ``i``: reads padded rows r_up, r_mid, r_dn of
+    ``store`` (component 0 = u, 1 = v) and writes padded row r_out.
+
+    All rows live in the one array ``store`` so that LLVM's vectoriser needs only a couple of
+    runtime overlap checks (separate row views defeat it: 3x slower).
+    """
+    w = coef.shape[2]
+    e = np.float32(1.0 / 6.0)
+    d = np.float32(1.0 / 12.0)
+    for j in range(w):
+        # image column j is padded column j + 1; neighbours j and j + 2
+        ub = e * (
+            (store[0, r_up, j + 1] + store[0, r_dn, j + 1])
+            + (store[0, r_mid, j] + store[0, r_mid, j + 2])
+        ) + d * (
+            (store[0, r_up, j] + store[0, r_up, j + 2])
+            + (store[0, r_dn, j] + store[0, r_dn, j + 2])
+        )
+        vb = e * (
+            (store[1, r_up, j + 1] + store[1, r_dn, j + 1])
+            + (store[1, r_mid, j] + store[1, r_mid, j + 2])
+        ) + d * (
+            (store[1, r_up, j] + store[1, r_up, j + 2])
+            + (store[1, r_dn, j] + store[1, r_dn, j + 2])
+        )
+        t = coef[0, i, j] * ub + coef[1, i, j] * vb + coef[2, i, j]
+        store[0, r_out, j + 1] = ub - coef[0, i, j] * t
+        store[1, r_out, j + 1] = vb - coef[1, i, j] * t
+    for q in range(2):
+        store[q, r_out, 0] = store[q, r_out, 1]
+        store[q, r_out, w + 1] = store[q, r_out, w]
+
+
+@njit(cache=True, fastmath=False)
+def _sweep(
+    store: np.ndarray, coef: np.ndarray, src: int, dst: int, ring: int, block: int
+) -> None:  # pragma: no cover - compiled
+    """``block`` Jacobi iterations from the field at rows src.. into rows dst.. of ``store``,
+    in wavefront order; intermediate iterates use the 3-row rings starting at row ``ring``."""
+    h = coef.shape[1]
+    for r in range(h + block - 1):
+        for k in range(1, block + 1):
+            i = r - k + 1
+            if i < 0 or i >= h:
+                continue
+            im = max(i - 1, 0)
+            ip = min(i + 1, h - 1)
+            if k == 1:
+                r_up, r_mid, r_dn = src + im, src + i, src + ip
+            else:
+                base = ring + 3 * (k - 2)
+                r_up, r_mid, r_dn = base + im % 3, base + i % 3, base + ip % 3
+            r_out = dst + i if k == block else ring + 3 * (k - 1) + i % 3
+            _row_update(store, coef, i, r_up, r_mid, r_dn, r_out)
+
+
+@njit(cache=True, fastmath=False)
+def _iterate(
+    coef: np.ndarray, u0: np.ndarray, v0: np.ndarray, iterations: int, block: int
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """``iterations`` HS iterations from (u0, v0), ``block`` of them per sweep.
+
+    ``coef`` is (3, H, W): a, b, c of ``_coefficients``. Returns float32 (u, v), each (H, W).
+    """
+    h = coef.shape[1]
+    w = coef.shape[2]
+    depth = max(min(block, iterations), 1)
+    # rows [0, h): field A; [h, 2h): field B; then (depth - 1) rings of 3 rows
+    store = np.empty((2, 2 * h + 3 * max(depth - 1, 1), w + 2), np.float32)
+    for i in range(h):
+        for j in range(w):
+            store[0, i, j + 1] = u0[i, j]
+            store[1, i, j + 1] = v0[i, j]
+        for q in range(2):
+            store[q, i, 0] = store[q, i, 1]
+            store[q, i, w + 1] = store[q, i, w]
+    src = 0
+    dst = h
+    done = 0
+    while done < iterations:
+        k = min(depth, iterations - done)
+        _sweep(store, coef, src, dst, 2 * h, k)
+        src, dst = dst, src
+        done += k
+    return store[0, src : src + h, 1 : w + 1].copy(), store[1, src : src + h, 1 : w + 1].copy()
+
+
+@njit(cache=True, fastmath=False)
+def _warp_bilinear(
+    img: np.ndarray, u: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """img sampled at (x + u, y + v), bilinear; and a mask of the samples inside the image."""
+    h, w = img.shape
+    out = np.empty((h, w), np.float32)
+    inside = np.empty((h, w), np.bool_)
+    for i in range(h):
+        for j in range(w):
+            x = j + u[i, j]
+            y = i + v[i, j]
+            ok = 0.0 <= x <= w - 1 and 0.0 <= y <= h - 1
+            inside[i, j] = ok
+            x = min(max(x, 0.0), w - 1.0)
+            y = min(max(y, 0.0), h - 1.0)
+            x0 = min(int(x), w - 2) if w > 1 else 0
+            y0 = min(int(y), h - 2) if h > 1 else 0
+            fx = x - x0
+            fy = y - y0
+            x1 = min(x0 + 1, w - 1)
+            y1 = min(y0 + 1, h - 1)
+            top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
+            bot = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
+            out[i, j] = top * (1.0 - fy) + bot * fy
+    return out, inside
+
+
+@njit(cache=True, fastmath=False)
+def _window_sums(
+    u: np.ndarray,
+    v: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    inv_dt: float,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    omega: np.ndarray,
+    h_rows: tuple[int, int],
+    v_cols: tuple[int, int],
+    exclusion_r2: float,
+    texture_g2: float,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Sums over the calculation windows, float64 (see ``windows.window_statistics``).
+
+    ``omega`` (3,) is the camera angular rate (x right, y down, z forward) in rad/s whose
+    rotational flow is subtracted (zeros: no derotation). Returns 20 float64: [0:4] Σ|F| over
+    left, right, up, down (rad/s); [4:8] their pixel counts; [8:11] Ση over left, right, whole
+    horizontal window (1/s); [11:14] their counts; [16:20] textured-pixel counts L, R, U, D.
+    """
+    h, w = u.shape
+    out = np.zeros(20, np.float64)
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    for i in range(h):
+        in_h = h_rows[0] <= i < h_rows[1]
+        yn = (i - cy) / fy
+        vert = 0 if 2 * i < h - 1 else (1 if 2 * i > h - 1 else -1)
+        for j in range(w):
+            in_v = v_cols[0] <= j < v_cols[1]
+            if not (in_h or in_v):
+                continue
+            xn = (j - cx) / fx
+            # pixel flow in px/s minus the rotational field (Longuet-Higgins & Prazdny)
+            fu = u[i, j] * inv_dt - fx * (xn * yn * wx - (1.0 + xn * xn) * wy + yn * wz)
+            fv = v[i, j] * inv_dt - fy * ((1.0 + yn * yn) * wx - xn * yn * wy - xn * wz)
+            mag = np.sqrt((fu / fx) ** 2 + (fv / fy) ** 2)  # rad/s
+            textured = 1.0 if ix[i, j] * ix[i, j] + iy[i, j] * iy[i, j] > texture_g2 else 0.0
+            if in_h:
+                side = 0 if 2 * j < w - 1 else (1 if 2 * j > w - 1 else -1)
+                rx = j - cx
+                ry = i - cy
+                r2 = rx * rx + ry * ry
+                use_eta = r2 >= exclusion_r2 and r2 > 0.0
+                eta = (fu * rx + fv * ry) / r2 if use_eta else 0.0  # eq 18, 1/s
+                if side >= 0:
+                    out[side] += mag
+                    out[4 + side] += 1.0
+                    out[16 + side] += textured
+                    if use_eta:
+                        out[8 + side] += eta
+                        out[11 + side] += 1.0
+                if use_eta:
+                    out[10] += eta
+                    out[13] += 1.0
+            if in_v and vert >= 0:
+                out[2 + vert] += mag
+                out[6 + vert] += 1.0
+                out[18 + vert] += textured
+    return out

@@ -1,0 +1,82 @@
+"""Plain-NumPy Horn-Schunck: the reference the fast kernel is tested and benchmarked against.
+
+Same scheme as the default kernel (see ``ofpilot.flow.hs``), written the obvious way with whole
+array operations in float64, eqs 9-10 as printed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ofpilot.flow.validation import check_hs_inputs
+
+# The classic HS averaging kernel (Horn & Schunck 1981): 1/6 edge, 1/12 corner neighbours.
+HS_KERNEL = np.array(
+    [[1 / 12, 1 / 6, 1 / 12], [1 / 6, 0.0, 1 / 6], [1 / 12, 1 / 6, 1 / 12]], dtype=np.float64
+)
+
+
+def gradients_numpy(
+    prev: np.ndarray, curr: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ix, Iy, It in float64 (intensity units per pixel / per frame).
+
+    Central differences of the mean frame 0.5 (prev + curr), borders replicated;
+    It = curr - prev.
+    """
+    p = np.asarray(prev, dtype=np.float64)
+    c = np.asarray(curr, dtype=np.float64)
+    m = np.pad(0.5 * (p + c), 1, mode="edge")
+    ix = 0.5 * (m[1:-1, 2:] - m[1:-1, :-2])
+    iy = 0.5 * (m[2:, 1:-1] - m[:-2, 1:-1])
+    return ix, iy, c - p
+
+
+def hs_average_numpy(f: np.ndarray) -> np.ndarray:
+    """The HS neighbourhood average (ū of eqs 9-10) with replicated borders."""
+    q = np.pad(f, 1, mode="edge")
+    return (
+        (q[:-2, 1:-1] + q[2:, 1:-1] + q[1:-1, :-2] + q[1:-1, 2:]) / 6.0
+        + (q[:-2, :-2] + q[:-2, 2:] + q[2:, :-2] + q[2:, 2:]) / 12.0
+    )
+
+
+def iterate_numpy(
+    ix: np.ndarray,
+    iy: np.ndarray,
+    it: np.ndarray,
+    *,
+    alpha: float,
+    iterations: int,
+    u0: np.ndarray,
+    v0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs 9-10 ``iterations`` times from (u0, v0); float64 in, float64 out."""
+    denom = alpha * alpha + ix * ix + iy * iy
+    u = np.array(u0, dtype=np.float64)
+    v = np.array(v0, dtype=np.float64)
+    for _ in range(iterations):
+        ub = hs_average_numpy(u)
+        vb = hs_average_numpy(v)
+        t = (ix * ub + iy * vb + it) / denom
+        u = ub - ix * t  # eq 9
+        v = vb - iy * t  # eq 10
+    return u, v
+
+
+def horn_schunck_numpy(
+    prev: np.ndarray,
+    curr: np.ndarray,
+    *,
+    alpha: float,
+    iterations: int,
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Horn-Schunck flow from ``prev`` to ``curr``, plain NumPy (reference implementation).
+
+    Parameters and result as ``ofpilot.flow.horn_schunck``.
+    """
+    p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
+    ix, iy, it = gradients_numpy(p, c)
+    u, v = iterate_numpy(ix, iy, it, alpha=alpha, iterations=iterations, u0=u0, v0=v0)
+    return u.astype(np.float32), v.astype(np.float32)
