@@ -8,11 +8,15 @@ Flow runs at the camera's rate (8 Hz by default), guidance at 1 Hz: each tick re
 3. it is fresh: ``t_s - t_curr_s <= max_sample_age_s`` (age of its newer frame at the tick);
 4. its ``quality >= min_quality``.
 
+Invalid, stale and low-quality samples are left out and the rest are used. A sample that
+claims to be valid but holds NaN or inf is not left out quietly: the flow step broke its
+contract, so the whole tick holds (``flow samples non-finite``) whatever the other samples say.
+
 The used samples are reduced to their arithmetic **mean**, field by field (each sample counts
 the same; at 8 Hz and 1 Hz that averages about eight frame pairs, which also smooths the noise
 a single pair carries). If no sample is used the tick holds: with no samples at all the reason
 is ``no flow samples``; otherwise it is the reason the *last* sample in the sequence (the
-newest, as the flow worker delivers them in order) was rejected.
+newest, as the flow worker delivers them in order) was left out.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ class HoldReason(StrEnum):
     FLOW_INVALID = "flow samples invalid"
     """The flow step marked the newest sample invalid (``FlowSample.reason`` says why)."""
     FLOW_NON_FINITE = "flow samples non-finite"
-    """The newest sample holds NaN or inf."""
+    """A sample marked valid holds NaN or inf (the whole tick holds)."""
     FLOW_STALE = "flow samples stale"
     """The newest sample is older than ``max_sample_age_s``."""
     FLOW_LOW_QUALITY = "flow quality below gate"
@@ -113,7 +117,8 @@ def _is_finite_number(value: object) -> bool:
 def _rejection(sample: FlowSample, *, t_s: float, config: GuidanceConfig) -> HoldReason | None:
     if not sample.valid:
         return HoldReason.FLOW_INVALID
-    numbers = [getattr(sample, f) for f in _FIGURES] + [sample.t_prev_s, sample.t_curr_s]
+    numbers = [getattr(sample, f) for f in _FIGURES]
+    numbers += [sample.t_prev_s, sample.t_curr_s, sample.compute_time_s]
     if not all(_is_finite_number(v) for v in numbers):
         return HoldReason.FLOW_NON_FINITE
     if t_s - sample.t_curr_s > config.max_sample_age_s:
@@ -150,6 +155,9 @@ def aggregate_samples(
     aggregate: FlowAggregate | None = None
     if not samples:
         reason = HoldReason.NO_FLOW
+    elif counts[HoldReason.FLOW_NON_FINITE]:
+        reason = HoldReason.FLOW_NON_FINITE
+        used = []
     elif not used:
         reason = last_reason
     else:

@@ -1,0 +1,127 @@
+"""Eqs 30-31 and the streamer's re-projection of a command at the current pose."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from ofpilot.guidance import Guidance, GuidanceConfig, guidance_setpoint, project_setpoint
+from ofpilot.messages import Command
+from tests.guidance.helpers import avoidance_only, samples, state
+
+
+def test_eq30_31_one_period_ahead() -> None:
+    v = state(3.0, north=2.0, east=1.0, down=-1.5, yaw=0.5)
+    sp = guidance_setpoint(
+        vehicle=v,
+        yaw_rate_rad_s=0.2,
+        climb_rate_m_s=0.3,
+        t_s=3.0,
+        period_s=2.0,
+        cruise_speed_m_s=1.5,
+    )
+    heading = 0.5 + 0.2 * 2.0
+    assert sp.yaw_rad == pytest.approx(heading)
+    assert sp.north_m == pytest.approx(2.0 + 3.0 * math.cos(heading))
+    assert sp.east_m == pytest.approx(1.0 + 3.0 * math.sin(heading))
+    assert sp.down_m == pytest.approx(-1.5 - 0.6)
+    assert sp.time_s == 3.0
+    assert sp.kind == "guidance"
+
+
+def test_setpoint_yaw_is_wrapped() -> None:
+    v = state(yaw=math.pi - 0.1)
+    sp = guidance_setpoint(
+        vehicle=v,
+        yaw_rate_rad_s=0.5,
+        climb_rate_m_s=0.0,
+        t_s=1.0,
+        period_s=1.0,
+        cruise_speed_m_s=1.0,
+    )
+    assert sp.yaw_rad == pytest.approx(-math.pi + 0.4)
+
+
+def a_command(climb_m_s: float) -> Command:
+    m_down, m_up = (0.3 + climb_m_s, 0.3) if climb_m_s >= 0 else (0.3, 0.3 - climb_m_s)
+    c = Guidance(avoidance_only(k_p_ud=1.0), []).step(
+        t_s=1.0,
+        samples=samples(1.0, m_left=0.5, m_right=0.3, m_down=m_down, m_up=m_up),
+        vehicle=state(1.0, down=-1.5),
+    )
+    assert isinstance(c, Command)
+    return c
+
+
+def test_projection_keeps_heading_and_steps_along_it_from_the_current_pose() -> None:
+    c = a_command(0.2)
+    now = state(1.4, north=0.5, east=0.1, down=-1.55, yaw=0.05)
+    sp = project_setpoint(c, now, t_s=1.4, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    assert sp.yaw_rad == c.setpoint.yaw_rad
+    assert sp.north_m == pytest.approx(0.5 + math.cos(c.setpoint.yaw_rad))
+    assert sp.east_m == pytest.approx(0.1 + math.sin(c.setpoint.yaw_rad))
+    assert sp.time_s == 1.4
+    assert sp.kind == "guidance"
+
+
+def test_projection_climbs_at_the_rate_but_not_past_the_decided_height() -> None:
+    c = a_command(0.2)
+    assert c.climb_rate_m_s == pytest.approx(0.2)
+    decided = c.setpoint.down_m  # -1.7
+    early = project_setpoint(
+        c, state(1.1, down=-1.5), t_s=1.1, lookahead_s=0.5, cruise_speed_m_s=1.0
+    )
+    assert early.down_m == pytest.approx(-1.6)
+    late = project_setpoint(
+        c, state(1.9, down=-1.65), t_s=1.9, lookahead_s=1.0, cruise_speed_m_s=1.0
+    )
+    assert late.down_m == pytest.approx(decided)
+
+
+def test_projection_descends_not_past_the_decided_height() -> None:
+    c = a_command(-0.2)
+    assert c.climb_rate_m_s == pytest.approx(-0.2)
+    sp = project_setpoint(c, state(1.9, down=-1.4), t_s=1.9, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    assert sp.down_m == pytest.approx(c.setpoint.down_m)
+
+
+def test_projection_with_no_climb_holds_the_decided_height() -> None:
+    c = a_command(0.0)
+    sp = project_setpoint(c, state(1.5, down=-1.3), t_s=1.5, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    assert sp.down_m == pytest.approx(-1.5)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"lookahead_s": 0.0}, "lookahead_s"),
+        ({"lookahead_s": math.nan}, "lookahead_s"),
+        ({"cruise_speed_m_s": -1.0}, "cruise_speed_m_s"),
+        ({"t_s": math.inf}, "t_s"),
+    ],
+)
+def test_projection_rejects_bad_numbers(kwargs: dict[str, float], match: str) -> None:
+    args = {"t_s": 1.0, "lookahead_s": 1.0, "cruise_speed_m_s": 1.0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        project_setpoint(a_command(0.0), state(), **args)
+
+
+def test_projection_rejects_a_non_finite_vehicle_state() -> None:
+    with pytest.raises(ValueError, match="vehicle"):
+        project_setpoint(
+            a_command(0.0),
+            dataclasses.replace(state(), east_m=math.nan),
+            t_s=1.0,
+            lookahead_s=1.0,
+            cruise_speed_m_s=1.0,
+        )
+
+
+def test_command_setpoint_uses_the_config_period_and_cruise_speed() -> None:
+    cfg = GuidanceConfig(rate_hz=2.0, cruise_speed_m_s=1.6)
+    c = Guidance(cfg, []).step(t_s=1.0, samples=samples(1.0), vehicle=state(1.0))
+    assert isinstance(c, Command)
+    assert math.hypot(c.setpoint.north_m, c.setpoint.east_m) == pytest.approx(0.8)
+    assert c.terms["period_s"] == 0.5
