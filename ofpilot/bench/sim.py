@@ -1,0 +1,155 @@
+"""``ofpilot bench sim``: simulator speed — render, flow step, the whole lockstep loop.
+
+Prints (or ``--json``) per-frame render time of the compiled ray caster and of its NumPy
+reference (ratio measured in the same run), the flow step on the rendered frames, and the
+real-time factor of whole flights on one core (simulated seconds per wall second) at the
+default rates (flow 8 Hz, guidance 1 Hz, stream 20 Hz, physics 40 Hz).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import time
+from typing import Any
+
+from ofpilot.messages import CameraIntrinsics
+
+
+def _machine() -> dict[str, Any]:
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": model,
+        "cores_available": len(os.sched_getaffinity(0)),
+        "python": platform.python_version(),
+        "load_avg_1min": os.getloadavg()[0],
+    }
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "sim", help="simulator speed: render, flow step, whole loop (real-time factor)"
+    )
+    p.add_argument("--width", type=int, default=160, help="render width, px (default 160)")
+    p.add_argument("--height", type=int, default=120, help="render height, px (default 120)")
+    p.add_argument("--frames", type=int, default=200, help="frames per render measurement")
+    p.add_argument("--flight-s", type=float, default=30.0, help="simulated seconds per flight")
+    p.add_argument("--worlds", nargs="+", default=["l-shape", "t-junction", "ramp", "complex"])
+    p.add_argument("--preset", default="tuned", help="configuration preset (default tuned)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ofpilot.flow import FlowEstimator, prepare_frame
+    from ofpilot.sim.config import load_sim_config
+    from ofpilot.sim.loop import run_flight
+    from ofpilot.sim.render import Renderer
+    from ofpilot.sim.world import load_world
+
+    cfg = load_sim_config(preset=args.preset).with_overrides(
+        {"sim": {"render_width_px": args.width, "render_height_px": args.height}}
+    )
+    k: CameraIntrinsics = cfg.intrinsics()
+    report: dict[str, Any] = {
+        "machine": _machine(),
+        "render_size": f"{k.width_px}x{k.height_px}",
+        "flow_size": f"{cfg.flow.width_px}x{cfg.flow.height_px}",
+        "rates_hz": {
+            "flow": cfg.camera.fps_hz,
+            "guidance": cfg.guidance.rate_hz,
+            "stream": cfg.sim.stream_hz,
+            "physics": cfg.sim.physics_hz,
+        },
+        "worlds": {},
+    }
+    for name in args.worlds:
+        world = load_world(name)
+        t0 = time.perf_counter()
+        renderer = Renderer(world, intrinsics=k)
+        setup_ms = (time.perf_counter() - t0) * 1e3
+        start = world.mean_start()
+        poses = [
+            dict(
+                north_m=start.north_m + 0.05 * i,
+                east_m=start.east_m + 0.2 * math.sin(i / 20),
+                down_m=start.down_m,
+                roll_rad=0.05 * math.sin(i / 7),
+                pitch_rad=-0.05,
+                yaw_rad=start.yaw_rad + 0.3 * math.sin(i / 30),
+            )
+            for i in range(args.frames)
+        ]
+        renderer.render(**poses[0])  # compile / warm up
+        times = []
+        frames = []
+        for pose in poses:
+            t0 = time.perf_counter()
+            frames.append(renderer.render(**pose))
+            times.append(time.perf_counter() - t0)
+        fast_ms = statistics.median(times) * 1e3
+        ref = []
+        for pose in poses[: max(5, args.frames // 20)]:
+            t0 = time.perf_counter()
+            renderer.render_reference(**pose)
+            ref.append(time.perf_counter() - t0)
+        ref_ms = statistics.median(ref) * 1e3
+        est = FlowEstimator(cfg.flow, k)
+        est.update(prepare_frame(frames[0], config=cfg.flow), t_s=0.0)
+        flow_t = []
+        for i, f in enumerate(frames[1:], start=1):
+            t0 = time.perf_counter()
+            est.update(prepare_frame(f, config=cfg.flow), t_s=i / cfg.camera.fps_hz)
+            flow_t.append(time.perf_counter() - t0)
+        flow_ms = statistics.median(flow_t) * 1e3
+        result = run_flight(world, seed=1, config=cfg, time_limit_s=args.flight_s)
+        report["worlds"][name] = {
+            "setup_ms": setup_ms,
+            "render_ms": fast_ms,
+            "render_numpy_ms": ref_ms,
+            "render_speedup_vs_numpy": ref_ms / fast_ms if fast_ms > 0 else math.inf,
+            "flow_step_ms": flow_ms,
+            "flight_sim_s": result.flight_time_s,
+            "flight_wall_s": result.wall_time_s,
+            "real_time_factor": result.real_time_factor,
+            "flight_status": result.status.value,
+        }
+    factors = [w["real_time_factor"] for w in report["worlds"].values()]
+    report["real_time_factor_min"] = min(factors)
+    report["target_real_time_factor"] = 20.0
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    m = report["machine"]
+    print(
+        f"machine: {m['cpu']}, {m['cores_available']} cores available, "
+        f"load {m['load_avg_1min']:.2f}, Python {m['python']}"
+    )
+    print(f"render {report['render_size']}, flow {report['flow_size']}, rates {report['rates_hz']}")
+    print(
+        f"{'world':12s} {'render ms':>10s} {'numpy ms':>9s} {'x numpy':>8s} {'flow ms':>8s} "
+        f"{'flight':>14s} {'x real time':>12s}"
+    )
+    for name, w in report["worlds"].items():
+        print(
+            f"{name:12s} {w['render_ms']:10.2f} {w['render_numpy_ms']:9.2f} "
+            f"{w['render_speedup_vs_numpy']:8.1f} {w['flow_step_ms']:8.2f} "
+            f"{w['flight_sim_s']:5.1f} s {w['flight_status']:>7s} {w['real_time_factor']:12.1f}"
+        )
+    print(
+        f"slowest world: {report['real_time_factor_min']:.1f}x real time on one core "
+        f"(target >= {report['target_real_time_factor']:.0f}x)"
+    )
+    return 0
