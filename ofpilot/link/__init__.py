@@ -1,1 +1,65 @@
-"""Autopilot link: PX4 (MAVSDK) and ArduPilot (pymavlink) behind one async interface."""
+"""Autopilot link: PX4 (MAVSDK) and ArduPilot (pymavlink) behind one async interface.
+
+``open_link(config)`` gives a connected ``AutopilotLink`` (use ``async with``);
+``SetpointStreamer`` streams what the ``EngageMachine`` decides.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+
+from ofpilot.link.config import LinkConfig
+from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings
+from ofpilot.link.mavlink_backend import MavlinkLink
+from ofpilot.link.streamer import SetpointStreamer
+from ofpilot.link.types import (
+    AutopilotLink,
+    LandedStatus,
+    LinkError,
+    LinkHealth,
+    ModeStatus,
+)
+
+__all__ = [
+    "AutopilotLink",
+    "EngageEvent",
+    "EngageMachine",
+    "EngageSettings",
+    "LandedStatus",
+    "LinkConfig",
+    "LinkError",
+    "LinkHealth",
+    "ModeStatus",
+    "SetpointStreamer",
+    "open_link",
+]
+
+
+@asynccontextmanager
+async def open_link(
+    config: LinkConfig, *, clock: Callable[[], float] = time.monotonic
+) -> AsyncIterator[AutopilotLink]:
+    """Connect to the autopilot ``config`` describes and yield the link.
+
+    With ``backend = "auto"`` PX4 is driven through MAVSDK and ArduPilot through pymavlink;
+    with ``autopilot = "auto"`` the kind is read from the first heartbeat first.
+    """
+    backend = config.backend
+    kind = config.autopilot
+    if backend == "auto" and kind == "auto":
+        async with MavlinkLink(config, clock=clock) as probe:
+            kind = probe.kind
+    if backend == "auto":
+        backend = "mavsdk" if kind == "px4" else "pymavlink"
+    resolved = config.model_copy(update={"autopilot": kind})
+    link: AutopilotLink
+    if backend == "mavsdk":
+        from ofpilot.link.mavsdk_backend import MavsdkLink
+
+        link = MavsdkLink(resolved, clock=clock)
+    else:
+        link = MavlinkLink(resolved, clock=clock)
+    async with link:
+        yield link

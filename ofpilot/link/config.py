@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class LinkConfig(BaseModel):
@@ -14,10 +14,95 @@ class LinkConfig(BaseModel):
 
     url: str = Field(
         "udp://:14540",
-        description="Connection string: udp://[host]:port, "
+        description="Connection string: udp://[host]:port (listen), udpin://host:port, "
         "udpout://host:port, tcp://host:port, serial:///dev/ttyACM0:921600.",
     )
     autopilot: Literal["auto", "px4", "ardupilot"] = Field(
         "auto", description="Autopilot kind; 'auto' detects it from the heartbeat."
     )
+    backend: Literal["auto", "mavsdk", "pymavlink"] = Field(
+        "auto",
+        description="MAVLink implementation: 'auto' uses MAVSDK for PX4 and pymavlink for "
+        "ArduPilot; 'pymavlink' works for both.",
+    )
     setpoint_rate_hz: float = Field(20.0, ge=10, description="Setpoint stream rate, Hz (>= 10).")
+    engage: Literal["operator", "auto"] = Field(
+        "operator",
+        description="'operator': never arm or take off; start commanding when the operator "
+        "switches into OFFBOARD/GUIDED. 'auto' (simulation only): switch mode, arm, climb to "
+        "start_altitude_m and engage without an operator.",
+    )
+    hold_after_takeover: bool = Field(
+        True,
+        description="After the operator leaves OFFBOARD/GUIDED keep streaming the vehicle's "
+        "current position (hold-here, logged as such) so the operator can re-engage.",
+    )
+    reproject_setpoint: bool = Field(
+        False,
+        description="Between guidance ticks re-project the last command from the current pose "
+        "(keeping its lead and yaw offset) instead of re-sending it unchanged.",
+    )
+    setpoint_frame: Literal["engage", "local"] = Field(
+        "engage",
+        description="'engage': guidance setpoints and the pose given to guidance are relative to "
+        "the pose at engage (local z at rest wanders); 'local': the autopilot's own frame.",
+    )
+    stale_setpoint_s: float = Field(
+        2.5, gt=0, description="A guidance cell older than this, s, turns into hold-position."
+    )
+    telemetry_timeout_s: float = Field(
+        0.5, gt=0, description="No pose for this long, s, is a fault: hold until re-engaged."
+    )
+    link_timeout_s: float = Field(
+        3.0, gt=0, description="No heartbeat from the autopilot for this long, s: link lost."
+    )
+    engage_min_stream_s: float = Field(
+        1.5,
+        gt=0,
+        description="A switch into OFFBOARD/GUIDED counts as an engage only if the link and the "
+        "setpoint stream have been up this long, s (PX4 re-enters OFFBOARD by itself ~20 ms "
+        "after setpoints resume: that must not re-engage guidance).",
+    )
+    stream_gap_s: float = Field(
+        0.5, gt=0, description="A pause longer than this, s, in our own stream restarts it."
+    )
+    heartbeat_rate_hz: float = Field(1.0, gt=0, description="Companion heartbeat rate, Hz.")
+    system_id: int = Field(1, ge=1, le=255, description="Our MAVLink system id.")
+    component_id: int = Field(
+        191, ge=1, le=255, description="Our MAVLink component id (191 = onboard computer)."
+    )
+    connect_timeout_s: float = Field(
+        15.0, gt=0, description="How long to wait for the autopilot's first heartbeat, s."
+    )
+    command_timeout_s: float = Field(
+        1.5, gt=0, description="How long to wait for one COMMAND_ACK, s."
+    )
+    command_retries: int = Field(3, ge=1, description="Attempts per command before failing.")
+    arm_timeout_s: float = Field(
+        60.0, gt=0, description="How long the auto policy retries arming (pre-arm checks), s."
+    )
+    start_altitude_m: float = Field(
+        1.5, gt=0, description="Auto policy: climb this far above the start pose, m."
+    )
+    telemetry_rate_hz: float = Field(
+        30.0, gt=0, description="Rate requested for LOCAL_POSITION_NED and ATTITUDE, Hz."
+    )
+    final_hold_count: int = Field(
+        5, ge=1, description="How many hold-here setpoints the link sends as its last act."
+    )
+
+    @field_validator("url")
+    @classmethod
+    def _url_parses(cls, v: str) -> str:
+        from ofpilot.link.url import parse_url
+
+        parse_url(v)
+        return v
+
+    @model_validator(mode="after")
+    def _backend_fits_autopilot(self) -> LinkConfig:
+        if self.backend == "mavsdk" and self.autopilot == "ardupilot":
+            raise ValueError("backend 'mavsdk' drives PX4 only; use 'pymavlink' for ardupilot")
+        if self.stale_setpoint_s <= 1.0 / self.setpoint_rate_hz:
+            raise ValueError("stale_setpoint_s must exceed one setpoint period")
+        return self

@@ -1,0 +1,707 @@
+"""A fake autopilot that speaks real MAVLink on real sockets and behaves like PX4 (or, with a
+switch, like ArduCopter) where ofpilot depends on it (SPEC §4).
+
+PX4 personality (observed on PX4 v1.16 SITL):
+* sits where PX4 SITL's offboard-API link does: listens on UDP 14580, sends to 14540; a ground
+  station link listens on 18570 and sends to 14550;
+* streams ATTITUDE ~100 Hz, LOCAL_POSITION_NED and ODOMETRY ~33 Hz, SYS_STATUS and
+  EXTENDED_SYS_STATE 5 Hz, HEARTBEAT 1 Hz with ``custom_mode = main << 16 | sub << 24``;
+* OFFBOARD: switching while disarmed is accepted with no setpoints, arming in OFFBOARD (or
+  switching while armed) is refused unless setpoints arrived within COM_OF_LOSS_T; every
+  accepted setpoint counts as offboard signal in any mode; DO_SET_MODE is acknowledged twice;
+* offboard loss: COM_OF_LOSS_T after the last setpoint -> hold (AUTO.LOITER), then after
+  COM_FAIL_ACT_T the COM_OBL_RC_ACT action (4 = land; 5 = stay in hold; 0, PX4's default
+  "Position", descends to the ground with no RC: modelled as land); when setpoints resume during
+  the failsafe it returns to OFFBOARD by itself;
+* the local z estimate wanders +-0.3 m (a slow seeded drift), so "z at rest" is not 0.
+
+ArduCopter personality (observed on ArduCopter 4.7-dev SITL): TCP server on 5760; nothing but
+HEARTBEAT is streamed until SET_MESSAGE_INTERVAL asks; modes STABILIZE 0, GUIDED 4, LAND 9;
+position targets are ignored outside GUIDED, never acknowledged and never expire; a bad frame or
+type_mask stops the vehicle and holds; when the yaw bit is ignored the vehicle faces its
+direction of travel; takeoff (MAV_CMD_NAV_TAKEOFF) in GUIDED climbs to param7 m above home.
+
+The vehicle is ``ofpilot.sim.vehicle.step``; this module adds what an autopilot adds around it:
+arming, modes, ground contact, land detection and the estimate's z drift.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import random
+import struct
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ofpilot.fakeap.endpoints import Endpoint, TcpServerEndpoint, UdpEndpoint
+from ofpilot.link.modes import (
+    COPTER_MODES,
+    PX4_MODES,
+    copter_mode_name,
+    px4_custom_mode,
+    px4_mode_name,
+)
+from ofpilot.messages import Setpoint
+from ofpilot.sim.vehicle import TruthState, VehicleParams, step, wrap_pi
+
+log = structlog.get_logger("ofpilot.fakeap")
+
+Personality = Literal["px4", "ardupilot"]
+
+PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
+    # name: (value, MAV_PARAM_TYPE)
+    "COM_OF_LOSS_T": (1.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "COM_OBL_RC_ACT": (0, mavlink.MAV_PARAM_TYPE_INT32),
+    "COM_FAIL_ACT_T": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "COM_DISARM_LAND": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MIS_TAKEOFF_ALT": (2.5, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_XY_VEL_MAX": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
+    "SYS_AUTOSTART": (10040, mavlink.MAV_PARAM_TYPE_INT32),
+}
+COPTER_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
+    "GUID_TIMEOUT": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
+    "SYSID_THISMAV": (1, mavlink.MAV_PARAM_TYPE_INT32),
+    "LAND_SPEED": (50, mavlink.MAV_PARAM_TYPE_INT16),
+    "WPNAV_SPEED": (200.0, mavlink.MAV_PARAM_TYPE_REAL32),
+}
+
+# type_mask bits (POSITION_TARGET_TYPEMASK)
+_IGNORE_POS = 0x7
+_IGNORE_YAW = 0x400
+_PX4_STREAM_INTERVALS_S = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.01,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.03,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: 0.03,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.2,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+}
+_TELEMETRY_IDS = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class FakeAutopilotConfig:
+    """Where the fake sits and how it behaves. Addresses are ``(host, port)``; port 0 picks
+    a free one (read it back from ``FakeAutopilot.addresses``)."""
+
+    personality: Personality = "px4"
+    offboard_local: tuple[str, int] = ("127.0.0.1", 14580)
+    offboard_remote: tuple[str, int] = ("127.0.0.1", 14540)
+    gcs_local: tuple[str, int] | None = ("127.0.0.1", 18570)
+    gcs_remote: tuple[str, int] = ("127.0.0.1", 14550)
+    tcp_local: tuple[str, int] = ("127.0.0.1", 5760)
+    start_north_m: float = 0.0
+    start_east_m: float = 0.0
+    start_yaw_rad: float = 0.0
+    seed: int = 0
+    physics_rate_hz: float = 100.0
+    z_wander_m: float = 0.3
+    """Amplitude of the local z estimate's drift, m (PX4 at rest wanders about this much)."""
+    z_wander_period_s: float = 40.0
+    arm_refused_for_s: float = 0.0
+    """ArduPilot pre-arm checks: arming is refused (FAILED) for this long after start, s."""
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedSetpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED as the fake took it (reported local frame)."""
+
+    time_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    yaw_rad: float
+    mode: str
+    type_mask: int
+    frame: int
+
+
+class FakeAutopilot:
+    """Run with ``async with FakeAutopilot(cfg) as ap:``; faults are methods."""
+
+    def __init__(self, config: FakeAutopilotConfig | None = None) -> None:
+        self.config = cfg = config or FakeAutopilotConfig()
+        self.personality = cfg.personality
+        self._rng = random.Random(cfg.seed)
+        self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
+        self._t0 = time.monotonic()
+        self.truth = TruthState(0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad)
+        self.ground_down_m = 0.0
+        self.armed = False
+        self.mode = "POSCTL" if cfg.personality == "px4" else "STABILIZE"
+        self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
+        self.setpoints: list[ReceivedSetpoint] = []
+        self.heartbeats_from_companion = 0
+        self.params = dict(PX4_DEFAULT_PARAMS if cfg.personality == "px4" else COPTER_DEFAULT_PARAMS)
+        self._param_names = list(self.params)
+        self._sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self._endpoints: list[Endpoint] = []
+        self._tasks: list[asyncio.Task[None]] = []
+        self._target: Setpoint | None = None  # in the reported (estimate) frame
+        self._hold_truth: TruthState | None = None
+        self._last_sp_s = -math.inf
+        self._failsafe_since: float | None = None
+        self._landed_since: float | None = 0.0
+        self._takeoff_down_m: float | None = None
+        self._face_travel = False
+        self._intervals: dict[int, float] = (
+            dict(_PX4_STREAM_INTERVALS_S) if cfg.personality == "px4" else {}
+        )
+        self._next_send: dict[int, float] = {}
+        self._next_heartbeat = 0.0
+        # injected faults
+        self._drop_until = -math.inf
+        self._stall_until = -math.inf
+        self._nan_until = -math.inf
+        self._reject_modes: dict[str, int] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    @property
+    def now_s(self) -> float:
+        return time.monotonic() - self._t0
+
+    async def __aenter__(self) -> FakeAutopilot:
+        cfg = self.config
+        if cfg.personality == "px4":
+            self._endpoints.append(
+                UdpEndpoint(self._on_message, local=cfg.offboard_local, remote=cfg.offboard_remote,
+                            name="offboard")
+            )
+            if cfg.gcs_local is not None:
+                self._endpoints.append(
+                    UdpEndpoint(self._on_message, local=cfg.gcs_local, remote=cfg.gcs_remote,
+                                name="gcs")
+                )
+        else:
+            self._endpoints.append(
+                TcpServerEndpoint(self._on_message, local=cfg.tcp_local, name="serial0")
+            )
+        for ep in self._endpoints:
+            await ep.start()
+        self._t0 = time.monotonic()
+        self._tasks.append(asyncio.create_task(self._run(), name="fake-autopilot"))
+        log.info("fake_autopilot_up", personality=cfg.personality, addresses=self.addresses)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        for ep in self._endpoints:
+            await ep.close()
+
+    @property
+    def addresses(self) -> dict[str, tuple[str, int]]:
+        """``{endpoint name: bound (host, port)}``."""
+        out: dict[str, tuple[str, int]] = {}
+        for ep in self._endpoints:
+            out[ep.name] = tuple(ep.local)  # type: ignore[attr-defined]
+        return out
+
+    @property
+    def bad_frames(self) -> int:
+        return sum(ep.bad_frames for ep in self._endpoints)
+
+    # -- faults (for tests and the CLI) ----------------------------------------------------
+
+    def drop_link(self, duration_s: float) -> None:
+        """Nothing in or out on any endpoint for ``duration_s`` (a radio dropout)."""
+        self._drop_until = self.now_s + duration_s
+        for ep in self._endpoints:
+            ep.enabled = False
+        log.warning("fault_link_drop", duration_s=duration_s)
+
+    def stall_telemetry(self, duration_s: float) -> None:
+        """Stop ATTITUDE / LOCAL_POSITION_NED / ODOMETRY; heartbeats go on."""
+        self._stall_until = self.now_s + duration_s
+        log.warning("fault_telemetry_stall", duration_s=duration_s)
+
+    def inject_nan(self, duration_s: float) -> None:
+        """Report NaN position and attitude for ``duration_s``."""
+        self._nan_until = self.now_s + duration_s
+        log.warning("fault_nan_telemetry", duration_s=duration_s)
+
+    def reject_mode(self, mode: str, times: int = 1) -> None:
+        """Deny the next ``times`` requests to switch into ``mode``."""
+        self._reject_modes[mode] = times
+
+    def send_garbage(self, *, n_bytes: int = 100_000, seed: int = 1) -> int:
+        """Send ``n_bytes`` random bytes and a set of malformed frames to every peer.
+
+        Returns the number of bytes sent per peer."""
+        rng = random.Random(seed)
+        junk = bytearray(rng.getrandbits(8) for _ in range(n_bytes))
+        # Random bytes almost never hold a frame with a valid checksum; to be sure none slips
+        # through, break the magic byte of anything that looks like a frame start.
+        for i, b in enumerate(junk):
+            if b in (0xFD, 0xFE):
+                junk[i] = 0x00
+        good = self._sender.heartbeat_encode(2, 12, 0, 0, 0).pack(self._sender)
+        malformed = [
+            good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]),  # bad CRC
+            good[: len(good) // 2],  # truncated
+            bytes([0xFD, 0xFF]) + bytes(20),  # length longer than the data
+            bytes([0xFE, 0x05, 0, 1, 1, 0xEE]) + bytes(7),  # v1 frame, unknown id, bad CRC
+            bytes([0xFD, 0x09, 0x01, 0, 0, 1, 1, 0, 0, 0]) + bytes(11),  # incompat flag, no sig
+        ]
+        payload = bytes(junk) + b"".join(malformed * 20)
+        for ep in self._endpoints:
+            for i in range(0, len(payload), 1024):
+                ep.send(payload[i : i + 1024])
+        log.warning("fault_garbage_sent", n_bytes=len(payload))
+        return len(payload)
+
+    def operator_set_mode(self, mode: str) -> None:
+        """Switch mode as the operator's RC switch would (always accepted)."""
+        self._set_mode(mode, by="operator")
+
+    # -- the loop --------------------------------------------------------------------------
+
+    async def _run(self) -> None:
+        dt = 1.0 / self.config.physics_rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            next_t += dt
+            self._tick(dt)
+            delay = next_t - loop.time()
+            if delay < -0.25:  # starved (a busy machine): don't try to catch up in a burst
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    def _z_bias_m(self, t: float) -> float:
+        cfg = self.config
+        return cfg.z_wander_m * math.sin(2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase)
+
+    def _tick(self, dt: float) -> None:
+        now = self.now_s
+        if now >= self._drop_until and not all(ep.enabled for ep in self._endpoints):
+            for ep in self._endpoints:
+                ep.enabled = True
+            log.warning("fault_link_restored")
+        self._failsafe_logic(now)
+        self._fly(dt, now)
+        self._stream(now)
+
+    def _failsafe_logic(self, now: float) -> None:
+        if self.personality != "px4":
+            return
+        loss_t = float(self.params["COM_OF_LOSS_T"][0])
+        if self.mode == "OFFBOARD" and self.armed and now - self._last_sp_s > loss_t:
+            self._set_mode("AUTO.LOITER", by="failsafe")
+            self._failsafe_since = now
+            log.warning("offboard_loss_failsafe", after_s=now - self._last_sp_s)
+        if self._failsafe_since is not None and self.mode == "AUTO.LOITER":
+            action = int(self.params["COM_OBL_RC_ACT"][0])
+            if now - self._failsafe_since > float(self.params["COM_FAIL_ACT_T"][0]) and action in (0, 4):
+                self._set_mode("AUTO.LAND", by="failsafe")
+                self._failsafe_since = now
+
+    # -- vehicle ---------------------------------------------------------------------------
+
+    def _on_ground(self) -> bool:
+        return self.truth.down_m >= self.ground_down_m - 0.02 and abs(self.truth.vd_m_s) < 0.1
+
+    def _fly(self, dt: float, now: float) -> None:
+        tr = self.truth
+        bias = self._z_bias_m(now)
+        sp: Setpoint | None
+        if not self.armed:
+            self.truth = replace(tr, time_s=now, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0,
+                                 yaw_rate_rad_s=0.0, roll_rad=0.0, pitch_rad=0.0)
+            return
+        mode = self.mode
+        if mode in ("OFFBOARD", "GUIDED") and self._target is not None:
+            t = self._target
+            yaw = t.yaw_rad
+            if self._face_travel:
+                dn, de = t.north_m - tr.north_m, t.east_m - tr.east_m
+                yaw = math.atan2(de, dn) if math.hypot(dn, de) > 0.2 else tr.yaw_rad
+            sp = Setpoint(now, t.north_m, t.east_m, t.down_m - bias, yaw)
+        elif mode in ("AUTO.LAND", "LAND"):
+            h = self._hold_here(tr)
+            sp = Setpoint(now, h.north_m, h.east_m, self.ground_down_m + 1.0, h.yaw_rad)
+        elif self._takeoff_down_m is not None and mode in ("AUTO.TAKEOFF", "GUIDED"):
+            h = self._hold_here(tr)
+            sp = Setpoint(now, h.north_m, h.east_m, self._takeoff_down_m, h.yaw_rad)
+            if abs(tr.down_m - self._takeoff_down_m) < 0.1 and mode == "AUTO.TAKEOFF":
+                self._set_mode("AUTO.LOITER", by="takeoff_done")
+        else:
+            h = self._hold_here(tr)
+            sp = Setpoint(now, h.north_m, h.east_m, h.down_m, h.yaw_rad)
+        on_ground = self._on_ground()
+        if on_ground and sp.down_m >= self.ground_down_m - 0.05:
+            # Sitting on the ground with nowhere to climb to: the motors idle.
+            self.truth = replace(tr, time_s=now, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0,
+                                 yaw_rate_rad_s=0.0, roll_rad=0.0, pitch_rad=0.0,
+                                 down_m=self.ground_down_m)
+        else:
+            nxt = step(tr, sp, dt, self.config.vehicle)
+            if nxt.down_m > self.ground_down_m:  # ground contact
+                nxt = replace(nxt, down_m=self.ground_down_m, vd_m_s=0.0)
+            self.truth = replace(nxt, time_s=now)
+        if self._on_ground():
+            self._landed_since = now if self._landed_since is None else self._landed_since
+            if mode in ("AUTO.LAND", "LAND") and now - self._landed_since > float(
+                self.params.get("COM_DISARM_LAND", (2.0, 0))[0]
+            ):
+                self.armed = False
+                self._takeoff_down_m = None
+                log.info("landed_disarmed")
+        else:
+            self._landed_since = None
+
+    def _hold_here(self, tr: TruthState) -> TruthState:
+        if self._hold_truth is None:
+            # Brake: hold where the vehicle would stop, not where it is.
+            self._hold_truth = tr
+        return self._hold_truth
+
+    # -- modes -----------------------------------------------------------------------------
+
+    def _known_mode(self, mode: str) -> bool:
+        return mode in (PX4_MODES if self.personality == "px4" else COPTER_MODES)
+
+    def _set_mode(self, mode: str, *, by: str) -> None:
+        if mode == self.mode:
+            return
+        if by in ("operator", "command"):
+            self._failsafe_since = None
+        self.mode = mode
+        self._hold_truth = None
+        if mode not in ("OFFBOARD", "GUIDED"):
+            self._face_travel = False
+        if self.personality == "px4" and mode == "OFFBOARD":
+            self._failsafe_since = None
+        if mode == "GUIDED" or mode == "OFFBOARD":
+            # ArduPilot keeps no old target across mode changes; PX4 uses the newest setpoint.
+            if self.personality == "ardupilot":
+                self._target = None
+        self.mode_history.append((self.now_s, mode))
+        log.info("mode_changed", mode=mode, by=by)
+
+    def _request_mode(self, mode: str) -> int:
+        """A DO_SET_MODE / SET_MODE request: returns the MAV_RESULT."""
+        if not self._known_mode(mode):
+            return mavlink.MAV_RESULT_DENIED
+        left = self._reject_modes.get(mode, 0)
+        if left > 0:
+            self._reject_modes[mode] = left - 1
+            log.warning("mode_rejected_injected", mode=mode)
+            return mavlink.MAV_RESULT_DENIED
+        if self.personality == "px4" and mode == "OFFBOARD" and self.armed:
+            if self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0]):
+                return mavlink.MAV_RESULT_DENIED
+        self._set_mode(mode, by="command")
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _decode_mode(self, custom_mode: int, p2: float, p3: float) -> str:
+        if self.personality == "px4":
+            main, sub = int(p2), int(p3)
+            for name, (m, s) in PX4_MODES.items():
+                if m == main and (s == sub or (m != 4 and sub == 0)):
+                    return name
+            return f"UNKNOWN({main},{sub})"
+        return copter_mode_name(int(p2))
+
+    # -- MAVLink in ------------------------------------------------------------------------
+
+    def _reply(self, ep: Endpoint, msg: Any) -> None:
+        ep.send(msg.pack(self._sender))
+
+    def _ack(self, ep: Endpoint, command: int, result: int, src: tuple[int, int]) -> None:
+        self._reply(ep, self._sender.command_ack_encode(command, result, 0, 0, src[0], src[1]))
+
+    def _on_message(self, msg: Any, ep: Endpoint) -> None:
+        mtype = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
+                self.heartbeats_from_companion += 1
+        elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            self._on_position_target(msg)
+        elif mtype == "COMMAND_LONG":
+            if msg.target_system in (0, 1) and msg.target_component in (0, 1):
+                self._on_command(msg, ep, src)
+        elif mtype == "SET_MODE":
+            if msg.target_system in (0, 1):
+                if self.personality == "px4":
+                    name = px4_mode_name(msg.custom_mode)
+                else:
+                    name = copter_mode_name(msg.custom_mode)
+                self._request_mode(name)
+        elif mtype == "PARAM_REQUEST_LIST":
+            for i, name in enumerate(self._param_names):
+                self._send_param(ep, name, i)
+        elif mtype == "PARAM_REQUEST_READ":
+            name = msg.param_id if msg.param_index < 0 else (
+                self._param_names[msg.param_index] if msg.param_index < len(self._param_names) else ""
+            )
+            if name in self.params:
+                self._send_param(ep, name, self._param_names.index(name))
+        elif mtype == "PARAM_SET":
+            self._on_param_set(msg, ep)
+        elif mtype == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._reply(ep, self._sender.timesync_encode(int(self.now_s * 1e9), msg.ts1))
+        elif mtype == "PING":
+            if msg.target_system == 0:
+                self._reply(ep, self._sender.ping_encode(msg.time_usec, msg.seq, src[0], src[1]))
+
+    def _on_position_target(self, msg: Any) -> None:
+        if msg.target_system not in (0, 1) or msg.target_component not in (0, 1):
+            return
+        now = self.now_s
+        self.setpoints.append(
+            ReceivedSetpoint(now, msg.x, msg.y, msg.z, msg.yaw, self.mode, msg.type_mask,
+                             msg.coordinate_frame)
+        )
+        pos_ok = not (msg.type_mask & _IGNORE_POS) and all(
+            math.isfinite(v) for v in (msg.x, msg.y, msg.z)
+        )
+        if self.personality == "px4":
+            if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or not pos_ok:
+                return  # not a position setpoint this fake understands: no offboard signal
+            self._last_sp_s = now
+            yaw = msg.yaw if not (msg.type_mask & _IGNORE_YAW) and math.isfinite(msg.yaw) else (
+                self._target.yaw_rad if self._target else self.truth.yaw_rad
+            )
+            self._target = Setpoint(now, msg.x, msg.y, msg.z, yaw)
+            if self._failsafe_since is not None and self.mode in ("AUTO.LOITER", "AUTO.LAND"):
+                # PX4 goes back to OFFBOARD by itself once setpoints resume.
+                self._set_mode("OFFBOARD", by="offboard_resume")
+                log.warning("offboard_resumed_by_autopilot")
+            return
+        # ArduCopter: ignored outside GUIDED; frames 1, 7, 8, 9 only; bad -> stop and hold.
+        if self.mode != "GUIDED":
+            return
+        if msg.coordinate_frame not in (1, 7, 8, 9) or not pos_ok:
+            self._target = None
+            self._hold_truth = None
+            return
+        n, e, d = msg.x, msg.y, msg.z
+        if msg.coordinate_frame in (7, 9):  # offsets from the current position
+            bias = self._z_bias_m(now)
+            n, e, d = self.truth.north_m + n, self.truth.east_m + e, self.truth.down_m + bias + d
+        self._face_travel = bool(msg.type_mask & _IGNORE_YAW)
+        self._target = Setpoint(now, n, e, d, msg.yaw if math.isfinite(msg.yaw) else 0.0)
+        self._takeoff_down_m = None
+
+    def _on_command(self, msg: Any, ep: Endpoint, src: tuple[int, int]) -> None:
+        cmd = msg.command
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            mode = self._decode_mode(0, msg.param2, msg.param3)
+            result = self._request_mode(mode)
+            self._ack(ep, cmd, result, src)
+            if self.personality == "px4":
+                self._ack(ep, cmd, result, src)  # PX4 may acknowledge DO_SET_MODE twice
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._ack(ep, cmd, self._arm(msg.param1 > 0.5, force=int(msg.param2) == 21196), src)
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            self._ack(ep, cmd, self._takeoff(msg.param7), src)
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            self._set_mode("AUTO.LAND" if self.personality == "px4" else "LAND", by="command")
+            self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), msg.param2
+            if interval_us < 0:
+                self._intervals.pop(msg_id, None)
+            elif interval_us > 0:
+                self._intervals[msg_id] = interval_us / 1e6
+            self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
+        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            want = int(msg.param1) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else 148
+            sent = self._send_once(ep, want)
+            self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED if sent else mavlink.MAV_RESULT_UNSUPPORTED, src)
+        else:
+            self._ack(ep, cmd, mavlink.MAV_RESULT_UNSUPPORTED, src)
+
+    def _arm(self, arm: bool, *, force: bool) -> int:
+        if not arm:
+            if self._on_ground() or force:
+                self.armed = False
+                self._takeoff_down_m = None
+                return mavlink.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_DENIED
+        if self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if self.personality == "px4":
+            if self.mode == "OFFBOARD" and self.now_s - self._last_sp_s > float(
+                self.params["COM_OF_LOSS_T"][0]
+            ):
+                return mavlink.MAV_RESULT_DENIED
+        elif self.now_s < self.config.arm_refused_for_s:
+            return mavlink.MAV_RESULT_FAILED  # pre-arm checks still failing
+        self.armed = True
+        self.ground_down_m = self.truth.down_m
+        self._hold_truth = None
+        log.info("armed", mode=self.mode)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _takeoff(self, altitude_param: float) -> int:
+        if not self.armed or not self._on_ground():
+            return mavlink.MAV_RESULT_DENIED
+        if self.personality == "px4":
+            alt = float(self.params["MIS_TAKEOFF_ALT"][0])
+            self._takeoff_down_m = self.ground_down_m - alt
+            self._set_mode("AUTO.TAKEOFF", by="command")
+            return mavlink.MAV_RESULT_ACCEPTED
+        if self.mode != "GUIDED" or not (math.isfinite(altitude_param) and altitude_param > 0):
+            return mavlink.MAV_RESULT_DENIED
+        self._takeoff_down_m = self.ground_down_m - altitude_param
+        self._target = None
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    # -- parameters ------------------------------------------------------------------------
+
+    def _param_wire(self, name: str) -> tuple[float, int]:
+        value, ptype = self.params[name]
+        if self.personality == "px4" and ptype == mavlink.MAV_PARAM_TYPE_INT32:
+            # PX4 sends INT32 parameters as their raw bits in the float field.
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0], ptype
+        return float(value), ptype
+
+    def _send_param(self, ep: Endpoint, name: str, index: int) -> None:
+        wire, ptype = self._param_wire(name)
+        self._reply(
+            ep,
+            self._sender.param_value_encode(
+                name.encode(), wire, ptype, len(self._param_names), index
+            ),
+        )
+
+    def _on_param_set(self, msg: Any, ep: Endpoint) -> None:
+        name = msg.param_id
+        if name not in self.params:
+            return  # PX4 and ArduPilot stay silent about unknown names
+        _, ptype = self.params[name]
+        if self.personality == "px4" and ptype == mavlink.MAV_PARAM_TYPE_INT32:
+            value: float = struct.unpack("<i", struct.pack("<f", msg.param_value))[0]
+        else:
+            value = float(msg.param_value)
+        self.params[name] = (value, ptype)
+        self._send_param(ep, name, self._param_names.index(name))
+
+    # -- MAVLink out -----------------------------------------------------------------------
+
+    def _broadcast(self, msg: Any) -> None:
+        data = msg.pack(self._sender)
+        for ep in self._endpoints:
+            ep.send(data)
+
+    def _heartbeat(self) -> Any:
+        s = self._sender
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        )
+        if self.personality == "px4":
+            return s.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                px4_custom_mode(self.mode),
+                mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
+            )
+        return s.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+            COPTER_MODES[self.mode],
+            mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
+        )
+
+    def _landed_state(self) -> int:
+        if not self.armed or self._on_ground():
+            if self.armed and self.mode in ("AUTO.TAKEOFF",):
+                return mavlink.MAV_LANDED_STATE_TAKEOFF
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.mode in ("AUTO.LAND", "LAND"):
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    def _message(self, msg_id: int, now: float) -> Any:
+        s = self._sender
+        tr = self.truth
+        ms = int(now * 1000) & 0xFFFFFFFF
+        nan = now < self._nan_until
+        z = tr.down_m + self._z_bias_m(now)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            if nan:
+                return s.attitude_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
+            return s.attitude_encode(ms, tr.roll_rad, tr.pitch_rad, tr.yaw_rad,
+                                     tr.roll_rate_rad_s, tr.pitch_rate_rad_s, tr.yaw_rate_rad_s)
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if nan:
+                return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
+            return s.local_position_ned_encode(ms, tr.north_m, tr.east_m, z,
+                                               tr.vn_m_s, tr.ve_m_s, tr.vd_m_s)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
+            cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
+            cr, sr = math.cos(tr.roll_rad / 2), math.sin(tr.roll_rad / 2)
+            q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                 cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+            # PX4 reports the velocity in the body (FRD) frame: rotate NED by yaw (small tilt).
+            c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
+            vx, vy = c * tr.vn_m_s + sn * tr.ve_m_s, -sn * tr.vn_m_s + c * tr.ve_m_s
+            cov = [math.nan] + [0.0] * 20
+            x = math.nan if nan else tr.north_m
+            return s.odometry_encode(int(now * 1e6), mavlink.MAV_FRAME_LOCAL_NED,
+                                     mavlink.MAV_FRAME_BODY_FRD, x, tr.east_m, z, q, vx, vy,
+                                     tr.vd_m_s, tr.roll_rate_rad_s, tr.pitch_rate_rad_s,
+                                     tr.yaw_rate_rad_s, cov, cov, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION)
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            return s.sys_status_encode(0, 0, 0, 200, 12600, 500, 80, 0, 0, 0, 0, 0, 0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return s.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat()
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+            version = (1 << 24) | (16 << 16) if self.personality == "px4" else (4 << 24) | (7 << 16)
+            return s.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                              0, 0, 1)
+        return None
+
+    def _send_once(self, ep: Endpoint, msg_id: int) -> bool:
+        msg = self._message(msg_id, self.now_s)
+        if msg is None:
+            return False
+        self._reply(ep, msg)
+        return True
+
+    def _stream(self, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0
+            self._broadcast(self._heartbeat())
+        stalled = now < self._stall_until
+        for msg_id, interval in list(self._intervals.items()):
+            if stalled and msg_id in _TELEMETRY_IDS:
+                continue
+            if now >= self._next_send.get(msg_id, 0.0):
+                self._next_send[msg_id] = now + interval
+                msg = self._message(msg_id, now)
+                if msg is not None:
+                    self._broadcast(msg)
+
+    # -- observation helpers (tests) -------------------------------------------------------
+
+    def reported_pose(self) -> tuple[float, float, float, float]:
+        """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them."""
+        tr = self.truth
+        return tr.north_m, tr.east_m, tr.down_m + self._z_bias_m(self.now_s), wrap_pi(tr.yaw_rad)

@@ -1,0 +1,162 @@
+"""The fake autopilot's sockets: a PX4-style UDP link and an ArduPilot-style TCP server.
+
+Each endpoint hands parsed MAVLink messages to the autopilot and sends it bytes; every peer
+has its own pymavlink parser so interleaved streams never mix partial frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+log = structlog.get_logger("ofpilot.fakeap")
+
+OnMessage = Callable[[Any, "Endpoint"], None]
+
+
+def _parser() -> Any:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
+class Endpoint:
+    """Base: ``deliver`` bytes in, ``send`` bytes out. ``bad_frames`` counts what failed."""
+
+    name = "endpoint"
+
+    def __init__(self, on_message: OnMessage) -> None:
+        self._on_message = on_message
+        self.bad_frames = 0
+        self.enabled = True  # False while a link drop is injected
+
+    def _parse(self, parser: Any, data: bytes) -> None:
+        if not self.enabled:
+            return
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:
+            self.bad_frames += 1
+            return
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+                self.bad_frames += 1
+                continue
+            try:
+                self._on_message(m, self)
+            except Exception as e:  # one odd message must not stop the autopilot
+                self.bad_frames += 1
+                log.warning("fake_message_failed", type=m.get_type(), error=str(e))
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    async def start(self) -> None:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+
+class _Datagram(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpEndpoint) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.owner._datagram(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        pass  # nobody listening at the remote port yet: PX4 keeps sending too
+
+
+class UdpEndpoint(Endpoint):
+    """Like PX4's mavlink UDP instance: binds ``local``, sends to ``remote`` and, once it hears
+    a peer, answers that peer's address instead."""
+
+    def __init__(
+        self, on_message: OnMessage, *, local: tuple[str, int], remote: tuple[str, int], name: str
+    ) -> None:
+        super().__init__(on_message)
+        self.local = local
+        self.remote = remote
+        self.name = name
+        self._tr: asyncio.DatagramTransport | None = None
+        self._parser = _parser()
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._tr, _ = await loop.create_datagram_endpoint(
+            lambda: _Datagram(self), local_addr=self.local, family=socket.AF_INET
+        )
+        self.local = self._tr.get_extra_info("sockname")[:2]
+
+    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if not self.enabled:
+            return
+        self.remote = addr
+        self._parse(self._parser, data)
+
+    def send(self, data: bytes) -> None:
+        if self._tr is not None and self.enabled:
+            self._tr.sendto(data, self.remote)
+
+    async def close(self) -> None:
+        if self._tr is not None:
+            self._tr.close()
+            self._tr = None
+
+
+class TcpServerEndpoint(Endpoint):
+    """Like ArduPilot SITL's SERIAL0: a TCP server; every client sees every message."""
+
+    def __init__(self, on_message: OnMessage, *, local: tuple[str, int], name: str) -> None:
+        super().__init__(on_message)
+        self.local = local
+        self.name = name
+        self._server: asyncio.Server | None = None
+        self._writers: set[asyncio.StreamWriter] = set()
+        self.clients_seen = 0
+
+    async def start(self) -> None:
+        self._server = await asyncio.start_server(self._client, self.local[0], self.local[1])
+        self.local = self._server.sockets[0].getsockname()[:2]
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        parser = _parser()
+        self._writers.add(writer)
+        self.clients_seen += 1
+        try:
+            while data := await reader.read(65536):
+                self._parse(parser, data)
+        except OSError:
+            pass
+        finally:
+            self._writers.discard(writer)
+            writer.close()
+            with contextlib.suppress(OSError):
+                await writer.wait_closed()
+
+    @property
+    def has_clients(self) -> bool:
+        return bool(self._writers)
+
+    def send(self, data: bytes) -> None:
+        if not self.enabled:
+            return
+        for w in list(self._writers):
+            if not w.is_closing():
+                w.write(data)
+
+    async def close(self) -> None:
+        for w in list(self._writers):
+            w.close()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None

@@ -1,0 +1,305 @@
+"""The engage state machine: when ofpilot commands the vehicle, and what it streams.
+
+Pure and clock-free: every input carries its time, ``tick(time_s=...)`` returns the setpoint to
+send now (or ``None``) and the events to log. The streamer (``ofpilot.link.streamer``) drives it
+from the link; tests step it by hand.
+
+Rules (SPEC §4):
+
+* **Engage** only on a change seen by this process that puts the vehicle into the offboard
+  mode (OFFBOARD / GUIDED) while armed — the operator's switch (or, with the ``auto`` policy,
+  our own). It counts only if the link and our setpoint stream have been up for
+  ``engage_min_stream_s`` and no fault is active: PX4 re-enters OFFBOARD by itself ~20 ms after
+  setpoints resume, and after a restart or failsafe that must never resume guidance.
+* **Takeover**: the instant the mode leaves the offboard mode (or the vehicle disarms) no more
+  guidance setpoints; then hold-here (the vehicle's current position, ``kind == "hold"``) if
+  ``hold_after_takeover``, else silence.
+* **Faults** (telemetry stale or not finite, link lost) disengage and latch: hold until a fresh
+  engage.
+* While engaged: the guidance cell's command (relative to the pose at engage, unless
+  ``setpoint_frame == "local"``), optionally re-projected from the current pose; a stale cell or
+  a ``Hold`` holds position at the point where the hold began.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from ofpilot.link.types import ModeStatus
+from ofpilot.messages import Command, Hold, Setpoint, VehicleState
+
+EngageState = Literal["waiting", "engaged", "taken_over", "faulted"]
+GuidanceInput = Command | Hold | Setpoint
+
+
+def _wrap_pi(a: float) -> float:
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class EngageEvent:
+    """Something the log must show: ``engaged``, ``takeover``, ``disarmed``, ``fault``,
+    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed``."""
+
+    time_s: float
+    name: str
+    detail: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class EngageSettings:
+    """The knobs of ``EngageMachine`` (from ``LinkConfig``)."""
+
+    offboard_mode: str
+    hold_after_takeover: bool = True
+    setpoint_frame: Literal["engage", "local"] = "engage"
+    reproject_setpoint: bool = False
+    stale_setpoint_s: float = 2.5
+    telemetry_timeout_s: float = 0.5
+    engage_min_stream_s: float = 1.5
+    stream_gap_s: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class _Cell:
+    value: GuidanceInput
+    written_s: float
+    pose: VehicleState | None  # local-frame pose when it was written (for re-projection)
+
+
+class EngageMachine:
+    """Decides, from telemetry and the guidance cell, what ofpilot streams."""
+
+    def __init__(self, settings: EngageSettings) -> None:
+        self.settings = settings
+        self.state: EngageState = "waiting"
+        self.origin: VehicleState | None = None
+        self.pose: VehicleState | None = None
+        self.mode: str | None = None
+        self.armed = False
+        self.faults: set[str] = set()
+        self.quiet = False
+        self._cell: _Cell | None = None
+        self._hold_point: Setpoint | None = None
+        self._link_up_since: float | None = None
+        self._stream_since: float | None = None
+        self._last_sent: float | None = None
+        self._guidance_stale = False
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    @property
+    def engaged(self) -> bool:
+        return self.state == "engaged"
+
+    @property
+    def in_offboard(self) -> bool:
+        return self.mode == self.settings.offboard_mode
+
+    def on_pose(self, state: VehicleState) -> list[EngageEvent]:
+        """A telemetry pose (local NED). A non-finite one is a fault and is not kept."""
+        if not state.is_finite():
+            return self._fault(state.time_s, "telemetry_nonfinite")
+        self.pose = state
+        events = self._clear(state.time_s, "telemetry_nonfinite")
+        events += self._clear(state.time_s, "telemetry_stale")
+        return events
+
+    def on_mode(self, status: ModeStatus) -> list[EngageEvent]:
+        """A heartbeat's mode and arming."""
+        was_active = self.mode is not None and self.in_offboard and self.armed
+        first = self.mode is None
+        left_offboard = self.mode == self.settings.offboard_mode and status.mode != self.mode
+        self.mode, self.armed = status.mode, status.armed
+        now = status.time_s
+        events: list[EngageEvent] = []
+        if left_offboard or (not status.armed):
+            self._hold_point = None  # outside the offboard mode hold-here follows the vehicle
+        if self.state == "engaged" and not (self.in_offboard and self.armed):
+            self.state = "taken_over"
+            self._hold_point = None
+            name = "takeover" if not self.in_offboard else "disarmed"
+            events.append(EngageEvent(now, name, {"mode": status.mode, "armed": status.armed}))
+            return events
+        if not first and not was_active and self.in_offboard and self.armed:
+            events += self._try_engage(now)
+        return events
+
+    def on_link(
+        self, *, time_s: float, connected: bool, since_s: float | None = None
+    ) -> list[EngageEvent]:
+        """Link health; ``since_s`` is when the link came up (default: ``time_s``)."""
+        if connected:
+            if self._link_up_since is None:
+                up = time_s if since_s is None or not math.isfinite(since_s) else since_s
+                self._link_up_since = up
+            return self._clear(time_s, "link_lost")
+        self._link_up_since = None
+        return self._fault(time_s, "link_lost")
+
+    def on_guidance(self, value: GuidanceInput, *, time_s: float) -> None:
+        """Guidance wrote the latest-setpoint cell at ``time_s`` (streamer clock)."""
+        self._cell = _Cell(value, time_s, self.pose)
+
+    def on_sent(self, *, time_s: float) -> None:
+        """A setpoint went out at ``time_s``: tracks whether our stream is established."""
+        if self._last_sent is None or time_s - self._last_sent > self.settings.stream_gap_s:
+            self._stream_since = time_s
+        self._last_sent = time_s
+
+    def set_quiet(self, quiet: bool) -> None:
+        """Send nothing while set (ArduPilot's own takeover of the climb in the auto policy)."""
+        self.quiet = quiet
+        self._hold_point = None
+
+    # -- decisions -------------------------------------------------------------------------
+
+    def _fault(self, now: float, reason: str) -> list[EngageEvent]:
+        if reason in self.faults:
+            return []
+        self.faults.add(reason)
+        events = [EngageEvent(now, "fault", {"reason": reason, "state": self.state})]
+        if self.state == "engaged":
+            self.state = "faulted"
+        self._hold_point = None
+        return events
+
+    def _clear(self, now: float, reason: str) -> list[EngageEvent]:
+        if reason not in self.faults:
+            return []
+        self.faults.discard(reason)
+        return [EngageEvent(now, "fault_cleared", {"reason": reason, "state": self.state})]
+
+    def _established(self, now: float) -> str | None:
+        """Why the stream does not count as established yet (None if it does)."""
+        need = self.settings.engage_min_stream_s
+        if self._link_up_since is None or now - self._link_up_since < need:
+            return "link_not_established"
+        if (
+            self._stream_since is None
+            or self._last_sent is None
+            or now - self._last_sent > self.settings.stream_gap_s
+            or now - self._stream_since < need
+        ):
+            return "stream_not_established"
+        return None
+
+    def _try_engage(self, now: float) -> list[EngageEvent]:
+        reason: str | None
+        if self.faults:
+            reason = "fault:" + ",".join(sorted(self.faults))
+        elif self.pose is None or now - self.pose.time_s > self.settings.telemetry_timeout_s:
+            reason = "no_pose"
+        else:
+            reason = self._established(now)
+        if reason is not None:
+            return [EngageEvent(now, "engage_refused", {"reason": reason, "mode": self.mode})]
+        assert self.pose is not None
+        self.state = "engaged"
+        self.origin = self.pose
+        self._cell = None  # a command from before this engage is not a decision for it
+        self._hold_point = None
+        self._guidance_stale = False
+        p = self.pose
+        return [
+            EngageEvent(
+                now,
+                "engaged",
+                {"origin_north_m": p.north_m, "origin_east_m": p.east_m,
+                 "origin_down_m": p.down_m, "origin_yaw_rad": p.yaw_rad},
+            )
+        ]
+
+    def _hold(self, now: float, *, freeze: bool) -> Setpoint | None:
+        if self._hold_point is not None:
+            return replace(self._hold_point, time_s=now)
+        p = self.pose
+        if p is None:
+            return None
+        sp = Setpoint(now, p.north_m, p.east_m, p.down_m, p.yaw_rad, "hold")
+        if freeze:
+            self._hold_point = sp
+        return sp
+
+    def to_local(self, sp: Setpoint) -> Setpoint:
+        """A guidance-frame setpoint in the autopilot's local frame."""
+        if self.settings.setpoint_frame == "local" or self.origin is None:
+            return sp
+        o = self.origin
+        return replace(sp, north_m=sp.north_m + o.north_m, east_m=sp.east_m + o.east_m,
+                       down_m=sp.down_m + o.down_m)
+
+    def to_guidance_frame(self, state: VehicleState) -> VehicleState:
+        """A local-frame pose as guidance sees it (relative to the pose at engage)."""
+        if self.settings.setpoint_frame == "local" or self.origin is None:
+            return state
+        o = self.origin
+        return replace(state, north_m=state.north_m - o.north_m, east_m=state.east_m - o.east_m,
+                       down_m=state.down_m - o.down_m)
+
+    def _guidance_setpoint(self, now: float) -> tuple[Setpoint | None, list[EngageEvent]]:
+        cell = self._cell
+        events: list[EngageEvent] = []
+        stale = cell is None or now - cell.written_s > self.settings.stale_setpoint_s
+        if stale and cell is not None and not self._guidance_stale:
+            events.append(EngageEvent(now, "guidance_stale", {"age_s": now - cell.written_s}))
+        if not stale and self._guidance_stale:
+            events.append(EngageEvent(now, "guidance_resumed"))
+        self._guidance_stale = stale and cell is not None
+        if cell is None or stale:
+            return self._hold(now, freeze=True), events
+        value = cell.value
+        if isinstance(value, Hold):
+            return self._hold(now, freeze=True), events
+        target = value.setpoint if isinstance(value, Command) else value
+        if target.kind == "hold":
+            return self._hold(now, freeze=True), events
+        self._hold_point = None
+        local = self.to_local(replace(target, time_s=now, kind="guidance"))
+        if self.settings.reproject_setpoint and cell.pose is not None and self.pose is not None:
+            # Keep the command's lead and yaw offset, measured from the pose it was made at, but
+            # apply them to the current pose (SPEC §2 "re-projecting the setpoint").
+            p0, p = cell.pose, self.pose
+            local = replace(
+                local,
+                north_m=p.north_m + (local.north_m - p0.north_m),
+                east_m=p.east_m + (local.east_m - p0.east_m),
+                down_m=p.down_m + (local.down_m - p0.down_m),
+                yaw_rad=_wrap_pi(p.yaw_rad + _wrap_pi(local.yaw_rad - p0.yaw_rad)),
+            )
+        return local, events
+
+    def tick(self, *, time_s: float) -> tuple[Setpoint | None, list[EngageEvent]]:
+        """What to send at ``time_s`` (None: nothing) and the events of this step."""
+        now = time_s
+        events: list[EngageEvent] = []
+        if self.pose is not None and now - self.pose.time_s > self.settings.telemetry_timeout_s:
+            events += self._fault(now, "telemetry_stale")
+        if self.quiet:
+            return None, events
+        if self.state == "engaged":
+            sp, ev = self._guidance_setpoint(now)
+            return sp, events + ev
+        if self.state == "taken_over" and not self.settings.hold_after_takeover:
+            return None, events
+        # Not engaged: hold-here. In the offboard mode (e.g. PX4 re-entered it by itself) the
+        # hold point is frozen so the vehicle stays put; elsewhere it follows the vehicle, so
+        # a switch into the offboard mode holds wherever the vehicle is then.
+        freeze = (self.in_offboard and self.armed) or bool(self.faults)
+        if not freeze:
+            self._hold_point = None
+        return self._hold(now, freeze=freeze), events
+
+    def final_hold(self, *, time_s: float) -> Setpoint | None:
+        """The explicit hold-here target that is ofpilot's last act on exit or fault."""
+        if self._hold_point is not None:
+            return replace(self._hold_point, time_s=time_s)
+        p = self.pose
+        if p is None:
+            return None
+        return Setpoint(time_s, p.north_m, p.east_m, p.down_m, p.yaw_rad, "hold")

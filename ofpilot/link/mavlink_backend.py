@@ -1,0 +1,397 @@
+"""The pymavlink backend: ArduPilot GUIDED, and PX4 OFFBOARD over plain MAVLink.
+
+Framing and CRCs are pymavlink's; this module converts units and scalings and keeps the
+request/acknowledge bookkeeping. Nothing from pymavlink leaves it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from types import TracebackType
+from typing import Any
+
+import structlog
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ofpilot.link.config import LinkConfig
+from ofpilot.link.modes import (
+    PX4_MODES,
+    AutopilotKind,
+    copter_custom_mode,
+    mode_name,
+    offboard_mode,
+)
+from ofpilot.link.topic import Topic
+from ofpilot.link.transport import Transport, make_transport
+from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
+from ofpilot.link.url import parse_url
+from ofpilot.messages import Setpoint, VehicleState
+
+log = structlog.get_logger("ofpilot.link.mavlink")
+
+# SET_POSITION_TARGET_LOCAL_NED: use position and yaw, ignore velocity, acceleration and yaw
+# rate (POSITION_TARGET_TYPEMASK bits 3-8 and 11). PX4 and ArduPilot both take it.
+TYPE_MASK_POSITION_YAW = 0x9F8
+FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+
+MAV_RESULT_NAMES = {
+    mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
+    mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "TEMPORARILY_REJECTED",
+    mavlink.MAV_RESULT_DENIED: "DENIED",
+    mavlink.MAV_RESULT_UNSUPPORTED: "UNSUPPORTED",
+    mavlink.MAV_RESULT_FAILED: "FAILED",
+    mavlink.MAV_RESULT_IN_PROGRESS: "IN_PROGRESS",
+    6: "CANCELLED",
+}
+_LANDED: dict[int, LandedKind] = {
+    mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined",
+    mavlink.MAV_LANDED_STATE_ON_GROUND: "on_ground",
+    mavlink.MAV_LANDED_STATE_IN_AIR: "in_air",
+    mavlink.MAV_LANDED_STATE_TAKEOFF: "takeoff",
+    mavlink.MAV_LANDED_STATE_LANDING: "landing",
+}
+# Heartbeats that are not an autopilot: other companions, ground stations.
+_NOT_AUTOPILOT_TYPES = {
+    mavlink.MAV_TYPE_GCS,
+    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_CAMERA,
+    mavlink.MAV_TYPE_ADSB,
+}
+
+
+def autopilot_kind_of(autopilot: int) -> AutopilotKind | None:
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return "px4"
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return "ardupilot"
+    return None
+
+
+class MavlinkLink:
+    """An ``AutopilotLink`` over pymavlink on asyncio sockets.
+
+    Parameters
+    ----------
+    config
+        The ``[link]`` section.
+    clock
+        Monotonic clock, s; stamps every telemetry item.
+    """
+
+    def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self._clock = clock
+        self._endpoint = parse_url(config.url)
+        self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
+        self._mav.robust_parsing = True
+        self._transport: Transport | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._kind: AutopilotKind | None = None if config.autopilot == "auto" else config.autopilot
+        self._target: tuple[int, int] | None = None
+        self._heard = asyncio.Event()
+        self._t0 = clock()
+        self._last_heartbeat_s = -math.inf
+        self._attitude: Any = None
+        self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
+        self.bad_frames = 0
+        self.setpoints_sent = {"guidance": 0, "hold": 0}
+        self._connected = False
+        self._since_s = math.nan
+        self._states: Topic[VehicleState] = Topic("vehicle_state")
+        self._modes: Topic[ModeStatus] = Topic("mode")
+        self._landed: Topic[LandedStatus] = Topic("landed")
+        self._health: Topic[LinkHealth] = Topic("link_health")
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    @property
+    def kind(self) -> AutopilotKind:
+        if self._kind is None:
+            raise LinkError("NOT_CONNECTED", "kind")
+        return self._kind
+
+    @property
+    def offboard_mode(self) -> str:
+        return offboard_mode(self.kind)
+
+    async def __aenter__(self) -> MavlinkLink:
+        self._transport = make_transport(self._endpoint, self._on_bytes)
+        try:
+            await self._transport.start()
+        except (OSError, ConnectionError) as e:
+            raise LinkError("CONNECTION_ERROR", "connect", f"{self._endpoint}: {e}") from e
+        self._tasks = [
+            asyncio.create_task(self._heartbeat_loop(), name="link-heartbeat"),
+            asyncio.create_task(self._health_loop(), name="link-health"),
+        ]
+        try:
+            await asyncio.wait_for(self._heard.wait(), self.config.connect_timeout_s)
+        except TimeoutError:
+            await self._shutdown()
+            raise LinkError(
+                "TIMEOUT", "connect", f"no autopilot heartbeat on {self._endpoint} "
+                f"within {self.config.connect_timeout_s} s"
+            ) from None
+        log.info("link_connected", autopilot=self._kind, target=self._target, url=self.config.url)
+        if self.kind == "ardupilot":
+            await self._request_streams()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self._shutdown()
+
+    async def _shutdown(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        for topic in (self._states, self._modes, self._landed, self._health):
+            topic.close()
+        if self._transport is not None:
+            await self._transport.close()
+            self._transport = None
+
+    async def _request_streams(self) -> None:
+        """ArduPilot streams nothing until asked (SET_MESSAGE_INTERVAL, acknowledged)."""
+        rate = self.config.telemetry_rate_hz
+        for msg_id, hz in (
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
+            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+        ):
+            try:
+                await self._command_long(
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (float(msg_id), 1e6 / hz),
+                    origin=f"set_message_interval({msg_id})",
+                )
+            except LinkError as e:
+                log.warning("stream_request_failed", msg_id=msg_id, result=e.result)
+
+    # -- receive ---------------------------------------------------------------------------
+
+    def _on_bytes(self, data: bytes) -> None:
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception as e:  # a malformed frame pymavlink chokes on: count it, go on
+            self.bad_frames += 1
+            log.debug("mavlink_parse_error", error=str(e))
+            return
+        for msg in msgs:
+            if isinstance(msg, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
+                self.bad_frames += 1
+                continue
+            try:
+                self._dispatch(msg)
+            except Exception as e:  # e.g. a field pymavlink decoded into something odd
+                self.bad_frames += 1
+                log.warning("mavlink_message_rejected", type=msg.get_type(), error=str(e))
+
+    def _dispatch(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self._target is None:
+            if mtype == "HEARTBEAT" and msg.type not in _NOT_AUTOPILOT_TYPES:
+                kind = autopilot_kind_of(msg.autopilot)
+                if kind is None and self._kind is None:
+                    return
+                if self._kind is not None and kind is not None and kind != self._kind:
+                    log.warning("heartbeat_wrong_autopilot", expected=self._kind, got=kind)
+                    return
+                self._kind = self._kind or kind
+                self._target = src
+                self._heard.set()
+            else:
+                return
+        if src != self._target:
+            return
+        now = self._clock()
+        if mtype == "HEARTBEAT":
+            self._last_heartbeat_s = now
+            armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._modes.publish(
+                ModeStatus(now, mode_name(self.kind, msg.custom_mode), armed, msg.custom_mode)
+            )
+        elif mtype == "ATTITUDE":
+            self._attitude = msg
+        elif mtype == "LOCAL_POSITION_NED":
+            att = self._attitude
+            self._states.publish(
+                VehicleState(
+                    time_s=now,
+                    north_m=float(msg.x),
+                    east_m=float(msg.y),
+                    down_m=float(msg.z),
+                    vn_m_s=float(msg.vx),
+                    ve_m_s=float(msg.vy),
+                    vd_m_s=float(msg.vz),
+                    roll_rad=float(att.roll) if att else 0.0,
+                    pitch_rad=float(att.pitch) if att else 0.0,
+                    yaw_rad=float(att.yaw) if att else math.nan,
+                    roll_rate_rad_s=float(att.rollspeed) if att else 0.0,
+                    pitch_rate_rad_s=float(att.pitchspeed) if att else 0.0,
+                    yaw_rate_rad_s=float(att.yawspeed) if att else 0.0,
+                )
+            )
+        elif mtype == "EXTENDED_SYS_STATE":
+            self._landed.publish(LandedStatus(now, _LANDED.get(msg.landed_state, "undefined")))
+        elif mtype == "COMMAND_ACK":
+            fut = self._acks.get(msg.command)
+            if fut is not None and not fut.done() and msg.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                fut.set_result((msg.result, msg.result_param2))
+            # A second ACK of the same command (PX4 acknowledges DO_SET_MODE twice) finds no
+            # pending future and is dropped here.
+
+    # -- periodic --------------------------------------------------------------------------
+
+    def _send(self, msg: Any) -> None:
+        if self._transport is not None:
+            self._transport.send(msg.pack(self._mav))
+
+    async def _heartbeat_loop(self) -> None:
+        period = 1.0 / self.config.heartbeat_rate_hz
+        while True:
+            self._send(
+                self._mav.heartbeat_encode(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                )
+            )
+            await asyncio.sleep(period)
+
+    def _health_now(self) -> LinkHealth:
+        now = self._clock()
+        age = now - self._last_heartbeat_s
+        connected = age <= self.config.link_timeout_s
+        if connected and not self._connected:
+            self._since_s = now
+        return LinkHealth(now, connected, age, self._since_s if connected else math.nan,
+                          self.bad_frames)
+
+    async def _health_loop(self) -> None:
+        last_pub = -math.inf
+        while True:
+            h = self._health_now()
+            if h.connected != self._connected or h.time_s - last_pub >= 1.0:
+                if h.connected != self._connected:
+                    log.warning("link_up" if h.connected else "link_lost", age_s=h.heartbeat_age_s)
+                self._connected = h.connected
+                self._health.publish(h)
+                last_pub = h.time_s
+            await asyncio.sleep(0.1)
+
+    # -- telemetry -------------------------------------------------------------------------
+
+    def vehicle_states(self) -> AsyncIterator[VehicleState]:
+        return self._states.subscribe()
+
+    def mode_statuses(self) -> AsyncIterator[ModeStatus]:
+        return self._modes.subscribe()
+
+    def landed_statuses(self) -> AsyncIterator[LandedStatus]:
+        return self._landed.subscribe()
+
+    def link_healths(self) -> AsyncIterator[LinkHealth]:
+        return self._health.subscribe()
+
+    # -- commands --------------------------------------------------------------------------
+
+    async def send_setpoint(self, setpoint: Setpoint) -> None:
+        values = (setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_rad)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"setpoint must be finite, got {setpoint!r}")
+        if self._target is None:
+            raise LinkError("NOT_CONNECTED", "send_setpoint")
+        ms = int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF
+        self._send(
+            self._mav.set_position_target_local_ned_encode(
+                ms,
+                self._target[0],
+                self._target[1],
+                FRAME_LOCAL_NED,
+                TYPE_MASK_POSITION_YAW,
+                setpoint.north_m,
+                setpoint.east_m,
+                setpoint.down_m,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                setpoint.yaw_rad,
+                0.0,
+            )
+        )
+        self.setpoints_sent[setpoint.kind] += 1
+
+    async def _command_long(
+        self, command: int, params: tuple[float, ...], *, origin: str
+    ) -> None:
+        if self._target is None:
+            raise LinkError("NOT_CONNECTED", origin)
+        p = [*params, *([0.0] * (7 - len(params)))]
+        loop = asyncio.get_running_loop()
+        for attempt in range(self.config.command_retries):
+            fut: asyncio.Future[tuple[int, int]] = loop.create_future()
+            self._acks[command] = fut
+            self._send(
+                self._mav.command_long_encode(
+                    self._target[0], self._target[1], command, attempt, *p
+                )
+            )
+            try:
+                result, _ = await asyncio.wait_for(fut, self.config.command_timeout_s)
+            except TimeoutError:
+                continue
+            finally:
+                if self._acks.get(command) is fut:
+                    del self._acks[command]
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                return
+            raise LinkError(MAV_RESULT_NAMES.get(result, f"RESULT_{result}"), origin)
+        raise LinkError("TIMEOUT", origin, f"no COMMAND_ACK after {self.config.command_retries} tries")
+
+    async def set_mode(self, mode: str) -> None:
+        origin = f"set_mode({mode})"
+        if self.kind == "px4":
+            if mode not in PX4_MODES:
+                raise ValueError(f"unknown PX4 mode {mode!r} (known: {sorted(PX4_MODES)})")
+            main, sub = PX4_MODES[mode]
+            params: tuple[float, ...] = (
+                float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub),
+            )
+        else:
+            params = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(copter_custom_mode(mode)))
+        await self._command_long(mavlink.MAV_CMD_DO_SET_MODE, params, origin=origin)
+        log.info("mode_requested", mode=mode)
+
+    async def arm(self) -> None:
+        await self._command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), origin="arm")
+
+    async def takeoff(self, *, altitude_m: float) -> None:
+        if not (math.isfinite(altitude_m) and altitude_m > 0):
+            raise ValueError(f"altitude_m must be positive and finite, got {altitude_m!r}")
+        if self.kind == "px4":
+            raise LinkError(
+                "UNSUPPORTED", "takeoff", "on PX4 ofpilot climbs with OFFBOARD setpoints instead"
+            )
+        await self._command_long(
+            mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, altitude_m), origin="takeoff"
+        )

@@ -1,0 +1,330 @@
+"""The MAVSDK backend for PX4 (offboard, telemetry and action plugins; mavsdk >= 4, the native
+binding over ``libcmavsdk``).
+
+MAVSDK calls back from its own thread; every callback is handed to the event loop with
+``call_soon_threadsafe``. Blocking requests (offboard start, arm) run in the default executor.
+Nothing from MAVSDK leaves this module; its errors become ``LinkError``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from types import TracebackType
+from typing import Any
+
+import structlog
+
+from ofpilot.link.config import LinkConfig
+from ofpilot.link.modes import AutopilotKind
+from ofpilot.link.topic import Topic
+from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
+from ofpilot.link.url import mavsdk_url, parse_url
+from ofpilot.messages import Setpoint, VehicleState
+
+log = structlog.get_logger("ofpilot.link.mavsdk")
+
+# MAVSDK FlightMode names -> the PX4 names the rest of ofpilot uses.
+_FLIGHT_MODES = {
+    "READY": "AUTO.READY",
+    "TAKEOFF": "AUTO.TAKEOFF",
+    "HOLD": "AUTO.LOITER",
+    "MISSION": "AUTO.MISSION",
+    "RETURN_TO_LAUNCH": "AUTO.RTL",
+    "LAND": "AUTO.LAND",
+    "OFFBOARD": "OFFBOARD",
+    "MANUAL": "MANUAL",
+    "ALTCTL": "ALTCTL",
+    "POSCTL": "POSCTL",
+    "ACRO": "ACRO",
+    "STABILIZED": "STABILIZED",
+}
+_LANDED: dict[str, LandedKind] = {
+    "UNKNOWN": "undefined",
+    "ON_GROUND": "on_ground",
+    "IN_AIR": "in_air",
+    "TAKING_OFF": "takeoff",
+    "LANDING": "landing",
+}
+_mavsdk_log_routed = False
+
+
+def _route_mavsdk_log() -> None:
+    """Send MAVSDK's own log lines to structlog instead of stdout (once per process)."""
+    global _mavsdk_log_routed
+    if _mavsdk_log_routed:
+        return
+    from mavsdk import LogLevel, log_subscribe
+
+    mlog = structlog.get_logger("mavsdk")
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        if level >= LogLevel.WARN:
+            mlog.warning("mavsdk", message=message)
+        else:
+            mlog.debug("mavsdk", message=message)
+        return True
+
+    log_subscribe(handler)
+    _mavsdk_log_routed = True
+
+
+class MavsdkLink:
+    """An ``AutopilotLink`` to PX4 through MAVSDK."""
+
+    def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self._clock = clock
+        self._url = mavsdk_url(parse_url(config.url))
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._telemetry: Any = None
+        self._offboard: Any = None
+        self._action: Any = None
+        self._subs: list[tuple[Callable[[Any], None], Any]] = []
+        self._tasks: list[asyncio.Task[None]] = []
+        self._attitude: Any = None
+        self._rates: Any = None
+        self._armed = False
+        self._mode = "UNKNOWN"
+        self._last_mode_s = -math.inf
+        self._connected_flag = False
+        self._since_s = math.nan
+        self.setpoints_sent = {"guidance": 0, "hold": 0}
+        self.bad_frames = 0  # MAVSDK drops bad frames itself and does not count them for us
+        self._states: Topic[VehicleState] = Topic("vehicle_state")
+        self._modes: Topic[ModeStatus] = Topic("mode")
+        self._landed: Topic[LandedStatus] = Topic("landed")
+        self._health: Topic[LinkHealth] = Topic("link_health")
+
+    @property
+    def kind(self) -> AutopilotKind:
+        return "px4"
+
+    @property
+    def offboard_mode(self) -> str:
+        return "OFFBOARD"
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    async def __aenter__(self) -> MavsdkLink:
+        from mavsdk import ComponentType, Configuration, Mavsdk
+        from mavsdk.autopilot import Autopilot
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.telemetry import Telemetry
+
+        _route_mavsdk_log()
+        loop = self._loop = asyncio.get_running_loop()
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        cfg.system_id = self.config.system_id
+        cfg.component_id = self.config.component_id
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            self._mavsdk.add_any_connection_with_handle(self._url)
+        except Exception as e:
+            self._destroy()
+            raise LinkError("CONNECTION_ERROR", "connect", f"{self._url}: {e}") from e
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def on_system(system: Any) -> None:
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
+
+        handle = self._mavsdk.first_autopilot_async(self.config.connect_timeout_s, on_system)
+        try:
+            system = await fut
+        finally:
+            self._mavsdk.cancel_first_autopilot(handle)
+        if system is None:
+            self._destroy()
+            raise LinkError(
+                "TIMEOUT", "connect",
+                f"no autopilot on {self._url} within {self.config.connect_timeout_s} s",
+            )
+        if system.autopilot_type() not in (Autopilot.PX4, Autopilot.UNKNOWN):
+            self._destroy()
+            raise LinkError("WRONG_AUTOPILOT", "connect", f"{system.autopilot_type()!r} is not PX4")
+        self._system = system
+        self._telemetry = Telemetry(system)
+        self._offboard = Offboard(system)
+        self._action = Action(system)
+        self._subscribe()
+        self._tasks.append(asyncio.create_task(self._health_loop(), name="mavsdk-health"))
+        log.info("link_connected", autopilot="px4", backend="mavsdk", url=self._url)
+        return self
+
+    def _subscribe(self) -> None:
+        assert self._loop is not None
+        loop = self._loop
+        tel = self._telemetry
+
+        def threadsafe(fn: Callable[[Any], None]) -> Callable[[Any, Any], None]:
+            def cb(data: Any, _user: Any) -> None:
+                loop.call_soon_threadsafe(fn, data)
+
+            return cb
+
+        pairs: list[tuple[str, Callable[[Any], None]]] = [
+            ("position_velocity_ned", self._on_pos_vel),
+            ("attitude_euler", self._on_attitude),
+            ("attitude_angular_velocity_body", self._on_rates),
+            ("flight_mode", self._on_flight_mode),
+            ("armed", self._on_armed),
+            ("landed_state", self._on_landed),
+        ]
+        for name, fn in pairs:
+            handle = getattr(tel, f"subscribe_{name}")(threadsafe(fn))
+            self._subs.append((getattr(tel, f"unsubscribe_{name}"), handle))
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        for unsubscribe, handle in self._subs:
+            unsubscribe(handle)
+        self._subs = []
+        for topic in (self._states, self._modes, self._landed, self._health):
+            topic.close()
+        self._destroy()
+
+    def _destroy(self) -> None:
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+        self._mavsdk = self._system = self._telemetry = self._offboard = self._action = None
+
+    # -- telemetry callbacks (on the loop) -------------------------------------------------
+
+    def _on_attitude(self, att: Any) -> None:
+        self._attitude = att
+
+    def _on_rates(self, rates: Any) -> None:
+        self._rates = rates
+
+    def _on_pos_vel(self, pv: Any) -> None:
+        att, rates = self._attitude, self._rates
+        p, v = pv.position, pv.velocity
+        self._states.publish(
+            VehicleState(
+                time_s=self._clock(),
+                north_m=float(p.north_m),
+                east_m=float(p.east_m),
+                down_m=float(p.down_m),
+                vn_m_s=float(v.north_m_s),
+                ve_m_s=float(v.east_m_s),
+                vd_m_s=float(v.down_m_s),
+                roll_rad=math.radians(att.roll_deg) if att else 0.0,
+                pitch_rad=math.radians(att.pitch_deg) if att else 0.0,
+                yaw_rad=math.radians(att.yaw_deg) if att else math.nan,
+                roll_rate_rad_s=float(rates.roll_rad_s) if rates else 0.0,
+                pitch_rate_rad_s=float(rates.pitch_rad_s) if rates else 0.0,
+                yaw_rate_rad_s=float(rates.yaw_rad_s) if rates else 0.0,
+            )
+        )
+
+    def _publish_mode(self) -> None:
+        self._last_mode_s = now = self._clock()
+        self._modes.publish(ModeStatus(now, self._mode, self._armed))
+
+    def _on_flight_mode(self, mode: Any) -> None:
+        self._mode = _FLIGHT_MODES.get(mode.name, f"UNKNOWN({mode.name})")
+        self._publish_mode()
+
+    def _on_armed(self, armed: Any) -> None:
+        if bool(armed) != self._armed:
+            self._armed = bool(armed)
+            self._publish_mode()
+
+    def _on_landed(self, state: Any) -> None:
+        self._landed.publish(LandedStatus(self._clock(), _LANDED.get(state.name, "undefined")))
+
+    async def _health_loop(self) -> None:
+        last_pub = -math.inf
+        while True:
+            now = self._clock()
+            connected = bool(self._system is not None and self._system.is_connected())
+            if connected and not self._connected_flag:
+                self._since_s = now
+            h = LinkHealth(now, connected, now - self._last_mode_s,
+                           self._since_s if connected else math.nan, self.bad_frames)
+            if connected != self._connected_flag or now - last_pub >= 1.0:
+                if connected != self._connected_flag:
+                    log.warning("link_up" if connected else "link_lost")
+                self._connected_flag = connected
+                self._health.publish(h)
+                last_pub = now
+            await asyncio.sleep(0.1)
+
+    def vehicle_states(self) -> AsyncIterator[VehicleState]:
+        return self._states.subscribe()
+
+    def mode_statuses(self) -> AsyncIterator[ModeStatus]:
+        return self._modes.subscribe()
+
+    def landed_statuses(self) -> AsyncIterator[LandedStatus]:
+        return self._landed.subscribe()
+
+    def link_healths(self) -> AsyncIterator[LinkHealth]:
+        return self._health.subscribe()
+
+    # -- commands --------------------------------------------------------------------------
+
+    async def send_setpoint(self, setpoint: Setpoint) -> None:
+        from mavsdk.plugins.offboard import OffboardError, PositionNedYaw
+
+        values = (setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_rad)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"setpoint must be finite, got {setpoint!r}")
+        if self._offboard is None:
+            raise LinkError("NOT_CONNECTED", "send_setpoint")
+        try:
+            self._offboard.set_position_ned(
+                PositionNedYaw(setpoint.north_m, setpoint.east_m, setpoint.down_m,
+                               math.degrees(setpoint.yaw_rad))
+            )
+        except OffboardError as e:
+            raise LinkError(e.result.name, "send_setpoint") from e
+        self.setpoints_sent[setpoint.kind] += 1
+
+    async def _blocking(self, origin: str, fn: Callable[[], Any]) -> None:
+        from mavsdk import MavsdkError
+
+        loop = asyncio.get_running_loop()
+        try:
+            await loop.run_in_executor(None, fn)
+        except MavsdkError as e:
+            result = getattr(getattr(e, "result", None), "name", "FAILED")
+            raise LinkError(result, origin, str(e)) from e
+
+    async def set_mode(self, mode: str) -> None:
+        if self._offboard is None or self._action is None:
+            raise LinkError("NOT_CONNECTED", f"set_mode({mode})")
+        if mode == "OFFBOARD":
+            await self._blocking("set_mode(OFFBOARD)", self._offboard.start)
+        elif mode == "AUTO.LOITER":
+            await self._blocking("set_mode(AUTO.LOITER)", self._action.hold)
+        elif mode == "AUTO.LAND":
+            await self._blocking("set_mode(AUTO.LAND)", self._action.land)
+        else:
+            raise LinkError("UNSUPPORTED", f"set_mode({mode})",
+                            "MAVSDK backend: OFFBOARD, AUTO.LOITER, AUTO.LAND")
+        log.info("mode_requested", mode=mode)
+
+    async def arm(self) -> None:
+        if self._action is None:
+            raise LinkError("NOT_CONNECTED", "arm")
+        await self._blocking("arm", self._action.arm)
+
+    async def takeoff(self, *, altitude_m: float) -> None:
+        raise LinkError("UNSUPPORTED", "takeoff", "on PX4 ofpilot climbs with OFFBOARD setpoints")

@@ -1,0 +1,88 @@
+"""Flight-mode numbers of PX4 and ArduCopter (MAVLink ``custom_mode``).
+
+PX4 packs its mode as ``main << 16 | sub << 24`` (px4_custom_mode.h); ArduCopter uses the plain
+mode number. Names here are the ones ofpilot logs and accepts in ``set_mode``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+AutopilotKind = Literal["px4", "ardupilot"]
+
+# PX4 main modes and AUTO sub modes (src/modules/commander/px4_custom_mode.h).
+PX4_MODES: dict[str, tuple[int, int]] = {
+    "MANUAL": (1, 0),
+    "ALTCTL": (2, 0),
+    "POSCTL": (3, 0),
+    "AUTO.READY": (4, 1),
+    "AUTO.TAKEOFF": (4, 2),
+    "AUTO.LOITER": (4, 3),
+    "AUTO.MISSION": (4, 4),
+    "AUTO.RTL": (4, 5),
+    "AUTO.LAND": (4, 6),
+    "ACRO": (5, 0),
+    "OFFBOARD": (6, 0),
+    "STABILIZED": (7, 0),
+}
+PX4_OFFBOARD = "OFFBOARD"
+
+# ArduCopter flight modes (ArduCopter/mode.h).
+COPTER_MODES: dict[str, int] = {
+    "STABILIZE": 0,
+    "ACRO": 1,
+    "ALT_HOLD": 2,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "CIRCLE": 7,
+    "LAND": 9,
+    "POSHOLD": 16,
+    "BRAKE": 17,
+}
+COPTER_GUIDED = "GUIDED"
+
+
+def px4_custom_mode(name: str) -> int:
+    """``custom_mode`` of a PX4 mode name (``OFFBOARD`` -> 393216)."""
+    try:
+        main, sub = PX4_MODES[name]
+    except KeyError:
+        raise ValueError(f"unknown PX4 mode {name!r} (known: {sorted(PX4_MODES)})") from None
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """Name of a PX4 ``custom_mode`` (``UNKNOWN(n)`` if not a known one)."""
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    for name, (m, s) in PX4_MODES.items():
+        if m == main and (s == sub or (m != 4 and sub == 0)):
+            return name
+    return f"UNKNOWN({custom_mode})"
+
+
+def copter_mode_name(custom_mode: int) -> str:
+    for name, n in COPTER_MODES.items():
+        if n == custom_mode:
+            return name
+    return f"UNKNOWN({custom_mode})"
+
+
+def copter_custom_mode(name: str) -> int:
+    try:
+        return COPTER_MODES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown ArduCopter mode {name!r} (known: {sorted(COPTER_MODES)})"
+        ) from None
+
+
+def mode_name(kind: AutopilotKind, custom_mode: int) -> str:
+    return px4_mode_name(custom_mode) if kind == "px4" else copter_mode_name(custom_mode)
+
+
+def offboard_mode(kind: AutopilotKind) -> str:
+    """The mode in which the autopilot follows our setpoints."""
+    return PX4_OFFBOARD if kind == "px4" else COPTER_GUIDED

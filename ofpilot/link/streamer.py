@@ -1,0 +1,242 @@
+"""The setpoint streamer: drives the engage machine from the link at a fixed rate.
+
+Guidance writes the latest-setpoint cell (``write``) at its own slow rate; ``run`` sends what
+the engage machine decides at ``setpoint_rate_hz`` and, whatever ends it, sends an explicit
+hold-here target as its last act (ArduPilot keeps flying to a position target forever).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+
+import structlog
+
+from ofpilot.link.config import LinkConfig
+from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings, GuidanceInput
+from ofpilot.link.topic import Topic
+from ofpilot.link.types import AutopilotLink, LinkError
+from ofpilot.messages import Setpoint, VehicleState
+
+log = structlog.get_logger("ofpilot.link.streamer")
+
+
+def engage_settings(config: LinkConfig, *, offboard_mode: str) -> EngageSettings:
+    return EngageSettings(
+        offboard_mode=offboard_mode,
+        hold_after_takeover=config.hold_after_takeover,
+        setpoint_frame=config.setpoint_frame,
+        reproject_setpoint=config.reproject_setpoint,
+        stale_setpoint_s=config.stale_setpoint_s,
+        telemetry_timeout_s=config.telemetry_timeout_s,
+        engage_min_stream_s=config.engage_min_stream_s,
+        stream_gap_s=config.stream_gap_s,
+    )
+
+
+class SetpointStreamer:
+    """Streams setpoints to ``link`` and reports engage events.
+
+    Parameters
+    ----------
+    link
+        A connected ``AutopilotLink``.
+    config
+        The ``[link]`` section (rate, engage policy, switches, timeouts).
+    clock
+        Monotonic clock, s; must be the one the link stamps telemetry with.
+    """
+
+    def __init__(
+        self,
+        link: AutopilotLink,
+        config: LinkConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.link = link
+        self.config = config
+        self._clock = clock
+        self.machine = EngageMachine(engage_settings(config, offboard_mode=link.offboard_mode))
+        self.events: Topic[EngageEvent] = Topic("engage_events", depth=256)
+        self.sent: Topic[Setpoint] = Topic("setpoints_sent", depth=256)
+        self.send_times_s: list[float] = []
+        self.sent_counts = {"guidance": 0, "hold": 0}
+        self._engaged = asyncio.Event()
+        self._stream_up = asyncio.Event()
+
+    # -- guidance side ---------------------------------------------------------------------
+
+    def write(self, value: GuidanceInput) -> None:
+        """Guidance's latest decision (Command, Hold or Setpoint, in the guidance frame)."""
+        self.machine.on_guidance(value, time_s=self._clock())
+
+    def guidance_pose(self, state: VehicleState) -> VehicleState:
+        """``state`` (local frame) as guidance must see it: relative to the pose at engage."""
+        return self.machine.to_guidance_frame(state)
+
+    async def wait_engaged(self) -> None:
+        await self._engaged.wait()
+
+    def subscribe_events(self) -> AsyncIterator[EngageEvent]:
+        return self.events.subscribe()
+
+    # -- the loop --------------------------------------------------------------------------
+
+    def _handle(self, events: list[EngageEvent]) -> None:
+        for e in events:
+            level = "warning" if e.name in ("takeover", "fault", "disarmed", "engage_refused") else "info"
+            getattr(log, level)(e.name, state=self.machine.state, **e.detail)
+            if e.name == "engaged":
+                self._engaged.set()
+            elif e.name in ("takeover", "fault", "disarmed"):
+                self._engaged.clear()
+            self.events.publish(e)
+
+    async def _send(self, now: float) -> None:
+        sp, events = self.machine.tick(time_s=now)
+        self._handle(events)
+        if sp is None:
+            return
+        try:
+            await self.link.send_setpoint(sp)
+        except LinkError as e:
+            log.warning("setpoint_not_sent", result=e.result)
+            return
+        self.machine.on_sent(time_s=now)
+        self.sent_counts[sp.kind] += 1
+        self.send_times_s.append(now)
+        if len(self.send_times_s) > 100_000:
+            del self.send_times_s[:50_000]
+        self.sent.publish(sp)
+        self._stream_up.set()
+
+    async def _poses(self) -> None:
+        async for s in self.link.vehicle_states():
+            self._handle(self.machine.on_pose(s))
+
+    async def _modes(self) -> None:
+        async for m in self.link.mode_statuses():
+            events = self.machine.on_mode(m)
+            self._handle(events)
+            if any(e.name in ("takeover", "disarmed") for e in events):
+                # Replace the last guidance target at once (MAVSDK re-sends the latest one).
+                await self._send(self._clock())
+
+    async def _health(self) -> None:
+        async for h in self.link.link_healths():
+            self._handle(self.machine.on_link(
+                time_s=h.time_s, connected=h.connected, since_s=h.connected_since_s))
+
+    async def _ticks(self) -> None:
+        period = 1.0 / self.config.setpoint_rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            await self._send(self._clock())
+            next_t += period
+            delay = next_t - loop.time()
+            if delay < -period:  # fell more than a period behind: re-phase, never burst
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(delay)
+
+    async def run(self) -> None:
+        """Stream until cancelled; the last act is an explicit hold-here target."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._poses(), name="streamer-poses")
+                tg.create_task(self._modes(), name="streamer-modes")
+                tg.create_task(self._health(), name="streamer-health")
+                tg.create_task(self._ticks(), name="streamer-ticks")
+                if self.config.engage == "auto":
+                    tg.create_task(self._auto_engage(), name="streamer-auto-engage")
+        finally:
+            await self._final_hold()
+
+    async def _final_hold(self) -> None:
+        sp = self.machine.final_hold(time_s=self._clock())
+        if sp is None:
+            log.warning("final_hold_skipped", reason="no pose")
+            return
+        for _ in range(self.config.final_hold_count):
+            try:
+                await self.link.send_setpoint(sp)
+            except (LinkError, OSError) as e:
+                log.warning("final_hold_failed", error=str(e))
+                return
+        self.sent_counts["hold"] += self.config.final_hold_count
+        log.info("final_hold_sent", north_m=sp.north_m, east_m=sp.east_m, down_m=sp.down_m,
+                 yaw_rad=sp.yaw_rad)
+
+    # -- auto policy (simulation) ----------------------------------------------------------
+
+    async def _auto_engage(self) -> None:
+        """Switch mode, arm (retrying through pre-arm checks), climb to the start altitude."""
+        cfg = self.config
+        while self.machine.pose is None or not self.machine.mode:
+            await asyncio.sleep(0.05)
+        # Setpoints must already be flowing before PX4 accepts OFFBOARD and arming.
+        await asyncio.sleep(cfg.engage_min_stream_s + 0.2)
+        link = self.link
+        await link.set_mode(link.offboard_mode)
+        deadline = self._clock() + cfg.arm_timeout_s
+        while True:
+            try:
+                await link.arm()
+                break
+            except LinkError as e:
+                if self._clock() > deadline:
+                    raise
+                log.warning("arm_retry", result=e.result)
+                await asyncio.sleep(1.0)
+        await asyncio.wait_for(self._engaged.wait(), 5.0)
+        if link.kind == "ardupilot":
+            self.machine.set_quiet(True)  # ArduPilot flies its own takeoff
+            try:
+                await link.takeoff(altitude_m=cfg.start_altitude_m)
+                await self._wait_altitude(cfg.start_altitude_m)
+            finally:
+                self.machine.set_quiet(False)
+        else:
+            o = self.machine.origin
+            yaw = o.yaw_rad if o is not None else 0.0
+            climb = Setpoint(self._clock(), 0.0, 0.0, -cfg.start_altitude_m, yaw)
+            if cfg.setpoint_frame == "local" and o is not None:
+                climb = Setpoint(climb.time_s, o.north_m, o.east_m, o.down_m - cfg.start_altitude_m, yaw)
+            self.write(climb)
+            while True:
+                await self._wait_altitude(cfg.start_altitude_m, timeout_s=1.0, fail=False)
+                o2 = self.machine.origin
+                p = self.machine.pose
+                if o2 is not None and p is not None and o2.down_m - p.down_m > cfg.start_altitude_m - 0.15:
+                    break
+                self.write(climb)  # keep the cell fresh during the climb
+        log.info("auto_engage_done", altitude_m=cfg.start_altitude_m)
+
+    async def _wait_altitude(self, altitude_m: float, *, timeout_s: float = 30.0, fail: bool = True) -> None:
+        t_end = self._clock() + timeout_s
+        while self._clock() < t_end:
+            o, p = self.machine.origin, self.machine.pose
+            if o is not None and p is not None and o.down_m - p.down_m > altitude_m - 0.15:
+                return
+            await asyncio.sleep(0.05)
+        if fail:
+            raise LinkError("TIMEOUT", "takeoff", f"did not reach {altitude_m} m")
+
+
+def period_stats_ms(times_s: list[float]) -> dict[str, float]:
+    """p50 / p99 / max of the intervals between consecutive send times, ms."""
+    import numpy as np
+
+    if len(times_s) < 3:
+        return {"n": float(len(times_s)), "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
+    d = np.diff(np.asarray(times_s, dtype=np.float64)) * 1000.0
+    return {
+        "n": float(d.size),
+        "p50_ms": float(np.percentile(d, 50)),
+        "p99_ms": float(np.percentile(d, 99)),
+        "max_ms": float(d.max()),
+    }

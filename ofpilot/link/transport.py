@@ -1,0 +1,261 @@
+"""Byte transports on asyncio: UDP (listen or send), TCP (client with reconnect), serial.
+
+They move bytes only; MAVLink framing is pymavlink's job (``ofpilot.link.mavlink_io``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+
+from ofpilot.link.url import Endpoint
+
+log = structlog.get_logger("ofpilot.link.transport")
+
+OnBytes = Callable[[bytes], None]
+
+
+class Transport:
+    """A byte pipe to one autopilot. ``send`` never blocks; received bytes go to ``on_bytes``."""
+
+    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
+        self.endpoint = endpoint
+        self._on_bytes = on_bytes
+        self.bytes_in = 0
+        self.bytes_out = 0
+
+    def _deliver(self, data: bytes) -> None:
+        self.bytes_in += len(data)
+        self._on_bytes(data)
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    async def start(self) -> None:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+
+class _Datagram(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        self.owner._datagram(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the peer is down: expected during a link drop.
+        log.debug("udp_error", error=str(exc))
+
+
+class UdpTransport(Transport):
+    """``udpin``: bind and answer the last sender. ``udpout``: send to a fixed address."""
+
+    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
+        super().__init__(endpoint, on_bytes)
+        self._tr: asyncio.DatagramTransport | None = None
+        self._peer: tuple[str, int] | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            tr, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagram(self), local_addr=(ep.host, ep.port), family=socket.AF_INET
+            )
+        else:
+            tr, _ = await loop.create_datagram_endpoint(
+                lambda: _Datagram(self), local_addr=("0.0.0.0", 0), family=socket.AF_INET
+            )
+            self._peer = (ep.host, ep.port)
+        self._tr = tr
+
+    @property
+    def local_port(self) -> int:
+        assert self._tr is not None
+        return int(self._tr.get_extra_info("sockname")[1])
+
+    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.endpoint.kind == "udpin":
+            self._peer = addr
+        self._deliver(data)
+
+    def send(self, data: bytes) -> None:
+        if self._tr is None or self._peer is None:
+            return  # udpin with no peer heard yet: nobody to send to
+        self._tr.sendto(data, self._peer)
+        self.bytes_out += len(data)
+
+    async def close(self) -> None:
+        if self._tr is not None:
+            self._tr.close()
+            self._tr = None
+
+
+class TcpClientTransport(Transport):
+    """Connects to ``host:port`` and reconnects (every ``retry_s``) when the stream drops."""
+
+    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes, *, retry_s: float = 0.5) -> None:
+        super().__init__(endpoint, on_bytes)
+        self._retry_s = retry_s
+        self._writer: asyncio.StreamWriter | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._connected = asyncio.Event()
+
+    async def start(self) -> None:
+        self._task = asyncio.create_task(self._run(), name="tcp-client")
+        # The first connection must work (a clear error, not a silent retry loop).
+        done, _ = await asyncio.wait(
+            [asyncio.ensure_future(self._connected.wait()), self._task],
+            timeout=5.0,
+            return_when=asyncio.FIRST_COMPLETED,
+        )
+        if self._task in done:
+            self._task.result()
+        if not self._connected.is_set():
+            await self.close()
+            raise ConnectionError(f"could not connect to {self.endpoint}")
+
+    async def _run(self) -> None:
+        ep = self.endpoint
+        first = True
+        while True:
+            try:
+                reader, writer = await asyncio.open_connection(ep.host, ep.port)
+            except OSError as e:
+                if first:
+                    raise ConnectionError(f"could not connect to {ep}: {e}") from e
+                await asyncio.sleep(self._retry_s)
+                continue
+            first = False
+            self._writer = writer
+            self._connected.set()
+            log.info("tcp_connected", endpoint=str(ep))
+            try:
+                while data := await reader.read(65536):
+                    self._deliver(data)
+            except OSError as e:
+                log.warning("tcp_read_failed", error=str(e))
+            finally:
+                self._writer = None
+                writer.close()
+                with contextlib.suppress(OSError):
+                    await writer.wait_closed()
+            log.warning("tcp_disconnected", endpoint=str(ep))
+            await asyncio.sleep(self._retry_s)
+
+    def send(self, data: bytes) -> None:
+        w = self._writer
+        if w is None or w.is_closing():
+            return
+        w.write(data)
+        self.bytes_out += len(data)
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await self._task
+            self._task = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+class TcpServerTransport(Transport):
+    """``tcpin``: accept clients on ``host:port``; send to every connected client."""
+
+    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
+        super().__init__(endpoint, on_bytes)
+        self._server: asyncio.Server | None = None
+        self._writers: set[asyncio.StreamWriter] = set()
+
+    async def start(self) -> None:
+        self._server = await asyncio.start_server(
+            self._client, self.endpoint.host, self.endpoint.port
+        )
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers.add(writer)
+        try:
+            while data := await reader.read(65536):
+                self._deliver(data)
+        except OSError:
+            pass
+        finally:
+            self._writers.discard(writer)
+            writer.close()
+
+    def send(self, data: bytes) -> None:
+        for w in list(self._writers):
+            if not w.is_closing():
+                w.write(data)
+                self.bytes_out += len(data)
+
+    async def close(self) -> None:
+        for w in list(self._writers):
+            w.close()
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+
+
+class SerialTransport(Transport):
+    """A serial port (pyserial) read through the event loop's reader callback."""
+
+    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
+        super().__init__(endpoint, on_bytes)
+        self._port: Any = None
+
+    async def start(self) -> None:
+        import serial  # pyserial; only needed for serial links
+
+        try:
+            self._port = serial.Serial(
+                self.endpoint.device, self.endpoint.baud, timeout=0, write_timeout=0
+            )
+        except (serial.SerialException, OSError) as e:
+            raise ConnectionError(f"could not open {self.endpoint}: {e}") from e
+        asyncio.get_running_loop().add_reader(self._port.fileno(), self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = self._port.read(self._port.in_waiting or 1)
+        except OSError as e:
+            log.warning("serial_read_failed", error=str(e))
+            return
+        if data:
+            self._deliver(bytes(data))
+
+    def send(self, data: bytes) -> None:
+        if self._port is None:
+            return
+        try:
+            self._port.write(data)
+            self.bytes_out += len(data)
+        except Exception as e:  # pyserial's write timeout when the buffer is full
+            log.warning("serial_write_dropped", error=str(e), size=len(data))
+
+    async def close(self) -> None:
+        if self._port is not None:
+            asyncio.get_running_loop().remove_reader(self._port.fileno())
+            self._port.close()
+            self._port = None
+
+
+def make_transport(endpoint: Endpoint, on_bytes: OnBytes) -> Transport:
+    """The transport for ``endpoint`` (not started)."""
+    if endpoint.kind in ("udpin", "udpout"):
+        return UdpTransport(endpoint, on_bytes)
+    if endpoint.kind == "tcpout":
+        return TcpClientTransport(endpoint, on_bytes)
+    if endpoint.kind == "tcpin":
+        return TcpServerTransport(endpoint, on_bytes)
+    return SerialTransport(endpoint, on_bytes)
