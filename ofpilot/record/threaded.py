@@ -3,8 +3,8 @@
 Same writing methods as ``Recorder``; each call only stamps the record, copies any image and
 hands it to a bounded queue (``put_nowait``), so it never blocks the caller. A writer thread
 encodes (JPEG/PNG/JSON) and writes. When the queue is full the record is dropped and counted;
-the writer reports drops as ``recorder.dropped`` events in the log (at most once per second of
-log time) and as a structlog warning.
+the writer reports drops as ``recorder.dropped`` events in the log, stamped with the time of
+the last dropped record (at most once per second of log time), and as a structlog warning.
 """
 
 from __future__ import annotations
@@ -69,6 +69,7 @@ class ThreadedRecorder:
         self._dropped = 0
         self._reported = 0
         self._last_report_s: float | None = None
+        self._last_drop_s: float | None = None
         self._error: BaseException | None = None
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="ofpilot-recorder", daemon=True)
@@ -108,6 +109,7 @@ class ThreadedRecorder:
         except queue.Full:
             with self._lock:
                 self._dropped += 1
+                self._last_drop_s = kwargs.get("log_time_s", _record_time(args))
 
     def _run(self) -> None:
         while True:
@@ -126,12 +128,11 @@ class ThreadedRecorder:
 
     def _report_drops(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
         with self._lock:
-            total = self._dropped
+            total, t_s = self._dropped, self._last_drop_s
         if total == self._reported:
             return
-        t_s = kwargs.get("log_time_s")
-        if t_s is None:
-            t_s = _record_time(args)
+        if t_s is None:  # the dropped record had no time: stamp with the one just written
+            t_s = kwargs.get("log_time_s", _record_time(args))
         if t_s is None:
             return
         if self._last_report_s is not None and t_s - self._last_report_s < DROP_REPORT_INTERVAL_S:
