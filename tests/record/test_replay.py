@@ -1,0 +1,139 @@
+"""Replay: a recorded flight through the same flow and guidance code gives the same commands."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ofpilot.config import OfpilotConfig
+from ofpilot.flow import FlowEstimator, prepare_frame
+from ofpilot.flow.config import FlowConfig
+from ofpilot.guidance import Guidance, GuidanceConfig
+from ofpilot.messages import CameraIntrinsics, Command, Hold
+from ofpilot.record import LogReader, Recorder
+from ofpilot.record.config import RecordConfig
+from ofpilot.record.replay import ReplayConfig, ReplayError, replay_log
+from tests.record._flight import WAYPOINTS, FakeEstimator, fly
+
+CONFIG = OfpilotConfig()
+INTRINSICS = CameraIntrinsics.from_hfov(width_px=320, height_px=240, hfov_rad=math.radians(60))
+
+
+def record_flight(path: Path, *, inputs: bool = True, tamper: bool = False) -> list[Any]:
+    """Fly the synthetic flight with the real flow and guidance core into ``path``."""
+    rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
+    rec.intrinsics(INTRINSICS)
+    target: Any = rec
+    if not inputs or tamper:
+        target = _Filter(rec, inputs=inputs, tamper=tamper)
+    outputs = fly(
+        target,
+        estimator=FlowEstimator(CONFIG.flow, INTRINSICS),
+        guidance=Guidance(CONFIG.guidance, WAYPOINTS),
+        prepare=lambda f: prepare_frame(f, config=CONFIG.flow),
+        seconds=4.0,
+    )
+    rec.close()
+    return outputs
+
+
+class _Filter:
+    """Passes everything to the recorder; can drop the tick inputs or falsify commands."""
+
+    def __init__(self, rec: Recorder, *, inputs: bool, tamper: bool) -> None:
+        self._rec, self._inputs, self._tamper = rec, inputs, tamper
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rec, name)
+
+    def guidance(self, out: Command | Hold, **kw: Any) -> None:
+        if self._tamper and isinstance(out, Command):
+            out = dataclasses.replace(out, yaw_rate_rad_s=out.yaw_rate_rad_s + 1e-9)
+        self._rec.guidance(out, **(kw if self._inputs else {}))
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Any]]:
+    path = tmp_path_factory.mktemp("replay") / "flight.mcap"
+    return path, record_flight(path)
+
+
+def test_replay_with_the_recorded_config_is_identical(flight: tuple[Path, list[Any]]) -> None:
+    path, outputs = flight
+    report = replay_log(LogReader(path))
+    assert report.identical, report.summary()
+    assert report.frames == 33
+    assert report.flow_compared == 32  # the first frame has no predecessor
+    assert report.guidance_ticks == 4
+    assert list(report.outputs) == outputs
+    assert any(isinstance(o, Command) for o in outputs)
+
+
+def test_replay_with_a_new_config_reports_what_changes(flight: tuple[Path, list[Any]]) -> None:
+    path, _ = flight
+    new = ReplayConfig(
+        camera=CONFIG.camera,
+        flow=CONFIG.flow,
+        guidance=GuidanceConfig(k_p_rl=0.5, cruise_speed_m_s=0.5),
+    )
+    report = replay_log(LogReader(path), config=new)
+    assert report.flow_mismatches == 0  # the flow section did not change
+    assert report.guidance_mismatches > 0
+    assert not report.identical
+    assert any("yaw_rate_rad_s" in d.detail for d in report.differences)
+
+
+def test_replay_with_a_new_flow_config_changes_the_samples(flight: tuple[Path, list[Any]]) -> None:
+    path, _ = flight
+    new = ReplayConfig(camera=CONFIG.camera, flow=FlowConfig(alpha=2.0), guidance=CONFIG.guidance)
+    report = replay_log(LogReader(path), config=new)
+    assert report.flow_mismatches > 0
+    assert report.differences[0].channel == "flow"
+
+
+def test_replay_detects_a_recorded_command_that_the_code_does_not_give(tmp_path: Path) -> None:
+    outputs = record_flight(tmp_path / "tampered.mcap", tamper=True)
+    report = replay_log(LogReader(tmp_path / "tampered.mcap"))
+    n_commands = sum(isinstance(o, Command) for o in outputs)
+    assert n_commands > 0
+    assert report.flow_mismatches == 0
+    assert report.guidance_mismatches == n_commands
+
+
+def test_replay_without_recorded_inputs_matches_by_time(tmp_path: Path) -> None:
+    record_flight(tmp_path / "plain.mcap", inputs=False)
+    report = replay_log(LogReader(tmp_path / "plain.mcap"))
+    assert report.identical, report.summary()
+    assert report.guidance_ticks == 4
+
+
+def test_replay_feeds_the_recorded_body_rates_to_the_estimator(tmp_path: Path) -> None:
+    # FakeEstimator adds the yaw rate to M_left: replay without the rates would differ.
+    rec = Recorder.open(
+        tmp_path / "r.mcap", config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json")
+    )
+    fly(rec, estimator=FakeEstimator(), guidance=Guidance(CONFIG.guidance, WAYPOINTS))
+    rec.close()
+    report = replay_log(LogReader(tmp_path / "r.mcap"), estimator_factory=FakeEstimator)
+    assert report.identical, report.summary()
+    lossy = replay_log(
+        LogReader(tmp_path / "r.mcap"),
+        estimator_factory=lambda c, i: FakeEstimator(gain=1.01),
+    )
+    assert lossy.flow_mismatches == lossy.flow_compared > 0
+
+
+def test_a_log_without_configuration_cannot_be_replayed(tmp_path: Path) -> None:
+    with Recorder.open(tmp_path / "n.mcap", config=RecordConfig()) as rec:
+        rec.event(1.0, "x")
+    with pytest.raises(ReplayError, match="no recorded configuration"):
+        replay_log(LogReader(tmp_path / "n.mcap"))
+    with pytest.raises(ReplayError, match="nothing to replay"):
+        replay_log(
+            LogReader(tmp_path / "n.mcap"),
+            config=ReplayConfig(CONFIG.camera, CONFIG.flow, CONFIG.guidance),
+        )
