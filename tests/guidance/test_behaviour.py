@@ -6,6 +6,8 @@ import math
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ofpilot.guidance import Guidance, GuidanceConfig, HoldReason, wrap_angle_rad
 from ofpilot.messages import Command, Hold, Waypoint
@@ -103,11 +105,12 @@ def test_strong_symmetric_expansion_turns_sharply_toward_less_eof(
     assert turn * c.yaw_rate_rad_s >= 0.9 * cfg.max_yaw_rate_rad_s
 
 
-def test_a_wall_dead_ahead_still_turns() -> None:
+@pytest.mark.parametrize(("default_turn", "turn"), [("left", -1), ("right", 1)])
+def test_a_wall_dead_ahead_still_turns(default_turn: str, turn: int) -> None:
     """Equal EOF both sides: sign(0) must not mean 'fly straight on'."""
-    cfg = avoidance_only(default_turn="left")
+    cfg = avoidance_only(default_turn=default_turn)
     c = one_tick(cfg, eta_left=0.8, eta_right=0.8)
-    assert c.yaw_rate_rad_s <= -0.9 * cfg.max_yaw_rate_rad_s
+    assert turn * c.yaw_rate_rad_s >= 0.9 * cfg.max_yaw_rate_rad_s
 
 
 def test_frontal_direction_holds_through_noise_inside_the_deadband() -> None:
@@ -264,3 +267,23 @@ def test_no_waypoints_never_reaches_a_goal() -> None:
     assert not g.goal_reached
     assert c.terms["waypoint_index"] == -1.0
     assert c.terms["yaw_rate_waypoint_rad_s"] == 0.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    yaw=st.floats(min_value=-20.0, max_value=20.0),
+    bearing=st.floats(min_value=-math.pi + 1e-3, max_value=math.pi),
+)
+def test_waypoint_turn_always_takes_the_short_way(yaw: float, bearing: float) -> None:
+    wp = Waypoint(north_m=100.0 * math.cos(bearing), east_m=100.0 * math.sin(bearing), down_m=-1.5)
+    c = Guidance(avoidance_only(), [wp]).step(
+        t_s=1.0,
+        samples=samples(1.0, eta_left=0.0, eta_right=0.0, m_left=0.0, m_right=0.0),
+        vehicle=state(1.0, yaw=yaw),
+    )
+    assert isinstance(c, Command)
+    short_way = wrap_angle_rad(bearing - yaw)
+    assert -math.pi < c.terms["e_psi_rad"] <= math.pi
+    assert wrap_angle_rad(c.terms["e_psi_rad"] - short_way) == pytest.approx(0.0, abs=1e-6)
+    if 1e-3 < abs(short_way) < math.pi - 1e-3:  # exactly behind, either way is the short way
+        assert math.copysign(1.0, c.yaw_rate_rad_s) == math.copysign(1.0, short_way)
