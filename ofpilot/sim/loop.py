@@ -193,10 +193,9 @@ def run_flight(
     vparams = cfg.sim.vehicle.params()
 
     intrinsics = cfg.intrinsics()
-    renderer = Renderer(
-        world, intrinsics=intrinsics, mount_pitch_rad=math.radians(cfg.camera.mount_pitch_deg)
-    )
-    estimator = FlowEstimator(cfg.flow, intrinsics)
+    mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
+    renderer = Renderer(world, intrinsics=intrinsics, mount_pitch_rad=mount_pitch)
+    estimator = FlowEstimator(cfg.flow, intrinsics, mount_pitch_rad=mount_pitch)
     guidance = Guidance(cfg.guidance, world.waypoints, origin_down_m=0.0)
     goal = world.waypoints[-1]
     last_index = len(world.waypoints) - 1

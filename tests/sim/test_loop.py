@@ -1,0 +1,136 @@
+"""Closed-loop flights through the real flow and guidance: short, seeded, deterministic."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ofpilot.sim.config import SimConfig, load_sim_config
+from ofpilot.sim.loop import Status, run_flight
+from ofpilot.sim.world import StartPose, load_world, parse_world_toml
+
+CFG = load_sim_config()
+
+# A 4 m wide corridor closed by a wall 9 m ahead; the goal lies straight on, behind the wall,
+# so the waypoint term pulls the vehicle into the wall and only the frontal strategy can turn.
+WALL_AHEAD = """
+name = "wall-ahead"
+time_limit_s = 20.0
+collision_radius_m = 0.499
+[textures.brick]
+kind = "brick"
+seed = 5
+[textures.floor]
+kind = "noise"
+scale_m = 0.15
+seed = 6
+[[waypoints]]
+north_m = 14.0
+east_m = 0.0
+up_m = 1.5
+[[planes]]
+kind = "floor"
+up_m = 0.0
+texture = "floor"
+[[planes]]
+kind = "ceiling"
+up_m = 3.0
+texture = "floor"
+[[boxes]]
+name = "wall ahead"
+min_m = [9.0, -6.0, 0.0]
+max_m = [9.2, 6.0, 3.0]
+texture = "brick"
+[[boxes]]
+min_m = [-3.0, -6.2, 0.0]
+max_m = [9.2, -6.0, 3.0]
+texture = "brick"
+[[boxes]]
+min_m = [-3.0, 6.0, 0.0]
+max_m = [9.2, 6.2, 3.0]
+texture = "brick"
+"""
+
+
+def _goal_distance(world_name: str, north_m: float, east_m: float) -> float:
+    g = load_world(world_name).waypoints[-1]
+    return math.hypot(g.north_m - north_m, g.east_m - east_m)
+
+
+@pytest.mark.parametrize("world", ["l-shape", "t-junction", "ramp", "complex"])
+def test_short_flight_has_no_collision_and_makes_progress(world: str) -> None:
+    w = load_world(world)
+    r = run_flight(w, seed=3, config=CFG, time_limit_s=9.0)
+    assert r.status is not Status.COLLISION
+    assert r.min_distance_m > w.collision_radius_m
+    tr = r.trajectory
+    before = _goal_distance(world, tr[0, 1], tr[0, 2])
+    after = _goal_distance(world, tr[-1, 1], tr[-1, 2])
+    assert before - after > 3.0  # at least 3 m closer to the goal in 9 s at 1 m/s
+    assert r.hold_ticks == 0
+
+
+def test_same_world_seed_and_config_give_the_same_trajectory() -> None:
+    w = load_world("t-junction")
+    a = run_flight(w, seed=11, config=CFG, time_limit_s=5.0)
+    b = run_flight(w, seed=11, config=CFG, time_limit_s=5.0)
+    assert np.array_equal(a.trajectory, b.trajectory)
+    assert a.ticks == b.ticks
+    c = run_flight(w, seed=12, config=CFG, time_limit_s=5.0)
+    assert not np.array_equal(a.trajectory[0], c.trajectory[0])  # another start pose
+
+
+def test_wall_ahead_hands_over_to_the_frontal_strategy_before_the_collision_boundary() -> None:
+    w = parse_world_toml(WALL_AHEAD)
+    start = StartPose(north_m=0.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    r = run_flight(w, seed=0, config=CFG, start=start)
+    tr = r.trajectory
+    frontal = [tk for tk in r.ticks if not tk.held and tk.sigma_eta > 0.5]
+    assert frontal, f"sigma_eta never exceeded 0.5: {[tk.sigma_eta for tk in r.ticks]}"
+    t_take_over = frontal[0].time_s
+    until = tr[tr[:, 0] <= t_take_over]
+    assert until[:, 5].min() > w.collision_radius_m
+    # The wall's face is at north 9 m: the frontal strategy took over with room to turn.
+    assert 9.0 - until[-1, 1] > 2 * w.collision_radius_m
+    # ...and it turned the vehicle away: no collision with the wall.
+    assert r.status is not Status.COLLISION
+
+
+def test_collision_is_detected_and_ends_the_flight() -> None:
+    w = parse_world_toml(WALL_AHEAD)
+    blind = CFG.with_overrides(
+        {
+            "guidance": {
+                "k_p_rl": 0.0,
+                "k_d_rl": 0.0,
+                "k_p_eta": 0.0,
+                "k_d_eta": 0.0,
+                "yaw_rate_compensator": False,
+            }
+        }
+    )
+    start = StartPose(north_m=5.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    r = run_flight(w, seed=0, config=blind, start=start)
+    assert r.status is Status.COLLISION
+    assert r.min_distance_m < w.collision_radius_m
+    assert r.trajectory[-1, 1] > 8.0  # it got to the wall at north 9
+    assert r.flight_time_s < w.time_limit_s
+
+
+def test_reprojection_keeps_the_cruise_speed_and_eq30_alone_does_not() -> None:
+    w = load_world("l-shape")
+    start = StartPose(north_m=-2.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    on = run_flight(w, seed=0, config=CFG, start=start, time_limit_s=6.0)
+    off_cfg = CFG.with_overrides({"sim": {"reproject_setpoints": False}})
+    off = run_flight(w, seed=0, config=off_cfg, start=start, time_limit_s=6.0)
+    speed_on = on.trajectory[on.trajectory[:, 0] > 3.0, 6].mean()
+    speed_off = off.trajectory[off.trajectory[:, 0] > 3.0, 6].mean()
+    assert speed_on == pytest.approx(CFG.guidance.cruise_speed_m_s, rel=0.15)
+    assert speed_off < 0.85 * speed_on
+
+
+def test_rates_must_divide_the_physics_rate() -> None:
+    with pytest.raises(ValueError, match=r"camera\.fps_hz"):
+        SimConfig.model_validate({"camera": {"fps_hz": 7.0}})
