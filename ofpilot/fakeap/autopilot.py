@@ -126,6 +126,10 @@ class ReceivedSetpoint:
     mode: str
     type_mask: int
     frame: int
+    vehicle_north_m: float = math.nan
+    """Where the fake reported the vehicle when the setpoint arrived (local frame), m."""
+    vehicle_east_m: float = math.nan
+    vehicle_down_m: float = math.nan
 
 
 class FakeAutopilot:
@@ -137,14 +141,20 @@ class FakeAutopilot:
         self._rng = random.Random(cfg.seed)
         self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
         self._t0 = time.monotonic()
-        self.truth = TruthState(0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad)
+        self.truth = TruthState(
+            0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad
+        )
         self.ground_down_m = 0.0
         self.armed = False
         self.mode = "POSCTL" if cfg.personality == "px4" else "STABILIZE"
         self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
         self.setpoints: list[ReceivedSetpoint] = []
         self.heartbeats_from_companion = 0
-        self.params = dict(PX4_DEFAULT_PARAMS if cfg.personality == "px4" else COPTER_DEFAULT_PARAMS)
+        self.heartbeat_log: list[tuple[float, str, bool]] = []
+        """(time_s, mode, armed) of every heartbeat that went out."""
+        self.params = dict(
+            PX4_DEFAULT_PARAMS if cfg.personality == "px4" else COPTER_DEFAULT_PARAMS
+        )
         self._param_names = list(self.params)
         self._sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self._endpoints: list[Endpoint] = []
@@ -177,13 +187,18 @@ class FakeAutopilot:
         cfg = self.config
         if cfg.personality == "px4":
             self._endpoints.append(
-                UdpEndpoint(self._on_message, local=cfg.offboard_local, remote=cfg.offboard_remote,
-                            name="offboard")
+                UdpEndpoint(
+                    self._on_message,
+                    local=cfg.offboard_local,
+                    remote=cfg.offboard_remote,
+                    name="offboard",
+                )
             )
             if cfg.gcs_local is not None:
                 self._endpoints.append(
-                    UdpEndpoint(self._on_message, local=cfg.gcs_local, remote=cfg.gcs_remote,
-                                name="gcs")
+                    UdpEndpoint(
+                        self._on_message, local=cfg.gcs_local, remote=cfg.gcs_remote, name="gcs"
+                    )
                 )
         else:
             self._endpoints.append(
@@ -287,7 +302,9 @@ class FakeAutopilot:
 
     def _z_bias_m(self, t: float) -> float:
         cfg = self.config
-        return cfg.z_wander_m * math.sin(2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase)
+        return cfg.z_wander_m * math.sin(
+            2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase
+        )
 
     def _tick(self, dt: float) -> None:
         now = self.now_s
@@ -309,7 +326,10 @@ class FakeAutopilot:
             log.warning("offboard_loss_failsafe", after_s=now - self._last_sp_s)
         if self._failsafe_since is not None and self.mode == "AUTO.LOITER":
             action = int(self.params["COM_OBL_RC_ACT"][0])
-            if now - self._failsafe_since > float(self.params["COM_FAIL_ACT_T"][0]) and action in (0, 4):
+            if now - self._failsafe_since > float(self.params["COM_FAIL_ACT_T"][0]) and action in (
+                0,
+                4,
+            ):
                 self._set_mode("AUTO.LAND", by="failsafe")
                 self._failsafe_since = now
 
@@ -323,8 +343,16 @@ class FakeAutopilot:
         bias = self._z_bias_m(now)
         sp: Setpoint | None
         if not self.armed:
-            self.truth = replace(tr, time_s=now, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0,
-                                 yaw_rate_rad_s=0.0, roll_rad=0.0, pitch_rad=0.0)
+            self.truth = replace(
+                tr,
+                time_s=now,
+                vn_m_s=0.0,
+                ve_m_s=0.0,
+                vd_m_s=0.0,
+                yaw_rate_rad_s=0.0,
+                roll_rad=0.0,
+                pitch_rad=0.0,
+            )
             return
         mode = self.mode
         if mode in ("OFFBOARD", "GUIDED") and self._target is not None:
@@ -340,17 +368,34 @@ class FakeAutopilot:
         elif self._takeoff_down_m is not None and mode in ("AUTO.TAKEOFF", "GUIDED"):
             h = self._hold_here(tr)
             sp = Setpoint(now, h.north_m, h.east_m, self._takeoff_down_m, h.yaw_rad)
-            if abs(tr.down_m - self._takeoff_down_m) < 0.1 and mode == "AUTO.TAKEOFF":
-                self._set_mode("AUTO.LOITER", by="takeoff_done")
+            if abs(tr.down_m - self._takeoff_down_m) < 0.1:
+                if mode == "AUTO.TAKEOFF":
+                    self._set_mode("AUTO.LOITER", by="takeoff_done")
+                else:  # ArduCopter GUIDED takeoff done: hold there as the guided target
+                    self._target = Setpoint(
+                        now, h.north_m, h.east_m, self._takeoff_down_m + bias, h.yaw_rad
+                    )
+                self._takeoff_down_m = None
+                log.info("takeoff_done")
         else:
             h = self._hold_here(tr)
             sp = Setpoint(now, h.north_m, h.east_m, h.down_m, h.yaw_rad)
         on_ground = self._on_ground()
-        if on_ground and sp.down_m >= self.ground_down_m - 0.05:
+        # ArduCopter in GUIDED on the ground ignores position targets until a takeoff command.
+        copter_idle = self.personality == "ardupilot" and on_ground and self._takeoff_down_m is None
+        if copter_idle or (on_ground and sp.down_m >= self.ground_down_m - 0.05):
             # Sitting on the ground with nowhere to climb to: the motors idle.
-            self.truth = replace(tr, time_s=now, vn_m_s=0.0, ve_m_s=0.0, vd_m_s=0.0,
-                                 yaw_rate_rad_s=0.0, roll_rad=0.0, pitch_rad=0.0,
-                                 down_m=self.ground_down_m)
+            self.truth = replace(
+                tr,
+                time_s=now,
+                vn_m_s=0.0,
+                ve_m_s=0.0,
+                vd_m_s=0.0,
+                yaw_rate_rad_s=0.0,
+                roll_rad=0.0,
+                pitch_rad=0.0,
+                down_m=self.ground_down_m,
+            )
         else:
             nxt = step(tr, sp, dt, self.config.vehicle)
             if nxt.down_m > self.ground_down_m:  # ground contact
@@ -389,10 +434,9 @@ class FakeAutopilot:
             self._face_travel = False
         if self.personality == "px4" and mode == "OFFBOARD":
             self._failsafe_since = None
-        if mode == "GUIDED" or mode == "OFFBOARD":
+        if mode == "GUIDED" and self.personality == "ardupilot":
             # ArduPilot keeps no old target across mode changes; PX4 uses the newest setpoint.
-            if self.personality == "ardupilot":
-                self._target = None
+            self._target = None
         self.mode_history.append((self.now_s, mode))
         log.info("mode_changed", mode=mode, by=by)
 
@@ -406,8 +450,8 @@ class FakeAutopilot:
             log.warning("mode_rejected_injected", mode=mode)
             return mavlink.MAV_RESULT_DENIED
         if self.personality == "px4" and mode == "OFFBOARD" and self.armed:
-            if self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0]):
-                return mavlink.MAV_RESULT_DENIED
+            if self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0]):  # noqa: SIM102
+                return mavlink.MAV_RESULT_DENIED  # armed: OFFBOARD needs setpoints flowing
         self._set_mode(mode, by="command")
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -450,27 +494,43 @@ class FakeAutopilot:
             for i, name in enumerate(self._param_names):
                 self._send_param(ep, name, i)
         elif mtype == "PARAM_REQUEST_READ":
-            name = msg.param_id if msg.param_index < 0 else (
-                self._param_names[msg.param_index] if msg.param_index < len(self._param_names) else ""
+            name = (
+                msg.param_id
+                if msg.param_index < 0
+                else (
+                    self._param_names[msg.param_index]
+                    if msg.param_index < len(self._param_names)
+                    else ""
+                )
             )
             if name in self.params:
                 self._send_param(ep, name, self._param_names.index(name))
         elif mtype == "PARAM_SET":
             self._on_param_set(msg, ep)
-        elif mtype == "TIMESYNC":
-            if msg.tc1 == 0:
-                self._reply(ep, self._sender.timesync_encode(int(self.now_s * 1e9), msg.ts1))
-        elif mtype == "PING":
-            if msg.target_system == 0:
-                self._reply(ep, self._sender.ping_encode(msg.time_usec, msg.seq, src[0], src[1]))
+        elif mtype == "TIMESYNC" and msg.tc1 == 0:
+            self._reply(ep, self._sender.timesync_encode(int(self.now_s * 1e9), msg.ts1))
+        elif mtype == "PING" and msg.target_system == 0:
+            self._reply(ep, self._sender.ping_encode(msg.time_usec, msg.seq, src[0], src[1]))
 
     def _on_position_target(self, msg: Any) -> None:
         if msg.target_system not in (0, 1) or msg.target_component not in (0, 1):
             return
         now = self.now_s
+        vn, ve, vd, _ = self.reported_pose()
         self.setpoints.append(
-            ReceivedSetpoint(now, msg.x, msg.y, msg.z, msg.yaw, self.mode, msg.type_mask,
-                             msg.coordinate_frame)
+            ReceivedSetpoint(
+                now,
+                msg.x,
+                msg.y,
+                msg.z,
+                msg.yaw,
+                self.mode,
+                msg.type_mask,
+                msg.coordinate_frame,
+                vn,
+                ve,
+                vd,
+            )
         )
         pos_ok = not (msg.type_mask & _IGNORE_POS) and all(
             math.isfinite(v) for v in (msg.x, msg.y, msg.z)
@@ -479,8 +539,10 @@ class FakeAutopilot:
             if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or not pos_ok:
                 return  # not a position setpoint this fake understands: no offboard signal
             self._last_sp_s = now
-            yaw = msg.yaw if not (msg.type_mask & _IGNORE_YAW) and math.isfinite(msg.yaw) else (
-                self._target.yaw_rad if self._target else self.truth.yaw_rad
+            yaw = (
+                msg.yaw
+                if not (msg.type_mask & _IGNORE_YAW) and math.isfinite(msg.yaw)
+                else (self._target.yaw_rad if self._target else self.truth.yaw_rad)
             )
             self._target = Setpoint(now, msg.x, msg.y, msg.z, yaw)
             if self._failsafe_since is not None and self.mode in ("AUTO.LOITER", "AUTO.LAND"):
@@ -525,10 +587,18 @@ class FakeAutopilot:
             elif interval_us > 0:
                 self._intervals[msg_id] = interval_us / 1e6
             self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
-        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+        elif cmd in (
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+        ):
             want = int(msg.param1) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else 148
             sent = self._send_once(ep, want)
-            self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED if sent else mavlink.MAV_RESULT_UNSUPPORTED, src)
+            self._ack(
+                ep,
+                cmd,
+                mavlink.MAV_RESULT_ACCEPTED if sent else mavlink.MAV_RESULT_UNSUPPORTED,
+                src,
+            )
         else:
             self._ack(ep, cmd, mavlink.MAV_RESULT_UNSUPPORTED, src)
 
@@ -612,20 +682,24 @@ class FakeAutopilot:
         )
         if self.personality == "px4":
             return s.heartbeat_encode(
-                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                mavlink.MAV_TYPE_QUADROTOR,
+                mavlink.MAV_AUTOPILOT_PX4,
+                base,
                 px4_custom_mode(self.mode),
                 mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
             )
         return s.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base,
             COPTER_MODES[self.mode],
             mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
         )
 
     def _landed_state(self) -> int:
+        if self.armed and self._takeoff_down_m is not None:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
         if not self.armed or self._on_ground():
-            if self.armed and self.mode in ("AUTO.TAKEOFF",):
-                return mavlink.MAV_LANDED_STATE_TAKEOFF
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode in ("AUTO.LAND", "LAND"):
             return mavlink.MAV_LANDED_STATE_LANDING
@@ -640,42 +714,74 @@ class FakeAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             if nan:
                 return s.attitude_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
-            return s.attitude_encode(ms, tr.roll_rad, tr.pitch_rad, tr.yaw_rad,
-                                     tr.roll_rate_rad_s, tr.pitch_rate_rad_s, tr.yaw_rate_rad_s)
+            return s.attitude_encode(
+                ms,
+                tr.roll_rad,
+                tr.pitch_rad,
+                tr.yaw_rad,
+                tr.roll_rate_rad_s,
+                tr.pitch_rate_rad_s,
+                tr.yaw_rate_rad_s,
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if nan:
                 return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
-            return s.local_position_ned_encode(ms, tr.north_m, tr.east_m, z,
-                                               tr.vn_m_s, tr.ve_m_s, tr.vd_m_s)
+            return s.local_position_ned_encode(
+                ms, tr.north_m, tr.east_m, z, tr.vn_m_s, tr.ve_m_s, tr.vd_m_s
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
             cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
             cr, sr = math.cos(tr.roll_rad / 2), math.sin(tr.roll_rad / 2)
-            q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                 cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+            q = [
+                cr * cp * cy + sr * sp * sy,
+                sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy,
+                cr * cp * sy - sr * sp * cy,
+            ]
             # PX4 reports the velocity in the body (FRD) frame: rotate NED by yaw (small tilt).
             c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
             vx, vy = c * tr.vn_m_s + sn * tr.ve_m_s, -sn * tr.vn_m_s + c * tr.ve_m_s
             cov = [math.nan] + [0.0] * 20
             x = math.nan if nan else tr.north_m
-            return s.odometry_encode(int(now * 1e6), mavlink.MAV_FRAME_LOCAL_NED,
-                                     mavlink.MAV_FRAME_BODY_FRD, x, tr.east_m, z, q, vx, vy,
-                                     tr.vd_m_s, tr.roll_rate_rad_s, tr.pitch_rate_rad_s,
-                                     tr.yaw_rate_rad_s, cov, cov, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION)
+            return s.odometry_encode(
+                int(now * 1e6),
+                mavlink.MAV_FRAME_LOCAL_NED,
+                mavlink.MAV_FRAME_BODY_FRD,
+                x,
+                tr.east_m,
+                z,
+                q,
+                vx,
+                vy,
+                tr.vd_m_s,
+                tr.roll_rate_rad_s,
+                tr.pitch_rate_rad_s,
+                tr.yaw_rate_rad_s,
+                cov,
+                cov,
+                0,
+                mavlink.MAV_ESTIMATOR_TYPE_VISION,
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return s.sys_status_encode(0, 0, 0, 200, 12600, 500, 80, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return s.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
+            return s.extended_sys_state_encode(
+                mavlink.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+            caps = (
+                mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            )
             version = (1 << 24) | (16 << 16) if self.personality == "px4" else (4 << 24) | (7 << 16)
-            return s.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                              0, 0, 1)
+            return s.autopilot_version_encode(
+                caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1
+            )
         return None
 
     def _send_once(self, ep: Endpoint, msg_id: int) -> bool:
@@ -689,6 +795,8 @@ class FakeAutopilot:
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
             self._broadcast(self._heartbeat())
+            if self._endpoints and self._endpoints[0].enabled:
+                self.heartbeat_log.append((now, self.mode, self.armed))
         stalled = now < self._stall_until
         for msg_id, interval in list(self._intervals.items()):
             if stalled and msg_id in _TELEMETRY_IDS:

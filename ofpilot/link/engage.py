@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from ofpilot.link.types import ModeStatus
+from ofpilot.link.types import LandedStatus, ModeStatus
 from ofpilot.messages import Command, Hold, Setpoint, VehicleState
 
 EngageState = Literal["waiting", "engaged", "taken_over", "faulted"]
@@ -63,6 +63,12 @@ class EngageSettings:
     telemetry_timeout_s: float = 0.5
     engage_min_stream_s: float = 1.5
     stream_gap_s: float = 0.5
+    stream_while_waiting: bool = True
+    """Stream hold-here before the first engage (PX4 needs setpoints flowing to accept
+    OFFBOARD; ArduPilot does not, and a hold target there would cancel a GUIDED takeoff)."""
+    allow_ground_engage: bool = False
+    """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
+    would take off on its own)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +89,7 @@ class EngageMachine:
         self.mode: str | None = None
         self.armed = False
         self.faults: set[str] = set()
+        self.landed: str | None = None
         self.quiet = False
         self._cell: _Cell | None = None
         self._hold_point: Setpoint | None = None
@@ -110,9 +117,23 @@ class EngageMachine:
         events += self._clear(state.time_s, "telemetry_stale")
         return events
 
+    def _active(self) -> bool:
+        """Offboard mode, armed, and airborne (unless ground engage is allowed). An unknown
+        landed state (no EXTENDED_SYS_STATE) does not block."""
+        airborne = self.landed not in ("on_ground", "takeoff", "landing")
+        return self.in_offboard and self.armed and (airborne or self.settings.allow_ground_engage)
+
+    def on_landed(self, status: LandedStatus) -> list[EngageEvent]:
+        """EXTENDED_SYS_STATE's landed state; lifting off in the offboard mode may engage."""
+        was_active = self.mode is not None and self._active()
+        self.landed = status.state
+        if self.state != "engaged" and not was_active and self.mode is not None and self._active():
+            return self._try_engage(status.time_s)
+        return []
+
     def on_mode(self, status: ModeStatus) -> list[EngageEvent]:
         """A heartbeat's mode and arming."""
-        was_active = self.mode is not None and self.in_offboard and self.armed
+        was_active = self.mode is not None and self._active()
         first = self.mode is None
         left_offboard = self.mode == self.settings.offboard_mode and status.mode != self.mode
         self.mode, self.armed = status.mode, status.armed
@@ -126,8 +147,10 @@ class EngageMachine:
             name = "takeover" if not self.in_offboard else "disarmed"
             events.append(EngageEvent(now, name, {"mode": status.mode, "armed": status.armed}))
             return events
-        if not first and not was_active and self.in_offboard and self.armed:
+        if not first and not was_active and self._active():
             events += self._try_engage(now)
+        elif not first and not was_active and self.in_offboard and self.armed:
+            events.append(EngageEvent(now, "engage_refused", {"reason": f"landed:{self.landed}"}))
         return events
 
     def on_link(
@@ -180,7 +203,7 @@ class EngageMachine:
         need = self.settings.engage_min_stream_s
         if self._link_up_since is None or now - self._link_up_since < need:
             return "link_not_established"
-        if (
+        if self.settings.stream_while_waiting and (
             self._stream_since is None
             or self._last_sent is None
             or now - self._last_sent > self.settings.stream_gap_s
@@ -210,8 +233,12 @@ class EngageMachine:
             EngageEvent(
                 now,
                 "engaged",
-                {"origin_north_m": p.north_m, "origin_east_m": p.east_m,
-                 "origin_down_m": p.down_m, "origin_yaw_rad": p.yaw_rad},
+                {
+                    "origin_north_m": p.north_m,
+                    "origin_east_m": p.east_m,
+                    "origin_down_m": p.down_m,
+                    "origin_yaw_rad": p.yaw_rad,
+                },
             )
         ]
 
@@ -231,16 +258,24 @@ class EngageMachine:
         if self.settings.setpoint_frame == "local" or self.origin is None:
             return sp
         o = self.origin
-        return replace(sp, north_m=sp.north_m + o.north_m, east_m=sp.east_m + o.east_m,
-                       down_m=sp.down_m + o.down_m)
+        return replace(
+            sp,
+            north_m=sp.north_m + o.north_m,
+            east_m=sp.east_m + o.east_m,
+            down_m=sp.down_m + o.down_m,
+        )
 
     def to_guidance_frame(self, state: VehicleState) -> VehicleState:
         """A local-frame pose as guidance sees it (relative to the pose at engage)."""
         if self.settings.setpoint_frame == "local" or self.origin is None:
             return state
         o = self.origin
-        return replace(state, north_m=state.north_m - o.north_m, east_m=state.east_m - o.east_m,
-                       down_m=state.down_m - o.down_m)
+        return replace(
+            state,
+            north_m=state.north_m - o.north_m,
+            east_m=state.east_m - o.east_m,
+            down_m=state.down_m - o.down_m,
+        )
 
     def _guidance_setpoint(self, now: float) -> tuple[Setpoint | None, list[EngageEvent]]:
         cell = self._cell
@@ -286,6 +321,8 @@ class EngageMachine:
             sp, ev = self._guidance_setpoint(now)
             return sp, events + ev
         if self.state == "taken_over" and not self.settings.hold_after_takeover:
+            return None, events
+        if self.state == "waiting" and not self.settings.stream_while_waiting:
             return None, events
         # Not engaged: hold-here. In the offboard mode (e.g. PX4 re-entered it by itself) the
         # hold point is frozen so the vehicle stays put; elsewhere it follows the vehicle, so

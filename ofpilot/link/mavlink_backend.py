@@ -87,7 +87,9 @@ class MavlinkLink:
         self.config = config
         self._clock = clock
         self._endpoint = parse_url(config.url)
-        self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
+        self._mav = mavlink.MAVLink(
+            None, srcSystem=config.system_id, srcComponent=config.component_id
+        )
         self._mav.robust_parsing = True
         self._transport: Transport | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -134,8 +136,10 @@ class MavlinkLink:
         except TimeoutError:
             await self._shutdown()
             raise LinkError(
-                "TIMEOUT", "connect", f"no autopilot heartbeat on {self._endpoint} "
-                f"within {self.config.connect_timeout_s} s"
+                "TIMEOUT",
+                "connect",
+                f"no autopilot heartbeat on {self._endpoint} "
+                f"within {self.config.connect_timeout_s} s",
             ) from None
         log.info("link_connected", autopilot=self._kind, target=self._target, url=self.config.url)
         if self.kind == "ardupilot":
@@ -229,6 +233,8 @@ class MavlinkLink:
             self._attitude = msg
         elif mtype == "LOCAL_POSITION_NED":
             att = self._attitude
+            if att is None:
+                return  # no pose without attitude: a VehicleState is all or nothing
             self._states.publish(
                 VehicleState(
                     time_s=now,
@@ -238,12 +244,12 @@ class MavlinkLink:
                     vn_m_s=float(msg.vx),
                     ve_m_s=float(msg.vy),
                     vd_m_s=float(msg.vz),
-                    roll_rad=float(att.roll) if att else 0.0,
-                    pitch_rad=float(att.pitch) if att else 0.0,
-                    yaw_rad=float(att.yaw) if att else math.nan,
-                    roll_rate_rad_s=float(att.rollspeed) if att else 0.0,
-                    pitch_rate_rad_s=float(att.pitchspeed) if att else 0.0,
-                    yaw_rate_rad_s=float(att.yawspeed) if att else 0.0,
+                    roll_rad=float(att.roll),
+                    pitch_rad=float(att.pitch),
+                    yaw_rad=float(att.yaw),
+                    roll_rate_rad_s=float(att.rollspeed),
+                    pitch_rate_rad_s=float(att.pitchspeed),
+                    yaw_rate_rad_s=float(att.yawspeed),
                 )
             )
         elif mtype == "EXTENDED_SYS_STATE":
@@ -281,8 +287,9 @@ class MavlinkLink:
         connected = age <= self.config.link_timeout_s
         if connected and not self._connected:
             self._since_s = now
-        return LinkHealth(now, connected, age, self._since_s if connected else math.nan,
-                          self.bad_frames)
+        return LinkHealth(
+            now, connected, age, self._since_s if connected else math.nan, self.bad_frames
+        )
 
     async def _health_loop(self) -> None:
         last_pub = -math.inf
@@ -341,9 +348,7 @@ class MavlinkLink:
         )
         self.setpoints_sent[setpoint.kind] += 1
 
-    async def _command_long(
-        self, command: int, params: tuple[float, ...], *, origin: str
-    ) -> None:
+    async def _command_long(self, command: int, params: tuple[float, ...], *, origin: str) -> None:
         if self._target is None:
             raise LinkError("NOT_CONNECTED", origin)
         p = [*params, *([0.0] * (7 - len(params)))]
@@ -366,7 +371,9 @@ class MavlinkLink:
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 return
             raise LinkError(MAV_RESULT_NAMES.get(result, f"RESULT_{result}"), origin)
-        raise LinkError("TIMEOUT", origin, f"no COMMAND_ACK after {self.config.command_retries} tries")
+        raise LinkError(
+            "TIMEOUT", origin, f"no COMMAND_ACK after {self.config.command_retries} tries"
+        )
 
     async def set_mode(self, mode: str) -> None:
         origin = f"set_mode({mode})"
@@ -375,10 +382,15 @@ class MavlinkLink:
                 raise ValueError(f"unknown PX4 mode {mode!r} (known: {sorted(PX4_MODES)})")
             main, sub = PX4_MODES[mode]
             params: tuple[float, ...] = (
-                float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub),
+                float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                float(main),
+                float(sub),
             )
         else:
-            params = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(copter_custom_mode(mode)))
+            params = (
+                float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                float(copter_custom_mode(mode)),
+            )
         await self._command_long(mavlink.MAV_CMD_DO_SET_MODE, params, origin=origin)
         log.info("mode_requested", mode=mode)
 

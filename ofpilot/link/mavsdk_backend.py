@@ -131,8 +131,12 @@ class MavsdkLink:
             raise LinkError("CONNECTION_ERROR", "connect", f"{self._url}: {e}") from e
         fut: asyncio.Future[Any] = loop.create_future()
 
+        def resolve(system: Any) -> None:
+            if not fut.done():
+                fut.set_result(system)
+
         def on_system(system: Any) -> None:
-            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
+            loop.call_soon_threadsafe(resolve, system)
 
         handle = self._mavsdk.first_autopilot_async(self.config.connect_timeout_s, on_system)
         try:
@@ -142,7 +146,8 @@ class MavsdkLink:
         if system is None:
             self._destroy()
             raise LinkError(
-                "TIMEOUT", "connect",
+                "TIMEOUT",
+                "connect",
                 f"no autopilot on {self._url} within {self.config.connect_timeout_s} s",
             )
         if system.autopilot_type() not in (Autopilot.PX4, Autopilot.UNKNOWN):
@@ -214,6 +219,8 @@ class MavsdkLink:
 
     def _on_pos_vel(self, pv: Any) -> None:
         att, rates = self._attitude, self._rates
+        if att is None:
+            return  # no pose without attitude: a VehicleState is all or nothing
         p, v = pv.position, pv.velocity
         self._states.publish(
             VehicleState(
@@ -224,9 +231,9 @@ class MavsdkLink:
                 vn_m_s=float(v.north_m_s),
                 ve_m_s=float(v.east_m_s),
                 vd_m_s=float(v.down_m_s),
-                roll_rad=math.radians(att.roll_deg) if att else 0.0,
-                pitch_rad=math.radians(att.pitch_deg) if att else 0.0,
-                yaw_rad=math.radians(att.yaw_deg) if att else math.nan,
+                roll_rad=math.radians(att.roll_deg),
+                pitch_rad=math.radians(att.pitch_deg),
+                yaw_rad=math.radians(att.yaw_deg),
                 roll_rate_rad_s=float(rates.roll_rad_s) if rates else 0.0,
                 pitch_rate_rad_s=float(rates.pitch_rad_s) if rates else 0.0,
                 yaw_rate_rad_s=float(rates.yaw_rad_s) if rates else 0.0,
@@ -256,8 +263,13 @@ class MavsdkLink:
             connected = bool(self._system is not None and self._system.is_connected())
             if connected and not self._connected_flag:
                 self._since_s = now
-            h = LinkHealth(now, connected, now - self._last_mode_s,
-                           self._since_s if connected else math.nan, self.bad_frames)
+            h = LinkHealth(
+                now,
+                connected,
+                now - self._last_mode_s,
+                self._since_s if connected else math.nan,
+                self.bad_frames,
+            )
             if connected != self._connected_flag or now - last_pub >= 1.0:
                 if connected != self._connected_flag:
                     log.warning("link_up" if connected else "link_lost")
@@ -290,8 +302,12 @@ class MavsdkLink:
             raise LinkError("NOT_CONNECTED", "send_setpoint")
         try:
             self._offboard.set_position_ned(
-                PositionNedYaw(setpoint.north_m, setpoint.east_m, setpoint.down_m,
-                               math.degrees(setpoint.yaw_rad))
+                PositionNedYaw(
+                    setpoint.north_m,
+                    setpoint.east_m,
+                    setpoint.down_m,
+                    math.degrees(setpoint.yaw_rad),
+                )
             )
         except OffboardError as e:
             raise LinkError(e.result.name, "send_setpoint") from e
@@ -317,8 +333,11 @@ class MavsdkLink:
         elif mode == "AUTO.LAND":
             await self._blocking("set_mode(AUTO.LAND)", self._action.land)
         else:
-            raise LinkError("UNSUPPORTED", f"set_mode({mode})",
-                            "MAVSDK backend: OFFBOARD, AUTO.LOITER, AUTO.LAND")
+            raise LinkError(
+                "UNSUPPORTED",
+                f"set_mode({mode})",
+                "MAVSDK backend: OFFBOARD, AUTO.LOITER, AUTO.LAND",
+            )
         log.info("mode_requested", mode=mode)
 
     async def arm(self) -> None:

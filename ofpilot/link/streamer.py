@@ -23,9 +23,11 @@ from ofpilot.messages import Setpoint, VehicleState
 log = structlog.get_logger("ofpilot.link.streamer")
 
 
-def engage_settings(config: LinkConfig, *, offboard_mode: str) -> EngageSettings:
+def engage_settings(config: LinkConfig, *, kind: str, offboard_mode: str) -> EngageSettings:
     return EngageSettings(
         offboard_mode=offboard_mode,
+        stream_while_waiting=kind == "px4",
+        allow_ground_engage=config.engage == "auto",
         hold_after_takeover=config.hold_after_takeover,
         setpoint_frame=config.setpoint_frame,
         reproject_setpoint=config.reproject_setpoint,
@@ -59,7 +61,9 @@ class SetpointStreamer:
         self.link = link
         self.config = config
         self._clock = clock
-        self.machine = EngageMachine(engage_settings(config, offboard_mode=link.offboard_mode))
+        self.machine = EngageMachine(
+            engage_settings(config, kind=link.kind, offboard_mode=link.offboard_mode)
+        )
         self.events: Topic[EngageEvent] = Topic("engage_events", depth=256)
         self.sent: Topic[Setpoint] = Topic("setpoints_sent", depth=256)
         self.send_times_s: list[float] = []
@@ -87,7 +91,11 @@ class SetpointStreamer:
 
     def _handle(self, events: list[EngageEvent]) -> None:
         for e in events:
-            level = "warning" if e.name in ("takeover", "fault", "disarmed", "engage_refused") else "info"
+            level = (
+                "warning"
+                if e.name in ("takeover", "fault", "disarmed", "engage_refused")
+                else "info"
+            )
             getattr(log, level)(e.name, state=self.machine.state, **e.detail)
             if e.name == "engaged":
                 self._engaged.set()
@@ -125,10 +133,17 @@ class SetpointStreamer:
                 # Replace the last guidance target at once (MAVSDK re-sends the latest one).
                 await self._send(self._clock())
 
+    async def _landed(self) -> None:
+        async for s in self.link.landed_statuses():
+            self._handle(self.machine.on_landed(s))
+
     async def _health(self) -> None:
         async for h in self.link.link_healths():
-            self._handle(self.machine.on_link(
-                time_s=h.time_s, connected=h.connected, since_s=h.connected_since_s))
+            self._handle(
+                self.machine.on_link(
+                    time_s=h.time_s, connected=h.connected, since_s=h.connected_since_s
+                )
+            )
 
     async def _ticks(self) -> None:
         period = 1.0 / self.config.setpoint_rate_hz
@@ -150,6 +165,7 @@ class SetpointStreamer:
                 tg.create_task(self._poses(), name="streamer-poses")
                 tg.create_task(self._modes(), name="streamer-modes")
                 tg.create_task(self._health(), name="streamer-health")
+                tg.create_task(self._landed(), name="streamer-landed")
                 tg.create_task(self._ticks(), name="streamer-ticks")
                 if self.config.engage == "auto":
                     tg.create_task(self._auto_engage(), name="streamer-auto-engage")
@@ -168,16 +184,21 @@ class SetpointStreamer:
                 log.warning("final_hold_failed", error=str(e))
                 return
         self.sent_counts["hold"] += self.config.final_hold_count
-        log.info("final_hold_sent", north_m=sp.north_m, east_m=sp.east_m, down_m=sp.down_m,
-                 yaw_rad=sp.yaw_rad)
+        log.info(
+            "final_hold_sent",
+            north_m=sp.north_m,
+            east_m=sp.east_m,
+            down_m=sp.down_m,
+            yaw_rad=sp.yaw_rad,
+        )
 
     # -- auto policy (simulation) ----------------------------------------------------------
 
     async def _auto_engage(self) -> None:
         """Switch mode, arm (retrying through pre-arm checks), climb to the start altitude."""
         cfg = self.config
-        while self.machine.pose is None or not self.machine.mode:
-            await asyncio.sleep(0.05)
+        while self.machine.pose is None or not self.machine.mode:  # noqa: ASYNC110
+            await asyncio.sleep(0.05)  # the machine is plain state, not awaitable
         # Setpoints must already be flowing before PX4 accepts OFFBOARD and arming.
         await asyncio.sleep(cfg.engage_min_stream_s + 0.2)
         link = self.link
@@ -205,18 +226,26 @@ class SetpointStreamer:
             yaw = o.yaw_rad if o is not None else 0.0
             climb = Setpoint(self._clock(), 0.0, 0.0, -cfg.start_altitude_m, yaw)
             if cfg.setpoint_frame == "local" and o is not None:
-                climb = Setpoint(climb.time_s, o.north_m, o.east_m, o.down_m - cfg.start_altitude_m, yaw)
+                climb = Setpoint(
+                    climb.time_s, o.north_m, o.east_m, o.down_m - cfg.start_altitude_m, yaw
+                )
             self.write(climb)
             while True:
                 await self._wait_altitude(cfg.start_altitude_m, timeout_s=1.0, fail=False)
                 o2 = self.machine.origin
                 p = self.machine.pose
-                if o2 is not None and p is not None and o2.down_m - p.down_m > cfg.start_altitude_m - 0.15:
+                if (
+                    o2 is not None
+                    and p is not None
+                    and o2.down_m - p.down_m > cfg.start_altitude_m - 0.15
+                ):
                     break
                 self.write(climb)  # keep the cell fresh during the climb
         log.info("auto_engage_done", altitude_m=cfg.start_altitude_m)
 
-    async def _wait_altitude(self, altitude_m: float, *, timeout_s: float = 30.0, fail: bool = True) -> None:
+    async def _wait_altitude(
+        self, altitude_m: float, *, timeout_s: float = 30.0, fail: bool = True
+    ) -> None:
         t_end = self._clock() + timeout_s
         while self._clock() < t_end:
             o, p = self.machine.origin, self.machine.pose
@@ -232,7 +261,12 @@ def period_stats_ms(times_s: list[float]) -> dict[str, float]:
     import numpy as np
 
     if len(times_s) < 3:
-        return {"n": float(len(times_s)), "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
+        return {
+            "n": float(len(times_s)),
+            "p50_ms": math.nan,
+            "p99_ms": math.nan,
+            "max_ms": math.nan,
+        }
     d = np.diff(np.asarray(times_s, dtype=np.float64)) * 1000.0
     return {
         "n": float(d.size),

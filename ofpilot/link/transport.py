@@ -215,7 +215,7 @@ class SerialTransport(Transport):
         self._port: Any = None
 
     async def start(self) -> None:
-        import serial  # pyserial; only needed for serial links
+        import serial  # type: ignore[import-untyped]  # pyserial, only for serial links
 
         try:
             self._port = serial.Serial(

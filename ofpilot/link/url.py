@@ -57,7 +57,9 @@ def parse_url(url: str) -> Endpoint:
         try:
             baud = int(baud_s)
         except ValueError:
-            raise ValueError(f"connection string {url!r}: baud {baud_s!r} is not an integer") from None
+            raise ValueError(
+                f"connection string {url!r}: baud {baud_s!r} is not an integer"
+            ) from None
         if baud <= 0:
             raise ValueError(f"connection string {url!r}: baud must be positive")
         return Endpoint(kind, device=device, baud=baud)
