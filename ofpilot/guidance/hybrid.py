@@ -222,8 +222,7 @@ class Guidance:
         terms.update(_count_terms(result))
         flow = result.aggregate
         if flow is None:
-            assert result.reason is not None
-            return self._hold(t_s, result.reason, terms)
+            return self._hold(t_s, result.reason or HoldReason.NO_FLOW, terms)
         terms.update(
             m_left_rad_s=flow.m_left_rad_s,
             m_right_rad_s=flow.m_right_rad_s,
