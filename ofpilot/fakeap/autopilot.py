@@ -440,6 +440,10 @@ class FakeAutopilot:
         self.mode_history.append((self.now_s, mode))
         log.info("mode_changed", mode=mode, by=by)
 
+    def _no_signal(self) -> bool:
+        """No accepted setpoint within COM_OF_LOSS_T (PX4's offboard signal)."""
+        return self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0])
+
     def _request_mode(self, mode: str) -> int:
         """A DO_SET_MODE / SET_MODE request: returns the MAV_RESULT."""
         if not self._known_mode(mode):
@@ -449,9 +453,8 @@ class FakeAutopilot:
             self._reject_modes[mode] = left - 1
             log.warning("mode_rejected_injected", mode=mode)
             return mavlink.MAV_RESULT_DENIED
-        if self.personality == "px4" and mode == "OFFBOARD" and self.armed:
-            if self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0]):  # noqa: SIM102
-                return mavlink.MAV_RESULT_DENIED  # armed: OFFBOARD needs setpoints flowing
+        if self.personality == "px4" and mode == "OFFBOARD" and self.armed and self._no_signal():
+            return mavlink.MAV_RESULT_DENIED  # armed: OFFBOARD needs setpoints flowing
         self._set_mode(mode, by="command")
         return mavlink.MAV_RESULT_ACCEPTED
 

@@ -40,7 +40,8 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
         async with open_link(cfg) as link, rig.operator() as op:
             assert link.kind == personality
             first = await asyncio.wait_for(anext(aiter(link.vehicle_states())), 3.0)
-            assert math.isfinite(first.north_m) and math.isfinite(first.yaw_rad)
+            assert math.isfinite(first.north_m)
+            assert math.isfinite(first.yaw_rad)
             st = SetpointStreamer(link, cfg)
             events: list[EngageEvent] = []
             sent: list[Setpoint] = []
@@ -103,7 +104,8 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
                 await asyncio.gather(*tasks, return_exceptions=True)
 
         takeover = [e for e in events if e.name == "takeover"]
-        assert len(takeover) == 1 and takeover[0].detail["mode"] == hold_mode
+        assert len(takeover) == 1
+        assert takeover[0].detail["mode"] == hold_mode
         after = sent[n_sent_at_takeover:]
         assert after, "hold-here keeps streaming after takeover (hold_after_takeover is on)"
         assert all(s.kind == "hold" for s in after)
