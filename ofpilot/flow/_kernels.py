@@ -39,22 +39,32 @@ from numba import njit
 def _gradients(
     prev: np.ndarray, curr: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """Ix, Iy: central differences of the mean frame (replicate border); It = curr - prev."""
+    """Ix, Iy: fourth-order central differences (1/12)[1, -8, 0, 8, -1] of the mean frame
+    (replicate border); It = curr - prev. float32 (H, W) each."""
     h, w = prev.shape
+    m = np.empty((h, w), np.float32)
     ix = np.empty((h, w), np.float32)
     iy = np.empty((h, w), np.float32)
     it = np.empty((h, w), np.float32)
-    quarter = np.float32(0.25)
+    half = np.float32(0.5)
+    k1 = np.float32(8.0 / 12.0)
+    k2 = np.float32(1.0 / 12.0)
     for i in range(h):
-        im = max(i - 1, 0)
-        ip = min(i + 1, h - 1)
         for j in range(w):
-            jm = max(j - 1, 0)
-            jp = min(j + 1, w - 1)
-            # 0.5 * d/dx of 0.5 * (prev + curr)
-            ix[i, j] = quarter * ((prev[i, jp] + curr[i, jp]) - (prev[i, jm] + curr[i, jm]))
-            iy[i, j] = quarter * ((prev[ip, j] + curr[ip, j]) - (prev[im, j] + curr[im, j]))
+            m[i, j] = half * (prev[i, j] + curr[i, j])
             it[i, j] = curr[i, j] - prev[i, j]
+    for i in range(h):
+        im1 = max(i - 1, 0)
+        im2 = max(i - 2, 0)
+        ip1 = min(i + 1, h - 1)
+        ip2 = min(i + 2, h - 1)
+        for j in range(w):
+            jm1 = max(j - 1, 0)
+            jm2 = max(j - 2, 0)
+            jp1 = min(j + 1, w - 1)
+            jp2 = min(j + 2, w - 1)
+            ix[i, j] = k1 * (m[i, jp1] - m[i, jm1]) - k2 * (m[i, jp2] - m[i, jm2])
+            iy[i, j] = k1 * (m[ip1, j] - m[im1, j]) - k2 * (m[ip2, j] - m[im2, j])
     return ix, iy, it
 
 
@@ -175,11 +185,24 @@ def _iterate(
     return store[0, src : src + h, 1 : w + 1].copy(), store[1, src : src + h, 1 : w + 1].copy()
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _cubic_weight(t: float) -> float:  # pragma: no cover - compiled
+    """Keys cubic convolution kernel, a = -0.5 (Catmull-Rom)."""
+    t = abs(t)
+    if t < 1.0:
+        return (1.5 * t - 2.5) * t * t + 1.0
+    if t < 2.0:
+        return ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0
+    return 0.0
+
+
 @njit(cache=True, fastmath=False)
-def _warp_bilinear(
+def _warp_cubic(
     img: np.ndarray, u: np.ndarray, v: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """img sampled at (x + u, y + v), bilinear; and a mask of the samples inside the image."""
+    """img sampled at (x + u, y + v) by cubic convolution (replicated border), and a mask of the
+    samples inside the image. Cubic, not bilinear: bilinear interpolation blurs the warped
+    frame by an amount that depends on the sub-pixel phase, which biases the flow."""
     h, w = img.shape
     out = np.empty((h, w), np.float32)
     inside = np.empty((h, w), np.bool_)
@@ -187,19 +210,23 @@ def _warp_bilinear(
         for j in range(w):
             x = j + u[i, j]
             y = i + v[i, j]
-            ok = 0.0 <= x <= w - 1 and 0.0 <= y <= h - 1
-            inside[i, j] = ok
+            inside[i, j] = 0.0 <= x <= w - 1 and 0.0 <= y <= h - 1
             x = min(max(x, 0.0), w - 1.0)
             y = min(max(y, 0.0), h - 1.0)
-            x0 = min(int(x), w - 2) if w > 1 else 0
-            y0 = min(int(y), h - 2) if h > 1 else 0
+            x0 = int(np.floor(x))
+            y0 = int(np.floor(y))
             fx = x - x0
             fy = y - y0
-            x1 = min(x0 + 1, w - 1)
-            y1 = min(y0 + 1, h - 1)
-            top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
-            bot = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
-            out[i, j] = top * (1.0 - fy) + bot * fy
+            acc = 0.0
+            for m in range(-1, 3):
+                wy = _cubic_weight(m - fy)
+                yy = min(max(y0 + m, 0), h - 1)
+                row = 0.0
+                for n in range(-1, 3):
+                    xx = min(max(x0 + n, 0), w - 1)
+                    row += _cubic_weight(n - fx) * img[yy, xx]
+                acc += wy * row
+            out[i, j] = acc
     return out, inside
 
 

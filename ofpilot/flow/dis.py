@@ -29,17 +29,13 @@ def dis_flow(
     """DIS flow from ``prev`` to ``curr`` (validated 2-D frames; float frames are rounded to
     uint8, which DIS needs). Returns float32 (u, v) in pixels per frame, like HS.
 
-    ``initial`` is a warm start; ``dis`` an object from ``create_dis`` to reuse.
+    ``dis`` is an object from ``create_dis`` to reuse. ``initial`` is accepted for interface
+    symmetry with HS and ignored: the DIS of OpenCV 5 has no initial-flow option, each pair is
+    computed from scratch (its own coarse-to-fine search makes a warm start unnecessary).
     """
     d = dis if dis is not None else create_dis()
-    p8, c8 = _as_u8(prev), _as_u8(curr)
-    if initial is not None:
-        d.setUseInitialFlow(True)
-        flow = np.ascontiguousarray(np.dstack(initial).astype(np.float32))
-        flow = d.calc(p8, c8, flow)
-    else:
-        d.setUseInitialFlow(False)
-        flow = d.calc(p8, c8, None)
+    del initial
+    flow = d.calc(_as_u8(prev), _as_u8(curr), None)
     return (
         np.ascontiguousarray(flow[:, :, 0], np.float32),
         np.ascontiguousarray(flow[:, :, 1], np.float32),

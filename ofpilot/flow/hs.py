@@ -2,8 +2,11 @@
 
 Scheme (shared with ``ofpilot.flow.reference``)
 -----------------------------------------------
-- Derivatives: Ix, Iy are central differences (½ [-1, 0, 1]) of the mean frame ½ (prev + curr),
-  so all three derivatives sit on the pixel centres; It = curr - prev. Borders replicate.
+- Derivatives: Ix, Iy are fourth-order central differences (1/12)[1, -8, 0, 8, -1] of the mean
+  frame ½ (prev + curr), so all three derivatives sit on the pixel centres; It = curr - prev.
+  Borders replicate. (The 3-point difference underestimates the gradient of fine texture and
+  so overestimates the flow: +17 % on the EOF of a 1 % zoom at 160x120; the 5-point one cuts
+  that to a few per cent for the same cost, the derivatives being computed once per pair.)
 - Average ū, v̄: the classic HS kernel, 1/6 on the four edge neighbours and 1/12 on the four
   corners, borders replicated (the zero-normal-derivative boundary condition of HS).
 - Eqs 9-10, Jacobi iterations from the warm start (``initial``) or zero.
@@ -43,7 +46,7 @@ def _level_solve(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One level: (optionally) warp curr by (u0, v0), linearise about it, iterate from it."""
     if warp:
-        warped, inside = _kernels._warp_bilinear(curr, u0, v0)
+        warped, inside = _kernels._warp_cubic(curr, u0, v0)
         ix, iy, it = _kernels._gradients(prev, warped)
         # linearised about (u0, v0): Ix (u - u0) + Iy (v - v0) + It_w = 0
         it = it - ix * u0 - iy * v0
@@ -85,9 +88,7 @@ def solve(
     h, w = prev.shape
     sizes = pyramid_sizes(w, h, levels)
     if len(sizes) == 1:
-        return _level_solve(
-            prev, curr, alpha, iterations, u0, v0, False, block or default_block(w)
-        )
+        return _level_solve(prev, curr, alpha, iterations, u0, v0, False, block or default_block(w))
     pp, cc = [prev], [curr]
     for _ in sizes[1:]:
         pp.append(cv2.pyrDown(pp[-1]))
@@ -165,7 +166,7 @@ def horn_schunck_pyramid(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coarse-to-fine Horn-Schunck: a Gaussian pyramid (``cv2.pyrDown``), ``iterations`` HS
     iterations per level; at each finer level the flow is doubled up, ``curr`` is warped back by
-    it (bilinear) and HS solves for the total flow linearised about it.
+    it (cubic convolution) and HS solves for the total flow linearised about it.
 
     Parameters as ``horn_schunck``, plus ``levels`` (>= 1; 1 is ``horn_schunck``). The pyramid
     stops early when a side would drop below ``MIN_LEVEL_SIZE_PX``. Returns float32 (u, v) in

@@ -21,24 +21,23 @@ def gradients_numpy(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ix, Iy, It in float64 (intensity units per pixel / per frame).
 
-    Central differences of the mean frame 0.5 (prev + curr), borders replicated;
-    It = curr - prev.
+    Fourth-order central differences (1/12)[1, -8, 0, 8, -1] of the mean frame
+    0.5 (prev + curr), borders replicated; It = curr - prev.
     """
     p = np.asarray(prev, dtype=np.float64)
     c = np.asarray(curr, dtype=np.float64)
-    m = np.pad(0.5 * (p + c), 1, mode="edge")
-    ix = 0.5 * (m[1:-1, 2:] - m[1:-1, :-2])
-    iy = 0.5 * (m[2:, 1:-1] - m[:-2, 1:-1])
+    m = np.pad(0.5 * (p + c), 2, mode="edge")
+    ix = (8.0 * (m[2:-2, 3:-1] - m[2:-2, 1:-3]) - (m[2:-2, 4:] - m[2:-2, :-4])) / 12.0
+    iy = (8.0 * (m[3:-1, 2:-2] - m[1:-3, 2:-2]) - (m[4:, 2:-2] - m[:-4, 2:-2])) / 12.0
     return ix, iy, c - p
 
 
 def hs_average_numpy(f: np.ndarray) -> np.ndarray:
     """The HS neighbourhood average (ū of eqs 9-10) with replicated borders."""
     q = np.pad(f, 1, mode="edge")
-    return (
-        (q[:-2, 1:-1] + q[2:, 1:-1] + q[1:-1, :-2] + q[1:-1, 2:]) / 6.0
-        + (q[:-2, :-2] + q[:-2, 2:] + q[2:, :-2] + q[2:, 2:]) / 12.0
-    )
+    return (q[:-2, 1:-1] + q[2:, 1:-1] + q[1:-1, :-2] + q[1:-1, 2:]) / 6.0 + (
+        q[:-2, :-2] + q[:-2, 2:] + q[2:, :-2] + q[2:, 2:]
+    ) / 12.0
 
 
 def iterate_numpy(

@@ -196,8 +196,10 @@ def flow_sample(
     if initial is not None:
         if not isinstance(initial, tuple) or len(initial) != 2:
             raise ValueError("initial must be a (u0, v0) tuple of arrays")
-        init = (check_field("initial u0", initial[0], p.shape),
-                check_field("initial v0", initial[1], p.shape))
+        init = (
+            check_field("initial u0", initial[0], p.shape),
+            check_field("initial v0", initial[1], p.shape),
+        )
     return _compute(
         p,
         c,
