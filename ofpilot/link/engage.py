@@ -196,6 +196,9 @@ class EngageMachine:
         if reason not in self.faults:
             return []
         self.faults.discard(reason)
+        # Hold where the vehicle is now, not where it was when the pose went away (after a
+        # failsafe PX4 may have flown on and then loitered elsewhere).
+        self._hold_point = None
         return [EngageEvent(now, "fault_cleared", {"reason": reason, "state": self.state})]
 
     def _established(self, now: float) -> str | None:

@@ -96,7 +96,7 @@ class SetpointStreamer:
                 if e.name in ("takeover", "fault", "disarmed", "engage_refused")
                 else "info"
             )
-            getattr(log, level)(e.name, state=self.machine.state, **e.detail)
+            getattr(log, level)(e.name, engage_state=self.machine.state, **e.detail)
             if e.name == "engaged":
                 self._engaged.set()
             elif e.name in ("takeover", "fault", "disarmed"):

@@ -4,6 +4,7 @@ switches modes over its own MAVLink connection (as a ground station would)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import socket
 from collections.abc import AsyncIterator, Callable
@@ -154,3 +155,67 @@ async def ardupilot_rig() -> AsyncIterator[Rig]:
         yield rig
     finally:
         await ap.__aexit__(None, None, None)
+
+
+FAST_VEHICLE = {
+    "mpc_xy_p": 2.0,
+    "mc_yaw_p": 4.0,
+    "mpc_yawrauto_max_rad_s": math.radians(150),
+}
+
+
+class Flight:
+    """A link, its streamer and an operator, with the vehicle airborne and engaged."""
+
+    def __init__(self, rig: Rig, link: Any, streamer: Any, op: Operator) -> None:
+        self.rig = rig
+        self.ap = rig.ap
+        self.link = link
+        self.st = streamer
+        self.op = op
+        self.events: list[Any] = []
+        self.sent: list[Any] = []
+
+    def event_names(self) -> list[str]:
+        return [e.name for e in self.events]
+
+
+@contextlib.asynccontextmanager
+async def flying(rig: Rig, cfg: LinkConfig, *, engage: bool = True) -> AsyncIterator[Flight]:
+    from ofpilot.link import SetpointStreamer, open_link
+
+    rig.ap.params["MIS_TAKEOFF_ALT"] = (1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    async with open_link(cfg) as link, rig.operator() as op:
+        st = SetpointStreamer(link, cfg)
+        f = Flight(rig, link, st, op)
+
+        async def collect_events() -> None:
+            async for e in st.subscribe_events():
+                f.events.append(e)
+
+        async def collect_sent() -> None:
+            async for s in st.sent.subscribe():
+                f.sent.append(s)
+
+        tasks = [asyncio.create_task(c) for c in (st.run(), collect_events(), collect_sent())]
+        try:
+            if engage:
+                if rig.ap.personality == "px4":
+                    assert await op.arm() == mavlink.MAV_RESULT_ACCEPTED
+                    assert await op.takeoff(1.0) == mavlink.MAV_RESULT_ACCEPTED
+                    await wait_until(lambda: rig.ap.mode == "AUTO.LOITER", 6.0, "takeoff")
+                    await wait_until(
+                        lambda: st.machine._established(st._clock()) is None, 3.0, "stream"
+                    )
+                    assert await op.set_mode("OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
+                else:
+                    assert await op.set_mode("GUIDED") == mavlink.MAV_RESULT_ACCEPTED
+                    assert await op.arm() == mavlink.MAV_RESULT_ACCEPTED
+                    assert await op.takeoff(1.0) == mavlink.MAV_RESULT_ACCEPTED
+                await asyncio.wait_for(st.wait_engaged(), 8.0)
+            yield f
+        finally:
+            for t in tasks:
+                t.cancel()
+            results = await asyncio.gather(*tasks, return_exceptions=True)
+            f.run_result = results[0]  # type: ignore[attr-defined]

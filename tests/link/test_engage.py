@@ -1,0 +1,267 @@
+"""The engage state machine, stepped by hand (no sockets, no clock)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from ofpilot.link.engage import EngageMachine, EngageSettings
+from ofpilot.link.types import LandedStatus, ModeStatus
+from ofpilot.messages import Command, Hold, Setpoint, VehicleState
+
+OFF = "OFFBOARD"
+
+
+def pose(
+    t: float, n: float = 0.0, e: float = 0.0, d: float = -2.0, yaw: float = 0.0
+) -> VehicleState:
+    return VehicleState(t, n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, yaw)
+
+
+def machine(**kw: object) -> EngageMachine:
+    return EngageMachine(EngageSettings(offboard_mode=OFF, **kw))  # type: ignore[arg-type]
+
+
+def stream(m: EngageMachine, t0: float, t1: float, *, dt: float = 0.05, n: float = 0.0) -> None:
+    """Feed poses and send ticks from t0 to t1 as a healthy 20 Hz loop would."""
+    t = t0
+    while t <= t1 + 1e-9:
+        m.on_pose(pose(t, n=n))
+        sp, _ = m.tick(time_s=t)
+        if sp is not None:
+            m.on_sent(time_s=t)
+        t += dt
+
+
+def ready(m: EngageMachine, *, mode: str = "POSCTL") -> None:
+    """Link up, airborne, armed in ``mode``, stream established for 2 s."""
+    m.on_link(time_s=0.0, connected=True)
+    m.on_landed(LandedStatus(0.0, "in_air"))
+    m.on_mode(ModeStatus(0.0, mode, True))
+    stream(m, 0.0, 2.0)
+
+
+def engage(m: EngageMachine, t: float = 2.0) -> None:
+    events = m.on_mode(ModeStatus(t, OFF, True))
+    assert [e.name for e in events] == ["engaged"]
+
+
+def test_operator_switch_into_offboard_engages_at_current_pose() -> None:
+    m = machine()
+    ready(m)
+    assert m.state == "waiting"
+    engage(m)
+    assert m.engaged
+    assert m.origin is not None
+    assert m.origin.down_m == -2.0
+
+
+def test_offboard_already_active_at_start_never_engages() -> None:
+    # A restarted daemon finds the vehicle in OFFBOARD (PX4 went back by itself): no transition
+    # was seen by this process, so it holds only.
+    m = machine()
+    m.on_link(time_s=0.0, connected=True)
+    m.on_landed(LandedStatus(0.0, "in_air"))
+    assert m.on_mode(ModeStatus(0.0, OFF, True)) == []
+    stream(m, 0.0, 3.0)
+    m.on_mode(ModeStatus(3.0, OFF, True))
+    assert m.state == "waiting"
+    m.on_guidance(Setpoint(3.0, 5.0, 0.0, -2.0, 0.0), time_s=3.0)
+    sp, _ = m.tick(time_s=3.05)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert sp.north_m == 0.0
+
+
+def test_px4_auto_return_after_stream_resumes_is_not_an_engage() -> None:
+    m = machine()
+    ready(m)
+    m.on_mode(ModeStatus(2.5, "AUTO.LOITER", True))  # failsafe while the link was down
+    # Our stream resumes at 10 s; PX4 re-enters OFFBOARD ~20 ms later.
+    stream(m, 10.0, 10.02)
+    events = m.on_mode(ModeStatus(10.03, OFF, True))
+    assert [e.name for e in events] == ["engage_refused"]
+    assert events[0].detail["reason"] == "stream_not_established"
+    assert not m.engaged
+
+
+def test_engage_needs_link_up_long_enough() -> None:
+    m = machine(engage_min_stream_s=1.5)
+    m.on_landed(LandedStatus(0.0, "in_air"))
+    m.on_mode(ModeStatus(0.0, "POSCTL", True))
+    m.on_link(time_s=0.0, connected=True)
+    stream(m, 0.0, 1.0)
+    events = m.on_mode(ModeStatus(1.0, OFF, True))
+    assert events[0].detail["reason"] == "link_not_established"
+
+
+def test_no_engage_on_the_ground_unless_allowed() -> None:
+    for allow, expect in ((False, "waiting"), (True, "engaged")):
+        m = machine(allow_ground_engage=allow)
+        m.on_link(time_s=0.0, connected=True)
+        m.on_landed(LandedStatus(0.0, "on_ground"))
+        m.on_mode(ModeStatus(0.0, OFF, False))
+        stream(m, 0.0, 2.0)
+        m.on_mode(ModeStatus(2.0, OFF, True))  # armed in OFFBOARD on the ground
+        assert m.state == expect
+
+
+def test_lift_off_in_guided_engages() -> None:
+    m = machine(stream_while_waiting=False)
+    m.on_link(time_s=0.0, connected=True)
+    m.on_landed(LandedStatus(0.0, "on_ground"))
+    m.on_mode(ModeStatus(0.0, OFF, True))
+    stream(m, 0.0, 2.0)
+    assert m.tick(time_s=2.0)[0] is None  # ArduPilot: nothing streamed before the first engage
+    m.on_landed(LandedStatus(2.0, "takeoff"))
+    assert not m.engaged
+    m.on_landed(LandedStatus(2.5, "in_air"))
+    assert m.engaged
+
+
+def test_guidance_command_is_relative_to_engage_pose() -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    cmd = Command(2.1, 0.1, 0.0, Setpoint(2.1, 1.0, 2.0, -0.5, 0.3))
+    m.on_guidance(cmd, time_s=2.1)
+    sp, _ = m.tick(time_s=2.15)
+    assert sp is not None
+    assert (sp.kind, sp.north_m, sp.east_m, sp.down_m, sp.yaw_rad) == (
+        "guidance",
+        1.0,
+        2.0,
+        -2.5,
+        0.3,
+    )
+
+
+def test_local_frame_switch_sends_commands_unchanged() -> None:
+    m = machine(setpoint_frame="local")
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.1, 1.0, 2.0, -0.5, 0.3), time_s=2.1)
+    sp, _ = m.tick(time_s=2.15)
+    assert sp is not None
+    assert sp.down_m == -0.5
+
+
+def test_reprojection_keeps_the_lead_from_the_current_pose() -> None:
+    m = machine(reproject_setpoint=True)
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.1, 1.0, 0.0, 0.0, 0.2), time_s=2.1)  # 1 m ahead of the pose at 0
+    m.on_pose(pose(2.5, n=0.6, yaw=0.1))
+    sp, _ = m.tick(time_s=2.5)
+    assert sp is not None
+    assert sp.north_m == pytest.approx(1.6)
+    assert sp.yaw_rad == pytest.approx(0.3)
+
+
+def test_stale_cell_and_hold_turn_into_a_frozen_hold() -> None:
+    m = machine(stale_setpoint_s=1.0)
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
+    stream(m, 2.05, 2.9, n=0.5)
+    sp, _ = m.tick(time_s=2.95)
+    assert sp is not None
+    assert sp.kind == "guidance"
+    m.on_pose(pose(3.1, n=0.7))
+    sp, events = m.tick(time_s=3.1)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert sp.north_m == 0.7
+    assert "guidance_stale" in [e.name for e in events]
+    m.on_pose(pose(3.2, n=0.8))  # drifts on: the hold point stays where the hold began
+    sp, _ = m.tick(time_s=3.2)
+    assert sp is not None
+    assert sp.north_m == 0.7
+    m.on_guidance(Hold(3.3, "no texture"), time_s=3.3)
+    sp, _ = m.tick(time_s=3.3)
+    assert sp is not None
+    assert sp.kind == "hold"
+
+
+def test_takeover_stops_guidance_and_holds_here() -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
+    events = m.on_mode(ModeStatus(2.2, "POSCTL", True))
+    assert [e.name for e in events] == ["takeover"]
+    for t, n in ((2.25, 0.4), (2.3, 0.5)):
+        m.on_pose(pose(t, n=n))
+        sp, _ = m.tick(time_s=t)
+        assert sp is not None
+        assert sp.kind == "hold"
+        assert sp.north_m == n  # hold-here follows the vehicle outside OFFBOARD
+
+
+def test_takeover_without_hold_switch_sends_nothing() -> None:
+    m = machine(hold_after_takeover=False)
+    ready(m)
+    engage(m)
+    m.on_mode(ModeStatus(2.2, "POSCTL", True))
+    assert m.tick(time_s=2.25)[0] is None
+
+
+def test_disarm_while_engaged_disengages() -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    assert [e.name for e in m.on_mode(ModeStatus(2.5, OFF, False))] == ["disarmed"]
+    assert not m.engaged
+
+
+@pytest.mark.parametrize("fault", ["stale", "nan", "link"])
+def test_faults_latch_hold_until_a_fresh_engage(fault: str) -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
+    if fault == "stale":
+        events = m.tick(time_s=2.0 + 0.6)[1]
+    elif fault == "nan":
+        events = m.on_pose(replace_nan(pose(2.1)))
+    else:
+        events = m.on_link(time_s=2.1, connected=False)
+    assert [e.name for e in events] == ["fault"]
+    assert m.state == "faulted"
+    sp, _ = m.tick(time_s=2.7)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert sp.north_m == 0.0
+    # The fault clears; the vehicle is still in OFFBOARD, yet guidance does not resume...
+    m.on_link(time_s=3.0, connected=True)
+    stream(m, 3.0, 5.0)
+    m.on_guidance(Setpoint(5.0, 3.0, 0.0, 0.0, 0.0), time_s=5.0)
+    sp, _ = m.tick(time_s=5.0)
+    assert sp is not None
+    assert sp.kind == "hold"
+    # ...until the operator switches out and back in.
+    m.on_mode(ModeStatus(5.1, "POSCTL", True))
+    assert [e.name for e in m.on_mode(ModeStatus(5.2, OFF, True))] == ["engaged"]
+
+
+def replace_nan(p: VehicleState) -> VehicleState:
+    return VehicleState(p.time_s, math.nan, p.east_m, p.down_m, 0, 0, 0, 0, 0, p.yaw_rad)
+
+
+def test_nan_pose_is_not_kept_and_final_hold_uses_last_finite_pose() -> None:
+    m = machine()
+    ready(m)
+    m.on_pose(replace_nan(pose(2.1)))
+    assert m.pose is not None
+    assert math.isfinite(m.pose.north_m)
+    final = m.final_hold(time_s=2.2)
+    assert final is not None
+    assert final.kind == "hold"
+    assert math.isfinite(final.north_m)
+
+
+def test_no_pose_no_setpoint() -> None:
+    m = machine()
+    assert m.tick(time_s=0.0)[0] is None
+    assert m.final_hold(time_s=0.0) is None
