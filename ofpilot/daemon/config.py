@@ -25,11 +25,10 @@ class DaemonConfig(BaseModel):
         (WaypointConfig(north_m=10.0, east_m=0.0),),
         description="Mission, relative to the engage pose (north/east/up, metres).",
     )
-    telemetry_stale_s: float = Field(
-        0.5, gt=0, description="Pose older than this is stale: guidance holds, seconds."
-    )
     fence_radius_m: float = Field(
-        30.0, gt=0, description="Horizontal distance from the engage pose beyond which the "
+        30.0,
+        gt=0,
+        description="Horizontal distance from the engage pose beyond which the "
         "daemon holds, metres.",
     )
     flow_worker_max_restarts: int = Field(

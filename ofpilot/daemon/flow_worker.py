@@ -1,0 +1,163 @@
+"""The flow worker: Horn-Schunck in its own process behind a latest-value mailbox.
+
+At most one frame pair is in flight. A frame that arrives while the worker is busy replaces the
+one waiting (the older is dropped and counted), so the queue can never grow and the flow always
+works on the newest image. The estimator state (previous frame, warm start) lives in the worker
+process; a crashed worker is restarted with fresh state (its first frame yields no sample) and
+the crash is logged, up to ``max_restarts`` within ``restart_window_s``, after which
+``FlowWorkerError`` ends the daemon (which then holds).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, replace
+
+import numpy as np
+import structlog
+
+from ofpilot.errors import OfpilotError
+from ofpilot.flow import FlowEstimator
+from ofpilot.flow.config import FlowConfig
+from ofpilot.messages import BodyRates, CameraIntrinsics, FlowSample
+
+log = structlog.get_logger("ofpilot.flow_worker")
+
+Clock = Callable[[], float]
+
+
+class FlowWorkerError(OfpilotError):
+    """The flow worker keeps crashing."""
+
+
+_estimator: FlowEstimator | None = None
+
+
+def _init_worker(config_json: str, intrinsics: CameraIntrinsics, mount_pitch_rad: float) -> None:
+    global _estimator
+    _estimator = FlowEstimator(
+        FlowConfig.model_validate_json(config_json), intrinsics, mount_pitch_rad=mount_pitch_rad
+    )
+
+
+def _update(prepared: np.ndarray, t_s: float, body_rates: BodyRates | None) -> FlowSample | None:
+    assert _estimator is not None, "worker not initialised"
+    return _estimator.update(prepared, t_s=t_s, body_rates=body_rates)
+
+
+@dataclass(frozen=True, slots=True)
+class _Job:
+    prepared: np.ndarray
+    t_s: float
+    body_rates: BodyRates | None
+
+
+class FlowWorker:
+    """Runs ``FlowEstimator.update`` in a child process; results go to ``on_sample``.
+
+    ``compute_time_s`` of each sample is filled in here (the wall time from submission to
+    result on the injected clock, so it includes the hand-over to the process).
+    """
+
+    def __init__(
+        self,
+        config: FlowConfig,
+        intrinsics: CameraIntrinsics,
+        *,
+        mount_pitch_rad: float = 0.0,
+        clock: Clock,
+        on_sample: Callable[[FlowSample], None],
+        max_restarts: int = 3,
+        restart_window_s: float = 60.0,
+    ) -> None:
+        self._config = config
+        self._intrinsics = intrinsics
+        self._mount_pitch_rad = mount_pitch_rad
+        self._clock = clock
+        self._on_sample = on_sample
+        self._max_restarts = max_restarts
+        self._restart_window_s = restart_window_s
+        self._pending: _Job | None = None
+        self._wake = asyncio.Event()
+        self._pool: ProcessPoolExecutor | None = None
+        self._running = asyncio.Event()
+        self._restarts: list[float] = []
+        self.frames_submitted = 0
+        self.frames_dropped = 0
+        self.samples = 0
+        self.crashes = 0
+
+    def submit(self, prepared: np.ndarray, *, t_s: float, body_rates: BodyRates | None) -> None:
+        """Offer a prepared frame; never blocks. Replaces a frame still waiting."""
+        self.frames_submitted += 1
+        if self._pending is not None:
+            self.frames_dropped += 1
+            if self.frames_dropped in (1, 10, 100) or self.frames_dropped % 1000 == 0:
+                log.warning("flow_frames_dropped", dropped=self.frames_dropped)
+        self._pending = _Job(prepared, t_s, body_rates)
+        self._wake.set()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(self._config.model_dump_json(), self._intrinsics, self._mount_pitch_rad),
+        )
+
+    def _crashed(self, err: BaseException) -> None:
+        self.crashes += 1
+        now = self._clock()
+        self._restarts = [t for t in self._restarts if now - t < self._restart_window_s]
+        self._restarts.append(now)
+        log.error("flow_worker_crashed", error=repr(err), crashes=self.crashes)
+        if len(self._restarts) > self._max_restarts:
+            raise FlowWorkerError(
+                f"flow worker crashed {len(self._restarts)} times within "
+                f"{self._restart_window_s:g} s"
+            ) from err
+
+    async def run(self) -> None:
+        """Serve the mailbox until cancelled."""
+        loop = asyncio.get_running_loop()
+        self._pool = self._new_pool()
+        self._running.set()
+        try:
+            while True:
+                await self._wake.wait()
+                self._wake.clear()
+                job, self._pending = self._pending, None
+                if job is None:
+                    continue
+                started = self._clock()
+                try:
+                    sample = await loop.run_in_executor(
+                        self._pool, _update, job.prepared, job.t_s, job.body_rates
+                    )
+                except BrokenProcessPool as e:
+                    self._crashed(e)
+                    self._pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = self._new_pool()
+                    log.info("flow_worker_restarted", crashes=self.crashes)
+                    continue
+                if sample is None:
+                    continue
+                self.samples += 1
+                self._on_sample(replace(sample, compute_time_s=self._clock() - started))
+        finally:
+            self._running.clear()
+            pool, self._pool = self._pool, None
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
+
+    async def worker_pid(self) -> int:
+        """The child process's pid (for monitoring, and for fault-injection tests); waits for
+        ``run`` to start the worker."""
+        await self._running.wait()
+        assert self._pool is not None
+        return await asyncio.get_running_loop().run_in_executor(self._pool, os.getpid)

@@ -1,0 +1,300 @@
+"""The daemon's one task tree.
+
+camera -> prepare -> flow worker (own process) -> samples since the last tick -> guidance (1 Hz)
+-> latest-setpoint cell -> setpoint streamer (>= 10 Hz) -> autopilot, with telemetry from the
+autopilot into guidance and the flow's derotation, and every stage written to the recorder.
+
+Shutdown: the trigger is an injected awaitable (``main`` wires SIGTERM/SIGINT to it; tests pass
+their own). When it fires, or any task fails, the tree is cancelled downwards: guidance stops,
+the streamer's last act is an explicit hold-here target, then the log is finished. An expected
+stop returns 0; a real failure (camera gone for good, flow worker crash loop, link refused)
+returns 1 after the same ordered shutdown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from contextlib import AbstractAsyncContextManager
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import structlog
+
+from ofpilot.camera.capture import FrameSource, OpenCVCamera
+from ofpilot.config import OfpilotConfig
+from ofpilot.daemon.flow_worker import FlowWorker
+from ofpilot.errors import OfpilotError
+from ofpilot.flow import prepare_frame
+from ofpilot.guidance import Guidance
+from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
+from ofpilot.messages import CameraIntrinsics, FlowSample, Hold, VehicleState, Waypoint
+
+log = structlog.get_logger("ofpilot.daemon")
+
+Clock = Callable[[], float]
+
+
+class RecorderLike(Protocol):
+    """The recorder methods the daemon writes (``ThreadedRecorder`` in production)."""
+
+    def frame(self, t_s: float, image: Any) -> Any: ...
+    def prepared_frame(self, t_s: float, image: Any, *, body_rates: Any = None) -> Any: ...
+    def flow_sample(self, sample: FlowSample) -> None: ...
+    def guidance(self, output: Any, *, samples: Any = None, vehicle: Any = None) -> None: ...
+    def telemetry(self, state: VehicleState) -> None: ...
+    def setpoint(self, sp: Any) -> None: ...
+    def event(self, t_s: float, name: str, **fields: Any) -> None: ...
+    def intrinsics(self, intrinsics: CameraIntrinsics) -> None: ...
+    def waypoints(
+        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+    ) -> None: ...
+    def close(self) -> None: ...
+
+
+class _ShutdownRequested(Exception):
+    """Raised inside the task group when the shutdown trigger fires."""
+
+
+def mission_waypoints(config: OfpilotConfig) -> tuple[Waypoint, ...]:
+    """The configured mission in the guidance frame (relative to the engage pose, NED)."""
+    return tuple(
+        Waypoint(w.north_m, w.east_m, -w.up_m, w.acceptance_radius_m)
+        for w in config.daemon.waypoints
+    )
+
+
+@dataclass
+class DaemonStats:
+    """What the daemon did, for the exit log line and tests."""
+
+    frames: int = 0
+    samples: int = 0
+    ticks: int = 0
+    commands: int = 0
+    holds: dict[str, int] = field(default_factory=dict)
+    engagements: int = 0
+
+
+class Daemon:
+    """One flight session: wires the stages together; ``run`` owns the task tree."""
+
+    def __init__(
+        self,
+        config: OfpilotConfig,
+        *,
+        camera: FrameSource,
+        link: AutopilotLink,
+        recorder: RecorderLike | None,
+        clock: Clock,
+    ) -> None:
+        self.config = config
+        self.camera = camera
+        self.link = link
+        self.recorder = recorder
+        self.clock = clock
+        self.streamer = SetpointStreamer(link, config.link, clock=clock)
+        self.mission = mission_waypoints(config)
+        self.guidance = Guidance(config.guidance, self.mission, origin_down_m=0.0)
+        self.stats = DaemonStats()
+        self.latest: VehicleState | None = None
+        self._samples: list[FlowSample] = []
+        self.flow = FlowWorker(
+            config.flow,
+            config.camera.intrinsics(),
+            mount_pitch_rad=math.radians(config.camera.mount_pitch_deg),
+            clock=clock,
+            on_sample=self._on_sample,
+            max_restarts=config.daemon.flow_worker_max_restarts,
+        )
+
+    # -- stages -------------------------------------------------------------------------
+
+    def _on_sample(self, sample: FlowSample) -> None:
+        self.stats.samples += 1
+        self._samples.append(sample)
+        if len(self._samples) > 1000:  # guidance not consuming (not engaged): keep it bounded
+            del self._samples[:500]
+        if self.recorder is not None:
+            self.recorder.flow_sample(sample)
+
+    async def _camera(self) -> None:
+        async for frame in self.camera.frames():
+            self.stats.frames += 1
+            prepared = prepare_frame(frame.image, config=self.config.flow)
+            s = self.latest
+            rates = s.body_rates if s is not None and s.is_finite() else None
+            self.flow.submit(prepared, t_s=frame.t_s, body_rates=rates)
+            if self.recorder is not None:
+                self.recorder.frame(frame.t_s, frame.image)
+                self.recorder.prepared_frame(frame.t_s, prepared, body_rates=rates)
+
+    async def _telemetry(self) -> None:
+        async for state in self.link.vehicle_states():
+            self.latest = state
+            if self.recorder is not None:
+                self.recorder.telemetry(state)
+
+    async def _events(self) -> None:
+        async for e in self.streamer.subscribe_events():
+            if self.recorder is not None:
+                self.recorder.event(e.time_s, f"engage.{e.name}", **e.detail)
+            if e.name == "engaged":
+                # A fresh engage: the mission starts over, relative to this pose, and the
+                # derivatives forget whatever came before.
+                self.stats.engagements += 1
+                self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
+                self._samples.clear()
+                if self.recorder is not None:
+                    self.recorder.waypoints(e.time_s, self.mission, origin_down_m=0.0)
+
+    async def _sent(self) -> None:
+        if self.recorder is None:
+            return
+        async for sp in self.streamer.sent.subscribe():
+            self.recorder.setpoint(sp)
+
+    def _vetoed(self, now: float, state: VehicleState | None) -> str | None:
+        """Reasons to hold that guidance cannot see: stale pose, outside the fence."""
+        if state is None:
+            return "no telemetry"
+        if now - state.time_s > self.config.link.telemetry_timeout_s:
+            return "telemetry stale"
+        if state.is_finite() and (
+            math.hypot(state.north_m, state.east_m) > self.config.daemon.fence_radius_m
+        ):
+            return "outside fence"
+        return None
+
+    def _climbing(self, pose: VehicleState) -> bool:
+        """Auto policy: the streamer is still flying the take-off climb."""
+        if self.config.link.engage != "auto":
+            return False
+        return -pose.down_m < self.config.link.start_altitude_m - 0.15
+
+    async def _guidance(self) -> None:
+        period = 1.0 / self.config.guidance.rate_hz
+        next_t = self.clock() + period
+        while True:
+            await asyncio.sleep(max(0.0, next_t - self.clock()))
+            now = self.clock()
+            next_t = max(next_t + period, now)
+            if not self.streamer.machine.engaged:
+                self._samples.clear()
+                continue
+            local = self.latest
+            pose = self.streamer.guidance_pose(local) if local is not None else None
+            if pose is not None and self._climbing(pose):
+                self._samples.clear()
+                continue
+            samples, self._samples = self._samples, []
+            veto = self._vetoed(now, local)
+            if veto is not None or pose is None:
+                out: Any = Hold(now, veto or "no telemetry")
+                self.guidance.reset(origin_down_m=0.0)
+            else:
+                out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
+            self.stats.ticks += 1
+            if isinstance(out, Hold):
+                self.stats.holds[out.reason] = self.stats.holds.get(out.reason, 0) + 1
+            else:
+                self.stats.commands += 1
+            self.streamer.write(out)
+            if self.recorder is not None:
+                self.recorder.guidance(out, samples=samples, vehicle=pose)
+
+    # -- the tree -----------------------------------------------------------------------
+
+    async def run(self, shutdown: Awaitable[object]) -> int:
+        """Run until ``shutdown`` completes (-> 0) or a stage fails for good (-> 1)."""
+
+        async def trigger() -> None:
+            await shutdown
+            raise _ShutdownRequested
+
+        log.info("daemon_started", autopilot=self.link.kind, mode=self.link.offboard_mode)
+        if self.recorder is not None:
+            self.recorder.intrinsics(self.config.camera.intrinsics())
+        rc = 0
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(trigger(), name="shutdown-trigger")
+                tg.create_task(self.streamer.run(), name="streamer")
+                tg.create_task(self.flow.run(), name="flow-worker")
+                tg.create_task(self._telemetry(), name="telemetry")
+                tg.create_task(self._camera(), name="camera")
+                tg.create_task(self._guidance(), name="guidance")
+                tg.create_task(self._events(), name="events")
+                tg.create_task(self._sent(), name="setpoints-log")
+        except* _ShutdownRequested:
+            log.info("daemon_stopping", reason="shutdown requested")
+        except* OfpilotError as failed:
+            # CameraError, FlowWorkerError, LinkError...: a known fault that ends the flight.
+            for e in failed.exceptions:
+                log.error("daemon_failed", error=str(e), kind=type(e).__name__)
+                if self.recorder is not None:
+                    self.recorder.event(self.clock(), "fault.daemon", error=str(e))
+            rc = 1
+        except* Exception as crashed:
+            # A bug, not a fault we know: the tree still unwound (the streamer sent its hold).
+            for e in crashed.exceptions:
+                log.exception("daemon_crashed", error=repr(e), exc_info=e)
+            rc = 1
+        log.info(
+            "daemon_stopped",
+            rc=rc,
+            frames=self.stats.frames,
+            samples=self.stats.samples,
+            ticks=self.stats.ticks,
+            commands=self.stats.commands,
+            holds=self.stats.holds,
+            dropped_frames=self.flow.frames_dropped,
+            setpoints=dict(self.streamer.sent_counts),
+        )
+        return rc
+
+
+def default_camera(config: OfpilotConfig, link: AutopilotLink, clock: Clock) -> FrameSource:
+    """The configured camera: ``sim:WORLD`` renders the world from the reported pose."""
+    cam = config.camera
+    if cam.source.startswith("sim:"):
+        from ofpilot.camera.rendered import RenderedCamera
+
+        return RenderedCamera(
+            cam.source.removeprefix("sim:"), config=config, link=link, clock=clock
+        )
+    return OpenCVCamera(
+        cam.source,
+        width_px=cam.width_px,
+        height_px=cam.height_px,
+        fps_hz=cam.fps_hz,
+        clock=clock,
+    )
+
+
+async def run_daemon(
+    config: OfpilotConfig,
+    *,
+    shutdown: Awaitable[object],
+    clock: Clock = time.monotonic,
+    camera: FrameSource | None = None,
+    link_factory: Callable[[], AbstractAsyncContextManager[AutopilotLink]] | None = None,
+    recorder: RecorderLike | None = None,
+) -> int:
+    """Connect, fly until ``shutdown``, hold, close the log. Returns the exit code."""
+    factory = link_factory or (lambda: open_link(config.link, clock=clock))
+    try:
+        async with factory() as link:
+            cam = camera if camera is not None else default_camera(config, link, clock)
+            daemon = Daemon(config, camera=cam, link=link, recorder=recorder, clock=clock)
+            return await daemon.run(shutdown)
+    except LinkError as e:
+        log.error("link_failed", error=str(e), result=e.result, origin=e.origin)
+        return 1
+    finally:
+        if recorder is not None:
+            with contextlib.suppress(Exception):
+                recorder.close()

@@ -1,0 +1,220 @@
+"""The whole daemon on real sockets against the fake autopilot, the camera rendering a world."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import signal
+import socket
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ofpilot.cli import main
+from ofpilot.config import OfpilotConfig
+from ofpilot.daemon.supervisor import Daemon
+from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
+from ofpilot.link import open_link
+from ofpilot.messages import Setpoint
+from ofpilot.record import LogReader, Recorder
+from ofpilot.record.config import RecordConfig
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def wait_until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while not cond():
+        if loop.time() > end:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+def daemon_config(link_port: int, **link: Any) -> OfpilotConfig:
+    return OfpilotConfig.model_validate(
+        {
+            "camera": {
+                "source": "sim:l-shape",
+                "width_px": 160,
+                "height_px": 120,
+                "hfov_deg": 90.0,
+            },
+            "flow": {"width_px": 80, "height_px": 60, "iterations": 30, "derotate": True},
+            "link": {
+                "url": f"udpin://127.0.0.1:{link_port}",
+                "autopilot": "px4",
+                "backend": "pymavlink",
+                "connect_timeout_s": 5.0,
+                **link,
+            },
+            "guidance": {"rate_hz": 2.0},
+            "daemon": {"waypoints": [{"north_m": 8.0, "east_m": 0.0, "up_m": 1.5}]},
+        }
+    )
+
+
+@pytest.fixture
+async def px4() -> Any:
+    port = free_udp_port()
+    ap = FakeAutopilot(
+        FakeAutopilotConfig(
+            personality="px4",
+            offboard_local=("127.0.0.1", 0),
+            offboard_remote=("127.0.0.1", port),
+            gcs_local=None,
+        )
+    )
+    async with ap:
+        yield ap, port
+
+
+async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
+    px4: tuple[FakeAutopilot, int], tmp_path: Path
+) -> None:
+    ap, port = px4
+    config = daemon_config(port, engage="auto", start_altitude_m=1.5)
+    path = tmp_path / "flight.mcap"
+    recorder = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump())
+    stop = asyncio.Event()
+    async with open_link(config.link) as link:
+        from ofpilot.daemon.supervisor import default_camera
+
+        daemon = Daemon(
+            config,
+            camera=default_camera(config, link, asyncio.get_running_loop().time),
+            link=link,
+            recorder=recorder,
+            clock=asyncio.get_running_loop().time,
+        )
+        task = asyncio.create_task(daemon.run(stop.wait()))
+        await wait_until(lambda: daemon.stats.commands >= 6, 40, "six guidance commands")
+        north_before = ap.reported_pose()[0]
+        assert daemon.stats.engagements == 1
+        # The operator takes over.
+        ap.operator_set_mode("POSCTL")
+        await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "takeover")
+        guidance_sent = daemon.streamer.sent_counts["guidance"]
+        received_at_takeover = len(ap.setpoints)
+        await asyncio.sleep(1.5)
+        assert daemon.streamer.sent_counts["guidance"] == guidance_sent
+        # What reached the autopilot after takeover: only hold-here, the vehicle's own position
+        # (a guidance setpoint leads the vehicle by about a metre).
+        after = ap.setpoints[received_at_takeover + 2 :]
+        assert len(after) > 10, "hold-here keeps streaming after takeover"
+        lead = [
+            math.dist((a.north_m, a.east_m), (a.vehicle_north_m, a.vehicle_east_m)) for a in after
+        ]
+        assert max(lead) < 0.2
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
+    recorder.close()
+
+    assert north_before > 0.5, "the vehicle flew north toward the waypoint"
+    entries = list(LogReader(path).entries())
+    topics = {e.topic for e in entries}
+    assert {"/flow/sample", "/guidance/output", "/vehicle/state", "/setpoint"} <= topics
+    events = [e.value for e in entries if e.topic == "/events"]
+    takeover_t = next(ev.time_s for ev in events if ev.name == "engage.takeover")
+    late = [
+        e.value
+        for e in entries
+        if e.topic == "/setpoint"
+        and isinstance(e.value, Setpoint)
+        and e.value.time_s > takeover_t + 0.2
+    ]
+    assert late
+    assert all(sp.kind == "hold" for sp in late)
+    commands = [e.value.output for e in entries if e.topic == "/guidance/output"]
+    assert any(type(c).__name__ == "Command" for c in commands)
+
+
+async def test_stale_telemetry_turns_guidance_into_hold(
+    px4: tuple[FakeAutopilot, int], tmp_path: Path
+) -> None:
+    ap, port = px4
+    config = daemon_config(port, engage="auto", start_altitude_m=1.0)
+    stop = asyncio.Event()
+    clock = asyncio.get_running_loop().time
+    async with open_link(config.link) as link:
+        from ofpilot.daemon.supervisor import default_camera
+
+        daemon = Daemon(
+            config,
+            camera=default_camera(config, link, clock),
+            link=link,
+            recorder=None,
+            clock=clock,
+        )
+        task = asyncio.create_task(daemon.run(stop.wait()))
+        await wait_until(lambda: daemon.stats.commands >= 1, 40, "a guidance command")
+        ap.stall_telemetry(3.0)
+        await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "the stale fault")
+        guidance_sent = daemon.streamer.sent_counts["guidance"]
+        holds_sent = daemon.streamer.sent_counts["hold"]
+        await asyncio.sleep(4.0)  # the stall ends after 3 s: telemetry is back
+        assert daemon.streamer.sent_counts["guidance"] == guidance_sent
+        assert daemon.streamer.sent_counts["hold"] > holds_sent + 40
+        # Telemetry is back, but guidance does not resume without a fresh engage.
+        assert not daemon.streamer.machine.engaged
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
+
+
+def test_bad_config_fails_before_connecting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    port = free_udp_port()
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f'[link]\nurl = "udpin://127.0.0.1:{port}"\nsetpoint_rate_hz = 2\n')
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+        listener.bind(("127.0.0.1", port))  # would fail in the daemon if it got that far
+        listener.settimeout(0.2)
+        assert main(["run", "--config", str(cfg)]) == 2
+        with pytest.raises(TimeoutError):
+            listener.recv(1)
+    assert "link.setpoint_rate_hz" in capsys.readouterr().err
+
+
+async def test_sigterm_holds_finishes_the_log_and_exits_0(
+    px4: tuple[FakeAutopilot, int], tmp_path: Path
+) -> None:
+    ap, port = px4
+    cfg = tmp_path / "ofpilot.toml"
+    cfg.write_text(
+        '[camera]\nsource = "sim:l-shape"\nwidth_px = 160\nheight_px = 120\n'
+        f'[link]\nurl = "udpin://127.0.0.1:{port}"\nautopilot = "px4"\n'
+        'backend = "pymavlink"\n'
+        f'[record]\ndirectory = "{tmp_path / "logs"}"\n'
+    )
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "ofpilot",
+        "run",
+        "--config",
+        str(cfg),
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    try:
+        await wait_until(lambda: len(ap.setpoints) > 20, 30, "hold-here setpoints streaming")
+        proc.send_signal(signal.SIGTERM)
+        _, err = await asyncio.wait_for(proc.communicate(), 15)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+    text = err.decode()
+    assert proc.returncode == 0, text
+    assert "final_hold_sent" in text
+    assert "daemon_stopped" in text
+    (log_file,) = (tmp_path / "logs").glob("*.mcap")
+    topics = {e.topic for e in LogReader(log_file).entries()}
+    assert {"/setpoint", "/vehicle/state"} <= topics

@@ -1,0 +1,95 @@
+"""The flow worker process: latest-value mailbox, dropped frames counted, crash -> restart."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from ofpilot.daemon.flow_worker import FlowWorker, FlowWorkerError
+from ofpilot.flow.config import FlowConfig
+from ofpilot.messages import CameraIntrinsics, FlowSample
+
+CONFIG = FlowConfig(width_px=64, height_px=48, iterations=20)
+INTRINSICS = CameraIntrinsics.from_hfov(width_px=64, height_px=48, hfov_rad=1.2)
+
+
+def frames(n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(3)
+    big = cv2.GaussianBlur(rng.integers(0, 255, (48, 200), dtype=np.uint8), (5, 5), 1.5)
+    return [np.ascontiguousarray(big[:, i : i + 64]) for i in range(n)]
+
+
+async def wait_for(cond: object, timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while not cond():  # type: ignore[operator]
+        if time.monotonic() > end:
+            raise AssertionError("timed out")
+        await asyncio.sleep(0.02)
+
+
+async def test_samples_flow_and_a_crashed_worker_is_restarted() -> None:
+    samples: list[FlowSample] = []
+    worker = FlowWorker(CONFIG, INTRINSICS, clock=time.monotonic, on_sample=samples.append)
+    task = asyncio.create_task(worker.run())
+    try:
+        imgs = frames(40)
+        for i in range(4):
+            worker.submit(imgs[i], t_s=i * 0.125, body_rates=None)
+            await wait_for(
+                lambda i=i: worker.frames_submitted == i + 1 and worker._pending is None, 60
+            )
+        await wait_for(lambda: len(samples) >= 3, 60)
+        assert all(s.valid for s in samples)
+        assert all(s.compute_time_s > 0 for s in samples)
+
+        pid = await worker.worker_pid()
+        os.kill(pid, signal.SIGKILL)
+        worker.submit(imgs[5], t_s=5 * 0.125, body_rates=None)
+        await wait_for(lambda: worker.crashes == 1, 30)
+        n = len(samples)
+        for i in range(6, 10):
+            worker.submit(imgs[i], t_s=i * 0.125, body_rates=None)
+            await asyncio.sleep(0.3)
+        await wait_for(lambda: len(samples) >= n + 2, 60)
+        assert await worker.worker_pid() != pid
+    finally:
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+
+async def test_busy_worker_drops_older_frames_instead_of_queueing() -> None:
+    samples: list[FlowSample] = []
+    worker = FlowWorker(CONFIG, INTRINSICS, clock=time.monotonic, on_sample=samples.append)
+    imgs = frames(30)
+    # Nothing is consuming yet: every submission but the last replaces the one waiting.
+    for i in range(30):
+        worker.submit(imgs[i], t_s=i * 0.125, body_rates=None)
+    assert worker.frames_dropped == 29
+    assert worker._pending is not None
+    assert worker._pending.t_s == 29 * 0.125
+
+
+async def test_crash_loop_ends_the_worker() -> None:
+    worker = FlowWorker(
+        CONFIG, INTRINSICS, clock=time.monotonic, on_sample=lambda s: None, max_restarts=1
+    )
+    task = asyncio.create_task(worker.run())
+    imgs = frames(5)
+    try:
+        for k in range(2):
+            pid = await worker.worker_pid()
+            os.kill(pid, signal.SIGKILL)
+            worker.submit(imgs[k], t_s=k * 0.125, body_rates=None)
+            if k == 0:
+                await wait_for(lambda: worker.crashes == 1, 30)
+        with pytest.raises(FlowWorkerError, match="crashed 2 times"):
+            await asyncio.wait_for(task, 30)
+    finally:
+        task.cancel()
