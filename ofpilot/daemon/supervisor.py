@@ -240,8 +240,8 @@ class Daemon:
             rc = 1
         except* Exception as crashed:
             # A bug, not a fault we know: the tree still unwound (the streamer sent its hold).
-            for e in crashed.exceptions:
-                log.exception("daemon_crashed", error=repr(e), exc_info=e)
+            for bug in crashed.exceptions:
+                log.exception("daemon_crashed", error=repr(bug), exc_info=bug)
             rc = 1
         log.info(
             "daemon_stopped",
