@@ -459,6 +459,8 @@ class FakeAutopilot:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _decode_mode(self, custom_mode: int, p2: float, p3: float) -> str:
+        if not (math.isfinite(p2) and math.isfinite(p3)):
+            return "UNKNOWN"
         if self.personality == "px4":
             main, sub = int(p2), int(p3)
             for name, (m, s) in PX4_MODES.items():
@@ -577,13 +579,16 @@ class FakeAutopilot:
             if self.personality == "px4":
                 self._ack(ep, cmd, result, src)  # PX4 may acknowledge DO_SET_MODE twice
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            self._ack(ep, cmd, self._arm(msg.param1 > 0.5, force=int(msg.param2) == 21196), src)
+            self._ack(ep, cmd, self._arm(msg.param1 > 0.5, force=msg.param2 == 21196.0), src)
         elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             self._ack(ep, cmd, self._takeoff(msg.param7), src)
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
             self._set_mode("AUTO.LAND" if self.personality == "px4" else "LAND", by="command")
             self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+                self._ack(ep, cmd, mavlink.MAV_RESULT_DENIED, src)
+                return
             msg_id, interval_us = int(msg.param1), msg.param2
             if interval_us < 0:
                 self._intervals.pop(msg_id, None)
@@ -594,7 +599,11 @@ class FakeAutopilot:
             mavlink.MAV_CMD_REQUEST_MESSAGE,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
         ):
-            want = int(msg.param1) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else 148
+            want = (
+                int(msg.param1)
+                if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and math.isfinite(msg.param1)
+                else 148
+            )
             sent = self._send_once(ep, want)
             self._ack(
                 ep,

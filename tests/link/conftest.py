@@ -43,12 +43,24 @@ class Operator:
         self._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         self._mav.robust_parsing = True
         self.acks: list[tuple[int, int]] = []
+        self.messages: list[tuple[float, Any]] = []
         self._transport = make_transport(parse_url(url), self._on_bytes)
 
     def _on_bytes(self, data: bytes) -> None:
         for m in self._mav.parse_buffer(data) or []:
+            self.messages.append((asyncio.get_running_loop().time(), m))
             if m.get_type() == "COMMAND_ACK":
                 self.acks.append((m.command, m.result))
+
+    def of_type(self, name: str, since: float = 0.0) -> list[Any]:
+        return [m for t, m in self.messages if t >= since and m.get_type() == name]
+
+    def send(self, msg: Any) -> None:
+        self._send(msg)
+
+    @property
+    def mav(self) -> Any:
+        return self._mav
 
     async def __aenter__(self) -> Operator:
         await self._transport.start()

@@ -1,0 +1,200 @@
+"""The fake autopilot honours the PX4 v1.16 / ArduCopter SITL facts of SPEC §4."""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ofpilot.link.modes import px4_custom_mode, px4_mode_name
+
+from .conftest import Rig, wait_until
+
+ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
+
+
+def test_px4_custom_modes_match_observed_values() -> None:
+    assert px4_custom_mode("OFFBOARD") == 393216
+    assert px4_custom_mode("POSCTL") == 196608
+    assert px4_custom_mode("AUTO.LOITER") == 50593792
+    assert px4_custom_mode("AUTO.LAND") == 100925440
+    assert px4_mode_name(50593792) == "AUTO.LOITER"
+    assert px4_mode_name(12345).startswith("UNKNOWN")
+
+
+def hold_target(op: object, rig: Rig) -> object:
+    n, e, d, yaw = rig.ap.reported_pose()
+    return op.mav.set_position_target_local_ned_encode(  # type: ignore[attr-defined]
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0
+    )
+
+
+async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -> None:
+    async with px4_rig.operator() as op:
+        await asyncio.sleep(0.3)
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.sleep(2.0)
+        rate = {
+            k: len(op.of_type(k, t0)) / 2.0
+            for k in (
+                "ATTITUDE",
+                "LOCAL_POSITION_NED",
+                "ODOMETRY",
+                "EXTENDED_SYS_STATE",
+                "HEARTBEAT",
+            )
+        }
+        assert 70 <= rate["ATTITUDE"] <= 110
+        assert 25 <= rate["LOCAL_POSITION_NED"] <= 40
+        assert 25 <= rate["ODOMETRY"] <= 40
+        assert 4 <= rate["EXTENDED_SYS_STATE"] <= 6
+        assert 0.5 <= rate["HEARTBEAT"] <= 1.5
+        hb = op.of_type("HEARTBEAT")[-1]
+        assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        assert hb.custom_mode == 196608  # POSCTL
+
+
+async def test_px4_offboard_rules(px4_rig: Rig) -> None:
+    ap = px4_rig.ap
+    async with px4_rig.operator() as op:
+        # Disarmed: OFFBOARD accepted with no setpoints, and acknowledged twice.
+        n = len(op.acks)
+        assert await op.set_mode("OFFBOARD") == ACCEPTED
+        await asyncio.sleep(0.2)
+        assert [a for a in op.acks[n:] if a[0] == mavlink.MAV_CMD_DO_SET_MODE] == [
+            (mavlink.MAV_CMD_DO_SET_MODE, ACCEPTED)
+        ] * 2
+        # ... but arming in OFFBOARD is refused until setpoints flow.
+        assert await op.arm() == DENIED
+        for _ in range(5):
+            op.send(hold_target(op, px4_rig))
+            await asyncio.sleep(0.05)
+        assert await op.arm() == ACCEPTED
+        # Armed in POSCTL: switching to OFFBOARD needs recent setpoints.
+        assert await op.set_mode("POSCTL") == ACCEPTED
+        await asyncio.sleep(1.2)
+        assert await op.set_mode("OFFBOARD") == DENIED
+        # Setpoints count as offboard signal even outside OFFBOARD.
+        for _ in range(3):
+            op.send(hold_target(op, px4_rig))
+            await asyncio.sleep(0.05)
+        assert ap.mode == "POSCTL"
+        assert await op.set_mode("OFFBOARD") == ACCEPTED
+
+
+async def test_px4_offboard_loss_hold_then_land(px4_rig: Rig) -> None:
+    ap = px4_rig.ap
+    ap.params["COM_FAIL_ACT_T"] = (0.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    async with px4_rig.operator() as op:
+        for _ in range(4):
+            op.send(hold_target(op, px4_rig))
+            await asyncio.sleep(0.05)
+        assert await op.set_mode("OFFBOARD") == ACCEPTED
+        assert await op.arm() == ACCEPTED
+        op.send(hold_target(op, px4_rig))
+        t_last = ap.now_s
+        await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.0, "hold failsafe")
+        t_fs = ap.mode_history[-1][0]
+        assert 1.0 <= t_fs - t_last < 1.2  # COM_OF_LOSS_T = 1.0 (PX4: ~1.07 s)
+        await wait_until(lambda: ap.mode == "AUTO.LAND", 1.5, "land after COM_FAIL_ACT_T")
+        # Setpoints resume: PX4 returns to OFFBOARD by itself.
+        op.send(hold_target(op, px4_rig))
+        await asyncio.sleep(0.05)
+        assert ap.mode == "OFFBOARD"
+
+
+async def test_px4_int32_params_travel_as_raw_bits(px4_rig: Rig) -> None:
+    async with px4_rig.operator() as op:
+        op.send(op.mav.param_request_read_encode(1, 1, b"COM_OBL_RC_ACT", -1))
+        await wait_until(lambda: bool(op.of_type("PARAM_VALUE")), 2.0, "PARAM_VALUE")
+        pv = op.of_type("PARAM_VALUE")[-1]
+        assert pv.param_type == mavlink.MAV_PARAM_TYPE_INT32
+        assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 0
+        raw5 = struct.unpack("<f", struct.pack("<i", 5))[0]
+        op.send(
+            op.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", raw5, mavlink.MAV_PARAM_TYPE_INT32)
+        )
+        await wait_until(lambda: px4_rig.ap.params["COM_OBL_RC_ACT"][0] == 5, 2.0, "param set")
+        op.send(op.mav.param_request_list_encode(1, 1))
+        await wait_until(
+            lambda: len(op.of_type("PARAM_VALUE")) >= 1 + 1 + len(px4_rig.ap.params),
+            2.0,
+            "param list",
+        )
+
+
+async def test_ardupilot_streams_only_when_asked_and_ignores_targets_outside_guided(
+    ardupilot_rig: Rig,
+) -> None:
+    ap = ardupilot_rig.ap
+    async with ardupilot_rig.operator() as op:
+        await asyncio.sleep(1.2)
+        assert op.of_type("HEARTBEAT")
+        assert op.of_type("HEARTBEAT")[-1].autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        assert not op.of_type("LOCAL_POSITION_NED")
+        assert not op.of_type("ATTITUDE")
+        assert (
+            await op.command(
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                50_000,
+            )
+            == ACCEPTED
+        )
+        await asyncio.sleep(0.5)
+        assert 5 <= len(op.of_type("LOCAL_POSITION_NED")) <= 12
+        assert not op.of_type("ATTITUDE")
+        # Outside GUIDED a position target is silently ignored (and never acknowledged).
+        assert ap.mode == "STABILIZE"
+        op.send(
+            op.mav.set_position_target_local_ned_encode(
+                0, 1, 1, 1, 0x9F8, 3.0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        await asyncio.sleep(0.2)
+        assert ap._target is None
+        assert not [
+            a for a in op.acks if a[0] == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+        ]
+        # GUIDED 4 via DO_SET_MODE param1 = 1, param2 = mode; heartbeat custom_mode follows.
+        assert await op.set_mode("GUIDED") == ACCEPTED
+        await wait_until(lambda: op.of_type("HEARTBEAT")[-1].custom_mode == 4, 2.0, "GUIDED")
+
+
+async def test_ardupilot_guided_takeoff_and_targets_never_expire(ardupilot_rig: Rig) -> None:
+    ap = ardupilot_rig.ap
+    async with ardupilot_rig.operator() as op:
+        assert await op.set_mode("GUIDED") == ACCEPTED
+        assert await op.arm() == ACCEPTED
+        op.send(
+            op.mav.set_position_target_local_ned_encode(
+                0, 1, 1, 1, 0x9F8, 1.0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        await asyncio.sleep(0.5)
+        assert ap.truth.down_m > -0.05  # on the ground a target does not lift it: takeoff does
+        assert await op.takeoff(0.8) == ACCEPTED
+        await wait_until(lambda: ap.truth.down_m < -0.7, 4.0, "GUIDED takeoff")
+        op.send(
+            op.mav.set_position_target_local_ned_encode(
+                0,
+                1,
+                1,
+                1,
+                0x9F8,
+                0.6,
+                0,
+                -0.8 + ap.reported_pose()[2] - ap.truth.down_m,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+        await asyncio.sleep(3.5)  # longer than GUID_TIMEOUT: a position target still holds
+        assert abs(ap.truth.north_m - 0.6) < 0.1
