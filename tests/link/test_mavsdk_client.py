@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import math
 
+import pytest
+
 from ofpilot.sim.vehicle import VehicleParams
 
 from .conftest import FAST_VEHICLE, start_rig, wait_until
@@ -29,11 +31,9 @@ async def test_mavsdk_flies_the_fake_as_px4() -> None:
         telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
 
         # Offboard refuses to start before a setpoint is set (MAVSDK's own check).
-        try:
+        with pytest.raises(OffboardError) as err:
             offboard.start()
-            raise AssertionError("offboard started with no setpoint")
-        except OffboardError as e:
-            assert e.result == OffboardResult.NO_SETPOINT_SET
+        assert err.value.result == OffboardResult.NO_SETPOINT_SET
 
         await loop.run_in_executor(None, action.arm)
         await wait_until(lambda: ap.armed, 2.0, "armed")
