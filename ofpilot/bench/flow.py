@@ -44,6 +44,11 @@ FLOPS_PER_PX_ITER = 26
 DEFAULT_SIZES = "160x120,320x240,640x480"
 
 
+def _sig(x: float, digits: int = 4) -> float:
+    """``x`` to ``digits`` significant figures (figures, not noise, in the output)."""
+    return float(f"{x:.{digits}g}")
+
+
 def _best_ms(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up: compilation, caches, allocator
     best = float("inf")
@@ -136,20 +141,20 @@ def bench_size(
     compute_floor_ms = n * FLOPS_PER_PX_ITER / (flop_rate_gflops * 1e9) * 1e3
     roofline_ms = max(memory_floor_ms, compute_floor_ms)
     return {
-        "fast_ms": round(fast_ms, 3),
-        "numpy_ms": round(numpy_ms, 3),
-        "pyoptflow_ms": None if pyoptflow_ms is None else round(pyoptflow_ms, 3),
-        "dis_ms": round(dis_ms, 3),
-        "roofline_ms": round(roofline_ms, 3),
-        "fast_vs_numpy": round(numpy_ms / fast_ms, 2),
-        "fast_vs_pyoptflow": None if pyoptflow_ms is None else round(pyoptflow_ms / fast_ms, 2),
+        "fast_ms": _sig(fast_ms),
+        "numpy_ms": _sig(numpy_ms),
+        "pyoptflow_ms": None if pyoptflow_ms is None else _sig(pyoptflow_ms),
+        "dis_ms": _sig(dis_ms),
+        "roofline_ms": _sig(roofline_ms),
+        "fast_vs_numpy": _sig(numpy_ms / fast_ms),
+        "fast_vs_pyoptflow": None if pyoptflow_ms is None else _sig(pyoptflow_ms / fast_ms),
         "max_abs_diff_px": float(max(np.abs(u - ur).max(), np.abs(v - vr).max())),
-        "fast_vs_roofline": round(fast_ms / roofline_ms, 3),
-        "memory_floor_ms": round(memory_floor_ms, 3),
-        "compute_floor_ms": round(compute_floor_ms, 3),
-        "fast_vs_compute_floor": round(fast_ms / compute_floor_ms, 3),
-        "iterations_only_single_sweep_ms": round(single_ms, 3),
-        "iterations_only_blocked_ms": round(blocked_ms, 3),
+        "fast_vs_roofline": _sig(fast_ms / roofline_ms),
+        "memory_floor_ms": _sig(memory_floor_ms),
+        "compute_floor_ms": _sig(compute_floor_ms),
+        "fast_vs_compute_floor": _sig(fast_ms / compute_floor_ms),
+        "iterations_only_single_sweep_ms": _sig(single_ms),
+        "iterations_only_blocked_ms": _sig(blocked_ms),
         "iterations": iterations,
     }
 
@@ -172,7 +177,7 @@ def bench_step(*, iterations: int, repeats: int) -> dict[str, float]:
     step()  # the first frame only primes the estimator
     step_ms = _best_ms(step, repeats)
     prep_ms = _best_ms(lambda: prepare_frame(caps[0], config=cfg), repeats)
-    return {"step_ms": round(step_ms, 3), "prepare_ms": round(prep_ms, 3)}
+    return {"step_ms": _sig(step_ms), "prepare_ms": _sig(prep_ms)}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -183,7 +188,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         numba.set_num_threads(1)
     except (ImportError, ValueError):  # pragma: no cover - numba without a threading layer
         pass
-    bw = measure_bandwidth_gb_s()
+    bw = measure_bandwidth_gb_s(megabytes=args.bandwidth_mib)
     fl = measure_flop_rate_gflops()
     machine = {
         "cpu": _cpu_name(),
@@ -192,9 +197,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "opencv": cv2.__version__,
         "cores_used": 1,
         "cpu_count": os.cpu_count(),
-        "bandwidth_gb_s": round(bw, 2),
-        "bandwidth_method": "best of 5 np.copyto of 256 MiB float32, read + write bytes",
-        "flop_rate_gflops": round(fl, 2),
+        "bandwidth_gb_s": _sig(bw),
+        "bandwidth_method": f"best of 5 np.copyto of {args.bandwidth_mib} MiB float32, "
+        "read + write bytes",
+        "flop_rate_gflops": _sig(fl),
         "flop_rate_method": "numba float32 multiply+add chains, L1-resident, no FMA",
         "bytes_per_px_iter": BYTES_PER_PX_ITER,
         "flops_per_px_iter": FLOPS_PER_PX_ITER,
@@ -294,5 +300,11 @@ def register(sub: Any) -> None:
         type=int,
         default=2,
         help="timed runs of the slow NumPy/pyoptflow peers (default 2)",
+    )
+    p.add_argument(
+        "--bandwidth-mib",
+        type=int,
+        default=256,
+        help="size of the copy that measures memory bandwidth, MiB (default 256)",
     )
     p.set_defaults(func=_main)
