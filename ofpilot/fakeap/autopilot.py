@@ -283,6 +283,8 @@ class FakeAutopilot:
 
     def operator_set_mode(self, mode: str) -> None:
         """Switch mode as the operator's RC switch would (always accepted)."""
+        if not self._known_mode(mode):
+            raise ValueError(f"unknown {self.personality} mode {mode!r}")
         self._set_mode(mode, by="operator")
 
     # -- the loop --------------------------------------------------------------------------

@@ -1,0 +1,190 @@
+"""``ofpilot fake-autopilot``: a MAVLink autopilot on real sockets that behaves like PX4 SITL
+(or ArduCopter SITL), flying the shared vehicle model. Faults are typed on stdin."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+from typing import Any
+
+import structlog
+
+from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
+from ofpilot.fakeap.start import WORLD_SCATTER, start_pose
+
+log = structlog.get_logger("ofpilot.fake_autopilot")
+
+FAULT_HELP = """faults (one per line on stdin):
+  drop SECONDS          nothing in or out for SECONDS (radio dropout)
+  stall SECONDS         stop ATTITUDE/LOCAL_POSITION_NED/ODOMETRY, heartbeats go on
+  nan SECONDS           report NaN position and attitude
+  reject MODE [TIMES]   deny the next TIMES switches into MODE (default 1)
+  garbage [BYTES]       send BYTES random bytes plus malformed frames (default 100000)
+  mode MODE             switch mode as the operator's RC switch would
+"""
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT") from None
+    if not sep or not 0 <= p < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT")
+    return host or "127.0.0.1", p
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "fake-autopilot",
+        help="run a fake PX4 / ArduCopter autopilot on the SITL ports",
+        description="A MAVLink endpoint that behaves like PX4 SITL (default: listens on UDP "
+        "14580, sends to 14540; ground station 18570 -> 14550) or, with --ardupilot, like "
+        "ArduCopter SITL (TCP 5760). Tools that connect to those SITLs connect to it unchanged.",
+        epilog=FAULT_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--ardupilot", action="store_true", help="behave like ArduCopter SITL")
+    p.add_argument(
+        "--listen",
+        type=_hostport,
+        default=("127.0.0.1", 14580),
+        help="PX4 offboard link: local UDP HOST:PORT (default 127.0.0.1:14580)",
+    )
+    p.add_argument(
+        "--remote",
+        type=_hostport,
+        default=("127.0.0.1", 14540),
+        help="PX4 offboard link: send to HOST:PORT (default 127.0.0.1:14540)",
+    )
+    p.add_argument(
+        "--gcs-listen",
+        type=_hostport,
+        default=("127.0.0.1", 18570),
+        help="PX4 ground-station link: local UDP HOST:PORT (default 127.0.0.1:18570)",
+    )
+    p.add_argument(
+        "--gcs-remote",
+        type=_hostport,
+        default=("127.0.0.1", 14550),
+        help="PX4 ground-station link: send to HOST:PORT (default 127.0.0.1:14550)",
+    )
+    p.add_argument("--no-gcs", action="store_true", help="PX4: no ground-station link")
+    p.add_argument(
+        "--tcp",
+        type=_hostport,
+        default=("127.0.0.1", 5760),
+        help="ArduCopter: TCP HOST:PORT to serve (default 127.0.0.1:5760)",
+    )
+    p.add_argument(
+        "--world",
+        default="none",
+        choices=sorted(WORLD_SCATTER),
+        help="start-pose scatter of that world's protocol (SPEC §5)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the start pose and z drift")
+    p.add_argument("--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=math.inf,
+        help="exit after this many seconds (default: run until SIGTERM/SIGINT)",
+    )
+    p.set_defaults(func=run)
+
+
+def build_config(args: argparse.Namespace) -> FakeAutopilotConfig:
+    north, east, yaw = start_pose(
+        world=args.world, seed=args.seed, yaw_rad=math.radians(args.yaw_deg)
+    )
+    return FakeAutopilotConfig(
+        personality="ardupilot" if args.ardupilot else "px4",
+        offboard_local=args.listen,
+        offboard_remote=args.remote,
+        gcs_local=None if args.no_gcs else args.gcs_listen,
+        gcs_remote=args.gcs_remote,
+        tcp_local=args.tcp,
+        start_north_m=north,
+        start_east_m=east,
+        start_yaw_rad=yaw,
+        seed=args.seed,
+    )
+
+
+def apply_fault(ap: FakeAutopilot, line: str) -> str:
+    """Apply one stdin fault command; returns what was done (``ValueError`` if malformed)."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, rest = words[0].lower(), words[1:]
+    try:
+        if cmd == "drop":
+            ap.drop_link(float(rest[0]))
+        elif cmd == "stall":
+            ap.stall_telemetry(float(rest[0]))
+        elif cmd == "nan":
+            ap.inject_nan(float(rest[0]))
+        elif cmd == "reject":
+            ap.reject_mode(rest[0], int(rest[1]) if len(rest) > 1 else 1)
+        elif cmd == "garbage":
+            ap.send_garbage(n_bytes=int(rest[0]) if rest else 100_000)
+        elif cmd == "mode":
+            ap.operator_set_mode(rest[0])
+        else:
+            raise ValueError(f"unknown fault {cmd!r}")
+    except IndexError:
+        raise ValueError(f"{cmd}: missing argument") from None
+    return line.strip()
+
+
+async def _read_faults(ap: FakeAutopilot) -> None:
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader()
+    try:
+        await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+    except (ValueError, OSError):
+        return  # stdin is not a pipe or tty (e.g. /dev/null under systemd): no fault console
+    while line := await reader.readline():
+        try:
+            done = apply_fault(ap, line.decode(errors="replace"))
+            if done:
+                log.info("fault_applied", command=done)
+        except ValueError as e:
+            log.warning("fault_rejected", error=str(e))
+
+
+async def serve(cfg: FakeAutopilotConfig, *, duration_s: float) -> None:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    async with FakeAutopilot(cfg) as ap:
+        faults = asyncio.create_task(_read_faults(ap))
+        try:
+            timeout = None if math.isinf(duration_s) else duration_s
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), timeout)
+        finally:
+            faults.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await faults
+    log.info("fake_autopilot_stopped")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        cfg = build_config(args)
+    except ValueError as e:
+        print(f"ofpilot fake-autopilot: {e}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(serve(cfg, duration_s=args.duration))
+    except OSError as e:
+        print(f"ofpilot fake-autopilot: cannot open its sockets: {e}", file=sys.stderr)
+        return 1
+    return 0
