@@ -8,6 +8,10 @@ import sys
 import structlog
 
 
+def _stderr_logger(*_args: object) -> structlog.PrintLogger:
+    return structlog.PrintLogger(file=sys.stderr)
+
+
 def configure_logging(*, level: str = "info", json: bool = False) -> None:
     """Route structlog to stderr, as key=value lines (or JSON lines for journald/machines)."""
     lvl = logging.getLevelNamesMapping().get(level.upper(), logging.INFO)
@@ -24,6 +28,7 @@ def configure_logging(*, level: str = "info", json: bool = False) -> None:
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        # sys.stderr looked up per logger, not bound once: it may be replaced (tests, redirects).
+        logger_factory=_stderr_logger,
         cache_logger_on_first_use=False,
     )
