@@ -7,7 +7,9 @@ import argparse
 import asyncio
 import contextlib
 import math
+import os
 import signal
+import stat
 import sys
 from typing import Any
 
@@ -144,6 +146,12 @@ def apply_fault(ap: FakeAutopilot, line: str) -> str:
 
 async def _read_faults(ap: FakeAutopilot) -> None:
     loop = asyncio.get_running_loop()
+    try:
+        mode = os.fstat(sys.stdin.fileno()).st_mode
+    except (OSError, ValueError):
+        return
+    if not (stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode) or os.isatty(sys.stdin.fileno())):
+        return  # e.g. /dev/null under systemd: no fault console (epoll cannot watch it)
     reader = asyncio.StreamReader()
     try:
         await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
