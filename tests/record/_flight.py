@@ -3,15 +3,21 @@ telemetry, flown through an estimator and a guidance object into a recorder."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from ofpilot.config import OfpilotConfig
+from ofpilot.flow import FlowEstimator, prepare_frame
+from ofpilot.guidance import Guidance
 from ofpilot.messages import (
     BodyRates,
+    CameraIntrinsics,
     Command,
     FlowSample,
     Hold,
@@ -19,8 +25,12 @@ from ofpilot.messages import (
     VehicleState,
     Waypoint,
 )
+from ofpilot.record import Recorder
+from ofpilot.record.config import RecordConfig
 
 WAYPOINTS = (Waypoint(20.0, 0.0, -1.5), Waypoint(20.0, 10.0, -1.5))
+CONFIG = OfpilotConfig()
+INTRINSICS = CameraIntrinsics.from_hfov(width_px=320, height_px=240, hfov_rad=math.radians(60))
 
 
 def texture(seed: int, *, height: int = 240, width: int = 320) -> np.ndarray:
@@ -142,3 +152,44 @@ def fly(
             recorder.setpoint(sp)
     recorder.event(t0_s + seconds, "fault.camera_stall", stalled_s=0.5)
     return outputs
+
+
+def record_flight(
+    path: Path,
+    *,
+    inputs: bool = True,
+    tamper: bool = False,
+    metadata: dict[str, dict[str, str]] | None = None,
+) -> list[Any]:
+    """Fly the synthetic flight with the real flow and guidance core into ``path``."""
+    rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
+    rec.intrinsics(INTRINSICS)
+    for name, data in (metadata or {}).items():
+        rec.metadata(name, data)
+    target: Any = rec
+    if not inputs or tamper:
+        target = _Filter(rec, inputs=inputs, tamper=tamper)
+    outputs = fly(
+        target,
+        estimator=FlowEstimator(CONFIG.flow, INTRINSICS),
+        guidance=Guidance(CONFIG.guidance, WAYPOINTS),
+        prepare=lambda f: prepare_frame(f, config=CONFIG.flow),
+        seconds=4.0,
+    )
+    rec.close()
+    return outputs
+
+
+class _Filter:
+    """Passes everything to the recorder; can drop the tick inputs or falsify commands."""
+
+    def __init__(self, rec: Recorder, *, inputs: bool, tamper: bool) -> None:
+        self._rec, self._inputs, self._tamper = rec, inputs, tamper
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rec, name)
+
+    def guidance(self, out: Command | Hold, **kw: Any) -> None:
+        if self._tamper and isinstance(out, Command):
+            out = dataclasses.replace(out, yaw_rate_rad_s=out.yaw_rate_rad_s + 1e-9)
+        self._rec.guidance(out, **(kw if self._inputs else {}))

@@ -2,58 +2,18 @@
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from ofpilot.config import OfpilotConfig
-from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance import Guidance, GuidanceConfig
-from ofpilot.messages import CameraIntrinsics, Command, Hold
+from ofpilot.messages import Command
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import ReplayConfig, ReplayError, replay_log
-from tests.record._flight import WAYPOINTS, FakeEstimator, fly
-
-CONFIG = OfpilotConfig()
-INTRINSICS = CameraIntrinsics.from_hfov(width_px=320, height_px=240, hfov_rad=math.radians(60))
-
-
-def record_flight(path: Path, *, inputs: bool = True, tamper: bool = False) -> list[Any]:
-    """Fly the synthetic flight with the real flow and guidance core into ``path``."""
-    rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
-    rec.intrinsics(INTRINSICS)
-    target: Any = rec
-    if not inputs or tamper:
-        target = _Filter(rec, inputs=inputs, tamper=tamper)
-    outputs = fly(
-        target,
-        estimator=FlowEstimator(CONFIG.flow, INTRINSICS),
-        guidance=Guidance(CONFIG.guidance, WAYPOINTS),
-        prepare=lambda f: prepare_frame(f, config=CONFIG.flow),
-        seconds=4.0,
-    )
-    rec.close()
-    return outputs
-
-
-class _Filter:
-    """Passes everything to the recorder; can drop the tick inputs or falsify commands."""
-
-    def __init__(self, rec: Recorder, *, inputs: bool, tamper: bool) -> None:
-        self._rec, self._inputs, self._tamper = rec, inputs, tamper
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._rec, name)
-
-    def guidance(self, out: Command | Hold, **kw: Any) -> None:
-        if self._tamper and isinstance(out, Command):
-            out = dataclasses.replace(out, yaw_rate_rad_s=out.yaw_rate_rad_s + 1e-9)
-        self._rec.guidance(out, **(kw if self._inputs else {}))
+from tests.record._flight import CONFIG, WAYPOINTS, FakeEstimator, fly, record_flight
 
 
 @pytest.fixture(scope="module")
