@@ -122,7 +122,7 @@ def _trajectory(
             Polygon([(pe, pn) for pn, pe in poly], closed=True, fc="0.75", ec="0.4", lw=0.8)
         )
     for poly in side:
-        ax_side.add_patch(Polygon(poly, closed=True, fc="0.75", ec="0.4", lw=0.8))
+        ax_side.add_patch(Polygon(poly, closed=True, fc="0.75", ec="0.4", lw=0.8, alpha=0.4))
     ax_top.plot(e, n, "-", color="C0", lw=1.6, label="vehicle")
     ax_top.plot(e[0], n[0], "o", color="C2", label="start")
     ax_top.plot(e[-1], n[-1], "s", color="C3", label="end")

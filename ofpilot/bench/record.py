@@ -1,0 +1,225 @@
+"""``ofpilot bench record``: what recording costs — CPU share of one core and bytes per minute.
+
+A synthetic flight at the daemon's rates is recorded as fast as the machine allows: camera
+frames (``--fps``, ``--width`` x ``--height`` BGR, a smooth seeded texture panning a few pixels
+per frame, so JPEG sizes are those of a real scene rather than of noise), the prepared
+160x120 gray frame (PNG) with its body rates, a flow sample with its field overlay per frame,
+telemetry (pose + transform) at ``--telemetry-hz``, setpoints at ``--setpoint-hz``, a guidance
+tick with ~70 terms at 1 Hz and an event every 10 s.
+
+CPU share = (process CPU time of the recorded run − the same loop without a recorder) /
+simulated flight time: the fraction of one core the recorder needs at the real rates. The
+threaded variant's writer-thread time is included (process time counts every thread). Bytes per
+minute = file size / flight minutes. Variants in the same run: chunk compression zstd / lz4 /
+none, the threaded recorder, and without prepared frames / without the flow overlay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ofpilot.messages import (
+    BodyRates,
+    Command,
+    FlowSample,
+    Setpoint,
+    VehicleState,
+)
+from ofpilot.record.config import RecordConfig
+from ofpilot.record.threaded import ThreadedRecorder
+from ofpilot.record.writer import Recorder
+
+PREPARED_SIZE = (160, 120)
+
+
+def _machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0))
+    return f"{model}, {cores} cores available, Python {platform.python_version()}"
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "record", help="recorder overhead: CPU share of one core and bytes per minute"
+    )
+    p.add_argument("--seconds", type=float, default=60.0, help="simulated flight, s (default 60)")
+    p.add_argument("--fps", type=float, default=8.0, help="camera frames per second (default 8)")
+    p.add_argument("--width", type=int, default=320, help="frame width, px (default 320)")
+    p.add_argument("--height", type=int, default=240, help="frame height, px (default 240)")
+    p.add_argument("--telemetry-hz", type=float, default=30.0, help="telemetry rate (default 30)")
+    p.add_argument("--setpoint-hz", type=float, default=20.0, help="setpoint rate (default 20)")
+    p.add_argument(
+        "--jpeg-quality", type=int, default=RecordConfig().jpeg_quality, help="JPEG quality"
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+class _Inputs:
+    """Everything a flight hands the recorder, made on the fly from a few seeded sources."""
+
+    def __init__(self, *, width: int, height: int, seed: int = 1) -> None:
+        rng = np.random.default_rng(seed)
+        small = rng.integers(0, 256, (height // 8, (width * 3) // 8, 3), dtype=np.uint8)
+        self.texture = cv2.GaussianBlur(
+            cv2.resize(small, (width * 3, height), interpolation=cv2.INTER_CUBIC), (5, 5), 1.5
+        )
+        self.width = width
+        self.terms = {f"term_{i:02d}": float(i) * 0.01 for i in range(70)}
+        h, w = PREPARED_SIZE[1], PREPARED_SIZE[0]
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        self.field = ((xx - w / 2) * 0.02, (yy - h / 2) * 0.02)
+
+    def frame(self, i: int) -> np.ndarray:
+        x = (3 * i) % (self.texture.shape[1] - self.width)
+        return np.ascontiguousarray(self.texture[:, x : x + self.width])
+
+    @staticmethod
+    def prepared(frame: np.ndarray) -> np.ndarray:
+        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        out: np.ndarray = cv2.resize(gray, PREPARED_SIZE, interpolation=cv2.INTER_AREA)
+        return out
+
+    @staticmethod
+    def sample(t: float, dt: float) -> FlowSample:
+        s = math.sin(t)
+        return FlowSample(
+            t - dt, t, 0.1 + s, 0.2, 0.3, 0.4, 0.5, 0.6, 0.55, 0.9, 0.8, 0.7, 0.6, 1.0
+        )
+
+    @staticmethod
+    def state(t: float) -> VehicleState:
+        return VehicleState(t, t, 0.1 * math.sin(t), -1.5, 1.0, 0.0, 0.0, 0.01, -0.02, 0.1 * t)
+
+
+def _fly(rec: Any, inputs: _Inputs, args: argparse.Namespace) -> None:
+    """The flight's calls in time order on a common 240 Hz grid (rec=None: inputs only)."""
+    base_hz = 240.0
+    n = round(args.seconds * base_hz)
+    every = {
+        k: max(1, round(base_hz / hz))
+        for k, hz in (("frame", args.fps), ("tel", args.telemetry_hz), ("sp", args.setpoint_hz))
+    }
+    frame_i = 0
+    for k in range(n):
+        t = 1.0 + k / base_hz
+        if k % every["frame"] == 0:
+            frame = inputs.frame(frame_i)
+            prepared = inputs.prepared(frame)
+            sample = inputs.sample(t, 1.0 / args.fps)
+            frame_i += 1
+            if rec is not None:
+                rec.frame(t, frame)
+                rec.prepared_frame(t, prepared, body_rates=BodyRates(0.0, 0.0, 0.1))
+                rec.flow_sample(sample, inputs.field)
+        if k % every["tel"] == 0:
+            state = inputs.state(t)
+            if rec is not None:
+                rec.telemetry(state)
+        if k % every["sp"] == 0 and rec is not None:
+            rec.setpoint(Setpoint(t, t + 1.0, 0.0, -1.5, 0.1 * t))
+        if k % round(base_hz) == 0 and k > 0 and rec is not None:
+            sp = Setpoint(t, t + 1.0, 0.0, -1.5, 0.1 * t)
+            rec.guidance(Command(t, 0.1, 0.0, sp, inputs.terms), vehicle=inputs.state(t))
+        if k % round(10 * base_hz) == 0 and rec is not None:
+            rec.event(t, "bench.tick", k=k)
+
+
+def _measure(
+    name: str, make: Any, inputs: _Inputs, args: argparse.Namespace, base_cpu_s: float
+) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.mcap"
+        c0, w0 = time.process_time(), time.perf_counter()
+        rec = make(path)
+        _fly(rec, inputs, args)
+        rec.close()
+        cpu = time.process_time() - c0 - base_cpu_s
+        wall = time.perf_counter() - w0
+        size = sum(p.stat().st_size for p in Path(d).iterdir())
+        dropped = getattr(rec, "dropped", 0)
+    minutes = args.seconds / 60.0
+    return {
+        "variant": name,
+        "cpu_share_of_one_core": cpu / args.seconds,
+        "cpu_ms_per_flight_s": 1e3 * cpu / args.seconds,
+        "mib_per_minute": size / 1048576 / minutes,
+        "bytes_per_minute": round(size / minutes),
+        "wall_s": wall,
+        "dropped": dropped,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    cv2.setNumThreads(1)  # one core: what the recorder costs, not what a pool can hide
+    inputs = _Inputs(width=args.width, height=args.height)
+    inputs.frame(0)
+    # Baseline: the same loop making the same inputs with no recorder.
+    c0 = time.process_time()
+    _fly(None, inputs, args)
+    base = time.process_time() - c0
+    resolved = {"bench": {"seconds": args.seconds}}
+
+    def direct(**kw: Any) -> Any:
+        cfg = RecordConfig(jpeg_quality=args.jpeg_quality, **kw)
+        return lambda p: Recorder.open(p, config=cfg, resolved_config=resolved)
+
+    def threaded(**kw: Any) -> Any:
+        cfg = RecordConfig(jpeg_quality=args.jpeg_quality, **kw)
+        return lambda p: ThreadedRecorder.open(p, config=cfg, resolved_config=resolved)
+
+    variants = [
+        ("direct, zstd (default)", direct()),
+        ("direct, lz4", direct(compression="lz4")),
+        ("direct, no compression", direct(compression="none")),
+        ("threaded, zstd", threaded(queue_size=100_000)),
+        ("direct, zstd, no prepared frames", direct(prepared_frames=False)),
+        ("direct, zstd, no flow overlay", direct(flow_overlay=False)),
+    ]
+    rows = [_measure(name, make, inputs, args, base) for name, make in variants]
+    report = {
+        "machine": _machine(),
+        "flight_s": args.seconds,
+        "fps_hz": args.fps,
+        "frame": f"{args.width}x{args.height} BGR, JPEG quality {args.jpeg_quality}",
+        "telemetry_hz": args.telemetry_hz,
+        "setpoint_hz": args.setpoint_hz,
+        "baseline_cpu_s": base,
+        "variants": rows,
+    }
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"machine: {report['machine']}")
+    print(
+        f"flight: {args.seconds:g} s at {args.fps:g} Hz, {report['frame']}; prepared "
+        f"{PREPARED_SIZE[0]}x{PREPARED_SIZE[1]} PNG + flow overlay per frame; telemetry "
+        f"{args.telemetry_hz:g} Hz (+pose, tf); setpoints {args.setpoint_hz:g} Hz; guidance 1 Hz"
+    )
+    print(f"input generation (excluded): {base:.2f} s CPU")
+    print(f"{'variant':<34} {'CPU % of 1 core':>15} {'ms CPU/s':>9} {'MiB/min':>8} {'drops':>6}")
+    for r in rows:
+        print(
+            f"{r['variant']:<34} {100 * r['cpu_share_of_one_core']:>15.1f} "
+            f"{r['cpu_ms_per_flight_s']:>9.1f} {r['mib_per_minute']:>8.2f} {r['dropped']:>6}"
+        )
+    return 0
