@@ -97,3 +97,32 @@ def test_a_log_without_configuration_cannot_be_replayed(tmp_path: Path) -> None:
             LogReader(tmp_path / "n.mcap"),
             config=ReplayConfig(CONFIG.camera, CONFIG.flow, CONFIG.guidance),
         )
+
+
+def test_a_simulated_flight_replays_identically(tmp_path: Path) -> None:
+    from ofpilot.sim.config import load_sim_config
+    from ofpilot.sim.loop import run_flight
+    from ofpilot.sim.world import load_world
+
+    world = load_world("l-shape")
+    cfg = load_sim_config()
+    path = tmp_path / "sim.mcap"
+    rec = Recorder.open(
+        path,
+        config=cfg.record,
+        resolved_config=cfg.ofpilot_config().model_dump(mode="json"),
+    )
+    rec.metadata("ofpilot.world", {"toml": world.source_text})
+    rec.intrinsics(cfg.intrinsics())
+    rec.waypoints(0.0, world.waypoints)
+    run_flight(world, seed=3, config=cfg, time_limit_s=6.0, recorder=rec)
+    rec.close()
+    report = replay_log(LogReader(path))
+    assert report.identical, report.summary()
+    assert report.guidance_ticks >= 5
+    assert report.flow_compared >= 40
+    # The same log without the horizontal balance term (eq 14) changes the commands.
+    new = ReplayConfig(
+        camera=cfg.camera, flow=cfg.flow, guidance=cfg.guidance.model_copy(update={"k_p_rl": 0.0})
+    )
+    assert replay_log(LogReader(path), config=new).guidance_mismatches > 0
