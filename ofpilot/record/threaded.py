@@ -72,6 +72,9 @@ class ThreadedRecorder:
         self._last_drop_s: float | None = None
         self._error: BaseException | None = None
         self._closed = False
+        config = getattr(recorder, "config", None)
+        self._decimation = config.frame_decimation if isinstance(config, RecordConfig) else 1
+        self._frames = 0
         self._thread = threading.Thread(target=self._run, name="ofpilot-recorder", daemon=True)
         self._thread.start()
 
@@ -181,9 +184,16 @@ class ThreadedRecorder:
     ) -> None:
         self._submit("waypoints", (t_s, tuple(waypoints)), {"origin_down_m": origin_down_m})
 
-    def frame(self, t_s: float, image: np.ndarray) -> None:
+    def frame(self, t_s: float, image: np.ndarray) -> bool:
+        """Decimated here, so skipped frames are neither copied nor queued; returns whether
+        this frame was handed over."""
+        n = self._frames
+        self._frames += 1
+        if n % self._decimation:
+            return False
         # Copy: the caller may reuse its buffer for the next capture.
-        self._submit("frame", (t_s, np.array(image, copy=True)), {})
+        self._submit("frame", (t_s, np.array(image, copy=True)), {"decimate": False})
+        return True
 
     def prepared_frame(
         self, t_s: float, gray: np.ndarray, *, body_rates: BodyRates | None = None

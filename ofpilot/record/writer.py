@@ -269,6 +269,10 @@ class Recorder:
         return list(self._target.paths)
 
     @property
+    def config(self) -> RecordConfig:
+        return self._cfg
+
+    @property
     def frames_seen(self) -> int:
         return self._frame_count
 
@@ -402,14 +406,21 @@ class Recorder:
         else:
             self._add(codec.TOPIC_WAYPOINTS, data, ns, ns)
 
-    def frame(self, t_s: float, image: np.ndarray, *, log_time_s: float | None = None) -> bool:
+    def frame(
+        self,
+        t_s: float,
+        image: np.ndarray,
+        *,
+        log_time_s: float | None = None,
+        decimate: bool = True,
+    ) -> bool:
         """A camera frame (uint8 (H, W) gray or (H, W, 3) BGR) as JPEG ``foxglove.CompressedImage``
-        on ``/camera/image``; only every ``frame_decimation``-th call is recorded. Returns
-        whether this frame was recorded."""
+        on ``/camera/image``; only every ``frame_decimation``-th call is recorded (``decimate``
+        False: this one is, the caller decimated). Returns whether this frame was recorded."""
         _check_image(image, name="frame")
         n = self._frame_count
         self._frame_count += 1
-        if n % self._cfg.frame_decimation:
+        if decimate and n % self._cfg.frame_decimation:
             return False
         ok, buf = cv2.imencode(".jpg", image, self._jpeg_params)
         if not ok:

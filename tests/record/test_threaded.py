@@ -101,6 +101,18 @@ def test_frames_are_copied_at_hand_over() -> None:
     assert int(args[1].max()) == 0
 
 
+def test_frames_are_decimated_before_the_queue(tmp_path: Path) -> None:
+    path = tmp_path / "d.mcap"
+    rec = Recorder.open(path, config=RecordConfig(frame_decimation=4))
+    trec = ThreadedRecorder(rec, queue_size=3)
+    handed = [trec.frame(0.1 * i, texture(1)) for i in range(8)]
+    trec.close()
+    assert handed == [True, False, False, False, True, False, False, False]
+    assert trec.dropped == 0  # a 3-deep queue holds the 2 frames that were handed over
+    times = [e.publish_time_s for e in LogReader(path).entries([codec.TOPIC_FRAME])]
+    assert times == pytest.approx([0.0, 0.4])
+
+
 def test_writer_errors_surface_on_close() -> None:
     trec = ThreadedRecorder(Recorder(io.BytesIO(), config=RecordConfig()))
     trec.setpoint(Setpoint(-1.0, 0.0, 0.0, 0.0, 0.0))  # negative time: the writer raises
