@@ -97,6 +97,7 @@ class EngageMachine:
         self._stream_since: float | None = None
         self._last_sent: float | None = None
         self._guidance_stale = False
+        self._nonfinite_reported = False
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -297,6 +298,15 @@ class EngageMachine:
         target = value.setpoint if isinstance(value, Command) else value
         if target.kind == "hold":
             return self._hold(now, freeze=True), events
+        if not all(
+            math.isfinite(v) for v in (target.north_m, target.east_m, target.down_m, target.yaw_rad)
+        ):
+            # A non-finite decision is no decision: hold, and say so once per bad write.
+            if not self._nonfinite_reported:
+                events.append(EngageEvent(now, "guidance_nonfinite", {"written_s": cell.written_s}))
+                self._nonfinite_reported = True
+            return self._hold(now, freeze=True), events
+        self._nonfinite_reported = False
         self._hold_point = None
         local = self.to_local(replace(target, time_s=now, kind="guidance"))
         if self.settings.reproject_setpoint and cell.pose is not None and self.pose is not None:

@@ -69,6 +69,8 @@ class SetpointStreamer:
         self.send_times_s: list[float] = []
         self.sent_counts = {"guidance": 0, "hold": 0}
         self._engaged = asyncio.Event()
+        self._unsent = 0
+        self._unsent_logged_s = -math.inf
         self._stream_up = asyncio.Event()
 
     # -- guidance side ---------------------------------------------------------------------
@@ -111,7 +113,10 @@ class SetpointStreamer:
         try:
             await self.link.send_setpoint(sp)
         except LinkError as e:
-            log.warning("setpoint_not_sent", result=e.result)
+            self._unsent += 1
+            if now - self._unsent_logged_s >= 1.0:  # at most once a second: this can flood
+                log.warning("setpoint_not_sent", result=e.result, count=self._unsent)
+                self._unsent_logged_s = now
             return
         self.machine.on_sent(time_s=now)
         self.sent_counts[sp.kind] += 1

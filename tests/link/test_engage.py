@@ -265,3 +265,20 @@ def test_no_pose_no_setpoint() -> None:
     m = machine()
     assert m.tick(time_s=0.0)[0] is None
     assert m.final_hold(time_s=0.0) is None
+
+
+def test_non_finite_guidance_is_held_not_sent() -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.1, math.nan, 0.0, 0.0, 0.0), time_s=2.1)
+    sp, events = m.tick(time_s=2.15)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert math.isfinite(sp.north_m)
+    assert [e.name for e in events] == ["guidance_nonfinite"]
+    assert m.tick(time_s=2.2)[1] == []  # reported once
+    m.on_guidance(Setpoint(2.3, 1.0, 0.0, 0.0, 0.0), time_s=2.3)
+    sp, _ = m.tick(time_s=2.35)
+    assert sp is not None
+    assert sp.kind == "guidance"

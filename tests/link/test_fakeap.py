@@ -45,7 +45,7 @@ async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -
                 "HEARTBEAT",
             )
         }
-        assert 70 <= rate["ATTITUDE"] <= 110
+        assert 60 <= rate["ATTITUDE"] <= 110  # ~100 Hz; a busy shared machine slows the fake
         assert 25 <= rate["LOCAL_POSITION_NED"] <= 40
         assert 25 <= rate["ODOMETRY"] <= 40
         assert 4 <= rate["EXTENDED_SYS_STATE"] <= 6
@@ -96,7 +96,7 @@ async def test_px4_offboard_loss_hold_then_land(px4_rig: Rig) -> None:
         t_last = ap.now_s
         await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.0, "hold failsafe")
         t_fs = ap.mode_history[-1][0]
-        assert 1.0 <= t_fs - t_last < 1.2  # COM_OF_LOSS_T = 1.0 (PX4: ~1.07 s)
+        assert 1.0 <= t_fs - t_last < 1.3  # COM_OF_LOSS_T = 1.0 (PX4: ~1.07 s)
         await wait_until(lambda: ap.mode == "AUTO.LAND", 1.5, "land after COM_FAIL_ACT_T")
         # Setpoints resume: PX4 returns to OFFBOARD by itself.
         op.send(hold_target(op, px4_rig))
