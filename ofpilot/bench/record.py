@@ -11,7 +11,9 @@ CPU share = (process CPU time of the recorded run − the same loop without a re
 simulated flight time: the fraction of one core the recorder needs at the real rates. The
 threaded variant's writer-thread time is included (process time counts every thread). Bytes per
 minute = file size / flight minutes. Variants in the same run: chunk compression zstd / lz4 /
-none, the threaded recorder, and without prepared frames / without the flow overlay.
+none, the threaded recorder, and without prepared frames / without the flow overlay. Last, the
+time one recorder call takes in the caller's thread (p50/p99/max), direct vs threaded, over a
+flight paced in real time (``--latency-seconds``): what the event loop waits for.
 """
 
 from __future__ import annotations
@@ -70,6 +72,12 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--jpeg-quality", type=int, default=RecordConfig().jpeg_quality, help="JPEG quality"
     )
+    p.add_argument(
+        "--latency-seconds",
+        type=float,
+        default=5.0,
+        help="real-time flight for the per-call latency figures, s (default 5)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -111,10 +119,15 @@ class _Inputs:
         return VehicleState(t, t, 0.1 * math.sin(t), -1.5, 1.0, 0.0, 0.0, 0.01, -0.02, 0.1 * t)
 
 
-def _fly(rec: Any, inputs: _Inputs, args: argparse.Namespace) -> None:
-    """The flight's calls in time order on a common 240 Hz grid (rec=None: inputs only)."""
+def _fly(
+    rec: Any, inputs: _Inputs, args: argparse.Namespace, *, paced_s: float | None = None
+) -> None:
+    """The flight's calls in time order on a common 240 Hz grid (rec=None: inputs only).
+
+    ``paced_s``: fly only that long, in real time (sleeping between grid steps)."""
     base_hz = 240.0
-    n = round(args.seconds * base_hz)
+    n = round((paced_s if paced_s is not None else args.seconds) * base_hz)
+    wall0 = time.perf_counter()
     every = {
         k: max(1, round(base_hz / hz))
         for k, hz in (("frame", args.fps), ("tel", args.telemetry_hz), ("sp", args.setpoint_hz))
@@ -122,6 +135,8 @@ def _fly(rec: Any, inputs: _Inputs, args: argparse.Namespace) -> None:
     frame_i = 0
     for k in range(n):
         t = 1.0 + k / base_hz
+        if paced_s is not None:
+            time.sleep(max(0.0, wall0 + k / base_hz - time.perf_counter()))
         if k % every["frame"] == 0:
             frame = inputs.frame(frame_i)
             prepared = inputs.prepared(frame)
@@ -169,6 +184,41 @@ def _measure(
     }
 
 
+class _Timed:
+    """Times every call the flight makes on the recorder, in the caller's thread."""
+
+    def __init__(self, rec: Any) -> None:
+        self.rec = rec
+        self.calls_s: list[float] = []
+
+    def __getattr__(self, name: str) -> Any:
+        fn = getattr(self.rec, name)
+
+        def timed(*a: Any, **kw: Any) -> Any:
+            t0 = time.perf_counter()
+            out = fn(*a, **kw)
+            self.calls_s.append(time.perf_counter() - t0)
+            return out
+
+        return timed
+
+
+def _caller_latency(make: Any, inputs: _Inputs, args: argparse.Namespace) -> dict[str, float]:
+    """Per-call time in the caller's thread (what the event loop would wait), µs, over a
+    flight paced in real time (an unpaced one keeps the writer thread saturated, which no
+    real flight does)."""
+    with tempfile.TemporaryDirectory() as d:
+        timed = _Timed(make(Path(d) / "lat.mcap"))
+        _fly(timed, inputs, args, paced_s=args.latency_seconds)
+        timed.rec.close()
+    us = np.array(timed.calls_s) * 1e6
+    return {
+        "p50_us": float(np.percentile(us, 50)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     cv2.setNumThreads(1)  # one core: what the recorder costs, not what a pool can hide
     inputs = _Inputs(width=args.width, height=args.height)
@@ -196,6 +246,10 @@ def run(args: argparse.Namespace) -> int:
         ("direct, zstd, no flow overlay", direct(flow_overlay=False)),
     ]
     rows = [_measure(name, make, inputs, args, base) for name, make in variants]
+    latency = {
+        "direct": _caller_latency(direct(), inputs, args),
+        "threaded": _caller_latency(threaded(queue_size=100_000), inputs, args),
+    }
     report = {
         "machine": _machine(),
         "flight_s": args.seconds,
@@ -205,6 +259,7 @@ def run(args: argparse.Namespace) -> int:
         "setpoint_hz": args.setpoint_hz,
         "baseline_cpu_s": base,
         "variants": rows,
+        "caller_latency": latency,
     }
     if args.json:
         print(json.dumps(report))
@@ -221,5 +276,14 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{r['variant']:<34} {100 * r['cpu_share_of_one_core']:>15.1f} "
             f"{r['cpu_ms_per_flight_s']:>9.1f} {r['mib_per_minute']:>8.2f} {r['dropped']:>6}"
+        )
+    print(
+        f"time a recorder call takes in the caller's thread, {args.latency_seconds:g} s paced "
+        "in real time (what the event loop waits):"
+    )
+    for name, lat in latency.items():
+        print(
+            f"  {name:<9} p50 {lat['p50_us']:7.1f} us   p99 {lat['p99_us']:7.1f} us   "
+            f"max {lat['max_us']:8.1f} us"
         )
     return 0

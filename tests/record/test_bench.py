@@ -12,7 +12,7 @@ from ofpilot.cli import main
 def test_bench_record_reports_cpu_share_and_bytes_per_minute(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    assert main(["bench", "record", "--seconds", "2", "--json"]) == 0
+    assert main(["bench", "record", "--seconds", "2", "--latency-seconds", "0.5", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     rows = {r["variant"]: r for r in report["variants"]}
     default = rows["direct, zstd (default)"]
@@ -23,3 +23,4 @@ def test_bench_record_reports_cpu_share_and_bytes_per_minute(
         rows["direct, zstd, no prepared frames"]["bytes_per_minute"] < default["bytes_per_minute"]
     )
     assert rows["direct, no compression"]["bytes_per_minute"] >= default["bytes_per_minute"]
+    assert set(report["caller_latency"]) == {"direct", "threaded"}
