@@ -150,6 +150,7 @@ class FakeAutopilot:
         self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
         self.setpoints: list[ReceivedSetpoint] = []
         self.heartbeats_from_companion = 0
+        self.arm_refusals = 0
         self.heartbeat_log: list[tuple[float, str, bool]] = []
         """(time_s, mode, armed) of every heartbeat that went out."""
         self.params = dict(
@@ -631,6 +632,7 @@ class FakeAutopilot:
             ):
                 return mavlink.MAV_RESULT_DENIED
         elif self.now_s < self.config.arm_refused_for_s:
+            self.arm_refusals += 1
             return mavlink.MAV_RESULT_FAILED  # pre-arm checks still failing
         self.armed = True
         self.ground_down_m = self.truth.down_m

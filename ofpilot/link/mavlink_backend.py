@@ -104,6 +104,8 @@ class MavlinkLink:
         self.setpoints_sent = {"guidance": 0, "hold": 0}
         self._connected = False
         self._since_s = math.nan
+        self._streams_requested = False
+        self._rerequest: asyncio.Task[None] | None = None
         self._states: Topic[VehicleState] = Topic("vehicle_state")
         self._modes: Topic[ModeStatus] = Topic("mode")
         self._landed: Topic[LandedStatus] = Topic("landed")
@@ -144,6 +146,7 @@ class MavlinkLink:
         log.info("link_connected", autopilot=self._kind, target=self._target, url=self.config.url)
         if self.kind == "ardupilot":
             await self._request_streams()
+            self._streams_requested = True
         return self
 
     async def __aexit__(
@@ -155,6 +158,10 @@ class MavlinkLink:
         await self._shutdown()
 
     async def _shutdown(self) -> None:
+        if self._rerequest is not None:
+            self._rerequest.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._rerequest
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -166,6 +173,12 @@ class MavlinkLink:
         if self._transport is not None:
             await self._transport.close()
             self._transport = None
+
+    async def _rerequest_streams(self) -> None:
+        try:
+            await self._request_streams()
+        finally:
+            self._rerequest = None
 
     async def _request_streams(self) -> None:
         """ArduPilot streams nothing until asked (SET_MESSAGE_INTERVAL, acknowledged)."""
@@ -298,6 +311,9 @@ class MavlinkLink:
             if h.connected != self._connected or h.time_s - last_pub >= 1.0:
                 if h.connected != self._connected:
                     log.warning("link_up" if h.connected else "link_lost", age_s=h.heartbeat_age_s)
+                    if h.connected and self._streams_requested and self._rerequest is None:
+                        # A rebooted ArduPilot (or a new SITL) streams nothing until asked again.
+                        self._rerequest = asyncio.create_task(self._rerequest_streams())
                 self._connected = h.connected
                 self._health.publish(h)
                 last_pub = h.time_s

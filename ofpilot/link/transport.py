@@ -46,6 +46,11 @@ class Transport:
 class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
+        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.closed.done():
+            self.closed.set_result(None)
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         self.owner._datagram(data, (str(addr[0]), int(addr[1])))
@@ -61,21 +66,23 @@ class UdpTransport(Transport):
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
         self._tr: asyncio.DatagramTransport | None = None
+        self._proto: _Datagram
         self._peer: tuple[str, int] | None = None
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
         if ep.kind == "udpin":
-            tr, _ = await loop.create_datagram_endpoint(
+            tr, proto = await loop.create_datagram_endpoint(
                 lambda: _Datagram(self), local_addr=(ep.host, ep.port), family=socket.AF_INET
             )
         else:
-            tr, _ = await loop.create_datagram_endpoint(
+            tr, proto = await loop.create_datagram_endpoint(
                 lambda: _Datagram(self), local_addr=("0.0.0.0", 0), family=socket.AF_INET
             )
             self._peer = (ep.host, ep.port)
         self._tr = tr
+        self._proto = proto
 
     @property
     def local_port(self) -> int:
@@ -97,6 +104,9 @@ class UdpTransport(Transport):
         if self._tr is not None:
             self._tr.close()
             self._tr = None
+            # The socket really closes a loop iteration later; wait, so the port is free for
+            # whoever binds it next (e.g. MAVSDK after the autopilot-detection probe).
+            await self._proto.closed
 
 
 class TcpClientTransport(Transport):

@@ -14,7 +14,8 @@ from .conftest import FAST_VEHICLE, start_rig, wait_until
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 async def test_auto_policy_takes_off_and_engages(personality: str) -> None:
-    ap, rig = await start_rig(personality, vehicle=VehicleParams(**FAST_VEHICLE))  # type: ignore[arg-type]
+    extra = {"arm_refused_for_s": 4.0} if personality == "ardupilot" else {}
+    ap, rig = await start_rig(personality, vehicle=VehicleParams(**FAST_VEHICLE), **extra)  # type: ignore[arg-type]
     try:
         cfg = rig.link_config(
             backend="pymavlink", engage="auto", start_altitude_m=1.0, engage_min_stream_s=0.5
@@ -30,6 +31,8 @@ async def test_auto_policy_takes_off_and_engages(personality: str) -> None:
                 o = st.machine.origin
                 assert o is not None
                 assert o.down_m > -0.5  # engaged on the ground (auto policy only)
+                if personality == "ardupilot":
+                    assert ap.arm_refusals >= 1  # pre-arm checks failed first: it retried
             finally:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
