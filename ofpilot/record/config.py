@@ -55,6 +55,7 @@ class RecordConfig(BaseModel):
     queue_size: int = Field(
         512,
         ge=1,
-        description="Threaded recorder: records waiting for the writer thread; beyond this "
-        "new records are dropped (and counted).",
+        description="Threaded recorder: high-rate records (frames, flow samples, telemetry, "
+        "setpoints) that may wait for the writer thread; beyond this new ones are dropped and "
+        "counted. Events, guidance ticks and metadata are never dropped.",
     )

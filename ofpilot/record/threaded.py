@@ -1,9 +1,11 @@
 """``ThreadedRecorder``: the recorder off the event loop.
 
 Same writing methods as ``Recorder``; each call only stamps the record, copies any image and
-hands it to a bounded queue (``put_nowait``), so it never blocks the caller. A writer thread
-encodes (JPEG/PNG/JSON) and writes. When the queue is full the record is dropped and counted;
-the writer reports drops as ``recorder.dropped`` events in the log, stamped with the time of
+hands it to a queue without waiting, so it never blocks the caller. A writer thread encodes
+(JPEG/PNG/JSON) and writes. At most ``queue_size`` high-rate records (frames, prepared frames,
+flow samples, telemetry, setpoints) may wait; beyond that a new one is dropped and counted.
+The rare records (events, guidance ticks, metadata, waypoints, intrinsics) are never dropped.
+The writer reports drops as ``recorder.dropped`` events in the log, stamped with the time of
 the last dropped record (at most once per second of log time), and as a structlog warning.
 """
 
@@ -34,6 +36,7 @@ from ofpilot.record.writer import Recorder
 log = structlog.get_logger("ofpilot.record")
 
 _STOP = object()
+_DROPPABLE = frozenset(("frame", "prepared_frame", "flow_sample", "telemetry", "setpoint"))
 _STAMPED = frozenset(
     ("frame", "prepared_frame", "flow_sample", "guidance", "telemetry", "setpoint", "event")
 )
@@ -50,7 +53,7 @@ class ThreadedRecorder:
     clock
         Injected clock (s) stamping ``log_time`` at hand-over; ``None``: log time = sample time.
     queue_size
-        Records that may wait; beyond this, new records are dropped.
+        High-rate records that may wait; beyond this, new ones are dropped.
     """
 
     def __init__(
@@ -64,7 +67,12 @@ class ThreadedRecorder:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         self._rec = recorder
         self._clock = clock
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        # The queue itself is unbounded; the bound applies to the droppable (high-rate) records
+        # only, so the rare ones that must not be lost (events, guidance ticks, metadata,
+        # waypoints) always get through.
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._queue_size = queue_size
+        self._waiting = 0
         self._lock = threading.Lock()
         self._dropped = 0
         self._reported = 0
@@ -107,21 +115,27 @@ class ThreadedRecorder:
             raise RuntimeError("recorder is closed")
         if self._clock is not None and name in _STAMPED and "log_time_s" not in kwargs:
             kwargs["log_time_s"] = self._clock()
-        try:
-            self._queue.put_nowait((name, args, kwargs))
-        except queue.Full:
-            with self._lock:
+        droppable = name in _DROPPABLE
+        with self._lock:
+            if droppable and self._waiting >= self._queue_size:
                 self._dropped += 1
                 self._last_drop_s = kwargs.get("log_time_s", _record_time(args))
+                return
+            if droppable:
+                self._waiting += 1
+        self._queue.put_nowait((name, args, kwargs, droppable))  # unbounded: never raises
 
     def _run(self) -> None:
         while True:
             item = self._queue.get()
             if item is _STOP:
                 return
+            name, args, kwargs, droppable = item
+            if droppable:
+                with self._lock:
+                    self._waiting -= 1
             if self._error is not None:
                 continue  # keep draining so producers never block; the error is raised on close
-            name, args, kwargs = item
             try:
                 getattr(self._rec, name)(*args, **kwargs)
                 self._report_drops(args, kwargs)

@@ -89,6 +89,24 @@ def test_a_full_queue_drops_new_records_without_blocking_and_reports_them() -> N
     assert names[-1] == "close"
 
 
+def test_events_and_guidance_ticks_are_never_dropped() -> None:
+    from ofpilot.messages import Hold
+
+    inner = _BlockingRecorder()
+    trec = ThreadedRecorder(inner, queue_size=1)  # type: ignore[arg-type]
+    for i in range(5):
+        trec.setpoint(Setpoint(i * 0.1, 0.0, 0.0, 0.0, 0.0))
+        trec.event(i * 0.1, "fault.test", i=i)
+        trec.guidance(Hold(i * 0.1, "no flow samples"))
+    assert trec.dropped >= 3  # setpoints beyond the bound
+    inner.release.set()
+    trec.close()
+    names = [c[0] for c in inner.calls]
+    faults = [c for c in inner.calls if c[0] == "event" and c[1][1] == "fault.test"]
+    assert len(faults) == 5
+    assert names.count("guidance") == 5
+
+
 def test_frames_are_copied_at_hand_over() -> None:
     gate = _BlockingRecorder()
     trec = ThreadedRecorder(gate, queue_size=4)  # type: ignore[arg-type]
