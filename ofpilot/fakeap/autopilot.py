@@ -417,7 +417,7 @@ class FakeAutopilot:
 
     def _hold_here(self, tr: TruthState) -> TruthState:
         if self._hold_truth is None:
-            # Brake: hold where the vehicle would stop, not where it is.
+            # Hold where the mode began; the position controller brakes back to it.
             self._hold_truth = tr
         return self._hold_truth
 
@@ -461,7 +461,8 @@ class FakeAutopilot:
         self._set_mode(mode, by="command")
         return mavlink.MAV_RESULT_ACCEPTED
 
-    def _decode_mode(self, custom_mode: int, p2: float, p3: float) -> str:
+    def _decode_mode(self, p2: float, p3: float) -> str:
+        """The mode a DO_SET_MODE asks for (param2/param3: PX4 main/sub, or Copter number)."""
         if not (math.isfinite(p2) and math.isfinite(p3)):
             return "UNKNOWN"
         if self.personality == "px4":
@@ -576,7 +577,7 @@ class FakeAutopilot:
     def _on_command(self, msg: Any, ep: Endpoint, src: tuple[int, int]) -> None:
         cmd = msg.command
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            mode = self._decode_mode(0, msg.param2, msg.param3)
+            mode = self._decode_mode(msg.param2, msg.param3)
             result = self._request_mode(mode)
             self._ack(ep, cmd, result, src)
             if self.personality == "px4":

@@ -135,6 +135,7 @@ class EngageMachine:
     def on_mode(self, status: ModeStatus) -> list[EngageEvent]:
         """A heartbeat's mode and arming."""
         was_active = self.mode is not None and self._active()
+        was_offboard_armed = self.in_offboard and self.armed
         first = self.mode is None
         left_offboard = self.mode == self.settings.offboard_mode and status.mode != self.mode
         self.mode, self.armed = status.mode, status.armed
@@ -150,7 +151,7 @@ class EngageMachine:
             return events
         if not first and not was_active and self._active():
             events += self._try_engage(now)
-        elif not first and not was_active and self.in_offboard and self.armed:
+        elif not first and not was_offboard_armed and self.in_offboard and self.armed:
             events.append(EngageEvent(now, "engage_refused", {"reason": f"landed:{self.landed}"}))
         return events
 

@@ -103,8 +103,11 @@ def test_no_engage_on_the_ground_unless_allowed() -> None:
         m.on_landed(LandedStatus(0.0, "on_ground"))
         m.on_mode(ModeStatus(0.0, OFF, False))
         stream(m, 0.0, 2.0)
-        m.on_mode(ModeStatus(2.0, OFF, True))  # armed in OFFBOARD on the ground
+        events = m.on_mode(ModeStatus(2.0, OFF, True))  # armed in OFFBOARD on the ground
         assert m.state == expect
+        if not allow:
+            assert [e.name for e in events] == ["engage_refused"]
+            assert m.on_mode(ModeStatus(3.0, OFF, True)) == []  # said once, not every heartbeat
 
 
 def test_lift_off_in_guided_engages() -> None:
