@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -64,10 +65,16 @@ def register(sub: Any) -> None:
         "re-run recorded frames and telemetry through flow and guidance",
         "Run the recorded prepared frames and telemetry through the same flow and guidance "
         "code. With the recorded configuration every flow sample and guidance output must be "
-        "identical (exit 1 if not); with --config NEW.toml it reports what would have changed "
-        "on the recorded trajectory (open loop: the vehicle does not fly differently).",
+        "identical (exit 1 if not); with --config NEW.toml (its keys laid over the recorded "
+        "configuration) it reports what would have changed on the recorded trajectory (open "
+        "loop: the vehicle does not fly differently).",
     )
-    q.add_argument("--config", type=Path, default=None, help="TOML configuration to try instead")
+    q.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="TOML whose keys override the recorded configuration, e.g. [guidance] k_p_eta = 1",
+    )
     q.add_argument(
         "--max-differences", type=int, default=10, help="differences to list per channel"
     )
@@ -121,24 +128,33 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from ofpilot.config import load_config
+    from ofpilot.errors import ConfigError
     from ofpilot.record.reader import LogReader
-    from ofpilot.record.replay import ReplayConfig, replay_log
+    from ofpilot.record.replay import replay_log
 
-    config = None
+    overrides = None
     if args.config is not None:
-        cfg = load_config(args.config)  # ConfigError: exit 2 naming the field (cli.main)
-        config = ReplayConfig(camera=cfg.camera, flow=cfg.flow, guidance=cfg.guidance)
+        try:
+            overrides = tomllib.loads(args.config.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{args.config}: config file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{args.config}: not valid TOML: {e}") from None
     try:
         report = replay_log(
             LogReader(args.file, recover=args.recover),
-            config=config,
+            overrides=overrides,
             max_differences=args.max_differences,
         )
+    except ConfigError:
+        raise  # exit 2 naming the field (cli.main)
     except OfpilotError as e:
         return _fail(e)
-    print(("with " + str(args.config) if config else "with the recorded configuration") + ":")
+    if overrides is None:
+        print("with the recorded configuration:")
+    else:
+        print(f"with the recorded configuration and {args.config} over it:")
     print(report.summary())
-    if config is None and not report.identical:
+    if overrides is None and not report.identical:
         return 1
     return 0

@@ -19,12 +19,15 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from pydantic import BaseModel, ValidationError
+
 from ofpilot.camera.config import CameraConfig
-from ofpilot.errors import OfpilotError
+from ofpilot.errors import ConfigError, OfpilotError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
 from ofpilot.messages import (
@@ -98,14 +101,50 @@ class ReplayConfig:
 
     @classmethod
     def from_resolved(cls, data: Mapping[str, Any], *, origin: str) -> ReplayConfig:
-        try:
-            return cls(
-                camera=CameraConfig.model_validate(data.get("camera", {})),
-                flow=FlowConfig.model_validate(data.get("flow", {})),
-                guidance=GuidanceConfig.model_validate(data.get("guidance", {})),
-            )
-        except ValueError as e:
-            raise ReplayError(f"{origin}: configuration does not validate: {e}") from None
+        """The camera/flow/guidance sections of a resolved configuration (other sections are
+        not used by replay). ``ConfigError`` names every bad field as ``section.field``."""
+        sections: dict[str, type[BaseModel]] = {
+            "camera": CameraConfig,
+            "flow": FlowConfig,
+            "guidance": GuidanceConfig,
+        }
+        parsed: dict[str, Any] = {}
+        problems: list[str] = []
+        for name, model in sections.items():
+            try:
+                parsed[name] = model.model_validate(data.get(name, {}))
+            except ValidationError as e:
+                for err in e.errors():
+                    loc = ".".join([name, *(str(p) for p in err["loc"])])
+                    problems.append(f"{origin}: {loc}: {err['msg']} (got {err.get('input')!r})")
+        if problems:
+            raise ConfigError("\n".join(problems))
+        return cls(**parsed)
+
+
+def merge_config(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` laid over it, table by table (TOML semantics)."""
+    out = dict(base)
+    for k, v in overrides.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge_config(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def config_changes(
+    before: Mapping[str, Any], after: Mapping[str, Any], *, prefix: str = ""
+) -> list[str]:
+    """``section.key old -> new`` for every leaf that differs."""
+    lines = []
+    for k in sorted(set(before) | set(after)):
+        a, b = before.get(k), after.get(k)
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            lines += config_changes(a, b, prefix=f"{prefix}{k}.")
+        elif a != b:
+            lines.append(f"{prefix}{k} {a!r} -> {b!r}")
+    return lines
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,18 +176,38 @@ class ReplayReport:
     outputs: tuple[GuidanceOutput, ...]
     """Every replayed guidance output."""
     notes: tuple[str, ...] = ()
+    config_changes: tuple[str, ...] = ()
+    """``section.key old -> new`` against the recorded configuration."""
+    yaw_rate_delta_rad_s: tuple[float, float, float] | None = None
+    """(mean |Δ|, max |Δ|, time of the max) of the commanded yaw rate over ticks that are a
+    command in both, rad/s, rad/s, s."""
+    climb_rate_delta_m_s: tuple[float, float, float] | None = None
+    """The same for the commanded climb rate, m/s, m/s, s."""
 
     @property
     def identical(self) -> bool:
         return self.flow_mismatches == 0 and self.guidance_mismatches == 0
 
     def summary(self) -> str:
-        lines = [
+        lines = []
+        if self.config_changes:
+            lines.append(f"configuration changes ({len(self.config_changes)}):")
+            lines += [f"  {c}" for c in self.config_changes]
+        lines += [
             f"flow: {self.frames} prepared frames -> {self.flow_samples} samples, "
             f"{self.flow_compared} compared, {self.flow_mismatches} differ",
             f"guidance: {self.guidance_ticks} ticks, {self.guidance_mismatches} differ "
             f"({self.decision_changes} change command/hold)",
         ]
+        for label, d, unit in (
+            ("yaw rate", self.yaw_rate_delta_rad_s, "rad/s"),
+            ("climb rate", self.climb_rate_delta_m_s, "m/s"),
+        ):
+            if d is not None and d[1] > 0:
+                lines.append(
+                    f"commanded {label}: mean |change| {d[0]:.4g} {unit}, "
+                    f"max {d[1]:.4g} {unit} at t={d[2]:.3f} s"
+                )
         lines += [f"note: {n}" for n in self.notes]
         if self.identical:
             lines.append("identical to the recording")
@@ -165,20 +224,36 @@ def _sample_key(s: FlowSample) -> dict[str, Any]:
     return out
 
 
-def _diff_dicts(a: Mapping[str, Any], b: Mapping[str, Any], *, limit: int = 4) -> str:
-    parts = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            inner = _diff_dicts(va, vb, limit=limit)
-            if inner:
-                parts.append(f"{k}.{{{inner}}}")
-        elif va != vb:
-            parts.append(f"{k} {va!r} -> {vb!r}")
-        if len(parts) >= limit:
-            parts.append("...")
-            break
-    return ", ".join(parts)
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else repr(v)
+
+
+def _diff_dicts(a: Mapping[str, Any], b: Mapping[str, Any], *, limit: int = 3) -> str:
+    """``n fields differ: key old -> new, ...`` (the ``limit`` largest numeric changes first)."""
+    changed: list[tuple[float, str]] = []
+
+    def walk(x: Mapping[str, Any], y: Mapping[str, Any], prefix: str) -> None:
+        for k in set(x) | set(y):
+            va, vb = x.get(k), y.get(k)
+            if isinstance(va, Mapping) and isinstance(vb, Mapping):
+                walk(va, vb, f"{prefix}{k}.")
+            elif va != vb:
+                size = abs(vb - va) if isinstance(va, float) and isinstance(vb, float) else math.inf
+                changed.append((size, f"{prefix}{k} {_fmt(va)} -> {_fmt(vb)}"))
+
+    walk(a, b, "")
+    changed.sort(key=lambda c: (-c[0], c[1]))
+    shown = ", ".join(text for _, text in changed[:limit])
+    return f"{len(changed)} fields differ: {shown}" + (", ..." if len(changed) > limit else "")
+
+
+def _guidance_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
+    head = []
+    for k in ("yaw_rate_rad_s", "climb_rate_m_s"):
+        if a.get(k) != b.get(k):
+            head.append(f"{k} {_fmt(a.get(k))} -> {_fmt(b.get(k))}")
+    rest = _diff_dicts(a.get("terms") or {}, b.get("terms") or {}, limit=2)
+    return "; ".join([*head, f"terms: {rest}"])
 
 
 def _decision(d: Mapping[str, Any]) -> str:
@@ -203,6 +278,7 @@ def replay_log(
     reader: LogReader,
     *,
     config: ReplayConfig | None = None,
+    overrides: Mapping[str, Any] | None = None,
     estimator_factory: EstimatorFactory | None = None,
     guidance_factory: GuidanceFactory | None = None,
     max_differences: int = 10,
@@ -214,7 +290,10 @@ def replay_log(
     reader
         The log.
     config
-        ``None``: the recorded configuration; else the configuration to try.
+        The whole configuration to try instead of the recorded one.
+    overrides
+        Or: settings laid over the recorded configuration (a parsed TOML file: only the keys
+        it names change). Neither: the recorded configuration.
     estimator_factory, guidance_factory
         The flow and guidance implementations (default: ``ofpilot.flow.FlowEstimator`` and
         ``ofpilot.guidance.Guidance``).
@@ -225,6 +304,8 @@ def replay_log(
     ------
     ReplayError
         No recorded configuration (and none given), or nothing to replay.
+    ConfigError
+        The configuration to try does not validate (names ``section.field``).
     LogError
         The file cannot be read.
     """
@@ -242,10 +323,25 @@ def replay_log(
     for e in reader.entries([codec.TOPIC_CONFIG]):
         recorded_cfg = e.value
         break
-    if config is None:
+    changes: list[str] = []
+    if config is None and overrides is None:
         if not recorded_cfg:
             raise ReplayError(f"{reader.path}: no recorded configuration; pass --config")
         config = ReplayConfig.from_resolved(recorded_cfg, origin=str(reader.path))
+    elif config is None:
+        assert overrides is not None
+        if not recorded_cfg:
+            notes.append("no recorded configuration: overrides applied to the defaults")
+        merged = merge_config(recorded_cfg or {}, overrides)
+        config = ReplayConfig.from_resolved(merged, origin="replay configuration")
+        unused = sorted(set(overrides) - {"camera", "flow", "guidance"})
+        if unused:
+            notes.append(f"sections not used by replay: {', '.join(unused)}")
+    if recorded_cfg:
+        changes = config_changes(
+            {k: recorded_cfg.get(k, {}) for k in ("camera", "flow", "guidance")},
+            {k: getattr(config, k).model_dump(mode="json") for k in ("camera", "flow", "guidance")},
+        )
     if "ofpilot.camera" in meta:
         intrinsics = intrinsics_from_metadata(meta["ofpilot.camera"])
     else:
@@ -309,6 +405,8 @@ def replay_log(
     guidance: _Guidance | None = None
     outputs: list[GuidanceOutput] = []
     ticks = mismatches = decision_changes = 0
+    yaw_deltas: list[tuple[float, float]] = []
+    climb_deltas: list[tuple[float, float]] = []
     prev_tick: float | None = None
     topics = [codec.TOPIC_TELEMETRY, codec.TOPIC_GUIDANCE, codec.TOPIC_WAYPOINTS, codec.TOPIC_EVENT]
     for e in reader.entries(topics):
@@ -358,8 +456,13 @@ def replay_log(
                     decision_changes += 1
                     detail = f"{_decision(a)} -> {_decision(b)}"
                 else:
-                    detail = _diff_dicts(a, b)
+                    detail = _guidance_diff(a, b)
+                    yaw_deltas.append((abs(b["yaw_rate_rad_s"] - a["yaw_rate_rad_s"]), t))
+                    climb_deltas.append((abs(b["climb_rate_m_s"] - a["climb_rate_m_s"]), t))
                 note_diff(Difference(t, "guidance", detail))
+            elif a["kind"] == "command":
+                yaw_deltas.append((0.0, t))
+                climb_deltas.append((0.0, t))
     if frames == 0 and ticks == 0:
         raise ReplayError(f"{reader.path}: nothing to replay (no prepared frames, no guidance)")
     return ReplayReport(
@@ -373,7 +476,18 @@ def replay_log(
         differences=tuple(diffs["flow"] + diffs["guidance"]),
         outputs=tuple(outputs),
         notes=tuple(notes),
+        config_changes=tuple(changes),
+        yaw_rate_delta_rad_s=_delta_stats(yaw_deltas),
+        climb_rate_delta_m_s=_delta_stats(climb_deltas),
     )
+
+
+def _delta_stats(deltas: list[tuple[float, float]]) -> tuple[float, float, float] | None:
+    finite = [(d, t) for d, t in deltas if math.isfinite(d)]
+    if not finite:
+        return None
+    worst = max(finite)
+    return (sum(d for d, _ in finite) / len(finite), worst[0], worst[1])
 
 
 __all__ = [
@@ -383,5 +497,7 @@ __all__ = [
     "ReplayConfig",
     "ReplayError",
     "ReplayReport",
+    "config_changes",
+    "merge_config",
     "replay_log",
 ]

@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance import Guidance, GuidanceConfig
 from ofpilot.messages import Command
@@ -45,6 +46,25 @@ def test_replay_with_a_new_config_reports_what_changes(flight: tuple[Path, list[
     assert report.guidance_mismatches > 0
     assert not report.identical
     assert any("yaw_rate_rad_s" in d.detail for d in report.differences)
+
+
+def test_overrides_are_laid_over_the_recorded_config(flight: tuple[Path, list[Any]]) -> None:
+    path, _ = flight
+    report = replay_log(LogReader(path), overrides={"guidance": {"k_p_rl": 0.25}})
+    assert report.config_changes == (f"guidance.k_p_rl {CONFIG.guidance.k_p_rl!r} -> 0.25",)
+    assert report.flow_mismatches == 0
+    assert report.guidance_mismatches > 0
+    assert report.yaw_rate_delta_rad_s is not None
+    assert report.yaw_rate_delta_rad_s[1] > 0
+    same = replay_log(LogReader(path), overrides={"guidance": {"k_p_rl": CONFIG.guidance.k_p_rl}})
+    assert same.identical
+    assert same.config_changes == ()
+
+
+def test_invalid_overrides_name_the_field(flight: tuple[Path, list[Any]]) -> None:
+    path, _ = flight
+    with pytest.raises(ConfigError, match=r"guidance\.k_p_rl"):
+        replay_log(LogReader(path), overrides={"guidance": {"k_p_rl": -1.0}})
 
 
 def test_replay_with_a_new_flow_config_changes_the_samples(flight: tuple[Path, list[Any]]) -> None:
