@@ -42,6 +42,12 @@ class RecordConfig(BaseModel):
         description="Close the open chunk once it holds this much log time, s (0 = by size "
         "only). Bounds what a power cut loses.",
     )
+    fsync: bool = Field(
+        True,
+        description="fsync the file each time the age rule closes a chunk, so the data "
+        "survives a power cut, not only a killed process (files only; costs one fsync per "
+        "max_chunk_age_s).",
+    )
     compression: Literal["zstd", "lz4", "none"] = Field("zstd", description="Chunk compression.")
     flow_overlay: bool = Field(
         True, description="Record the flow field as foxglove.ImageAnnotations line overlays."

@@ -15,6 +15,7 @@ stands on its own.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -348,8 +349,11 @@ class Recorder:
             self._chunk_start_ns = log_ns
         age_ns = self._cfg.max_chunk_age_s * 1e9
         if age_ns > 0 and log_ns - self._chunk_start_ns >= age_ns:
-            # Close the chunk and push it to the OS so a kill loses at most this much time.
+            # Close the chunk and push it to the OS so a kill loses at most this much time;
+            # fsync so a power cut does too.
             self._writer.flush()
+            if self._cfg.fsync and self._target.owns_streams():
+                os.fsync(self._stream.fileno())
             self._chunk_start_ns = None
 
     def _maybe_rotate(self, log_ns: int) -> None:

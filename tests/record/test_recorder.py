@@ -270,3 +270,26 @@ def test_chunks_close_by_age_so_a_crash_loses_little(tmp_path: Path) -> None:
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
     assert len(spans) >= 4
     assert max(spans) <= 1.0 + 1e-9
+
+
+def test_age_closed_chunks_are_fsynced_on_files_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ofpilot.record.writer as writer
+
+    synced: list[int] = []
+    monkeypatch.setattr(writer.os, "fsync", synced.append)
+    cfg = RecordConfig(max_chunk_age_s=1.0)
+    with write_to(tmp_path / "s.mcap", cfg) as rec:
+        for i in range(35):
+            rec.setpoint(Setpoint(i * 0.1, 0, 0, 0, 0))
+    assert len(synced) == 3  # at 1.0, 2.1 and 3.2 s of log time
+    synced.clear()
+    with Recorder(io.BytesIO(), config=cfg) as rec:
+        for i in range(35):
+            rec.setpoint(Setpoint(i * 0.1, 0, 0, 0, 0))
+    assert synced == []
+    with write_to(tmp_path / "n.mcap", RecordConfig(max_chunk_age_s=1.0, fsync=False)) as rec:
+        for i in range(35):
+            rec.setpoint(Setpoint(i * 0.1, 0, 0, 0, 0))
+    assert synced == []
