@@ -12,7 +12,8 @@ samples=, vehicle=)``) gets exactly those samples (by ``t_curr_s``) and that veh
 otherwise every sample with ``t_curr_s`` in (previous tick, tick] and the latest telemetry at
 or before the tick. A ``Waypoints`` record starts a new ``Guidance`` (without one, the route is
 the recorded world's waypoints, else empty); an event named ``guidance.reset`` (field
-``origin_down_m`` optional) calls ``Guidance.reset``.
+``origin_down_m`` optional) calls ``Guidance.reset``; one named ``flow.reset`` starts a fresh
+``FlowEstimator`` (record it whenever the loop makes a new one).
 """
 
 from __future__ import annotations
@@ -51,6 +52,9 @@ from ofpilot.record.reader import (
 )
 
 RESET_EVENT = "guidance.reset"
+"""Event name: the loop called ``Guidance.reset`` (field ``origin_down_m`` optional)."""
+FLOW_RESET_EVENT = "flow.reset"
+"""Event name: the loop started a fresh ``FlowEstimator`` (e.g. after a camera restart)."""
 
 
 class ReplayError(OfpilotError, ValueError):
@@ -363,10 +367,16 @@ def replay_log(
         if s is not None:
             replayed[s.t_curr_s] = s
 
-    topics = [codec.TOPIC_PREPARED, codec.TOPIC_BODY_RATES, codec.TOPIC_FLOW]
+    topics = [codec.TOPIC_PREPARED, codec.TOPIC_BODY_RATES, codec.TOPIC_FLOW, codec.TOPIC_EVENT]
     for e in reader.entries(topics):
         v = e.value
-        if isinstance(v, Frame):
+        if isinstance(v, Event):
+            if v.name == FLOW_RESET_EVENT:
+                if pending is not None:
+                    run(pending, None)
+                    pending = None
+                estimator = make_est(config.flow, intrinsics)
+        elif isinstance(v, Frame):
             if pending is not None:
                 run(pending, None)
             pending = v
@@ -379,7 +389,12 @@ def replay_log(
     if pending is not None:
         run(pending, None)
 
-    for t in sorted(recorded):
+    for t in sorted(set(recorded) | (set(replayed) if recorded else set())):
+        if t not in recorded:
+            flow_mismatches += 1
+            flow_compared += 1
+            note_diff(Difference(t, "flow", "replay gives a sample the recording does not have"))
+            continue
         rec = recorded[t]
         if t not in replayed:
             if frames:
@@ -491,6 +506,7 @@ def _delta_stats(deltas: list[tuple[float, float]]) -> tuple[float, float, float
 
 
 __all__ = [
+    "FLOW_RESET_EVENT",
     "RESET_EVENT",
     "Difference",
     "LogError",

@@ -107,6 +107,28 @@ def test_replay_feeds_the_recorded_body_rates_to_the_estimator(tmp_path: Path) -
     assert lossy.flow_mismatches == lossy.flow_compared > 0
 
 
+def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> None:
+    class Restarting:
+        """The loop makes a new estimator at t = 12 s and says so in the log."""
+
+        def __init__(self, rec: Recorder) -> None:
+            self.rec, self.est = rec, FakeEstimator()
+
+        def update(self, prepared: Any, *, t_s: float, body_rates: Any = None) -> Any:
+            if t_s == 12.0:
+                self.est = FakeEstimator()
+                self.rec.event(t_s, "flow.reset")
+            return self.est.update(prepared, t_s=t_s, body_rates=body_rates)
+
+    path = tmp_path / "restart.mcap"
+    rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
+    fly(rec, estimator=Restarting(rec), guidance=Guidance(CONFIG.guidance, WAYPOINTS))
+    rec.close()
+    report = replay_log(LogReader(path), estimator_factory=FakeEstimator)
+    assert report.identical, report.summary()
+    assert report.flow_compared == 31  # 33 frames, two of them first frames
+
+
 def test_a_log_without_configuration_cannot_be_replayed(tmp_path: Path) -> None:
     with Recorder.open(tmp_path / "n.mcap", config=RecordConfig()) as rec:
         rec.event(1.0, "x")
