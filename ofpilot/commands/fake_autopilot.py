@@ -16,7 +16,7 @@ from typing import Any
 import structlog
 
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
-from ofpilot.fakeap.start import WORLD_SCATTER, start_pose
+from ofpilot.fakeap.start import start_pose, world_choices
 
 log = structlog.get_logger("ofpilot.fake_autopilot")
 
@@ -86,8 +86,8 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--world",
         default="none",
-        choices=sorted(WORLD_SCATTER),
-        help="start-pose scatter of that world's protocol (SPEC §5)",
+        help=f"start pose drawn from this world's start distribution ({', '.join(world_choices())}"
+        " or a world file; default: none = the origin)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the start pose and z drift")
     p.add_argument("--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north")

@@ -1,27 +1,35 @@
-"""Start poses for the fake autopilot, scattered as SPEC §5's protocol scatters them."""
+"""Start poses for the fake autopilot: drawn from a world's own start distribution.
+
+The fake starts on the ground, so only the horizontal position and the yaw of the draw are used;
+``world="none"`` starts at the origin.
+"""
 
 from __future__ import annotations
 
 import math
-import random
 
-# world -> (sd north m, sd east m); the start is on the ground at the origin plus this scatter.
-WORLD_SCATTER: dict[str, tuple[float, float]] = {
-    "none": (0.0, 0.0),
-    "l-shape": (1.0, 0.3),
-    "t-shape": (1.0, 0.3),
-    "ramp": (0.3, 0.0),
-    "complex": (0.3, 0.3),
-}
+import numpy as np
+
+from ofpilot.sim.world import WorldError, builtin_world_names, load_world
+
+
+def world_choices() -> list[str]:
+    """What ``--world`` accepts: ``none`` or a built-in world (a world file path works too)."""
+    return ["none", *builtin_world_names()]
 
 
 def start_pose(*, world: str, seed: int, yaw_rad: float = 0.0) -> tuple[float, float, float]:
-    """(north_m, east_m, yaw_rad) of a seeded start for ``world`` (``ValueError`` if unknown)."""
-    try:
-        sd_n, sd_e = WORLD_SCATTER[world]
-    except KeyError:
-        raise ValueError(f"unknown world {world!r} (known: {sorted(WORLD_SCATTER)})") from None
+    """(north_m, east_m, yaw_rad) of a seeded start in ``world`` (``ValueError`` if unknown).
+
+    ``yaw_rad`` is added to the world's start yaw.
+    """
     if not math.isfinite(yaw_rad):
         raise ValueError(f"yaw_rad must be finite, got {yaw_rad!r}")
-    rng = random.Random(seed)
-    return rng.gauss(0.0, sd_n) if sd_n else 0.0, rng.gauss(0.0, sd_e) if sd_e else 0.0, yaw_rad
+    if world == "none":
+        return 0.0, 0.0, yaw_rad
+    try:
+        w = load_world(world)
+    except WorldError as e:
+        raise ValueError(f"unknown world {world!r}: {e}") from None
+    pose = w.sample_start(np.random.default_rng(seed))
+    return pose.north_m, pose.east_m, pose.yaw_rad + yaw_rad
