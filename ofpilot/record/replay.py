@@ -79,11 +79,17 @@ EstimatorFactory = Callable[[FlowConfig, CameraIntrinsics], _Estimator]
 GuidanceFactory = Callable[[GuidanceConfig, Sequence[Waypoint], float], _Guidance]
 
 
-def _default_estimator(config: FlowConfig, intrinsics: CameraIntrinsics) -> _Estimator:
-    from ofpilot.flow import FlowEstimator  # type: ignore[attr-defined,unused-ignore]
+def _estimator_for(camera: CameraConfig) -> EstimatorFactory:
+    """The real ``FlowEstimator``, derotating with the recorded camera's mount pitch."""
+    from ofpilot.flow import FlowEstimator
 
-    est: _Estimator = FlowEstimator(config, intrinsics)
-    return est
+    pitch_rad = math.radians(camera.mount_pitch_deg)
+
+    def make(config: FlowConfig, intrinsics: CameraIntrinsics) -> _Estimator:
+        est: _Estimator = FlowEstimator(config, intrinsics, mount_pitch_rad=pitch_rad)
+        return est
+
+    return make
 
 
 def _default_guidance(
@@ -313,7 +319,6 @@ def replay_log(
     LogError
         The file cannot be read.
     """
-    make_est = estimator_factory or _default_estimator
     make_guid = guidance_factory or _default_guidance
     notes: list[str] = []
     diffs: dict[str, list[Difference]] = {"flow": [], "guidance": []}
@@ -353,6 +358,7 @@ def replay_log(
         notes.append("no recorded camera intrinsics: derived from the camera configuration")
 
     # Phase 1: flow. The body rates record follows its prepared frame (same t_s).
+    make_est = estimator_factory or _estimator_for(config.camera)
     estimator = make_est(config.flow, intrinsics)
     replayed: dict[float, FlowSample] = {}
     recorded: dict[float, FlowSample] = {}

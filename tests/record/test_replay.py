@@ -141,13 +141,17 @@ def test_a_log_without_configuration_cannot_be_replayed(tmp_path: Path) -> None:
         )
 
 
-def test_a_simulated_flight_replays_identically(tmp_path: Path) -> None:
+@pytest.mark.parametrize("mount_pitch_deg", [0.0, 15.0])
+def test_a_simulated_flight_replays_identically(tmp_path: Path, mount_pitch_deg: float) -> None:
     from ofpilot.sim.config import load_sim_config
     from ofpilot.sim.loop import run_flight
     from ofpilot.sim.world import load_world
 
     world = load_world("l-shape")
-    cfg = load_sim_config()
+    # Derotation depends on the mount pitch: replay must use the recorded camera's.
+    cfg = load_sim_config().with_overrides(
+        {"camera": {"mount_pitch_deg": mount_pitch_deg}, "flow": {"derotate": True}}
+    )
     path = tmp_path / "sim.mcap"
     rec = Recorder.open(
         path,
