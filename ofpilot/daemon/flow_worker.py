@@ -1,5 +1,9 @@
 """The flow worker: Horn-Schunck in its own process behind a latest-value mailbox.
 
+``on_job`` sees each frame as the worker takes it (the recorder logs exactly those, so a replay
+feeds the estimator what it consumed); ``on_restart`` is told when a crashed worker was
+replaced by a fresh estimator.
+
 At most one frame pair is in flight. A frame that arrives while the worker is busy replaces the
 one waiting (the older is dropped and counted), so the queue can never grow and the flow always
 works on the newest image. The estimator state (previous frame, warm start) lives in the worker
@@ -72,6 +76,8 @@ class FlowWorker:
         mount_pitch_rad: float = 0.0,
         clock: Clock,
         on_sample: Callable[[FlowSample], None],
+        on_job: Callable[[np.ndarray, float, BodyRates | None], None] | None = None,
+        on_restart: Callable[[float], None] | None = None,
         max_restarts: int = 3,
         restart_window_s: float = 60.0,
     ) -> None:
@@ -80,6 +86,8 @@ class FlowWorker:
         self._mount_pitch_rad = mount_pitch_rad
         self._clock = clock
         self._on_sample = on_sample
+        self._on_job = on_job
+        self._on_restart = on_restart
         self._max_restarts = max_restarts
         self._restart_window_s = restart_window_s
         self._pending: _Job | None = None
@@ -134,6 +142,10 @@ class FlowWorker:
                 job, self._pending = self._pending, None
                 if job is None:
                     continue
+                if self._on_job is not None:
+                    # The frames the estimator really consumes (not the dropped ones), in order:
+                    # what a replay must feed it.
+                    self._on_job(job.prepared, job.t_s, job.body_rates)
                 started = self._clock()
                 try:
                     sample = await loop.run_in_executor(
@@ -144,6 +156,8 @@ class FlowWorker:
                     self._pool.shutdown(wait=False, cancel_futures=True)
                     self._pool = self._new_pool()
                     log.info("flow_worker_restarted", crashes=self.crashes)
+                    if self._on_restart is not None:
+                        self._on_restart(job.t_s)
                     continue
                 if sample is None:
                     continue

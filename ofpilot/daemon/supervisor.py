@@ -31,7 +31,14 @@ from ofpilot.errors import OfpilotError
 from ofpilot.flow import prepare_frame
 from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
-from ofpilot.messages import CameraIntrinsics, FlowSample, Hold, VehicleState, Waypoint
+from ofpilot.messages import (
+    BodyRates,
+    CameraIntrinsics,
+    FlowSample,
+    Hold,
+    VehicleState,
+    Waypoint,
+)
 
 log = structlog.get_logger("ofpilot.daemon")
 
@@ -108,6 +115,8 @@ class Daemon:
             mount_pitch_rad=math.radians(config.camera.mount_pitch_deg),
             clock=clock,
             on_sample=self._on_sample,
+            on_job=self._on_flow_job,
+            on_restart=self._on_flow_restart,
             max_restarts=config.daemon.flow_worker_max_restarts,
         )
 
@@ -121,6 +130,14 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.flow_sample(sample)
 
+    def _on_flow_job(self, prepared: Any, t_s: float, body_rates: BodyRates | None) -> None:
+        if self.recorder is not None:
+            self.recorder.prepared_frame(t_s, prepared, body_rates=body_rates)
+
+    def _on_flow_restart(self, t_s: float) -> None:
+        if self.recorder is not None:
+            self.recorder.event(t_s, "flow.reset", reason="flow worker restarted")
+
     async def _camera(self) -> None:
         async for frame in self.camera.frames():
             self.stats.frames += 1
@@ -130,7 +147,6 @@ class Daemon:
             self.flow.submit(prepared, t_s=frame.t_s, body_rates=rates)
             if self.recorder is not None:
                 self.recorder.frame(frame.t_s, frame.image)
-                self.recorder.prepared_frame(frame.t_s, prepared, body_rates=rates)
 
     async def _telemetry(self) -> None:
         async for state in self.link.vehicle_states():
@@ -191,13 +207,18 @@ class Daemon:
                 self._samples.clear()
                 continue
             samples, self._samples = self._samples, []
+            self.stats.ticks += 1
             veto = self._vetoed(now, local)
             if veto is not None or pose is None:
-                out: Any = Hold(now, veto or "no telemetry")
-                self.guidance.reset(origin_down_m=0.0)
-            else:
-                out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
-            self.stats.ticks += 1
+                # Held before guidance could see the tick: its derivatives restart afterwards.
+                reason = veto or "no telemetry"
+                self.stats.holds[reason] = self.stats.holds.get(reason, 0) + 1
+                self.guidance.reset()
+                self.streamer.write(Hold(now, reason))
+                if self.recorder is not None:
+                    self.recorder.event(now, "guidance.reset", reason=reason)
+                continue
+            out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
             if isinstance(out, Hold):
                 self.stats.holds[out.reason] = self.stats.holds.get(out.reason, 0) + 1
             else:

@@ -21,6 +21,7 @@ from ofpilot.link import open_link
 from ofpilot.messages import Setpoint
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
+from ofpilot.record.replay import replay_log
 
 
 def free_udp_port() -> int:
@@ -134,6 +135,10 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
     assert all(sp.kind == "hold" for sp in late)
     commands = [e.value.output for e in entries if e.topic == "/guidance/output"]
     assert any(type(c).__name__ == "Command" for c in commands)
+    # The real-time flight replays through the same flow and guidance code, identically.
+    report = replay_log(LogReader(path))
+    assert report.identical, report.summary()
+    assert report.guidance_ticks == len(commands)
 
 
 async def test_stale_telemetry_turns_guidance_into_hold(
