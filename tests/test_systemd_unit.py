@@ -6,6 +6,8 @@ import configparser
 import shlex
 from pathlib import Path
 
+import pytest
+
 from ofpilot.cli import build_parser
 from ofpilot.config import load_config
 
@@ -39,3 +41,12 @@ def test_example_vehicle_config_validates() -> None:
     cfg = load_config(ROOT / "systemd" / "ofpilot.toml", use_environment=False)
     assert cfg.link.url.startswith("serial://")
     assert cfg.camera.source == "/dev/video0"
+
+
+@pytest.mark.parametrize(
+    "example", sorted((ROOT / "examples").glob("*.toml")), ids=lambda p: p.name
+)
+def test_example_configs_validate(example: Path) -> None:
+    cfg = load_config(example, use_environment=False)
+    assert cfg.camera.source.startswith("sim:")
+    assert cfg.daemon.waypoints
