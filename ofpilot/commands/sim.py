@@ -96,8 +96,8 @@ def register(sub: Any) -> None:
     t.add_argument(
         "--compensator",
         action="store_true",
-        help="also fly T-junction and complex with the eq 32 compensator off, on, "
-        "and derotation instead (U-turns, yaw-rate jitter)",
+        help="also fly T-junction and complex with the eq 32 compensator off and on (no "
+        "derotation), derotation instead, and both: U-turns and yaw-rate jitter",
     )
     t.add_argument("--json", action="store_true", help="print the table as one JSON object")
     t.add_argument("--out", metavar="DIR", help="also write table.json (with every flight) here")

@@ -25,6 +25,10 @@ COMPENSATOR_VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "compensator off": {"flow": {"derotate": False}, "guidance": {"yaw_rate_compensator": False}},
     "compensator on": {"flow": {"derotate": False}, "guidance": {"yaw_rate_compensator": True}},
     "derotation": {"flow": {"derotate": True}, "guidance": {"yaw_rate_compensator": False}},
+    "derotation + compensator": {
+        "flow": {"derotate": True},
+        "guidance": {"yaw_rate_compensator": True},
+    },
 }
 
 
@@ -121,7 +125,8 @@ def run_table(
 ) -> dict[str, Any]:
     """The table as a dict: ``{"maps": {world: map_stats}, "seconds": wall s}``; with
     ``compensator`` also ``"compensator": {world: {variant: map_stats}}`` for the T-junction and
-    complex worlds, flown with the yaw-rate compensator off, on, and derotation instead."""
+    complex worlds, flown with the eq 32 yaw-rate compensator off and on without derotation,
+    with derotation instead of it, and with both (``COMPENSATOR_VARIANTS``)."""
     t0 = time.perf_counter()
     jobs: list[tuple[str, int, SimConfig]] = []
     keys: list[tuple[str, str]] = []
