@@ -134,3 +134,20 @@ def test_reprojection_keeps_the_cruise_speed_and_eq30_alone_does_not() -> None:
 def test_rates_must_divide_the_physics_rate() -> None:
     with pytest.raises(ValueError, match=r"camera\.fps_hz"):
         SimConfig.model_validate({"camera": {"fps_hz": 7.0}})
+
+
+def test_white_walls_trip_the_texture_gate_and_the_vehicle_holds() -> None:
+    # Plain white walls, floor and ceiling (paper §6): no gradient energy, so zero flow would
+    # read as "no obstacle". With the gate the vehicle holds; without it, it flies on blind.
+    white = WALL_AHEAD.replace('kind = "brick"', 'kind = "noise"\ncontrast = 0.01').replace(
+        "scale_m = 0.15", "scale_m = 0.15\ncontrast = 0.01"
+    )
+    w = parse_world_toml(white)
+    start = StartPose(north_m=0.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    gated = run_flight(w, seed=0, config=CFG, start=start, time_limit_s=6.0)
+    assert gated.hold_reasons.get("texture below gate", 0) >= 4
+    assert gated.path_length_m < 1.0
+    blind_cfg = CFG.with_overrides({"guidance": {"texture_gate": False}})
+    blind = run_flight(w, seed=0, config=blind_cfg, start=start, time_limit_s=6.0)
+    assert blind.hold_ticks == 0
+    assert blind.path_length_m > 3.0
