@@ -40,7 +40,20 @@ class LinkConfig(BaseModel):
     reproject_setpoint: bool = Field(
         False,
         description="Between guidance ticks re-project the last command from the current pose "
-        "(keeping its lead and yaw offset) instead of re-sending it unchanged.",
+        "(the decided heading and height, the point cruise x lookahead ahead of the current "
+        "position) instead of re-sending it unchanged.",
+    )
+    reproject_lookahead_s: float | None = Field(
+        None,
+        gt=0,
+        description="Re-projection look-ahead, s; unset: the guidance period the command was "
+        "decided for.",
+    )
+    reproject_cruise_speed_m_s: float | None = Field(
+        None,
+        ge=0,
+        description="Re-projection forward speed, m/s; unset: the command's own lead distance "
+        "(from the pose it was written at) over its guidance period.",
     )
     setpoint_frame: Literal["engage", "local"] = Field(
         "engage",

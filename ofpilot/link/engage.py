@@ -27,18 +27,12 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
+from ofpilot.guidance import project_setpoint
 from ofpilot.link.types import LandedStatus, ModeStatus
 from ofpilot.messages import Command, Hold, Setpoint, VehicleState
 
 EngageState = Literal["waiting", "engaged", "taken_over", "faulted"]
 GuidanceInput = Command | Hold | Setpoint
-
-
-def _wrap_pi(a: float) -> float:
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +53,10 @@ class EngageSettings:
     hold_after_takeover: bool = True
     setpoint_frame: Literal["engage", "local"] = "engage"
     reproject_setpoint: bool = False
+    reproject_lookahead_s: float | None = None
+    """Re-projection look-ahead, s; None: the guidance period of the command."""
+    reproject_cruise_speed_m_s: float | None = None
+    """Re-projection forward speed, m/s; None: the command's own lead over its period."""
     stale_setpoint_s: float = 2.5
     telemetry_timeout_s: float = 0.5
     engage_min_stream_s: float = 1.5
@@ -310,18 +308,43 @@ class EngageMachine:
         self._nonfinite_reported = False
         self._hold_point = None
         local = self.to_local(replace(target, time_s=now, kind="guidance"))
-        if self.settings.reproject_setpoint and cell.pose is not None and self.pose is not None:
-            # Keep the command's lead and yaw offset, measured from the pose it was made at, but
-            # apply them to the current pose (SPEC §2 "re-projecting the setpoint").
-            p0, p = cell.pose, self.pose
-            local = replace(
-                local,
-                north_m=p.north_m + (local.north_m - p0.north_m),
-                east_m=p.east_m + (local.east_m - p0.east_m),
-                down_m=p.down_m + (local.down_m - p0.down_m),
-                yaw_rad=_wrap_pi(p.yaw_rad + _wrap_pi(local.yaw_rad - p0.yaw_rad)),
-            )
+        if self.settings.reproject_setpoint and isinstance(value, Command):
+            local = self._reproject(value, local, cell, now)
         return local, events
+
+    def _reproject(self, command: Command, local: Setpoint, cell: _Cell, now: float) -> Setpoint:
+        """The command re-anchored at the current pose (``project_setpoint``, docs/design.md
+        §2 "re-projecting the setpoint"): the decided heading, a point ``cruise × lookahead``
+        ahead of the current position, the height capped at the decided one. Nothing is
+        accumulated from tick to tick, so the heading and height cannot drift.
+
+        ``lookahead`` is ``reproject_lookahead_s`` or else the guidance period the command
+        was decided for (``terms["period_s"]``); ``cruise`` is ``reproject_cruise_speed_m_s``
+        or else the command's own lead (horizontal distance from the pose at the write to its
+        point) divided by that period. Without the numbers it needs, or on any non-finite
+        input, the command is sent unchanged.
+        """
+        p = self.pose
+        period = command.terms.get("period_s", math.nan)
+        lookahead = self.settings.reproject_lookahead_s or period
+        cruise = self.settings.reproject_cruise_speed_m_s
+        if cruise is None:
+            p0 = cell.pose
+            if p0 is None or not (math.isfinite(period) and period > 0.0):
+                return local
+            cruise = math.hypot(local.north_m - p0.north_m, local.east_m - p0.east_m) / period
+        if p is None or not (math.isfinite(lookahead) and lookahead > 0.0):
+            return local
+        try:
+            return project_setpoint(
+                replace(command, setpoint=local),
+                p,
+                t_s=now,
+                lookahead_s=lookahead,
+                cruise_speed_m_s=cruise,
+            )
+        except ValueError:
+            return local
 
     def tick(self, *, time_s: float) -> tuple[Setpoint | None, list[EngageEvent]]:
         """What to send at ``time_s`` (None: nothing) and the events of this step."""

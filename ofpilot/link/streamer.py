@@ -31,6 +31,8 @@ def engage_settings(config: LinkConfig, *, kind: str, offboard_mode: str) -> Eng
         hold_after_takeover=config.hold_after_takeover,
         setpoint_frame=config.setpoint_frame,
         reproject_setpoint=config.reproject_setpoint,
+        reproject_lookahead_s=config.reproject_lookahead_s,
+        reproject_cruise_speed_m_s=config.reproject_cruise_speed_m_s,
         stale_setpoint_s=config.stale_setpoint_s,
         telemetry_timeout_s=config.telemetry_timeout_s,
         engage_min_stream_s=config.engage_min_stream_s,

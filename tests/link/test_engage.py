@@ -150,16 +150,66 @@ def test_local_frame_switch_sends_commands_unchanged() -> None:
     assert sp.down_m == -0.5
 
 
-def test_reprojection_keeps_the_lead_from_the_current_pose() -> None:
+def _command(t: float, n: float, e: float, d: float, yaw: float, climb: float) -> Command:
+    return Command(t, 0.3, climb, Setpoint(t, n, e, d, yaw), terms={"period_s": 1.0})
+
+
+def test_reprojection_keeps_the_decided_heading_and_lead_from_the_current_pose() -> None:
     m = machine(reproject_setpoint=True)
     ready(m)
-    engage(m)
-    m.on_guidance(Setpoint(2.1, 1.0, 0.0, 0.0, 0.2), time_s=2.1)  # 1 m ahead of the pose at 0
+    engage(m)  # origin at (0, 0, -2)
+    # Decided at the pose (0, 0, -2) yaw 0: 1 m ahead along yaw 0.2, the height 0.5 m up.
+    m.on_guidance(_command(2.1, math.cos(0.2), math.sin(0.2), -0.5, 0.2, 0.5), time_s=2.1)
     m.on_pose(pose(2.5, n=0.6, yaw=0.1))
     sp, _ = m.tick(time_s=2.5)
     assert sp is not None
-    assert sp.north_m == pytest.approx(1.6)
-    assert sp.yaw_rad == pytest.approx(0.3)
+    assert sp.kind == "guidance"
+    assert sp.north_m == pytest.approx(0.6 + math.cos(0.2))  # lead 1 m from the current pose
+    assert sp.east_m == pytest.approx(math.sin(0.2))
+    assert sp.yaw_rad == pytest.approx(0.2)  # the decided heading, not pose yaw + offset
+    assert sp.down_m == pytest.approx(-2.5)  # current height + climb x period, at the cap
+
+
+def test_reprojection_does_not_drift_over_many_ticks() -> None:
+    # The vehicle follows each re-projected setpoint; heading and height must stay at the
+    # decision (yaw 0.4 rad, 0.5 m above the engage pose), however many ticks go by.
+    m = machine(reproject_setpoint=True, stale_setpoint_s=10.0)
+    ready(m)
+    engage(m)
+    m.on_guidance(_command(2.0, math.cos(0.4), math.sin(0.4), -0.5, 0.4, 0.5), time_s=2.0)
+    n, e, d, yaw = 0.0, 0.0, -2.0, 0.0
+    yaws, downs = [], []
+    for k in range(1, 181):  # 9 s at 20 Hz, the cell stays fresh
+        t = 2.0 + 0.05 * k
+        m.on_pose(pose(t, n=n, e=e, d=d, yaw=yaw))
+        sp, _ = m.tick(time_s=t)
+        assert sp is not None
+        assert sp.kind == "guidance"
+        yaws.append(sp.yaw_rad)
+        downs.append(sp.down_m)
+        # A vehicle that moves a fifth of the way to each target per tick.
+        n += 0.2 * (sp.north_m - n)
+        e += 0.2 * (sp.east_m - e)
+        d += 0.2 * (sp.down_m - d)
+        yaw += 0.2 * (sp.yaw_rad - yaw)
+    assert max(abs(y - 0.4) for y in yaws) < 1e-9
+    assert min(downs) >= -2.5 - 1e-9  # never above the decided height
+    assert d == pytest.approx(-2.5, abs=0.01)
+    assert yaw == pytest.approx(0.4, abs=0.01)
+    assert math.atan2(e, n) == pytest.approx(0.4, abs=1e-6)  # flew along the decided heading
+
+
+def test_reprojection_with_configured_lookahead_and_cruise() -> None:
+    m = machine(reproject_setpoint=True, reproject_lookahead_s=0.5, reproject_cruise_speed_m_s=2.0)
+    ready(m)
+    engage(m)
+    m.on_guidance(_command(2.1, 0.0, 5.0, 0.0, math.pi / 2, 0.0), time_s=2.1)
+    m.on_pose(pose(2.3, n=0.2, e=0.3))
+    sp, _ = m.tick(time_s=2.3)
+    assert sp is not None
+    assert sp.north_m == pytest.approx(0.2)
+    assert sp.east_m == pytest.approx(0.3 + 1.0)  # 2 m/s x 0.5 s along east
+    assert sp.down_m == pytest.approx(-2.0)  # zero climb: the decided height
 
 
 def test_stale_cell_and_hold_turn_into_a_frozen_hold() -> None:
