@@ -87,10 +87,10 @@ def test_distance_to_walls_floor_and_inside() -> None:
 
 def test_ramp_distance_is_perpendicular_to_the_slope() -> None:
     w = load_world("ramp")
-    slope = math.atan2(1.2, 6.0)
-    # Mid-ramp (north 6): surface at up 0.6; a point 0.5 m above it is 0.5 cos(slope) away.
-    assert w.distance_m(6.0, 0.0, -1.1) == pytest.approx(0.5 * math.cos(slope), abs=1e-9)
-    assert w.distance_m(12.0, 0.0, -1.5) == pytest.approx(0.3)  # over the plateau
+    slope = math.atan2(1.4, 6.0)
+    # Mid-ramp (north 6): surface at up 0.7; a point 0.5 m above it is 0.5 cos(slope) away.
+    assert w.distance_m(6.0, 0.0, -1.2) == pytest.approx(0.5 * math.cos(slope), abs=1e-9)
+    assert w.distance_m(12.0, 0.0, -1.5) == pytest.approx(0.1)  # over the plateau (up 1.4)
 
 
 def test_start_distribution_is_seeded_and_has_the_protocol_spread() -> None:
