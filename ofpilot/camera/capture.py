@@ -112,6 +112,7 @@ class OpenCVCamera:
         reopen_attempts: int = 5,
         reopen_backoff_s: float = 0.5,
         pace_hz: float | None = None,
+        release_timeout_s: float = 2.0,
     ) -> None:
         if stall_timeout_s <= 0:
             raise ValueError(f"stall_timeout_s must be positive, got {stall_timeout_s!r}")
@@ -124,6 +125,7 @@ class OpenCVCamera:
         self.reopen_attempts = reopen_attempts
         self.reopen_backoff_s = reopen_backoff_s
         self.pace_hz = pace_hz
+        self.release_timeout_s = release_timeout_s
         self.frames_delivered = 0
         self.frames_corrupt = 0
         self.stalls = 0
@@ -153,6 +155,7 @@ class OpenCVCamera:
         cap = await self._open()
         log.info("camera_opened", source=self.source)
         is_file = _is_file_like(self.source) and "://" not in self.source
+        read: asyncio.Future[tuple[bool, np.ndarray]] | None = None
         try:
             next_due = self.clock()
             while True:
@@ -197,5 +200,12 @@ class OpenCVCamera:
                 self.frames_delivered += 1
                 yield frame
         finally:
-            with contextlib.suppress(Exception):
-                cap.release()
+            # VideoCapture is not thread-safe: never release it under a read still running in
+            # its worker thread (a stalled device); wait for that read a little, else leave it.
+            if read is not None and not read.done():
+                await asyncio.wait({read}, timeout=self.release_timeout_s)
+            if read is None or read.done():
+                with contextlib.suppress(Exception):
+                    cap.release()
+            else:
+                log.warning("camera_release_skipped", source=self.source, reason="read hung")

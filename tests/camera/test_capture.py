@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import time
 from pathlib import Path
@@ -151,3 +152,37 @@ async def test_stall_is_counted_and_stream_resumes(monkeypatch: pytest.MonkeyPat
     frames = await collect(cam, limit=3)
     assert len(frames) == 3
     assert cam.stalls == 1
+
+
+class TrackingDevice(FakeDevice):
+    """Records whether release() ran while a read was still in progress."""
+
+    def __init__(self, script: list[object]) -> None:
+        super().__init__(script)
+        self.reading = False
+        self.released_during_read = False
+
+    def read(self) -> tuple[bool, object]:
+        self.reading = True
+        try:
+            return super().read()
+        finally:
+            self.reading = False
+
+    def release(self) -> None:
+        self.released_during_read = self.reading
+        super().release()
+
+
+async def test_cancel_during_a_stalled_read_waits_before_releasing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    dev = TrackingDevice([GOOD, 0.4, GOOD])
+    cam = device_camera(monkeypatch, [dev])
+    task = asyncio.create_task(collect(cam, limit=10))
+    await asyncio.sleep(0.15)  # the second read is now blocked in its thread
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert dev.released
+    assert not dev.released_during_read
