@@ -35,7 +35,9 @@ class LinkConfig(BaseModel):
     hold_after_takeover: bool = Field(
         True,
         description="After the operator leaves OFFBOARD/GUIDED keep streaming the vehicle's "
-        "current position (hold-here, logged as such) so the operator can re-engage.",
+        "current position (hold-here, logged as such) so the operator can re-engage. Off: "
+        "silence after a takeover -- except with the MAVSDK backend, which re-sends its last "
+        "setpoint by itself; there the last target is hold-here kept at the current position.",
     )
     reproject_setpoint: bool = Field(
         False,

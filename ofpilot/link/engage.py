@@ -64,6 +64,10 @@ class EngageSettings:
     stream_while_waiting: bool = True
     """Stream hold-here before the first engage (PX4 needs setpoints flowing to accept
     OFFBOARD; ArduPilot does not, and a hold target there would cancel a GUIDED takeoff)."""
+    link_repeats_setpoint: bool = False
+    """The link re-sends the last setpoint by itself (MAVSDK): after a takeover without
+    ``hold_after_takeover`` the last target on it must still be hold-here, kept at the
+    vehicle's current position, because the link cannot fall silent."""
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
@@ -357,7 +361,11 @@ class EngageMachine:
         if self.state == "engaged":
             sp, ev = self._guidance_setpoint(now)
             return sp, events + ev
-        if self.state == "taken_over" and not self.settings.hold_after_takeover:
+        if (
+            self.state == "taken_over"
+            and not self.settings.hold_after_takeover
+            and not self.settings.link_repeats_setpoint
+        ):
             return None, events
         if self.state == "waiting" and not self.settings.stream_while_waiting:
             return None, events

@@ -123,6 +123,10 @@ class MavlinkLink:
     def offboard_mode(self) -> str:
         return offboard_mode(self.kind)
 
+    @property
+    def repeats_last_setpoint(self) -> bool:
+        return False  # every setpoint on the wire is one the streamer sent
+
     async def __aenter__(self) -> MavlinkLink:
         self._transport = make_transport(self._endpoint, self._on_bytes)
         try:

@@ -109,6 +109,13 @@ class MavsdkLink:
     def offboard_mode(self) -> str:
         return "OFFBOARD"
 
+    @property
+    def repeats_last_setpoint(self) -> bool:
+        # MAVSDK's offboard plugin re-sends the last set_position_ned at 20 Hz from the first
+        # call on, until Offboard.stop() -- which on PX4 also switches to Hold, and that is no
+        # act for ofpilot after an operator takeover. So this link is never silent.
+        return True
+
     # -- lifecycle -------------------------------------------------------------------------
 
     async def __aenter__(self) -> MavsdkLink:

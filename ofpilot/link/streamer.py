@@ -23,9 +23,12 @@ from ofpilot.messages import Setpoint, VehicleState
 log = structlog.get_logger("ofpilot.link.streamer")
 
 
-def engage_settings(config: LinkConfig, *, kind: str, offboard_mode: str) -> EngageSettings:
+def engage_settings(
+    config: LinkConfig, *, kind: str, offboard_mode: str, repeats_last_setpoint: bool = False
+) -> EngageSettings:
     return EngageSettings(
         offboard_mode=offboard_mode,
+        link_repeats_setpoint=repeats_last_setpoint,
         stream_while_waiting=kind == "px4",
         allow_ground_engage=config.engage == "auto",
         hold_after_takeover=config.hold_after_takeover,
@@ -64,7 +67,12 @@ class SetpointStreamer:
         self.config = config
         self._clock = clock
         self.machine = EngageMachine(
-            engage_settings(config, kind=link.kind, offboard_mode=link.offboard_mode)
+            engage_settings(
+                config,
+                kind=link.kind,
+                offboard_mode=link.offboard_mode,
+                repeats_last_setpoint=link.repeats_last_setpoint,
+            )
         )
         self.events: Topic[EngageEvent] = Topic("engage_events", depth=256)
         self.sent: Topic[Setpoint] = Topic("setpoints_sent", depth=256)

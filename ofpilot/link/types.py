@@ -73,6 +73,12 @@ class AutopilotLink(Protocol):
         """``OFFBOARD`` (PX4) or ``GUIDED`` (ArduPilot)."""
         ...
 
+    @property
+    def repeats_last_setpoint(self) -> bool:
+        """Whether the backend keeps re-sending the last setpoint by itself (MAVSDK's offboard
+        plugin does, at 20 Hz): such a link can never fall silent, only be given a new one."""
+        ...
+
     async def __aenter__(self) -> AutopilotLink: ...
 
     async def __aexit__(

@@ -16,7 +16,7 @@ from ofpilot.link.engage import EngageEvent
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import VehicleParams
 
-from .conftest import start_rig, wait_until
+from .conftest import flying, start_rig, wait_until
 
 # A brisk but plausible tune (PX4 parameters are tunable) so the square takes seconds.
 FAST = VehicleParams(mpc_xy_p=2.0, mc_yaw_p=4.0, mpc_yawrauto_max_rad_s=math.radians(150))
@@ -118,5 +118,31 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
             assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < 0.2
             assert s.north_m - origin[0] < 2.0
         assert ap.heartbeats_from_companion > 0
+    finally:
+        await ap.__aexit__(None, None, None)
+
+
+async def test_mavsdk_without_hold_after_takeover_repeats_no_guidance_target() -> None:
+    # MAVSDK's offboard plugin re-sends the last setpoint by itself: with hold_after_takeover
+    # off the streamer must still replace the guidance target, and keep the replacement at the
+    # vehicle's position, or PX4 would go on receiving the 3 m target after the takeover.
+    ap, rig = await start_rig("px4", vehicle=FAST)
+    try:
+        cfg = rig.link_config(backend="mavsdk", hold_after_takeover=False)
+        async with flying(rig, cfg) as f:
+            o = f.st.machine.origin
+            assert o is not None
+            f.st.write(Setpoint(0.0, 3.0, 0.0, 0.0, 0.0))
+            await wait_until(lambda: ap.reported_pose()[0] - o.north_m > 0.4, 3.0, "leg")
+            assert await f.op.set_mode("POSCTL") == mavlink.MAV_RESULT_ACCEPTED
+            t_switch = ap.now_s
+            await wait_until(lambda: f.st.machine.state == "taken_over", 3.0, "takeover seen")
+            await asyncio.sleep(1.5)
+        t_told = min(t for t, mode, _ in ap.heartbeat_log if t >= t_switch and mode == "POSCTL")
+        wire_after = [s for s in ap.setpoints if t_told + 0.1 < s.time_s]
+        assert wire_after, "MAVSDK keeps sending after the takeover (its own re-send)"
+        for s in wire_after:
+            assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < 0.2
+            assert abs(s.down_m - s.vehicle_down_m) < 0.2
     finally:
         await ap.__aexit__(None, None, None)
