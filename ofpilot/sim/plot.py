@@ -30,8 +30,20 @@ def plot_flights(
     fig = plt.figure(figsize=(11, 8.5), dpi=100)
     gs = fig.add_gridspec(3, 2, width_ratios=[1.25, 1], hspace=0.45, wspace=0.25)
     ax = fig.add_subplot(gs[:, 0])
-    for poly in world.top_view_polygons():
-        ax.add_patch(Polygon([(e, n) for n, e in poly], closed=True, fc="0.55", ec="0.2", lw=0.8))
+    for solid, poly in zip(world.solids, world.top_view_polygons(), strict=True):
+        # Obstacles the vehicle could fly over (top below 2.5 m) light and hatched.
+        top_m = -float(solid.corners_ned()[:, 2].min())
+        low = top_m < 2.5
+        ax.add_patch(
+            Polygon(
+                [(e, n) for n, e in poly],
+                closed=True,
+                fc="0.85" if low else "0.55",
+                ec="0.2",
+                lw=0.8,
+                hatch="//" if low else None,
+            )
+        )
     for r in results:
         tr = r.trajectory
         color = {"goal": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}[
