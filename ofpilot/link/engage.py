@@ -68,6 +68,10 @@ class EngageSettings:
     """The link re-sends the last setpoint by itself (MAVSDK): after a takeover without
     ``hold_after_takeover`` the last target on it must still be hold-here, kept at the
     vehicle's current position, because the link cannot fall silent."""
+    engage_on_liftoff: bool = False
+    """ArduPilot only: a lift-off in GUIDED engages -- the operator switched to GUIDED on the
+    ground and the takeoff is the operator's command -- if this process saw that switch
+    since the last fault or takeover. PX4: never (a lift-off is no operator switch)."""
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
@@ -100,6 +104,7 @@ class EngageMachine:
         self._last_sent: float | None = None
         self._guidance_stale = False
         self._nonfinite_reported = False
+        self._switch_seen = False  # a change into the offboard mode seen since a fault/takeover
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -127,10 +132,19 @@ class EngageMachine:
         return self.in_offboard and self.armed and (airborne or self.settings.allow_ground_engage)
 
     def on_landed(self, status: LandedStatus) -> list[EngageEvent]:
-        """EXTENDED_SYS_STATE's landed state; lifting off in the offboard mode may engage."""
+        """EXTENDED_SYS_STATE's landed state. Lifting off engages only where
+        ``engage_on_liftoff`` (ArduPilot GUIDED takeoff) and only after an operator switch
+        into the offboard mode seen by this process since the last fault or takeover."""
         was_active = self.mode is not None and self._active()
         self.landed = status.state
-        if self.state != "engaged" and not was_active and self.mode is not None and self._active():
+        if (
+            self.settings.engage_on_liftoff
+            and self._switch_seen
+            and self.state != "engaged"
+            and not was_active
+            and self.mode is not None
+            and self._active()
+        ):
             return self._try_engage(status.time_s)
         return []
 
@@ -140,13 +154,21 @@ class EngageMachine:
         was_offboard_armed = self.in_offboard and self.armed
         first = self.mode is None
         left_offboard = self.mode == self.settings.offboard_mode and status.mode != self.mode
+        entered_offboard = (
+            not first and status.mode == self.settings.offboard_mode and self.mode != status.mode
+        )
         self.mode, self.armed = status.mode, status.armed
         now = status.time_s
         events: list[EngageEvent] = []
+        if entered_offboard:
+            self._switch_seen = True
+        elif left_offboard:
+            self._switch_seen = False
         if left_offboard or (not status.armed):
             self._hold_point = None  # outside the offboard mode hold-here follows the vehicle
         if self.state == "engaged" and not (self.in_offboard and self.armed):
             self.state = "taken_over"
+            self._switch_seen = False
             self._hold_point = None
             name = "takeover" if not self.in_offboard else "disarmed"
             events.append(EngageEvent(now, name, {"mode": status.mode, "armed": status.armed}))
@@ -190,6 +212,7 @@ class EngageMachine:
         if reason in self.faults:
             return []
         self.faults.add(reason)
+        self._switch_seen = False  # after a fault only a fresh operator switch may engage
         events = [EngageEvent(now, "fault", {"reason": reason, "state": self.state})]
         if self.state == "engaged":
             self.state = "faulted"

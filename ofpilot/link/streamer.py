@@ -30,6 +30,7 @@ def engage_settings(
         offboard_mode=offboard_mode,
         link_repeats_setpoint=repeats_last_setpoint,
         stream_while_waiting=kind == "px4",
+        engage_on_liftoff=kind == "ardupilot",
         allow_ground_engage=config.engage == "auto",
         hold_after_takeover=config.hold_after_takeover,
         setpoint_frame=config.setpoint_frame,

@@ -211,6 +211,8 @@ async def flying(rig: Rig, cfg: LinkConfig, *, engage: bool = True) -> AsyncIter
 
         tasks = [asyncio.create_task(c) for c in (st.run(), collect_events(), collect_sent())]
         try:
+            # An engage is a mode change this process sees: let it see the mode before it.
+            await wait_until(lambda: st.machine.mode is not None, 3.0, "first heartbeat")
             if engage:
                 if rig.ap.personality == "px4":
                     assert await op.arm() == mavlink.MAV_RESULT_ACCEPTED

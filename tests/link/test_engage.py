@@ -110,17 +110,66 @@ def test_no_engage_on_the_ground_unless_allowed() -> None:
             assert m.on_mode(ModeStatus(3.0, OFF, True)) == []  # said once, not every heartbeat
 
 
-def test_lift_off_in_guided_engages() -> None:
-    m = machine(stream_while_waiting=False)
+def ardupilot_machine(**kw: object) -> EngageMachine:
+    return EngageMachine(
+        EngageSettings(
+            offboard_mode="GUIDED",
+            stream_while_waiting=False,
+            engage_on_liftoff=True,
+            **kw,  # type: ignore[arg-type]
+        )
+    )
+
+
+def on_ground_armed_in_guided(m: EngageMachine, *, switch_seen: bool) -> None:
     m.on_link(time_s=0.0, connected=True)
     m.on_landed(LandedStatus(0.0, "on_ground"))
-    m.on_mode(ModeStatus(0.0, OFF, True))
+    m.on_mode(ModeStatus(0.0, "STABILIZE" if switch_seen else "GUIDED", False))
+    m.on_mode(ModeStatus(0.5, "GUIDED", False))
+    m.on_mode(ModeStatus(1.0, "GUIDED", True))
     stream(m, 0.0, 2.0)
+
+
+def test_lift_off_in_guided_engages_after_the_operator_switch() -> None:
+    m = ardupilot_machine()
+    on_ground_armed_in_guided(m, switch_seen=True)
     assert m.tick(time_s=2.0)[0] is None  # ArduPilot: nothing streamed before the first engage
     m.on_landed(LandedStatus(2.0, "takeoff"))
     assert not m.engaged
     m.on_landed(LandedStatus(2.5, "in_air"))
     assert m.engaged
+
+
+def test_lift_off_in_guided_without_a_switch_seen_does_not_engage() -> None:
+    # The daemon started with the vehicle already in GUIDED: no switch was seen by this process.
+    m = ardupilot_machine()
+    on_ground_armed_in_guided(m, switch_seen=False)
+    m.on_landed(LandedStatus(2.0, "takeoff"))
+    m.on_landed(LandedStatus(2.5, "in_air"))
+    assert m.state == "waiting"
+
+
+def test_lift_off_after_a_fault_needs_a_fresh_switch() -> None:
+    m = ardupilot_machine()
+    on_ground_armed_in_guided(m, switch_seen=True)
+    m.on_link(time_s=2.0, connected=False)  # a fault after the switch
+    m.on_link(time_s=2.1, connected=True, since_s=0.0)
+    stream(m, 2.1, 4.0)
+    m.on_landed(LandedStatus(4.0, "in_air"))
+    assert m.state == "waiting"
+
+
+def test_lift_off_in_offboard_never_engages_on_px4() -> None:
+    m = machine()  # PX4: engage_on_liftoff is off
+    m.on_link(time_s=0.0, connected=True)
+    m.on_landed(LandedStatus(0.0, "on_ground"))
+    m.on_mode(ModeStatus(0.0, "POSCTL", False))
+    m.on_mode(ModeStatus(0.5, OFF, False))  # a real switch into OFFBOARD, then armed
+    m.on_mode(ModeStatus(1.0, OFF, True))
+    stream(m, 0.0, 2.0)
+    m.on_landed(LandedStatus(2.0, "takeoff"))
+    m.on_landed(LandedStatus(2.5, "in_air"))
+    assert m.state == "waiting"
 
 
 def test_guidance_command_is_relative_to_engage_pose() -> None:

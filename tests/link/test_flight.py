@@ -56,6 +56,8 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
 
             tasks = [asyncio.create_task(c) for c in (st.run(), collect_events(), collect_sent())]
             try:
+                # An engage is a mode change this process sees: let it see the mode before it.
+                await wait_until(lambda: st.machine.mode is not None, 3.0, "first heartbeat")
                 # The operator takes off, then switches into OFFBOARD / GUIDED.
                 if personality == "px4":
                     assert await op.arm() == mavlink.MAV_RESULT_ACCEPTED
