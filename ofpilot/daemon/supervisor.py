@@ -109,6 +109,10 @@ class Daemon:
         self.stats = DaemonStats()
         self.latest: VehicleState | None = None
         self._samples: list[FlowSample] = []
+        self._climb_done = config.link.engage != "auto"
+        self._engage_origin: VehicleState | None = None
+        self.stopping = asyncio.Event()
+        """Set when the shutdown trigger fires; the ordered shutdown has begun."""
         self.flow = FlowWorker(
             config.flow,
             config.camera.intrinsics(),
@@ -138,13 +142,26 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.event(t_s, "flow.reset", reason="flow worker restarted")
 
+    def _rates_at(self, t_s: float) -> BodyRates | None:
+        """Body rates for a frame captured at ``t_s``: the latest telemetry's, if fresh. With
+        derotation on and no fresh rates the rates are NaN, so the flow marks the sample
+        invalid (and guidance holds) instead of silently not derotating."""
+        s = self.latest
+        if (
+            s is not None
+            and s.is_finite()
+            and t_s - s.time_s <= self.config.link.telemetry_timeout_s
+        ):
+            return s.body_rates
+        if self.config.flow.derotate:
+            return BodyRates(math.nan, math.nan, math.nan)
+        return None
+
     async def _camera(self) -> None:
         async for frame in self.camera.frames():
             self.stats.frames += 1
             prepared = prepare_frame(frame.image, config=self.config.flow)
-            s = self.latest
-            rates = s.body_rates if s is not None and s.is_finite() else None
-            self.flow.submit(prepared, t_s=frame.t_s, body_rates=rates)
+            self.flow.submit(prepared, t_s=frame.t_s, body_rates=self._rates_at(frame.t_s))
             if self.recorder is not None:
                 self.recorder.frame(frame.t_s, frame.image)
 
@@ -158,14 +175,6 @@ class Daemon:
         async for e in self.streamer.subscribe_events():
             if self.recorder is not None:
                 self.recorder.event(e.time_s, f"engage.{e.name}", **e.detail)
-            if e.name == "engaged":
-                # A fresh engage: the mission starts over, relative to this pose, and the
-                # derivatives forget whatever came before.
-                self.stats.engagements += 1
-                self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
-                self._samples.clear()
-                if self.recorder is not None:
-                    self.recorder.waypoints(e.time_s, self.mission, origin_down_m=0.0)
 
     async def _sent(self) -> None:
         if self.recorder is None:
@@ -173,23 +182,41 @@ class Daemon:
         async for sp in self.streamer.sent.subscribe():
             self.recorder.setpoint(sp)
 
+    def _start_mission(self, now: float, origin: VehicleState | None) -> None:
+        """A fresh engage: the mission starts over relative to this pose, and the derivatives
+        forget whatever came before."""
+        self._engage_origin = origin
+        self.stats.engagements += 1
+        self._climb_done = self.config.link.engage != "auto"
+        self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
+        self._samples.clear()
+        if self.recorder is not None:
+            self.recorder.waypoints(now, self.mission, origin_down_m=0.0)
+
     def _vetoed(self, now: float, state: VehicleState | None) -> str | None:
-        """Reasons to hold that guidance cannot see: stale pose, outside the fence."""
+        """Reasons to hold that guidance cannot see: stale pose, outside the fence (measured
+        from the pose at engage, in the autopilot's local frame)."""
         if state is None:
             return "no telemetry"
         if now - state.time_s > self.config.link.telemetry_timeout_s:
             return "telemetry stale"
-        if state.is_finite() and (
-            math.hypot(state.north_m, state.east_m) > self.config.daemon.fence_radius_m
+        o = self._engage_origin
+        if (
+            o is not None
+            and state.is_finite()
+            and math.hypot(state.north_m - o.north_m, state.east_m - o.east_m)
+            > self.config.daemon.fence_radius_m
         ):
             return "outside fence"
         return None
 
-    def _climbing(self, pose: VehicleState) -> bool:
-        """Auto policy: the streamer is still flying the take-off climb."""
-        if self.config.link.engage != "auto":
+    def _climbing(self, pose: VehicleState | None) -> bool:
+        """Auto policy: the streamer is still flying the take-off climb after this engage."""
+        if self._climb_done:
             return False
-        return -pose.down_m < self.config.link.start_altitude_m - 0.15
+        if pose is not None and -pose.down_m >= self.config.link.start_altitude_m - 0.15:
+            self._climb_done = True
+        return not self._climb_done
 
     async def _guidance(self) -> None:
         period = 1.0 / self.config.guidance.rate_hz
@@ -198,12 +225,15 @@ class Daemon:
             await asyncio.sleep(max(0.0, next_t - self.clock()))
             now = self.clock()
             next_t = max(next_t + period, now)
-            if not self.streamer.machine.engaged:
+            machine = self.streamer.machine
+            if not machine.engaged:
                 self._samples.clear()
                 continue
+            if machine.origin is not self._engage_origin:
+                self._start_mission(now, machine.origin)
             local = self.latest
             pose = self.streamer.guidance_pose(local) if local is not None else None
-            if pose is not None and self._climbing(pose):
+            if self._climbing(pose):
                 self._samples.clear()
                 continue
             samples, self._samples = self._samples, []
@@ -234,6 +264,7 @@ class Daemon:
 
         async def trigger() -> None:
             await shutdown
+            self.stopping.set()
             raise _ShutdownRequested
 
         log.info("daemon_started", autopilot=self.link.kind, mode=self.link.offboard_mode)
@@ -278,6 +309,29 @@ class Daemon:
         return rc
 
 
+async def _bounded(daemon: Daemon, shutdown: Awaitable[object], *, timeout_s: float) -> int:
+    """``daemon.run``, with the ordered shutdown that follows the trigger bounded in time."""
+    task = asyncio.create_task(daemon.run(shutdown), name="daemon")
+    stopping = asyncio.create_task(daemon.stopping.wait(), name="daemon-stopping")
+    try:
+        await asyncio.wait({task, stopping}, return_when=asyncio.FIRST_COMPLETED)
+        if not task.done():
+            try:
+                return await asyncio.wait_for(asyncio.shield(task), timeout_s)
+            except TimeoutError:
+                log.error("shutdown_timeout", timeout_s=timeout_s)
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+                return 1
+        return task.result()
+    finally:
+        for t in (task, stopping):
+            if not t.done():
+                t.cancel()  # we are being cancelled ourselves: take the tree down with us
+        await asyncio.gather(task, stopping, return_exceptions=True)
+
+
 def default_camera(config: OfpilotConfig, link: AutopilotLink, clock: Clock) -> FrameSource:
     """The configured camera: ``sim:WORLD`` renders the world from the reported pose."""
     cam = config.camera
@@ -311,7 +365,7 @@ async def run_daemon(
         async with factory() as link:
             cam = camera if camera is not None else default_camera(config, link, clock)
             daemon = Daemon(config, camera=cam, link=link, recorder=recorder, clock=clock)
-            return await daemon.run(shutdown)
+            return await _bounded(daemon, shutdown, timeout_s=config.daemon.shutdown_timeout_s)
     except LinkError as e:
         log.error("link_failed", error=str(e), result=e.result, origin=e.origin)
         return 1

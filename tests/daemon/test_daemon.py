@@ -108,7 +108,7 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
         assert daemon.streamer.sent_counts["guidance"] == guidance_sent
         # What reached the autopilot after takeover: only hold-here, the vehicle's own position
         # (a guidance setpoint leads the vehicle by about a metre).
-        after = ap.setpoints[received_at_takeover + 2 :]
+        after = ap.setpoints[received_at_takeover:]
         assert len(after) > 10, "hold-here keeps streaming after takeover"
         lead = [
             math.dist((a.north_m, a.east_m), (a.vehicle_north_m, a.vehicle_east_m)) for a in after
@@ -127,9 +127,7 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
     late = [
         e.value
         for e in entries
-        if e.topic == "/setpoint"
-        and isinstance(e.value, Setpoint)
-        and e.value.time_s > takeover_t + 0.2
+        if e.topic == "/setpoint" and isinstance(e.value, Setpoint) and e.value.time_s >= takeover_t
     ]
     assert late
     assert all(sp.kind == "hold" for sp in late)
@@ -223,3 +221,40 @@ async def test_sigterm_holds_finishes_the_log_and_exits_0(
     (log_file,) = (tmp_path / "logs").glob("*.mcap")
     topics = {e.topic for e in LogReader(log_file).entries()}
     assert {"/setpoint", "/vehicle/state"} <= topics
+
+
+async def test_guidance_keeps_ticking_below_the_take_off_altitude(
+    px4: tuple[FakeAutopilot, int],
+) -> None:
+    ap, port = px4
+    config = daemon_config(port, engage="auto", start_altitude_m=1.5).model_copy(
+        update={
+            "daemon": OfpilotConfig.model_validate(
+                {"daemon": {"waypoints": [{"north_m": 8.0, "east_m": 0.0, "up_m": 0.9}]}}
+            ).daemon
+        }
+    )
+    stop = asyncio.Event()
+    clock = asyncio.get_running_loop().time
+    async with open_link(config.link) as link:
+        from ofpilot.daemon.supervisor import default_camera
+
+        daemon = Daemon(
+            config,
+            camera=default_camera(config, link, clock),
+            link=link,
+            recorder=None,
+            clock=clock,
+        )
+        task = asyncio.create_task(daemon.run(stop.wait()))
+        # The mission descends from the 1.5 m take-off climb toward 0.9 m; below 1.35 m the
+        # take-off climb's completion test would fail again.
+        await wait_until(
+            lambda: daemon.stats.commands >= 1, 40, "the first command after the climb"
+        )
+        await wait_until(lambda: -ap.reported_pose()[2] < 1.3, 40, "the descent below 1.3 m")
+        ticks = daemon.stats.ticks
+        await asyncio.sleep(2.2)
+        assert daemon.stats.ticks >= ticks + 3, "guidance still ticks (2 Hz) below take-off height"
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
