@@ -136,7 +136,22 @@ class Renderer:
         -------
         numpy.ndarray
             (height_px, width_px) uint8 grayscale.
+
+        Raises
+        ------
+        ValueError
+            If any pose value is NaN or infinite (named).
         """
+        for name, value in (
+            ("north_m", north_m),
+            ("east_m", east_m),
+            ("down_m", down_m),
+            ("roll_rad", roll_rad),
+            ("pitch_rad", pitch_rad),
+            ("yaw_rad", yaw_rad),
+        ):
+            if not math.isfinite(value):
+                raise ValueError(f"render: {name} must be finite, got {value!r}")
         k = self.intrinsics
         r_wc = self.camera_rotation(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
         origin = np.array([north_m, east_m, down_m], dtype=np.float64)

@@ -125,3 +125,11 @@ def test_camera_axes_follow_the_conventions() -> None:
     # Mount pitch up: the optical axis points above the horizon (negative down).
     up = rotation_body_from_camera(mount_pitch_rad=0.2) @ np.array([0, 0, 1.0])
     assert up[2] == pytest.approx(-math.sin(0.2))
+
+
+def test_non_finite_pose_is_rejected_by_name() -> None:
+    r = Renderer(parse_world_toml(ROOM), intrinsics=K)
+    with pytest.raises(ValueError, match="yaw_rad"):
+        _render(r, yaw_rad=math.nan)
+    with pytest.raises(ValueError, match="down_m"):
+        _render(r, down_m=math.inf)
