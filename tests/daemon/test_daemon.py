@@ -258,3 +258,55 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
         assert daemon.stats.ticks >= ticks + 3, "guidance still ticks (2 Hz) below take-off height"
         stop.set()
         assert await asyncio.wait_for(task, 10) == 0
+
+
+async def test_operator_engage_and_the_fence(tmp_path: Path) -> None:
+    from tests.link.conftest import Operator
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    ap = FakeAutopilot(
+        FakeAutopilotConfig(
+            personality="px4",
+            offboard_local=("127.0.0.1", 0),
+            offboard_remote=("127.0.0.1", port),
+            gcs_local=("127.0.0.1", 0),
+            gcs_remote=("127.0.0.1", gcs_port),
+        )
+    )
+    base = daemon_config(port)  # engage = "operator": ofpilot never arms or takes off
+    config = base.model_copy(
+        update={
+            "daemon": base.daemon.model_copy(update={"fence_radius_m": 1.5}),
+        }
+    )
+    stop = asyncio.Event()
+    clock = asyncio.get_running_loop().time
+    async with ap, open_link(config.link) as link:
+        from ofpilot.daemon.supervisor import default_camera
+
+        daemon = Daemon(
+            config,
+            camera=default_camera(config, link, clock),
+            link=link,
+            recorder=None,
+            clock=clock,
+        )
+        task = asyncio.create_task(daemon.run(stop.wait()))
+        async with Operator(f"udpout://127.0.0.1:{ap.addresses['gcs'][1]}", "px4") as op:
+            await asyncio.sleep(3.0)
+            assert not ap.armed, "ofpilot does not arm by itself"
+            assert daemon.streamer.sent_counts["guidance"] == 0
+            assert await op.arm() == 0  # MAV_RESULT_ACCEPTED: hold-here setpoints are flowing
+            assert await op.takeoff(1.5) == 0
+            await wait_until(lambda: -ap.reported_pose()[2] > 1.3, 20, "the operator's takeoff")
+            await wait_until(lambda: ap.mode == "AUTO.LOITER", 10, "takeoff done")
+            assert daemon.stats.engagements == 0
+            assert await op.set_mode("OFFBOARD") == 0
+            await wait_until(lambda: daemon.stats.commands >= 1, 10, "guidance after the engage")
+            # Flying north, the vehicle leaves the 1.5 m fence around the engage pose: hold.
+            await wait_until(lambda: "outside fence" in daemon.stats.holds, 20, "the fence hold")
+            north = ap.reported_pose()[0]
+            await asyncio.sleep(2.0)
+            assert ap.reported_pose()[0] - north < 0.6, "held near the fence"
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
