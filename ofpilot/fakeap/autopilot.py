@@ -175,6 +175,7 @@ class FakeAutopilot:
         # injected faults
         self._drop_until = -math.inf
         self._stall_until = -math.inf
+        self._drop_setpoints_until = -math.inf
         self._nan_until = -math.inf
         self._reject_modes: dict[str, int] = {}
 
@@ -241,6 +242,12 @@ class FakeAutopilot:
         for ep in self._endpoints:
             ep.enabled = False
         log.warning("fault_link_drop", duration_s=duration_s)
+
+    def drop_setpoints(self, duration_s: float) -> None:
+        """Lose every incoming SET_POSITION_TARGET_LOCAL_NED for ``duration_s`` while all else
+        flows (one-way packet loss: the sender's sends still succeed)."""
+        self._drop_setpoints_until = self.now_s + duration_s
+        log.warning("fault_setpoint_loss", duration_s=duration_s)
 
     def stall_telemetry(self, duration_s: float) -> None:
         """Stop ATTITUDE / LOCAL_POSITION_NED / ODOMETRY; heartbeats go on."""
@@ -488,7 +495,8 @@ class FakeAutopilot:
             if msg.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
                 self.heartbeats_from_companion += 1
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
-            self._on_position_target(msg)
+            if self.now_s >= self._drop_setpoints_until:
+                self._on_position_target(msg)
         elif mtype == "COMMAND_LONG":
             if msg.target_system in (0, 1) and msg.target_component in (0, 1):
                 self._on_command(msg, ep, src)

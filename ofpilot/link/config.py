@@ -78,6 +78,13 @@ class LinkConfig(BaseModel):
         "setpoint stream have been up this long, s (PX4 re-enters OFFBOARD by itself ~20 ms "
         "after setpoints resume: that must not re-engage guidance).",
     )
+    failsafe_engage_block_s: float = Field(
+        3.0,
+        ge=0,
+        description="Refuse an engage within this long, s, of a change from OFFBOARD/GUIDED "
+        "into a failsafe mode (AUTO.LOITER, AUTO.LAND, AUTO.RTL; LAND, RTL) that ofpilot did "
+        "not request (PX4 returns to OFFBOARD by itself once setpoints reach it again).",
+    )
     stream_gap_s: float = Field(
         0.5, gt=0, description="A pause longer than this, s, in our own stream restarts it."
     )

@@ -11,6 +11,10 @@ Rules (SPEC §4):
   our own). It counts only if the link and our setpoint stream have been up for
   ``engage_min_stream_s`` and no fault is active: PX4 re-enters OFFBOARD by itself ~20 ms after
   setpoints resume, and after a restart or failsafe that must never resume guidance.
+* **Failsafe return**: an engage within ``failsafe_engage_block_s`` of an offboard -> failsafe
+  mode change (AUTO.LOITER, AUTO.LAND, ...) that ofpilot did not request is refused: after
+  one-way packet loss our sends succeed but PX4 failsafed, and it re-enters OFFBOARD by itself
+  once they reach it again.
 * **Takeover**: the instant the mode leaves the offboard mode (or the vehicle disarms) no more
   guidance setpoints; then hold-here (the vehicle's current position, ``kind == "hold"``) if
   ``hold_after_takeover``, else silence.
@@ -72,6 +76,12 @@ class EngageSettings:
     """ArduPilot only: a lift-off in GUIDED engages -- the operator switched to GUIDED on the
     ground and the takeoff is the operator's command -- if this process saw that switch
     since the last fault or takeover. PX4: never (a lift-off is no operator switch)."""
+    failsafe_modes: tuple[str, ...] = ()
+    """Modes a failsafe leaves the offboard mode for (``modes.failsafe_modes``)."""
+    failsafe_engage_block_s: float = 3.0
+    """An engage within this long, s, of an offboard -> failsafe-mode change ofpilot did not
+    request is refused: PX4 re-enters OFFBOARD by itself once setpoints reach it again, and
+    our own sends succeeding does not show they reached it (one-way packet loss)."""
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
@@ -105,6 +115,8 @@ class EngageMachine:
         self._guidance_stale = False
         self._nonfinite_reported = False
         self._switch_seen = False  # a change into the offboard mode seen since a fault/takeover
+        self._requested: tuple[str, float] | None = None  # our last set_mode (mode, time)
+        self._failsafe_exit: tuple[str, float] | None = None  # unrequested exit (mode, time)
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -164,6 +176,10 @@ class EngageMachine:
             self._switch_seen = True
         elif left_offboard:
             self._switch_seen = False
+            if status.mode in self.settings.failsafe_modes and not self._was_requested(
+                status.mode, now
+            ):
+                self._failsafe_exit = (status.mode, now)
         if left_offboard or (not status.armed):
             self._hold_point = None  # outside the offboard mode hold-here follows the vehicle
         if self.state == "engaged" and not (self.in_offboard and self.armed):
@@ -178,6 +194,16 @@ class EngageMachine:
         elif not first and not was_offboard_armed and self.in_offboard and self.armed:
             events.append(EngageEvent(now, "engage_refused", {"reason": f"landed:{self.landed}"}))
         return events
+
+    def on_mode_requested(self, mode: str, *, time_s: float) -> None:
+        """ofpilot itself asked for ``mode`` at ``time_s`` (so a change into it is no
+        failsafe)."""
+        self._requested = (mode, time_s)
+
+    def _was_requested(self, mode: str, now: float) -> bool:
+        r = self._requested
+        window = self.settings.failsafe_engage_block_s
+        return r is not None and r[0] == mode and now - r[1] <= window
 
     def on_link(
         self, *, time_s: float, connected: bool, since_s: float | None = None
@@ -248,6 +274,12 @@ class EngageMachine:
             reason = "fault:" + ",".join(sorted(self.faults))
         elif self.pose is None or now - self.pose.time_s > self.settings.telemetry_timeout_s:
             reason = "no_pose"
+        elif (
+            self._failsafe_exit is not None
+            and now - self._failsafe_exit[1] < self.settings.failsafe_engage_block_s
+        ):
+            mode, t = self._failsafe_exit
+            reason = f"unrequested_exit_to:{mode}:{now - t:.2f}s_ago"
         else:
             reason = self._established(now)
         if reason is not None:

@@ -26,6 +26,9 @@ PX4_MODES: dict[str, tuple[int, int]] = {
     "STABILIZED": (7, 0),
 }
 PX4_OFFBOARD = "OFFBOARD"
+# Where PX4's offboard-loss failsafe (COM_OBL_RC_ACT Hold / Land / RTL, Position's descent)
+# takes the vehicle; PX4 returns from there to OFFBOARD by itself once setpoints resume.
+PX4_FAILSAFE_MODES = ("AUTO.LOITER", "AUTO.LAND", "AUTO.RTL")
 
 # ArduCopter flight modes (ArduCopter/mode.h).
 COPTER_MODES: dict[str, int] = {
@@ -42,6 +45,7 @@ COPTER_MODES: dict[str, int] = {
     "BRAKE": 17,
 }
 COPTER_GUIDED = "GUIDED"
+COPTER_FAILSAFE_MODES = ("LAND", "RTL")
 
 
 def px4_custom_mode(name: str) -> int:
@@ -81,6 +85,11 @@ def copter_custom_mode(name: str) -> int:
 
 def mode_name(kind: AutopilotKind, custom_mode: int) -> str:
     return px4_mode_name(custom_mode) if kind == "px4" else copter_mode_name(custom_mode)
+
+
+def failsafe_modes(kind: AutopilotKind) -> tuple[str, ...]:
+    """Modes a failsafe takes the vehicle to out of the offboard mode."""
+    return PX4_FAILSAFE_MODES if kind == "px4" else COPTER_FAILSAFE_MODES
 
 
 def offboard_mode(kind: AutopilotKind) -> str:

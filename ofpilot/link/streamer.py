@@ -16,6 +16,7 @@ import structlog
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings, GuidanceInput
+from ofpilot.link.modes import failsafe_modes
 from ofpilot.link.topic import Topic
 from ofpilot.link.types import AutopilotLink, LinkError
 from ofpilot.messages import Setpoint, VehicleState
@@ -31,6 +32,8 @@ def engage_settings(
         link_repeats_setpoint=repeats_last_setpoint,
         stream_while_waiting=kind == "px4",
         engage_on_liftoff=kind == "ardupilot",
+        failsafe_modes=failsafe_modes("px4" if kind == "px4" else "ardupilot"),
+        failsafe_engage_block_s=config.failsafe_engage_block_s,
         allow_ground_engage=config.engage == "auto",
         hold_after_takeover=config.hold_after_takeover,
         setpoint_frame=config.setpoint_frame,
@@ -93,6 +96,11 @@ class SetpointStreamer:
     def guidance_pose(self, state: VehicleState) -> VehicleState:
         """``state`` (local frame) as guidance must see it: relative to the pose at engage."""
         return self.machine.to_guidance_frame(state)
+
+    async def set_mode(self, mode: str) -> None:
+        """Ask the autopilot for ``mode``, noting that the change is ours (not a failsafe)."""
+        self.machine.on_mode_requested(mode, time_s=self._clock())
+        await self.link.set_mode(mode)
 
     async def wait_engaged(self) -> None:
         await self._engaged.wait()
@@ -218,7 +226,7 @@ class SetpointStreamer:
         # Setpoints must already be flowing before PX4 accepts OFFBOARD and arming.
         await asyncio.sleep(cfg.engage_min_stream_s + 0.2)
         link = self.link
-        await link.set_mode(link.offboard_mode)
+        await self.set_mode(link.offboard_mode)
         deadline = self._clock() + cfg.arm_timeout_s
         while True:
             try:

@@ -218,6 +218,8 @@ async def flying(rig: Rig, cfg: LinkConfig, *, engage: bool = True) -> AsyncIter
                     assert await op.arm() == mavlink.MAV_RESULT_ACCEPTED
                     assert await op.takeoff(1.0) == mavlink.MAV_RESULT_ACCEPTED
                     await wait_until(lambda: rig.ap.mode == "AUTO.LOITER", 6.0, "takeoff")
+                    # PX4 engages only on a switch made in the air (a lift-off never engages).
+                    await wait_until(lambda: st.machine.landed == "in_air", 2.0, "in air seen")
                     await wait_until(
                         lambda: st.machine._established(st._clock()) is None, 3.0, "stream"
                     )

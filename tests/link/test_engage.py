@@ -189,6 +189,35 @@ def test_guidance_command_is_relative_to_engage_pose() -> None:
     )
 
 
+def test_engage_soon_after_an_unrequested_failsafe_exit_is_refused() -> None:
+    # One-way loss: our sends succeed all along, PX4 failsafes to Hold and returns by itself.
+    m = machine(failsafe_modes=("AUTO.LOITER", "AUTO.LAND"), failsafe_engage_block_s=3.0)
+    ready(m)
+    engage(m)
+    stream(m, 2.0, 3.5)
+    m.on_mode(ModeStatus(3.5, "AUTO.LOITER", True))
+    assert m.state == "taken_over"
+    stream(m, 3.5, 4.0)
+    events = m.on_mode(ModeStatus(4.0, OFF, True))
+    assert [e.name for e in events] == ["engage_refused"]
+    assert str(events[0].detail["reason"]).startswith("unrequested_exit_to:AUTO.LOITER")
+    assert not m.engaged
+    # Outside the window an operator switch engages again.
+    m.on_mode(ModeStatus(6.4, "POSCTL", True))
+    stream(m, 4.0, 7.0)
+    assert [e.name for e in m.on_mode(ModeStatus(7.0, OFF, True))] == ["engaged"]
+
+
+def test_a_requested_change_to_hold_does_not_block_the_next_engage() -> None:
+    m = machine(failsafe_modes=("AUTO.LOITER",), failsafe_engage_block_s=3.0)
+    ready(m)
+    engage(m)
+    m.on_mode_requested("AUTO.LOITER", time_s=2.4)
+    m.on_mode(ModeStatus(2.5, "AUTO.LOITER", True))
+    stream(m, 2.0, 3.0)
+    assert [e.name for e in m.on_mode(ModeStatus(3.0, OFF, True))] == ["engaged"]
+
+
 def test_local_frame_switch_sends_commands_unchanged() -> None:
     m = machine(setpoint_frame="local")
     ready(m)

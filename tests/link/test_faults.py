@@ -80,6 +80,35 @@ async def test_link_drop_and_reconnect_holds_until_fresh_engage() -> None:
         await ap.__aexit__(None, None, None)
 
 
+async def test_setpoint_loss_failsafe_and_auto_return_do_not_re_engage() -> None:
+    # One-way loss: the fake loses our setpoints for longer than COM_OF_LOSS_T while heartbeats
+    # and telemetry flow and our sends succeed. It failsafes to Hold, then re-enters OFFBOARD by
+    # itself when setpoints reach it again: that is no operator engage.
+    ap, rig = await start_rig("px4", vehicle=FAST)
+    try:
+        cfg = rig.link_config(backend="pymavlink")
+        async with flying(rig, cfg) as f:
+            writer = asyncio.create_task(keep_writing(f.st, FAR))
+            await wait_until(lambda: f.st.machine.state == "engaged", 1.0, "engaged")
+            ap.drop_setpoints(1.6)
+            await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.5, "offboard-loss failsafe")
+            await wait_until(lambda: ap.mode == "OFFBOARD", 3.0, "PX4 back in OFFBOARD")
+            await wait_until(lambda: f.st.machine.mode == "OFFBOARD", 2.0, "return seen")
+            t_back = ap.now_s
+            await asyncio.sleep(1.0)
+            writer.cancel()
+            assert f.st.machine.state == "taken_over"
+        refused = [e for e in f.events if e.name == "engage_refused"]
+        assert refused
+        assert str(refused[-1].detail["reason"]).startswith("unrequested_exit_to:AUTO.LOITER")
+        assert f.event_names().count("engaged") == 1
+        after = [s for s in ap.setpoints if s.time_s > t_back + 0.1]
+        assert after
+        assert all(near_vehicle(s) for s in after)  # hold-here, never the 5 m target
+    finally:
+        await ap.__aexit__(None, None, None)
+
+
 async def test_telemetry_stall_holds_where_the_vehicle_was() -> None:
     ap, rig = await start_rig("px4", vehicle=FAST)
     try:

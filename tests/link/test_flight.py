@@ -64,6 +64,7 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
                     assert await op.takeoff(1.0) == mavlink.MAV_RESULT_ACCEPTED
                     await wait_until(lambda: ap.mode == "AUTO.LOITER", 6.0, "PX4 takeoff")
                     await asyncio.sleep(cfg.engage_min_stream_s)
+                    await wait_until(lambda: st.machine.landed == "in_air", 2.0, "in air seen")
                     assert not st.machine.engaged
                     assert await op.set_mode("OFFBOARD") == mavlink.MAV_RESULT_ACCEPTED
                 else:
