@@ -76,6 +76,10 @@ class EngageSettings:
     """ArduPilot only: a lift-off in GUIDED engages -- the operator switched to GUIDED on the
     ground and the takeoff is the operator's command -- if this process saw that switch
     since the last fault or takeover. PX4: never (a lift-off is no operator switch)."""
+    hold_only_in_offboard_airborne: bool = False
+    """ArduPilot: when not engaged, stream hold-here only while the vehicle is in GUIDED and
+    not on the ground or taking off. Outside GUIDED ArduPilot ignores targets; in GUIDED on
+    the ground a hold target would cancel the operator's takeoff."""
     failsafe_modes: tuple[str, ...] = ()
     """Modes a failsafe leaves the offboard mode for (``modes.failsafe_modes``)."""
     failsafe_engage_block_s: float = 3.0
@@ -424,6 +428,8 @@ class EngageMachine:
             return None, events
         if self.state == "waiting" and not self.settings.stream_while_waiting:
             return None, events
+        if not self._hold_wanted():
+            return None, events
         # Not engaged: hold-here. In the offboard mode (e.g. PX4 re-entered it by itself) the
         # hold point is frozen so the vehicle stays put; elsewhere it follows the vehicle, so
         # a switch into the offboard mode holds wherever the vehicle is then.
@@ -432,11 +438,17 @@ class EngageMachine:
             self._hold_point = None
         return self._hold(now, freeze=freeze), events
 
+    def _hold_wanted(self) -> bool:
+        """Whether a hold-here target may go out now that guidance is not engaged."""
+        if not self.settings.hold_only_in_offboard_airborne:
+            return True
+        # An unknown landed state (no EXTENDED_SYS_STATE) counts as airborne: a guidance
+        # target left in force (ArduPilot never expires one) is the greater risk.
+        return self.in_offboard and self.landed not in ("on_ground", "takeoff")
+
     def final_hold(self, *, time_s: float) -> Setpoint | None:
-        """The explicit hold-here target that is ofpilot's last act on exit or fault."""
-        if self._hold_point is not None:
-            return replace(self._hold_point, time_s=time_s)
-        p = self.pose
-        if p is None:
+        """The explicit hold-here target that is ofpilot's last act on exit or fault (None:
+        no pose, or a hold there is not wanted, see ``hold_only_in_offboard_airborne``)."""
+        if self.state != "engaged" and not self._hold_wanted():
             return None
-        return Setpoint(time_s, p.north_m, p.east_m, p.down_m, p.yaw_rad, "hold")
+        return self._hold(time_s, freeze=False)

@@ -31,6 +31,7 @@ def engage_settings(
         offboard_mode=offboard_mode,
         link_repeats_setpoint=repeats_last_setpoint,
         stream_while_waiting=kind == "px4",
+        hold_only_in_offboard_airborne=kind == "ardupilot",
         engage_on_liftoff=kind == "ardupilot",
         failsafe_modes=failsafe_modes("px4" if kind == "px4" else "ardupilot"),
         failsafe_engage_block_s=config.failsafe_engage_block_s,
@@ -199,7 +200,8 @@ class SetpointStreamer:
     async def _final_hold(self) -> None:
         sp = self.machine.final_hold(time_s=self._clock())
         if sp is None:
-            log.warning("final_hold_skipped", reason="no pose")
+            reason = "no pose" if self.machine.pose is None else "not wanted outside GUIDED flight"
+            log.warning("final_hold_skipped", reason=reason, mode=self.machine.mode)
             return
         for _ in range(self.config.final_hold_count):
             try:

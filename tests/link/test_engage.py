@@ -159,6 +159,44 @@ def test_lift_off_after_a_fault_needs_a_fresh_switch() -> None:
     assert m.state == "waiting"
 
 
+def engaged_ardupilot() -> EngageMachine:
+    m = ardupilot_machine(hold_only_in_offboard_airborne=True)
+    on_ground_armed_in_guided(m, switch_seen=True)
+    m.on_landed(LandedStatus(2.0, "in_air"))
+    assert m.engaged
+    stream(m, 2.0, 2.5)
+    return m
+
+
+def test_ardupilot_fault_in_guided_flight_streams_hold_here() -> None:
+    m = engaged_ardupilot()
+    m.on_link(time_s=2.6, connected=False)
+    assert m.state == "faulted"
+    m.on_pose(pose(2.65, n=0.3))
+    sp, _ = m.tick(time_s=2.65)
+    assert sp is not None
+    assert sp.kind == "hold"
+
+
+def test_ardupilot_after_takeover_streams_nothing_outside_guided_or_on_the_ground() -> None:
+    m = engaged_ardupilot()
+    m.on_mode(ModeStatus(2.6, "LOITER", True))
+    assert m.state == "taken_over"
+    m.on_pose(pose(2.65))
+    assert m.tick(time_s=2.65)[0] is None  # ArduPilot ignores targets outside GUIDED
+    # The operator lands, switches to GUIDED on the ground and takes off again: no hold target
+    # may cancel that takeoff, neither streamed nor as the last act on exit.
+    m.on_landed(LandedStatus(3.0, "on_ground"))
+    m.on_mode(ModeStatus(3.5, "GUIDED", True))
+    m.on_pose(pose(3.6, d=0.0))
+    assert m.tick(time_s=3.6)[0] is None
+    assert m.final_hold(time_s=3.6) is None
+    m.on_landed(LandedStatus(3.7, "takeoff"))
+    m.on_pose(pose(3.8, d=-0.3))
+    assert m.tick(time_s=3.8)[0] is None
+    assert m.final_hold(time_s=3.8) is None
+
+
 def test_lift_off_in_offboard_never_engages_on_px4() -> None:
     m = machine()  # PX4: engage_on_liftoff is off
     m.on_link(time_s=0.0, connected=True)
