@@ -15,7 +15,7 @@ from ofpilot.errors import ConfigError
 def test_defaults_load_and_are_frozen() -> None:
     cfg = load_config(use_environment=False)
     assert isinstance(cfg, OfpilotConfig)
-    assert cfg.flow.width_px == 160
+    assert cfg.flow.width_px == 80
     with pytest.raises(ValidationError):
         cfg.flow.alpha = 3.0  # type: ignore[misc]
 

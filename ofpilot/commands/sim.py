@@ -18,8 +18,8 @@ def _config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--preset",
         default=DEFAULT_PRESET,
-        help=f"configuration preset to start from (default: {DEFAULT_PRESET}; "
-        "'paper' = the paper's numbers; 'none' = plain defaults)",
+        help="configuration preset to start from (default: none, the shipped defaults, "
+        "tuned in this simulator; 'paper' = the paper's numbers)",
     )
     p.add_argument(
         "--config",

@@ -1,4 +1,10 @@
-"""Flow configuration (SPEC §2).
+"""Flow configuration (docs/design.md §2).
+
+The defaults are the settings that flew best in the built-in simulator (``docs/tuning.md``):
+flow on 80x60 with a 1 px blur, a 3-level pyramid and derotation. Derotation needs the
+rotational flow measured in full, which single-scale Horn-Schunck does not do for a fast yaw;
+at 160x120 single scale the L and T corridors fail every run. The ``paper`` preset keeps the
+paper's single-scale, non-derotated flow.
 
 The camera mount pitch used by derotation is not repeated here: it belongs to the camera
 (``camera.mount_pitch_deg``) and is passed to ``flow_sample`` / ``FlowEstimator`` as
@@ -20,10 +26,10 @@ class FlowConfig(BaseModel):
     method: Literal["horn_schunck", "dis"] = Field(
         "horn_schunck", description="Flow method: Horn-Schunck (the paper) or OpenCV DIS."
     )
-    width_px: int = Field(160, gt=7, description="Processing width, pixels.")
-    height_px: int = Field(120, gt=7, description="Processing height, pixels.")
+    width_px: int = Field(80, gt=7, description="Processing width, pixels.")
+    height_px: int = Field(60, gt=7, description="Processing height, pixels.")
     blur_px: float = Field(
-        0.0, ge=0, description="Gaussian blur sigma before flow, pixels (0 = off)."
+        1.0, ge=0, description="Gaussian blur sigma before flow, pixels (0 = off)."
     )
     alpha: float = Field(
         8.0, gt=0, description="HS smoothness weight alpha (eq 8), intensity units."
@@ -31,10 +37,10 @@ class FlowConfig(BaseModel):
     iterations: int = Field(60, gt=0, description="HS iterations per level (eqs 9-10).")
     warm_start: bool = Field(False, description="Start HS from the previous field.")
     pyramid_levels: int = Field(
-        1, ge=1, le=6, description="Coarse-to-fine levels (1 = single scale, the paper)."
+        3, ge=1, le=6, description="Coarse-to-fine levels (1 = single scale, the paper)."
     )
     derotate: bool = Field(
-        False, description="Subtract the rotational flow predicted from body rates (off = paper)."
+        True, description="Subtract the rotational flow predicted from body rates (off = paper)."
     )
     horizontal_bands: int = Field(
         5, ge=1, description="Horizontal bands; the window is one of them."

@@ -1,20 +1,22 @@
-"""Guidance configuration (SPEC §2): every gain, threshold, gate and limit of the hybrid law.
+"""Guidance configuration (docs/design.md §2): every gain, threshold, gate and limit of the hybrid law.
 
-Units follow SPEC §2: balance magnitudes M in rad/s (angular flow rate, window means), EOF η in
+Units follow docs/design.md §2: balance magnitudes M in rad/s (angular flow rate, window means), EOF η in
 1/s (inverse time-to-contact, window means), heading in rad, heights in m, rates per second.
 Every field states its unit in its name or description.
 
 Where the defaults come from
 ----------------------------
-The defaults are the scales a closed-loop prototype found workable in these units (SPEC §2,
-"What a closed-loop prototype showed"): thresholds η_eta,0 ≈ 0.3 1/s and η_wp,0 ≈ 0.2 1/s with
-sigmoid slopes 20; balance gains ≈ 3; frontal gain ≈ 1.5 (below ~1.2 the turn does not saturate
-fast enough); a small waypoint heading gain ≈ 0.15 so the goal does not pull the vehicle through
-an inner corner; derivative gains at 0.3·k_P (k_D = k_P kicked on noisy 1 Hz flow). The vertical
-balance gains reuse the horizontal balance scale (the prototype did not tune them separately),
-and eq 15's climb-rate weighting is 1 s/m, not the paper's 1000 (which, with climb rate in m/s,
+The defaults are tuned in the built-in simulator (``ofpilot sim table``; the runs and results
+are recorded in ``docs/tuning.md``), starting from the scales a closed-loop prototype found
+workable in these units: sigmoid slopes 20; frontal gain 1.5 (below ~1.2 the turn does not
+saturate fast enough); a small waypoint heading gain 0.15 so the goal does not pull the vehicle
+through an inner corner; derivative gains at 0.3·k_P (k_D = k_P kicks on noisy 1 Hz flow). Tuning
+moved the balance gain from 3 to 1 (at 3 the 1 Hz loop weaves into the walls), the frontal
+threshold η_eta,0 from 0.3 to 0.4 1/s (corridor EOF reads 0.2-0.3 1/s, which kept the frontal
+term half on), η_wp,0 from 0.2 to 0.25 1/s, and the waypoint height gain from 0.5 to 0.3 1/s
+(more clearance over a rising floor). The vertical balance gains reuse the horizontal scale, and
+eq 15's climb-rate weighting is 1 s/m, not the paper's 1000 (which, with climb rate in m/s,
 switches vertical balance off in practice). Limits are indoor values for a small multirotor.
-They are a starting point for tuning in the simulator, not tuned values.
 
 The paper's own numbers are in the ``paper`` preset (``ofpilot/presets/paper.toml``); they are
 tied to the paper's image size, frame rate and pixel sums, and do not port to these units.
@@ -45,13 +47,13 @@ class GuidanceConfig(BaseModel):
 
     # --- horizontal balance, eq 14 -----------------------------------------------------------
     k_p_rl: float = Field(
-        3.0,
+        1.0,
         ge=0,
         description="Eq 14 k_P,rl: yaw rate per e_rl = M_left - M_right, "
         "(rad/s)/(rad/s), dimensionless.",
     )
     k_d_rl: float = Field(
-        0.9, ge=0, description="Eq 14 k_D,rl: yaw rate per d(e_rl)/dt, (rad/s)/(rad/s^2) = s."
+        0.3, ge=0, description="Eq 14 k_D,rl: yaw rate per d(e_rl)/dt, (rad/s)/(rad/s^2) = s."
     )
 
     # --- vertical balance, eqs 15-16 ---------------------------------------------------------
@@ -115,10 +117,10 @@ class GuidanceConfig(BaseModel):
         "(rad/s)/(rad/s), dimensionless.",
     )
     k_p_wp_h: float = Field(
-        0.5, ge=0, description="Eq 22 k_P,wp,h: climb rate per height error, (m/s)/m = 1/s."
+        0.3, ge=0, description="Eq 22 k_P,wp,h: climb rate per height error, (m/s)/m = 1/s."
     )
     k_d_wp_h: float = Field(
-        0.15,
+        0.09,
         ge=0,
         description="Eq 22 k_D,wp,h: climb rate per d(height error)/dt, "
         "(m/s)/(m/s), dimensionless.",
@@ -129,13 +131,13 @@ class GuidanceConfig(BaseModel):
         20.0, gt=0, description="Eqs 25-26 slope k_eta of σ_rl/σ_eta, per (1/s) of η_sum, i.e. s."
     )
     eta_eta0_1_s: float = Field(
-        0.3, ge=0, description="Eqs 25-26 threshold η_eta,0: η_sum where σ_rl = σ_eta = 1/2, 1/s."
+        0.4, ge=0, description="Eqs 25-26 threshold η_eta,0: η_sum where σ_rl = σ_eta = 1/2, 1/s."
     )
     k_wp: float = Field(
         20.0, gt=0, description="Eq 27 slope k_wp of σ_wp, per (1/s) of η_sum, i.e. s."
     )
     eta_wp0_1_s: float = Field(
-        0.2, ge=0, description="Eq 27 threshold η_wp,0: η_sum where σ_wp = 1/2, 1/s."
+        0.25, ge=0, description="Eq 27 threshold η_wp,0: η_sum where σ_wp = 1/2, 1/s."
     )
 
     # --- derivatives ---------------------------------------------------------------------------

@@ -2,8 +2,8 @@
 plus what only the simulator has (render size and noise, vehicle parameters, loop rates, the
 setpoint re-projection switch, a time limit).
 
-The sim flies with the ``tuned`` preset (``ofpilot/presets/tuned.toml``) unless told otherwise;
-``paper`` keeps the paper-literal numbers for comparison. A sim TOML file holds any of the
+The sim flies with the shipped defaults (tuned in this simulator, ``docs/tuning.md``) unless
+told otherwise; the ``paper`` preset keeps the paper-literal numbers for comparison. A sim TOML file holds any of the
 ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of ``OfpilotConfig`` plus
 ``[sim]`` (the fields of ``SimSettings``) and ``[sim.vehicle]`` (``VehicleConfig``).
 """
@@ -151,7 +151,7 @@ def _merge(into: dict[str, Any], values: dict[str, Any]) -> None:
             into[k] = v
 
 
-DEFAULT_PRESET = "tuned"
+DEFAULT_PRESET: str | None = None
 
 
 def load_sim_config(

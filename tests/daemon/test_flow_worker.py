@@ -15,7 +15,7 @@ from ofpilot.daemon.flow_worker import FlowWorker, FlowWorkerError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.messages import CameraIntrinsics, FlowSample
 
-CONFIG = FlowConfig(width_px=64, height_px=48, iterations=20)
+CONFIG = FlowConfig(width_px=64, height_px=48, iterations=20, pyramid_levels=1, derotate=False)
 INTRINSICS = CameraIntrinsics.from_hfov(width_px=64, height_px=48, hfov_rad=1.2)
 
 

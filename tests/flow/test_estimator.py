@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ofpilot.flow import FlowConfig, FlowEstimator, flow_sample, prepare_frame
+from ofpilot.flow import FlowEstimator, flow_sample, prepare_frame
 from ofpilot.messages import BodyRates
+from tests.flow._config import flow_config
 
 from . import synth
 
@@ -20,7 +21,7 @@ def frames(n: int, dx_px: float = 0.6) -> list[np.ndarray]:
 
 
 def test_first_frame_gives_none_then_samples() -> None:
-    est = FlowEstimator(FlowConfig(iterations=50), CAPTURE)
+    est = FlowEstimator(flow_config(iterations=50), CAPTURE)
     fs = frames(3)
     assert est.update(fs[0], t_s=1.0) is None
     assert est.last_field is None
@@ -36,7 +37,7 @@ def test_first_frame_gives_none_then_samples() -> None:
 
 
 def test_estimator_matches_flow_sample_with_scaled_intrinsics() -> None:
-    cfg = FlowConfig(iterations=40)
+    cfg = flow_config(iterations=40)
     fs = frames(2)
     est = FlowEstimator(cfg, CAPTURE)
     est.update(fs[0], t_s=0.0)
@@ -54,7 +55,9 @@ def test_estimator_matches_flow_sample_with_scaled_intrinsics() -> None:
 
 @pytest.mark.parametrize("method", ["horn_schunck", "dis"])
 def test_estimator_is_deterministic(method: str) -> None:
-    cfg = FlowConfig(iterations=30, warm_start=True, derotate=True, pyramid_levels=2, method=method)  # type: ignore[arg-type]
+    cfg = flow_config(
+        iterations=30, warm_start=True, derotate=True, pyramid_levels=2, method=method
+    )
     fs = frames(5)
     outs = []
     for _ in range(2):
@@ -74,7 +77,7 @@ def test_warm_start_switch_changes_the_result() -> None:
     fs = frames(3)
     res = {}
     for warm in (False, True):
-        est = FlowEstimator(FlowConfig(iterations=5, warm_start=warm), CAPTURE)
+        est = FlowEstimator(flow_config(iterations=5, warm_start=warm), CAPTURE)
         for i, f in enumerate(fs):
             s = est.update(f, t_s=0.125 * i)
         assert s is not None
@@ -86,7 +89,7 @@ def test_warm_start_switch_changes_the_result() -> None:
 
 def test_recoverable_problems_give_invalid_samples() -> None:
     fs = frames(6)
-    est = FlowEstimator(FlowConfig(iterations=20, derotate=True), CAPTURE)
+    est = FlowEstimator(flow_config(iterations=20, derotate=True), CAPTURE)
     assert est.update(fs[0], t_s=0.0) is None
     # NaN frame: dropped, the state is kept
     bad = est.update(np.full((120, 160), np.nan, np.float32), t_s=0.125)
@@ -133,17 +136,17 @@ def test_recoverable_problems_give_invalid_samples() -> None:
 
 
 def test_estimator_raises_for_caller_bugs() -> None:
-    est = FlowEstimator(FlowConfig(), CAPTURE)
+    est = FlowEstimator(flow_config(), CAPTURE)
     with pytest.raises(ValueError, match="2-D"):
         est.update(np.zeros((120, 160, 3), np.uint8), t_s=0.0)
     with pytest.raises(ValueError, match="mount_pitch_rad"):
-        FlowEstimator(FlowConfig(), CAPTURE, mount_pitch_rad=float("inf"))
+        FlowEstimator(flow_config(), CAPTURE, mount_pitch_rad=float("inf"))
 
 
 def test_prepare_frame_bgr_any_size_to_uint8_processing_size() -> None:
     rng = np.random.default_rng(0)
     bgr = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
-    cfg = FlowConfig()
+    cfg = flow_config()
     out = prepare_frame(bgr, config=cfg)
     assert out.dtype == np.uint8
     assert out.shape == (120, 160)
@@ -162,8 +165,8 @@ def test_prepare_frame_bgr_any_size_to_uint8_processing_size() -> None:
 def test_prepare_frame_blur_smooths_and_stays_uint8() -> None:
     rng = np.random.default_rng(1)
     img = rng.integers(0, 256, (120, 160), dtype=np.uint8)
-    sharp = prepare_frame(img, config=FlowConfig())
-    soft = prepare_frame(img, config=FlowConfig(blur_px=1.0))
+    sharp = prepare_frame(img, config=flow_config())
+    soft = prepare_frame(img, config=flow_config(blur_px=1.0))
     assert soft.dtype == np.uint8
     assert (
         np.abs(np.diff(soft.astype(int), axis=1)).mean()
@@ -183,4 +186,4 @@ def test_prepare_frame_blur_smooths_and_stays_uint8() -> None:
 )
 def test_prepare_frame_bad_input(frame: object, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        prepare_frame(frame, config=FlowConfig())  # type: ignore[arg-type]
+        prepare_frame(frame, config=flow_config())  # type: ignore[arg-type]

@@ -17,6 +17,7 @@ from ofpilot.flow import (
 )
 from ofpilot.flow.windows import band
 from ofpilot.messages import BodyRates, CameraIntrinsics, FlowSample
+from tests.flow._config import flow_config
 
 from . import synth
 
@@ -39,22 +40,22 @@ def run(
 def test_windows_are_the_middle_bands() -> None:
     assert band(120, 5, 2) == (48, 72)
     assert band(160, 5, 2) == (64, 96)
-    win = windows_for(FlowConfig(), 160, 120)
+    win = windows_for(flow_config(), 160, 120)
     assert (win.h_row_start, win.h_row_stop, win.v_col_start, win.v_col_stop) == (48, 72, 64, 96)
-    win = windows_for(FlowConfig(horizontal_bands=3, horizontal_band_index=0), 160, 120)
+    win = windows_for(flow_config(horizontal_bands=3, horizontal_band_index=0), 160, 120)
     assert (win.h_row_start, win.h_row_stop) == (0, 40)
 
 
 def test_band_index_must_exist() -> None:
     with pytest.raises(ValueError, match="horizontal_band_index"):
-        FlowConfig(horizontal_bands=3, horizontal_band_index=3)
+        flow_config(horizontal_bands=3, horizontal_band_index=3)
     with pytest.raises(ValueError, match="vertical_band_index"):
-        FlowConfig(vertical_bands=2, vertical_band_index=5)
+        flow_config(vertical_bands=2, vertical_band_index=5)
 
 
 def test_translation_magnitudes_are_angular_rates() -> None:
     prev, curr = synth.pair_translate(160, 120, 0.5, 0.0)
-    s = run(prev, curr, FlowConfig(iterations=100))
+    s = run(prev, curr, flow_config(iterations=100))
     expected = 0.5 * synth.FPS_HZ / K160.fx_px  # px/frame * frames/s / px = rad/s
     for m in (s.m_left_rad_s, s.m_right_rad_s, s.m_up_rad_s, s.m_down_rad_s):
         assert m == pytest.approx(expected, rel=0.1)
@@ -69,7 +70,7 @@ def test_translation_magnitudes_are_angular_rates() -> None:
 
 def test_identical_frames_give_zero_everything_but_texture() -> None:
     img = synth.texture(160, 120)
-    s = run(img, img, FlowConfig())
+    s = run(img, img, flow_config())
     assert (s.m_left_rad_s, s.m_right_rad_s, s.m_up_rad_s, s.m_down_rad_s) == (0, 0, 0, 0)
     assert (s.eta_left_1_s, s.eta_right_1_s, s.eta_sum_1_s) == (0, 0, 0)
     assert s.quality > 0.5
@@ -78,7 +79,7 @@ def test_identical_frames_give_zero_everything_but_texture() -> None:
 @pytest.mark.parametrize("scale", [1.01, 1.02])
 def test_eof_recovers_the_zoom_rate_single_scale_160x120(scale: float) -> None:
     prev, curr = synth.pair_zoom(160, 120, scale, cx_px=K160.cx_px, cy_px=K160.cy_px)
-    s = run(prev, curr, FlowConfig(iterations=100))
+    s = run(prev, curr, flow_config(iterations=100))
     truth = (scale - 1.0) * synth.FPS_HZ  # 1/s
     assert s.eta_sum_1_s == pytest.approx(truth, rel=0.10)
     assert s.eta_left_1_s == pytest.approx(truth, rel=0.10)
@@ -89,7 +90,7 @@ def test_eof_recovers_the_zoom_rate_single_scale_160x120(scale: float) -> None:
 def test_pyramid_eof_recovers_90_percent_of_a_2_percent_zoom(w: int, h: int, levels: int) -> None:
     k = synth.intrinsics(w, h)
     prev, curr = synth.pair_zoom(w, h, 1.02, cx_px=k.cx_px, cy_px=k.cy_px, up=2)
-    cfg = FlowConfig(width_px=w, height_px=h, iterations=100, pyramid_levels=levels)
+    cfg = flow_config(width_px=w, height_px=h, iterations=100, pyramid_levels=levels)
     s = run(prev, curr, cfg, k)
     truth = 0.02 * synth.FPS_HZ
     assert 0.9 * truth <= s.eta_sum_1_s <= 1.1 * truth
@@ -99,7 +100,7 @@ def test_expansion_in_the_right_half_reads_on_the_right() -> None:
     prev, curr = synth.pair_zoom(
         160, 120, 1.015, cx_px=K160.cx_px, cy_px=K160.cy_px, right_half_only=True
     )
-    s = run(prev, curr, FlowConfig(iterations=100))
+    s = run(prev, curr, flow_config(iterations=100))
     assert s.eta_right_1_s > 0.1
     assert s.eta_right_1_s > 5 * abs(s.eta_left_1_s)
     assert s.m_right_rad_s > 2 * s.m_left_rad_s
@@ -111,11 +112,11 @@ def test_more_flow_on_the_left_reads_on_the_left_and_below_reads_below() -> None
     _, faster_curr = synth.pair_translate(160, 120, 0.8, 0.0)
     left = curr.copy()
     left[:, :80] = faster_curr[:, :80]
-    s = run(prev, left, FlowConfig(iterations=100))
+    s = run(prev, left, flow_config(iterations=100))
     assert s.m_left_rad_s > 2 * s.m_right_rad_s
     low = curr.copy()
     low[60:, :] = faster_curr[60:, :]
-    s = run(prev, low, FlowConfig(iterations=100))
+    s = run(prev, low, flow_config(iterations=100))
     assert s.m_down_rad_s > 2 * s.m_up_rad_s
     assert faster.shape == prev.shape
 
@@ -125,16 +126,16 @@ def test_texture_and_quality_follow_the_gradient_threshold() -> None:
     flat = np.full((120, 160), 128.0, np.float32)
     half = img.copy()
     half[:, :80] = 128.0  # left half featureless, like a white wall
-    s_tex = run(img, img, FlowConfig())
-    s_flat = run(flat, flat, FlowConfig())
-    s_half = run(half, half, FlowConfig())
+    s_tex = run(img, img, flow_config())
+    s_flat = run(flat, flat, flow_config())
+    s_half = run(half, half, flow_config())
     assert s_tex.texture_left > 0.8
     assert s_tex.texture_right > 0.8
     assert (s_flat.texture_left, s_flat.texture_up, s_flat.quality) == (0.0, 0.0, 0.0)
     assert s_half.texture_left < 0.05
     assert s_half.texture_right > 0.8
     assert s_half.quality == pytest.approx(s_half.texture_left)
-    strict = run(img, img, FlowConfig(texture_threshold=1e6))
+    strict = run(img, img, flow_config(texture_threshold=1e6))
     assert strict.quality == 0.0
 
 
@@ -185,7 +186,7 @@ def test_camera_rates_for_a_level_and_a_pitched_camera() -> None:
 def test_pure_yaw_is_removed_by_derotation_and_doubled_by_the_wrong_sign() -> None:
     r = 0.05  # rad/s: ~0.9 px/frame at 160x120, 60 deg, 8 Hz
     prev, curr = synth.pair_rotate(K160, yaw_rad=r * synth.DT_S)
-    cfg = FlowConfig(iterations=100, derotate=True)
+    cfg = flow_config(iterations=100, derotate=True)
     raw = run(prev, curr, cfg)
     der = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, r))
     wrong = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, -r))
@@ -195,7 +196,7 @@ def test_pure_yaw_is_removed_by_derotation_and_doubled_by_the_wrong_sign() -> No
     for m_raw, m_der in ((raw.m_left_rad_s, der.m_left_rad_s), (raw.m_up_rad_s, der.m_up_rad_s)):
         assert m_der < 0.1 * m_raw
     assert wrong.m_left_rad_s > 1.8 * raw.m_left_rad_s
-    off = run(prev, curr, FlowConfig(iterations=100), body_rates=BodyRates(0.0, 0.0, r))
+    off = run(prev, curr, flow_config(iterations=100), body_rates=BodyRates(0.0, 0.0, r))
     assert not off.derotated
     assert off.m_left_rad_s == raw.m_left_rad_s
 
@@ -203,7 +204,7 @@ def test_pure_yaw_is_removed_by_derotation_and_doubled_by_the_wrong_sign() -> No
 def test_yaw_while_approaching_unbalances_without_derotation_only() -> None:
     r = 0.05
     prev, curr = synth.pair_rotate(K160, yaw_rad=r * synth.DT_S, zoom_scale=1.01)
-    cfg = FlowConfig(iterations=100, derotate=True)
+    cfg = flow_config(iterations=100, derotate=True)
     raw = run(prev, curr, cfg)
     der = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, r))
     e_raw = raw.m_left_rad_s - raw.m_right_rad_s
@@ -224,7 +225,7 @@ def test_pitched_mount_needs_the_mount_pitch() -> None:
         yaw_rad=rates.yaw_rate_rad_s * synth.DT_S,
         mount_pitch_rad=th,
     )
-    cfg = FlowConfig(iterations=100, derotate=True)
+    cfg = flow_config(iterations=100, derotate=True)
     raw = run(prev, curr, cfg)
     right = run(prev, curr, cfg, body_rates=rates, mount_pitch_rad=th)
     level = run(prev, curr, cfg, body_rates=rates, mount_pitch_rad=0.0)
@@ -236,7 +237,7 @@ def test_pitched_mount_needs_the_mount_pitch() -> None:
 def test_dis_method_behind_the_same_interface() -> None:
     prev, curr = synth.pair_translate(160, 120, 1.0, 0.0)
     p8, c8 = np.rint(prev).astype(np.uint8), np.rint(curr).astype(np.uint8)
-    cfg = FlowConfig(method="dis")
+    cfg = flow_config(method="dis")
     sample, u, v = flow_sample(
         p8, c8, t_prev_s=0.0, t_curr_s=synth.DT_S, config=cfg, intrinsics=K160
     )
@@ -253,7 +254,7 @@ def test_dis_method_behind_the_same_interface() -> None:
 def test_sample_is_frozen_and_compute_time_is_filled_by_the_caller() -> None:
     img = synth.texture(64, 48)
     k = synth.intrinsics(64, 48)
-    s, _, _ = flow_sample(img, img, t_prev_s=0.0, t_curr_s=0.1, config=FlowConfig(), intrinsics=k)
+    s, _, _ = flow_sample(img, img, t_prev_s=0.0, t_curr_s=0.1, config=flow_config(), intrinsics=k)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.quality = 1.0  # type: ignore[misc]
     assert dataclasses.replace(s, compute_time_s=0.002).compute_time_s == 0.002
@@ -284,7 +285,7 @@ def test_flow_sample_bad_input(kwargs: dict[str, object], match: str) -> None:
         "curr": IMG,
         "t_prev_s": 0.0,
         "t_curr_s": 0.125,
-        "config": FlowConfig(),
+        "config": flow_config(),
         "intrinsics": K64,
     }
     args.update(kwargs)

@@ -22,10 +22,11 @@ def test_every_field_documents_its_unit_or_meaning() -> None:
         assert field.description, f"{name} has no description"
 
 
-def test_defaults_are_the_prototype_scales() -> None:
+def test_defaults_are_the_simulator_tuned_values() -> None:
     cfg = GuidanceConfig()
-    assert (cfg.eta_eta0_1_s, cfg.eta_wp0_1_s, cfg.k_eta, cfg.k_wp) == (0.3, 0.2, 20.0, 20.0)
-    assert cfg.k_p_rl == 3.0
+    assert (cfg.eta_eta0_1_s, cfg.eta_wp0_1_s, cfg.k_eta, cfg.k_wp) == (0.4, 0.25, 20.0, 20.0)
+    assert cfg.k_p_rl == 1.0
+    assert cfg.k_p_wp_h == 0.3
     assert cfg.k_p_eta == 1.5
     assert cfg.k_p_wp_psi == 0.15
     for kp, kd in ((cfg.k_p_rl, cfg.k_d_rl), (cfg.k_p_ud, cfg.k_d_ud), (cfg.k_p_eta, cfg.k_d_eta)):
