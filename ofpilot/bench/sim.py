@@ -47,7 +47,9 @@ def register(sub: Any) -> None:
     p.add_argument("--frames", type=int, default=200, help="frames per render measurement")
     p.add_argument("--flight-s", type=float, default=30.0, help="simulated seconds per flight")
     p.add_argument("--worlds", nargs="+", default=["l-shape", "t-junction", "ramp", "complex"])
-    p.add_argument("--preset", default=None, help="configuration preset (default: none, the shipped defaults)")
+    p.add_argument(
+        "--preset", default=None, help="configuration preset (default: none, the shipped defaults)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 

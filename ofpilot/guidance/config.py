@@ -1,7 +1,8 @@
-"""Guidance configuration (docs/design.md §2): every gain, threshold, gate and limit of the hybrid law.
+"""Guidance configuration (docs/design.md §2): every gain, threshold, gate and limit of the law.
 
-Units follow docs/design.md §2: balance magnitudes M in rad/s (angular flow rate, window means), EOF η in
-1/s (inverse time-to-contact, window means), heading in rad, heights in m, rates per second.
+Units follow docs/design.md §2: balance magnitudes M in rad/s (angular flow rate, window means),
+EOF η in 1/s (inverse time-to-contact, window means), heading in rad, heights in m, rates per
+second.
 Every field states its unit in its name or description.
 
 Where the defaults come from

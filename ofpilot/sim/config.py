@@ -3,8 +3,8 @@ plus what only the simulator has (render size and noise, vehicle parameters, loo
 setpoint re-projection switch, a time limit).
 
 The sim flies with the shipped defaults (tuned in this simulator, ``docs/tuning.md``) unless
-told otherwise; the ``paper`` preset keeps the paper-literal numbers for comparison. A sim TOML file holds any of the
-``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of ``OfpilotConfig`` plus
+told otherwise; the ``paper`` preset keeps the paper-literal numbers for comparison. A sim TOML
+file holds any of the ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of ``OfpilotConfig`` plus
 ``[sim]`` (the fields of ``SimSettings``) and ``[sim.vehicle]`` (``VehicleConfig``).
 """
 
