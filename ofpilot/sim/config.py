@@ -4,8 +4,9 @@ setpoint re-projection switch, a time limit).
 
 The sim flies with the shipped defaults (tuned in this simulator, ``docs/tuning.md``) unless
 told otherwise; the ``paper`` preset keeps the paper-literal numbers for comparison. A sim TOML
-file holds any of the ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of ``OfpilotConfig`` plus
-``[sim]`` (the fields of ``SimSettings``) and ``[sim.vehicle]`` (``VehicleConfig``).
+file holds any of the ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sections of
+``OfpilotConfig`` plus ``[sim]`` (the fields of ``SimSettings``) and ``[sim.vehicle]``
+(``VehicleConfig``).
 """
 
 from __future__ import annotations
