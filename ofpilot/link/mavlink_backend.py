@@ -242,6 +242,8 @@ class MavlinkLink:
         now = self._clock()
         if mtype == "HEARTBEAT":
             self._last_heartbeat_s = now
+            if self._transport is not None:
+                self._transport.adopt_sender()  # udpin: reply to the autopilot, to no one else
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self._modes.publish(
                 ModeStatus(now, mode_name(self.kind, msg.custom_mode), armed, msg.custom_mode)

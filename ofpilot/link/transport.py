@@ -1,6 +1,7 @@
 """Byte transports on asyncio: UDP (listen or send), TCP (client with reconnect), serial.
 
-They move bytes only; MAVLink framing is pymavlink's job (``ofpilot.link.mavlink_io``).
+They move bytes only; MAVLink framing is pymavlink's job (``ofpilot.link.mavlink_backend``),
+which also tells a ``udpin`` transport which sender is the autopilot (``adopt_sender``).
 """
 
 from __future__ import annotations
@@ -36,6 +37,11 @@ class Transport:
     def send(self, data: bytes) -> None:
         raise NotImplementedError
 
+    def adopt_sender(self) -> None:
+        """Called from ``on_bytes`` once those bytes proved to come from the autopilot (a
+        valid heartbeat from its system id): reply to that sender from now on. Only ``udpin``
+        has a peer to learn; elsewhere nothing to do."""
+
     async def start(self) -> None:
         raise NotImplementedError
 
@@ -61,13 +67,16 @@ class _Datagram(asyncio.DatagramProtocol):
 
 
 class UdpTransport(Transport):
-    """``udpin``: bind and answer the last sender. ``udpout``: send to a fixed address."""
+    """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it (a datagram
+    from anyone else, even garbage, never redirects our setpoints). ``udpout``: send to a
+    fixed address."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
         self._tr: asyncio.DatagramTransport | None = None
         self._proto: _Datagram
         self._peer: tuple[str, int] | None = None
+        self._sender: tuple[str, int] | None = None  # of the datagram being delivered
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -90,9 +99,17 @@ class UdpTransport(Transport):
         return int(self._tr.get_extra_info("sockname")[1])
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self.endpoint.kind == "udpin":
-            self._peer = addr
-        self._deliver(data)
+        self._sender = addr
+        try:
+            self._deliver(data)
+        finally:
+            self._sender = None
+
+    def adopt_sender(self) -> None:
+        if self.endpoint.kind != "udpin" or self._sender is None or self._sender == self._peer:
+            return
+        log.info("udp_peer", address=f"{self._sender[0]}:{self._sender[1]}", previous=self._peer)
+        self._peer = self._sender
 
     def send(self, data: bytes) -> None:
         if self._tr is None or self._peer is None:
@@ -122,11 +139,13 @@ class TcpClientTransport(Transport):
     async def start(self) -> None:
         self._task = asyncio.create_task(self._run(), name="tcp-client")
         # The first connection must work (a clear error, not a silent retry loop).
-        done, _ = await asyncio.wait(
-            [asyncio.ensure_future(self._connected.wait()), self._task],
-            timeout=5.0,
-            return_when=asyncio.FIRST_COMPLETED,
-        )
+        waiter = asyncio.create_task(self._connected.wait(), name="tcp-connected")
+        try:
+            done, _ = await asyncio.wait(
+                [waiter, self._task], timeout=5.0, return_when=asyncio.FIRST_COMPLETED
+            )
+        finally:
+            waiter.cancel()
         if self._task in done:
             self._task.result()
         if not self._connected.is_set():
@@ -218,13 +237,33 @@ class TcpServerTransport(Transport):
 
 
 class SerialTransport(Transport):
-    """A serial port (pyserial) read through the event loop's reader callback."""
+    """A serial port (pyserial) read through the event loop's reader callback.
 
-    def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
+    An unplugged port (a read error, or readable with no data: EOF) is closed at once and
+    reopened with backoff (``retry_s`` doubling up to ``max_retry_s``), so it neither spins
+    the CPU nor floods the log; ``read_errors`` counts the losses.
+    """
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        on_bytes: OnBytes,
+        *,
+        retry_s: float = 0.5,
+        max_retry_s: float = 5.0,
+    ) -> None:
         super().__init__(endpoint, on_bytes)
         self._port: Any = None
+        self._retry_s = retry_s
+        self._max_retry_s = max_retry_s
+        self._reopen: asyncio.Task[None] | None = None
+        self.read_errors = 0
 
-    async def start(self) -> None:
+    @property
+    def connected(self) -> bool:
+        return self._port is not None
+
+    def _open(self) -> None:
         import serial  # type: ignore[import-untyped]  # pyserial, only for serial links
 
         try:
@@ -235,14 +274,49 @@ class SerialTransport(Transport):
             raise ConnectionError(f"could not open {self.endpoint}: {e}") from e
         asyncio.get_running_loop().add_reader(self._port.fileno(), self._readable)
 
+    async def start(self) -> None:
+        self._open()
+
     def _readable(self) -> None:
         try:
             data = self._port.read(self._port.in_waiting or 1)
-        except OSError as e:
-            log.warning("serial_read_failed", error=str(e))
+        except OSError as e:  # pyserial's SerialException is an OSError
+            self._lost(str(e))
             return
-        if data:
-            self._deliver(bytes(data))
+        if not data:  # readable yet nothing to read: the device went away
+            self._lost("end of file")
+            return
+        self._deliver(bytes(data))
+
+    def _lost(self, reason: str) -> None:
+        self.read_errors += 1
+        log.warning("serial_lost", endpoint=str(self.endpoint), error=reason)
+        self._drop_port()
+        if self._reopen is None or self._reopen.done():
+            self._reopen = asyncio.get_running_loop().create_task(
+                self._reopen_loop(), name="serial-reopen"
+            )
+
+    def _drop_port(self) -> None:
+        port, self._port = self._port, None
+        if port is None:
+            return
+        with contextlib.suppress(OSError, ValueError):
+            asyncio.get_running_loop().remove_reader(port.fileno())
+        with contextlib.suppress(OSError):
+            port.close()
+
+    async def _reopen_loop(self) -> None:
+        delay = self._retry_s
+        while self._port is None:
+            await asyncio.sleep(delay)
+            try:
+                self._open()
+            except ConnectionError as e:
+                log.debug("serial_reopen_failed", error=str(e), retry_s=delay)
+                delay = min(2.0 * delay, self._max_retry_s)
+                continue
+            log.info("serial_reopened", endpoint=str(self.endpoint))
 
     def send(self, data: bytes) -> None:
         if self._port is None:
@@ -254,10 +328,12 @@ class SerialTransport(Transport):
             log.warning("serial_write_dropped", error=str(e), size=len(data))
 
     async def close(self) -> None:
-        if self._port is not None:
-            asyncio.get_running_loop().remove_reader(self._port.fileno())
-            self._port.close()
-            self._port = None
+        if self._reopen is not None:
+            self._reopen.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._reopen
+            self._reopen = None
+        self._drop_port()
 
 
 def make_transport(endpoint: Endpoint, on_bytes: OnBytes) -> Transport:

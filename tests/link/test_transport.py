@@ -1,0 +1,152 @@
+"""Transports on real sockets and a pseudo-terminal: a udpin link answers only the autopilot,
+the TCP client leaves no task behind, an unplugged serial port is closed and reopened."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import socket
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from ofpilot.link import LinkConfig
+from ofpilot.link.mavlink_backend import MavlinkLink
+from ofpilot.link.transport import SerialTransport, TcpClientTransport
+from ofpilot.link.url import parse_url
+from ofpilot.messages import Setpoint
+
+from .conftest import free_udp_port, wait_until
+
+
+def _udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def _received(sock: socket.socket) -> list[Any]:
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    out: list[Any] = []
+    while True:
+        try:
+            data = sock.recv(65536)
+        except BlockingIOError:
+            return out
+        out += mav.parse_buffer(data) or []
+
+
+async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
+    port = free_udp_port()
+    cfg = LinkConfig(url=f"udpin://127.0.0.1:{port}", autopilot="px4", connect_timeout_s=3.0)
+    ap_mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    gcs_mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    with contextlib.closing(_udp_socket()) as ap, contextlib.closing(_udp_socket()) as other:
+        link = MavlinkLink(cfg)
+
+        def autopilot_heartbeat() -> None:
+            hb = ap_mav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 393216, 4
+            )
+            ap.sendto(hb.pack(ap_mav), ("127.0.0.1", port))
+
+        async def beat() -> None:
+            while True:
+                autopilot_heartbeat()
+                await asyncio.sleep(0.1)
+
+        beater = asyncio.create_task(beat())
+        try:
+            async with link:
+                sp = Setpoint(0.0, 1.0, 2.0, -3.0, 0.5)
+                await link.send_setpoint(sp)
+                await asyncio.sleep(0.1)
+                assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in _received(ap))
+                # Another sender: garbage, then a valid heartbeat that is not the autopilot's.
+                beater.cancel()
+                other.sendto(os.urandom(300), ("127.0.0.1", port))
+                gcs_hb = gcs_mav.heartbeat_encode(
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                )
+                other.sendto(gcs_hb.pack(gcs_mav), ("127.0.0.1", port))
+                await asyncio.sleep(0.1)
+                await link.send_setpoint(sp)
+                await asyncio.sleep(0.1)
+                assert _received(other) == []  # nothing redirected to the other sender
+                assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in _received(ap))
+        finally:
+            beater.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await beater
+
+
+def _pending_event_waits() -> list[asyncio.Task[object]]:
+    return [
+        t
+        for t in asyncio.all_tasks()
+        if not t.done() and getattr(t.get_coro(), "__qualname__", "") == "Event.wait"
+    ]
+
+
+async def test_tcp_client_start_leaves_no_waiter_task() -> None:
+    server = await asyncio.start_server(lambda r, w: None, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    tr = TcpClientTransport(parse_url(f"tcp://127.0.0.1:{port}"), lambda b: None)
+    try:
+        await tr.start()
+        await asyncio.sleep(0)  # let a cancelled waiter finish
+        assert _pending_event_waits() == []
+    finally:
+        await tr.close()
+        server.close()
+        await server.wait_closed()
+    # A refused first connection: the error, and still no waiter left behind.
+    refused = TcpClientTransport(parse_url(f"tcp://127.0.0.1:{port}"), lambda b: None)
+    with pytest.raises(ConnectionError):
+        await refused.start()
+    await asyncio.sleep(0)
+    assert _pending_event_waits() == []
+
+
+@contextlib.contextmanager
+def _pty() -> Iterator[tuple[int, str]]:
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    os.close(slave)
+    try:
+        yield master, name
+    finally:
+        with contextlib.suppress(OSError):
+            os.close(master)
+
+
+async def test_unplugged_serial_port_is_closed_and_reopened(tmp_path: object) -> None:
+    pytest.importorskip("serial")
+    link_path = os.path.join(str(tmp_path), "ttyTEST")
+    received: list[bytes] = []
+    with _pty() as (master1, name1), _pty() as (master2, name2):
+        os.symlink(name1, link_path)
+        tr = SerialTransport(
+            parse_url(f"serial://{link_path}:57600"), received.append, retry_s=0.05
+        )
+        await tr.start()
+        try:
+            os.write(master1, b"abc")
+            await wait_until(lambda: b"".join(received) == b"abc", 2.0, "bytes through pty 1")
+            os.close(master1)  # the cable comes out
+            await wait_until(lambda: not tr.connected, 2.0, "port closed")
+            await asyncio.sleep(0.3)
+            assert tr.read_errors == 1  # closed once, not a readable-callback loop
+            # The device comes back (under the same name).
+            os.remove(link_path)
+            os.symlink(name2, link_path)
+            await wait_until(lambda: tr.connected, 3.0, "port reopened")
+            os.write(master2, b"xyz")
+            await wait_until(lambda: b"".join(received) == b"abcxyz", 2.0, "bytes through pty 2")
+        finally:
+            await tr.close()
