@@ -226,8 +226,10 @@ class MavsdkLink:
 
     def _on_pos_vel(self, pv: Any) -> None:
         att, rates = self._attitude, self._rates
-        if att is None:
-            return  # no pose without attitude: a VehicleState is all or nothing
+        if att is None or rates is None:
+            # A VehicleState is all or nothing: no pose before attitude *and* body rates have
+            # arrived. Zero rates in their place would derotate the flow wrongly and silently.
+            return
         p, v = pv.position, pv.velocity
         self._states.publish(
             VehicleState(
@@ -241,9 +243,9 @@ class MavsdkLink:
                 roll_rad=math.radians(att.roll_deg),
                 pitch_rad=math.radians(att.pitch_deg),
                 yaw_rad=math.radians(att.yaw_deg),
-                roll_rate_rad_s=float(rates.roll_rad_s) if rates else 0.0,
-                pitch_rate_rad_s=float(rates.pitch_rad_s) if rates else 0.0,
-                yaw_rate_rad_s=float(rates.yaw_rad_s) if rates else 0.0,
+                roll_rate_rad_s=float(rates.roll_rad_s),
+                pitch_rate_rad_s=float(rates.pitch_rad_s),
+                yaw_rate_rad_s=float(rates.yaw_rad_s),
             )
         )
 
