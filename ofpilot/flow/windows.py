@@ -9,14 +9,20 @@ columns split the same way into ``vertical_bands`` bands, band ``vertical_band_i
 upper and lower halves give M_up, M_down. Halves split at the image centre; with an odd size the
 centre column (row) belongs to neither half.
 
+With ``flow.foe_split`` the halves split instead at the column and row of the focus of
+expansion predicted from the measured velocity (``ofpilot.flow.foe``), and the EOF r vectors
+start from the FOE rather than the principal point: a ``WindowSplit`` carries both. A pixel
+exactly on the split column (row) belongs to neither half.
+
 Statistics
 ----------
 With F the flow in px/s (pixel flow / dt, minus the rotational field when derotating):
 
 - M = mean over the half-window of sqrt((Fx/fx)² + (Fy/fy)²): angular flow rate, rad/s.
-- η_i = (F_i · r_i) / |r_i|² (eq 18), r_i from the principal point in px: 1/s. η_left, η_right are
-  the means over the halves of the horizontal window, η_sum the mean over the whole horizontal
-  window; pixels with |r| < ``eta_exclusion_radius_px`` are left out (r -> 0 is singular).
+- η_i = (F_i · r_i) / |r_i|² (eq 18), r_i from the principal point (or the FOE) in px: 1/s.
+  η_left, η_right are the means over the halves of the horizontal window, η_sum the mean over
+  the whole horizontal window; pixels with |r| < ``eta_exclusion_radius_px`` are left out
+  (r -> 0 is singular).
 - texture = the fraction of the half-window's pixels whose gradient magnitude sqrt(Ix² + Iy²)
   (central differences, intensity units per pixel) exceeds ``texture_threshold``.
 - quality = the smallest of the four texture fractions: the balance terms compare halves, so the
@@ -58,6 +64,27 @@ def windows_for(config: FlowConfig, width_px: int, height_px: int) -> Windows:
 
 
 @dataclass(frozen=True, slots=True)
+class WindowSplit:
+    """Where the window halves split and where the EOF r vectors start, pixel coordinates at the
+    flow's processing size (origin at the centre of the top-left pixel).
+
+    ``split_x_px`` divides left from right in the horizontal window, ``split_y_px`` up from down
+    in the vertical window; ``eof_x_px``, ``eof_y_px`` is the origin of r in eq 18.
+    """
+
+    split_x_px: float
+    split_y_px: float
+    eof_x_px: float
+    eof_y_px: float
+
+    @classmethod
+    def centred(cls, intrinsics: CameraIntrinsics) -> WindowSplit:
+        """The paper's split: halves at the image centre, r from the principal point."""
+        k = intrinsics
+        return cls((k.width_px - 1) / 2.0, (k.height_px - 1) / 2.0, k.cx_px, k.cy_px)
+
+
+@dataclass(frozen=True, slots=True)
 class WindowStats:
     """Per-window figures of one flow field (units as in the module docstring)."""
 
@@ -92,17 +119,20 @@ def window_statistics(
     config: FlowConfig,
     intrinsics: CameraIntrinsics,
     omega_cam_rad_s: np.ndarray | None,
+    split: WindowSplit | None = None,
 ) -> WindowStats:
     """Balance means, EOF and texture of a flow field (u, v) in px/frame over ``dt_s`` seconds.
 
     ``ix``, ``iy`` are the image gradients (intensity/px) for the texture figure;
-    ``omega_cam_rad_s`` the camera rate whose rotational flow is subtracted (None: none).
+    ``omega_cam_rad_s`` the camera rate whose rotational flow is subtracted (None: none);
+    ``split`` where the halves split and r starts (None: ``WindowSplit.centred``).
     No validation: callers check shapes and values.
     """
     h, w = u.shape
     win = windows_for(config, w, h)
     omega = np.zeros(3) if omega_cam_rad_s is None else np.asarray(omega_cam_rad_s, np.float64)
     k = intrinsics
+    sp = split if split is not None else WindowSplit.centred(k)
     s = _kernels._window_sums(
         u,
         v,
@@ -118,6 +148,7 @@ def window_statistics(
         (win.v_col_start, win.v_col_stop),
         config.eta_exclusion_radius_px**2,
         config.texture_threshold**2,
+        np.array([sp.split_x_px, sp.split_y_px, sp.eof_x_px, sp.eof_y_px], np.float64),
     )
     return WindowStats(
         m_left_rad_s=_mean(s[0], s[4]),
