@@ -46,6 +46,7 @@ from ofpilot.link.modes import (
     copter_mode_name,
     px4_custom_mode,
     px4_mode_name,
+    px4_mode_of,
 )
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import TruthState, VehicleParams, step, wrap_pi
@@ -474,10 +475,7 @@ class FakeAutopilot:
             return "UNKNOWN"
         if self.personality == "px4":
             main, sub = int(p2), int(p3)
-            for name, (m, s) in PX4_MODES.items():
-                if m == main and (s == sub or (m != 4 and sub == 0)):
-                    return name
-            return f"UNKNOWN({main},{sub})"
+            return px4_mode_of(main, sub) or f"UNKNOWN({main},{sub})"
         return copter_mode_name(int(p2))
 
     # -- MAVLink in ------------------------------------------------------------------------

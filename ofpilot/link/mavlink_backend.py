@@ -101,7 +101,6 @@ class MavlinkLink:
         self._attitude: Any = None
         self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self.bad_frames = 0
-        self.setpoints_sent = {"guidance": 0, "hold": 0}
         self._connected = False
         self._since_s = math.nan
         self._streams_requested = False
@@ -368,7 +367,6 @@ class MavlinkLink:
                 0.0,
             )
         )
-        self.setpoints_sent[setpoint.kind] += 1
 
     async def _command_long(self, command: int, params: tuple[float, ...], *, origin: str) -> None:
         if self._target is None:

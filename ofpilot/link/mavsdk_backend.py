@@ -94,7 +94,6 @@ class MavsdkLink:
         self._last_mode_s = -math.inf
         self._connected_flag = False
         self._since_s = math.nan
-        self.setpoints_sent = {"guidance": 0, "hold": 0}
         self.bad_frames = 0  # MAVSDK drops bad frames itself and does not count them for us
         self._states: Topic[VehicleState] = Topic("vehicle_state")
         self._modes: Topic[ModeStatus] = Topic("mode")
@@ -320,7 +319,6 @@ class MavsdkLink:
             )
         except OffboardError as e:
             raise LinkError(e.result.name, "send_setpoint") from e
-        self.setpoints_sent[setpoint.kind] += 1
 
     async def _blocking(self, origin: str, fn: Callable[[], Any]) -> None:
         from mavsdk import MavsdkError

@@ -57,14 +57,19 @@ def px4_custom_mode(name: str) -> int:
     return (main << 16) | (sub << 24)
 
 
-def px4_mode_name(custom_mode: int) -> str:
-    """Name of a PX4 ``custom_mode`` (``UNKNOWN(n)`` if not a known one)."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
+def px4_mode_of(main: int, sub: int) -> str | None:
+    """Name of the PX4 mode with ``main`` / ``sub`` mode numbers (None if not a known one).
+    A non-AUTO main mode ignores a zero sub mode."""
     for name, (m, s) in PX4_MODES.items():
         if m == main and (s == sub or (m != 4 and sub == 0)):
             return name
-    return f"UNKNOWN({custom_mode})"
+    return None
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """Name of a PX4 ``custom_mode`` (``UNKNOWN(n)`` if not a known one)."""
+    name = px4_mode_of((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+    return name if name is not None else f"UNKNOWN({custom_mode})"
 
 
 def copter_mode_name(custom_mode: int) -> str:

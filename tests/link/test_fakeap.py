@@ -7,7 +7,7 @@ import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ofpilot.link.modes import px4_custom_mode, px4_mode_name
+from ofpilot.link.modes import px4_custom_mode, px4_mode_name, px4_mode_of
 
 from .conftest import Rig, wait_until
 
@@ -21,6 +21,10 @@ def test_px4_custom_modes_match_observed_values() -> None:
     assert px4_custom_mode("AUTO.LAND") == 100925440
     assert px4_mode_name(50593792) == "AUTO.LOITER"
     assert px4_mode_name(12345).startswith("UNKNOWN")
+    # DO_SET_MODE's main / sub numbers (the fake decodes them with the same table).
+    assert px4_mode_of(4, 3) == "AUTO.LOITER"
+    assert px4_mode_of(6, 0) == "OFFBOARD"
+    assert px4_mode_of(4, 0) is None  # AUTO needs its sub mode
 
 
 def hold_target(op: object, rig: Rig) -> object:
