@@ -1,5 +1,5 @@
 """A fake autopilot that speaks real MAVLink on real sockets and behaves like PX4 (or, with a
-switch, like ArduCopter) where ofpilot depends on it (SPEC §4).
+switch, like ArduCopter) where ofpilot depends on it (docs/design.md §4).
 
 PX4 personality (observed on PX4 v1.16 SITL):
 * sits where PX4 SITL's offboard-API link does: listens on UDP 14580, sends to 14540; a ground

@@ -1,4 +1,4 @@
-"""Autopilot link configuration (SPEC §4)."""
+"""Autopilot link configuration (docs/design.md §4)."""
 
 from __future__ import annotations
 

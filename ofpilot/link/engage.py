@@ -4,7 +4,7 @@ Pure and clock-free: every input carries its time, ``tick(time_s=...)`` returns 
 send now (or ``None``) and the events to log. The streamer (``ofpilot.link.streamer``) drives it
 from the link; tests step it by hand.
 
-Rules (SPEC §4):
+Rules (docs/design.md §4):
 
 * **Engage** only on a change seen by this process that puts the vehicle into the offboard
   mode (OFFBOARD / GUIDED) while armed — the operator's switch (or, with the ``auto`` policy,

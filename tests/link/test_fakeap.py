@@ -1,4 +1,4 @@
-"""The fake autopilot honours the PX4 v1.16 / ArduCopter SITL facts of SPEC §4."""
+"""The fake autopilot honours the PX4 v1.16 / ArduCopter SITL facts of docs/design.md §4."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Faults on real sockets: link drop and reconnect, telemetry stall, a refused mode, garbage on
-the wire, NaN telemetry. Each has a defined reaction (SPEC §6)."""
+the wire, NaN telemetry. Each has a defined reaction (docs/design.md §6)."""
 
 from __future__ import annotations
 
