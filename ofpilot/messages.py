@@ -62,6 +62,18 @@ class BodyRates:
 
 
 @dataclass(frozen=True, slots=True)
+class BodyVelocity:
+    """Velocity in the FRD body frame (x forward, y right, z down), m/s."""
+
+    forward_m_s: float
+    right_m_s: float
+    down_m_s: float
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(v) for v in (self.forward_m_s, self.right_m_s, self.down_m_s))
+
+
+@dataclass(frozen=True, slots=True)
 class FlowSample:
     """What the flow step reports for one frame pair (SPEC §2 units).
 
@@ -71,7 +83,9 @@ class FlowSample:
     principal point, pixels closer than the exclusion radius left out. ``texture_*`` is the
     fraction (0..1) of the half-window's pixels whose gradient energy passes the texture
     threshold. ``quality`` is 0..1; ``valid`` False means the numbers must not be trusted and
-    ``reason`` says why.
+    ``reason`` says why. ``foe_x_px``, ``foe_y_px``: the focus of expansion the windows were
+    split at and r measured from (``flow.foe_split``), pixels at the flow's processing size;
+    NaN when they split at the image centre.
     """
 
     t_prev_s: float
@@ -93,6 +107,8 @@ class FlowSample:
     derotated: bool = False
     method: str = "horn_schunck"
     compute_time_s: float = 0.0
+    foe_x_px: float = math.nan
+    foe_y_px: float = math.nan
 
     @property
     def dt_s(self) -> float:
@@ -128,6 +144,21 @@ class VehicleState:
     @property
     def body_rates(self) -> BodyRates:
         return BodyRates(self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s)
+
+    @property
+    def body_velocity(self) -> BodyVelocity:
+        """The NED velocity in the FRD body frame: R^T v with R the ZYX Euler rotation
+        (yaw, pitch, roll) from body to NED."""
+        cy, sy = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        cp, sp = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
+        cr, sr = math.cos(self.roll_rad), math.sin(self.roll_rad)
+        vn, ve, vd = self.vn_m_s, self.ve_m_s, self.vd_m_s
+        # undo the yaw (heading-aligned frame), then the pitch, then the roll
+        h_fwd = cy * vn + sy * ve
+        h_right = -sy * vn + cy * ve
+        fwd = cp * h_fwd - sp * vd
+        down_p = sp * h_fwd + cp * vd
+        return BodyVelocity(fwd, cr * h_right + sr * down_p, -sr * h_right + cr * down_p)
 
     def is_finite(self) -> bool:
         return all(

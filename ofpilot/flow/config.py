@@ -57,6 +57,25 @@ class FlowConfig(BaseModel):
         description="Gradient magnitude a pixel needs to count as textured, "
         "intensity units (0-255) per pixel.",
     )
+    foe_split: bool = Field(
+        False,
+        description="Split the window halves at the focus of expansion predicted from the "
+        "measured velocity, and measure the EOF r vectors from it (off = image centre and "
+        "principal point, the paper).",
+    )
+    foe_min_forward_speed_m_s: float = Field(
+        0.2,
+        gt=0,
+        description="Below this speed along the optical axis the FOE is not trusted and the "
+        "windows split at the image centre, m/s.",
+    )
+    foe_min_half_fraction: float = Field(
+        0.25,
+        gt=0,
+        le=0.5,
+        description="Each half keeps at least this fraction of the image width (height): the "
+        "split column (row) is clamped to it (0.5 = always the centre).",
+    )
 
     @model_validator(mode="after")
     def _bands_exist(self) -> FlowConfig:

@@ -33,13 +33,23 @@ import numpy as np
 from ofpilot.messages import BodyRates, CameraIntrinsics
 
 
+def body_to_camera(
+    x_body: float, y_body: float, z_body: float, *, mount_pitch_rad: float
+) -> np.ndarray:
+    """An FRD body vector in camera axes (x right, y down, z forward), shape (3,) float64: the
+    projections on x_cam, y_cam, z_cam of the module docstring."""
+    s, c = math.sin(mount_pitch_rad), math.cos(mount_pitch_rad)
+    return np.array([y_body, x_body * s + z_body * c, x_body * c - z_body * s], dtype=np.float64)
+
+
 def camera_rates_rad_s(body_rates: BodyRates, *, mount_pitch_rad: float) -> np.ndarray:
     """Body rates (FRD) -> camera angular rate (x right, y down, z forward), rad/s, shape (3,)."""
-    p = body_rates.roll_rate_rad_s
-    q = body_rates.pitch_rate_rad_s
-    r = body_rates.yaw_rate_rad_s
-    s, c = math.sin(mount_pitch_rad), math.cos(mount_pitch_rad)
-    return np.array([q, p * s + r * c, p * c - r * s], dtype=np.float64)
+    return body_to_camera(
+        body_rates.roll_rate_rad_s,
+        body_rates.pitch_rate_rad_s,
+        body_rates.yaw_rate_rad_s,
+        mount_pitch_rad=mount_pitch_rad,
+    )
 
 
 def rotational_flow_px_s(

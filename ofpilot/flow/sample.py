@@ -1,4 +1,5 @@
-"""Two frames (+ dt, + optional body rates) -> one ``FlowSample``; and the per-stream state.
+"""Two frames (+ dt, + optional body rates and velocity) -> one ``FlowSample``; and the
+per-stream state.
 
 ``flow_sample`` is the pure function: every bad input raises ``ValueError``. ``FlowEstimator``
 wraps it for a stream of frames and turns the recoverable problems of a live stream into samples
@@ -16,10 +17,11 @@ from ofpilot.flow import _kernels
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.derotation import camera_rates_rad_s
 from ofpilot.flow.dis import create_dis, dis_flow
+from ofpilot.flow.foe import window_split_for
 from ofpilot.flow.hs import solve
 from ofpilot.flow.validation import check_field, check_gray
 from ofpilot.flow.windows import window_statistics
-from ofpilot.messages import BodyRates, CameraIntrinsics, FlowSample
+from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
 
 def _rates_finite(body_rates: BodyRates) -> bool:
@@ -70,6 +72,7 @@ def _compute(
     body_rates: BodyRates | None,
     initial: tuple[np.ndarray, np.ndarray] | None,
     mount_pitch_rad: float,
+    body_velocity: BodyVelocity | None = None,
     dis: Any = None,
 ) -> tuple[FlowSample, np.ndarray, np.ndarray]:
     """The flow step on validated float32 frames."""
@@ -97,6 +100,9 @@ def _compute(
         if derotate and body_rates is not None
         else None
     )
+    split, foe = window_split_for(
+        body_velocity, config=config, intrinsics=intrinsics, mount_pitch_rad=mount_pitch_rad
+    )
     st = window_statistics(
         u,
         v,
@@ -106,6 +112,7 @@ def _compute(
         config=config,
         intrinsics=intrinsics,
         omega_cam_rad_s=omega,
+        split=split,
     )
     sample = FlowSample(
         t_prev_s=t_prev_s,
@@ -126,6 +133,8 @@ def _compute(
         reason=None,
         derotated=derotate,
         method=config.method,
+        foe_x_px=foe[0] if foe is not None else math.nan,
+        foe_y_px=foe[1] if foe is not None else math.nan,
     )
     return sample, u, v
 
@@ -141,6 +150,7 @@ def flow_sample(
     body_rates: BodyRates | None = None,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
     mount_pitch_rad: float = 0.0,
+    body_velocity: BodyVelocity | None = None,
 ) -> tuple[FlowSample, np.ndarray, np.ndarray]:
     """The whole flow step for one frame pair.
 
@@ -161,6 +171,11 @@ def flow_sample(
         Warm start (u0, v0) in px/frame, each (H, W).
     mount_pitch_rad : float
         Camera mount pitch about body y, rad, positive nose-up (``camera.mount_pitch_deg``).
+    body_velocity : BodyVelocity, optional
+        FRD body velocity at the frame pair, m/s; used only when ``config.foe_split``: the
+        windows split at (and the EOF r vectors start from) the focus of expansion it predicts
+        (``ofpilot.flow.foe``). ``sample.foe_x_px``/``foe_y_px`` say where (NaN: the centre,
+        also when it is None or too slow along the optical axis).
 
     Returns
     -------
@@ -173,7 +188,8 @@ def flow_sample(
     ------
     ValueError
         Bad frames (shape, channels, NaN/inf, empty), intrinsics of another size, non-finite
-        times or ``t_curr_s <= t_prev_s``, non-finite body rates or mount pitch, a bad warm start.
+        times or ``t_curr_s <= t_prev_s``, non-finite body rates, velocity or mount pitch, a
+        bad warm start.
     """
     p = check_gray("prev", prev)
     c = check_gray("curr", curr)
@@ -190,6 +206,8 @@ def flow_sample(
         raise ValueError(f"dt must be > 0: t_curr_s {t_curr_s!r} <= t_prev_s {t_prev_s!r}")
     if body_rates is not None and not _rates_finite(body_rates):
         raise ValueError(f"body_rates must be finite, got {body_rates!r}")
+    if body_velocity is not None and not body_velocity.is_finite():
+        raise ValueError(f"body_velocity must be finite, got {body_velocity!r}")
     if not math.isfinite(mount_pitch_rad):
         raise ValueError(f"mount_pitch_rad must be finite, got {mount_pitch_rad!r}")
     init = None
@@ -210,6 +228,7 @@ def flow_sample(
         body_rates=body_rates,
         initial=init,
         mount_pitch_rad=float(mount_pitch_rad),
+        body_velocity=body_velocity,
     )
 
 
@@ -229,7 +248,9 @@ class FlowEstimator:
     - frame shape changed, or ``t_s`` not after the previous frame's: the estimator restarts
       from this frame (no warm start);
     - non-finite body rates while ``config.derotate``: the flow is computed and the state
-      advances, but the sample is not derotated and is marked invalid.
+      advances, but the sample is not derotated and is marked invalid;
+    - non-finite velocity while ``config.foe_split``: the same, the sample is marked invalid
+      (the balance and EOF halves cannot be placed).
     """
 
     def __init__(
@@ -269,10 +290,16 @@ class FlowEstimator:
         self._field = None
 
     def update(
-        self, prepared: np.ndarray, *, t_s: float, body_rates: BodyRates | None = None
+        self,
+        prepared: np.ndarray,
+        *,
+        t_s: float,
+        body_rates: BodyRates | None = None,
+        body_velocity: BodyVelocity | None = None,
     ) -> FlowSample | None:
-        """Feed the next prepared frame taken at ``t_s`` (s); the sample of the pair it closes,
-        or None for the very first frame."""
+        """Feed the next prepared frame taken at ``t_s`` (s), with the FRD body rates (rad/s)
+        and body velocity (m/s) measured at it; the sample of the pair it closes, or None for
+        the very first frame."""
         if not isinstance(prepared, np.ndarray) or prepared.ndim != 2:
             shape = getattr(prepared, "shape", None)
             raise ValueError(f"prepared must be a 2-D grayscale array, got shape {shape}")
@@ -309,6 +336,7 @@ class FlowEstimator:
                 t_prev_s=t_prev, t_curr_s=t_s, reason="non-positive dt", method=method
             )
         bad_rates = body_rates is not None and not _rates_finite(body_rates)
+        bad_velocity = body_velocity is not None and not body_velocity.is_finite()
         h, w = frame.shape
         sample, u, v = _compute(
             self._prev,
@@ -320,6 +348,7 @@ class FlowEstimator:
             body_rates=None if bad_rates else body_rates,
             initial=self._field if self._config.warm_start else None,
             mount_pitch_rad=self._mount_pitch_rad,
+            body_velocity=None if bad_velocity else body_velocity,
             dis=self._dis,
         )
         self._prev = frame
@@ -331,5 +360,13 @@ class FlowEstimator:
                 t_curr_s=sample.t_curr_s,
                 reason="body rates not finite: cannot derotate",
                 method=method,
+            )
+        if bad_velocity and self._config.foe_split:
+            return invalid_sample(
+                t_prev_s=sample.t_prev_s,
+                t_curr_s=sample.t_curr_s,
+                reason="velocity not finite: cannot split at the focus of expansion",
+                method=method,
+                derotated=sample.derotated,
             )
         return sample

@@ -1,0 +1,100 @@
+"""The focus of expansion (FOE) predicted from the measured velocity, and the window split at it.
+
+A camera translating with velocity v (camera axes x right, y down, z forward) sees every static
+point flow radially away from the image of its direction of travel, the FOE::
+
+    x_foe = cx + fx v_x / v_z,    y_foe = cy + fy v_y / v_z
+
+(the translational field of Longuet-Higgins & Prazdny 1980 is (x - x_foe, y - y_foe) v_z / Z).
+The paper splits its windows at the image centre and measures the EOF r vectors of eq 18 from
+the principal point, which is the FOE only when the camera moves along its optical axis. A
+crabbing vehicle, a pitched camera mount or a forward tilt move the FOE off the centre: a zoom
+about a point right of the centre reads, with r from the centre, as more expansion on the left
+(η = k (1 - (p_foe - c)·r / |r|²) instead of k), i.e. a spurious turn. Measured from the FOE,
+η of a frontal plane is the same everywhere again.
+
+Where the FOE is not trusted it falls back to the paper's split: at or below
+``foe_min_forward_speed_m_s`` along the optical axis (hover, backing up: v_z -> 0 sends the FOE
+to infinity). The FOE is clamped to the image, and the split column (row) further to
+[f W - 0.5, (1 - f) W - 0.5] with f = ``foe_min_half_fraction``, so both halves keep pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.derotation import body_to_camera
+from ofpilot.flow.windows import WindowSplit
+from ofpilot.messages import BodyVelocity, CameraIntrinsics
+
+
+def camera_velocity_m_s(velocity: BodyVelocity, *, mount_pitch_rad: float) -> np.ndarray:
+    """Body velocity (FRD) -> camera axes (x right, y down, z forward), m/s, shape (3,)."""
+    return body_to_camera(
+        velocity.forward_m_s,
+        velocity.right_m_s,
+        velocity.down_m_s,
+        mount_pitch_rad=mount_pitch_rad,
+    )
+
+
+def focus_of_expansion_px(
+    v_cam_m_s: np.ndarray, *, intrinsics: CameraIntrinsics, min_forward_speed_m_s: float
+) -> tuple[float, float] | None:
+    """The FOE pixel (x, y) of camera velocity ``v_cam_m_s`` (3,), unclamped, or None when the
+    speed along the optical axis is at or below ``min_forward_speed_m_s`` (m/s)."""
+    vx, vy, vz = (float(c) for c in v_cam_m_s)
+    if not vz > min_forward_speed_m_s:
+        return None
+    k = intrinsics
+    return k.cx_px + k.fx_px * vx / vz, k.cy_px + k.fy_px * vy / vz
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return min(max(x, lo), hi)
+
+
+def foe_window_split(
+    foe_px: tuple[float, float], *, intrinsics: CameraIntrinsics, min_half_fraction: float
+) -> WindowSplit:
+    """The split at an FOE (x, y) px: r from the FOE clamped to the image, halves at it clamped
+    so that each keeps ``min_half_fraction`` of the width (height)."""
+    w, h = intrinsics.width_px, intrinsics.height_px
+    f = min_half_fraction
+    x = _clamp(foe_px[0], 0.0, w - 1.0)
+    y = _clamp(foe_px[1], 0.0, h - 1.0)
+    return WindowSplit(
+        split_x_px=_clamp(x, f * w - 0.5, (1.0 - f) * w - 0.5),
+        split_y_px=_clamp(y, f * h - 0.5, (1.0 - f) * h - 0.5),
+        eof_x_px=x,
+        eof_y_px=y,
+    )
+
+
+def window_split_for(
+    velocity: BodyVelocity | None,
+    *,
+    config: FlowConfig,
+    intrinsics: CameraIntrinsics,
+    mount_pitch_rad: float,
+) -> tuple[WindowSplit, tuple[float, float] | None]:
+    """The split the flow step uses, and the (clamped) FOE it split at (None: centre split).
+
+    The centre split (``WindowSplit.centred``) unless ``config.foe_split`` is on, a finite
+    velocity is given and it moves forward along the optical axis fast enough.
+    """
+    centred = WindowSplit.centred(intrinsics)
+    if not config.foe_split or velocity is None or not velocity.is_finite():
+        return centred, None
+    foe = focus_of_expansion_px(
+        camera_velocity_m_s(velocity, mount_pitch_rad=mount_pitch_rad),
+        intrinsics=intrinsics,
+        min_forward_speed_m_s=config.foe_min_forward_speed_m_s,
+    )
+    if foe is None:
+        return centred, None
+    split = foe_window_split(
+        foe, intrinsics=intrinsics, min_half_fraction=config.foe_min_half_fraction
+    )
+    return split, (split.eof_x_px, split.eof_y_px)
