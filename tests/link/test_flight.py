@@ -110,13 +110,18 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
         assert len(takeover) == 1
         assert takeover[0].detail["mode"] == hold_mode
         after = sent[n_sent_at_takeover:]
-        assert after, "hold-here keeps streaming after takeover (hold_after_takeover is on)"
+        t_told = min(t for t, mode, _ in ap.heartbeat_log if t >= t_switch and mode == hold_mode)
+        wire_after = [s for s in ap.setpoints if s.time_s > t_told + 0.1]
+        if personality == "ardupilot":
+            # Outside GUIDED ArduPilot ignores targets: after the takeover nothing at all.
+            assert after == []
+            assert wire_after == []
+        else:
+            assert after, "hold-here keeps streaming after takeover (hold_after_takeover is on)"
+            assert wire_after
         assert all(s.kind == "hold" for s in after)
         # On the wire: once the fake's heartbeat has told the link, nothing but hold-here, i.e.
         # the vehicle's own position, never the 3 m target guidance was flying to.
-        t_told = min(t for t, mode, _ in ap.heartbeat_log if t >= t_switch and mode == hold_mode)
-        wire_after = [s for s in ap.setpoints if s.time_s > t_told + 0.1]
-        assert wire_after
         for s in wire_after:
             assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < 0.2
             assert s.north_m - origin[0] < 2.0
