@@ -1,5 +1,7 @@
 """The paper's §4 protocol: N seeded runs per map, our figures beside the paper's Table 1.
 
+A run succeeds when it reaches the goal with no collision; "no collision" counts timeouts too.
+
 Runs go to a process pool (one worker per core); every run is a pure function of (world,
 seed, config), so the table is the same whatever the worker count or completion order.
 Run ``i`` of a map uses seed ``seed0 + i``.
@@ -67,7 +69,10 @@ def map_stats(runs: Sequence[RunSummary], *, paper: dict[str, float] | None) -> 
     md = [r.min_distance_m for r in runs]
     return {
         "runs": n,
-        "success_rate": sum(r.status != "collision" for r in runs) / n if n else 0.0,
+        # Success: the goal reached with no collision (a run ends at its first collision, so
+        # every goal run is collision-free). A timeout is a failure, not a success.
+        "success_rate": sum(r.status == "goal" for r in runs) / n if n else 0.0,
+        "collision_free_rate": sum(r.status != "collision" for r in runs) / n if n else 0.0,
         "goal_rate": sum(r.status == "goal" for r in runs) / n if n else 0.0,
         "min_distance_mean_m": statistics.fmean(md) if md else 0.0,
         "min_distance_sd_m": statistics.stdev(md) if n > 1 else 0.0,
@@ -178,6 +183,7 @@ def format_table(table: dict[str, Any]) -> str:
         lambda m: f"{100 * m['paper']['success_rate']:.0f}" if m["paper"] else "-",
     )
     row("goal reached [%]  (ours)", lambda m: f"{100 * m['goal_rate']:.0f}")
+    row("no collision [%]  (ours)", lambda m: f"{100 * m['collision_free_rate']:.0f}")
     row("min distance [m]  (ours)", lambda m: f"{m['min_distance_mean_m']:.2f}")
     row("min distance [m]  (paper)", pap("min_distance_mean_m", ".2f"))
     row("SD [m]            (ours)", lambda m: f"{m['min_distance_sd_m']:.4f}")

@@ -93,9 +93,11 @@ def test_sim_table_json_shape_in_parallel(capsys: pytest.CaptureFixture[str]) ->
     assert set(d) == {"maps", "seconds"}
     ramp = d["maps"]["ramp"]
     assert ramp["runs"] == 2
-    for key in ("success_rate", "goal_rate", "min_distance_mean_m", "min_distance_sd_m"):
-        assert ramp[key] >= 0.0
-    assert ramp["success_rate"] == 1.0
+    # 3 s is too short to reach the goal: every run times out, none collides.
+    assert ramp["statuses"] == {"goal": 0, "collision": 0, "timeout": 2}
+    assert ramp["success_rate"] == 0.0
+    assert ramp["collision_free_rate"] == 1.0
+    assert 0.3 < ramp["min_distance_mean_m"] < 2.0
     assert ramp["paper"] == {
         "success_rate": 1.0,
         "min_distance_mean_m": 0.34,

@@ -20,7 +20,8 @@ def test_map_stats_counts_collisions_goals_and_distance_spread() -> None:
     ]
     m = map_stats(runs, paper=paper_row("l-shape"))
     assert m["runs"] == 4
-    assert m["success_rate"] == 0.75  # a timeout is not a collision
+    assert m["success_rate"] == 0.5  # a timeout is not a success
+    assert m["collision_free_rate"] == 0.75  # ... but it is collision-free
     assert m["goal_rate"] == 0.5
     assert m["min_distance_mean_m"] == pytest.approx(0.6)
     assert m["min_distance_sd_m"] == pytest.approx(0.163299, rel=1e-4)  # sample SD
