@@ -11,6 +11,7 @@ the last dropped record (at most once per second of log time), and as a structlo
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -23,6 +24,7 @@ import structlog
 
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
@@ -80,6 +82,8 @@ class ThreadedRecorder:
         self._last_drop_s: float | None = None
         self._error: BaseException | None = None
         self._closed = False
+        self._finished = False
+        self._rejected = 0
         config = getattr(recorder, "config", None)
         self._decimation = config.frame_decimation if isinstance(config, RecordConfig) else 1
         self._frames = 0
@@ -110,7 +114,12 @@ class ThreadedRecorder:
     def paths(self) -> list[Path]:
         return self._rec.paths
 
-    def _submit(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+    @property
+    def rejected(self) -> int:
+        """Records the writer refused (a bad value, e.g. a non-finite time); the rest go on."""
+        return self._rejected
+
+    def _submit(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> bool:
         if self._closed:
             raise RuntimeError("recorder is closed")
         if self._clock is not None and name in _STAMPED and "log_time_s" not in kwargs:
@@ -120,15 +129,19 @@ class ThreadedRecorder:
             if droppable and self._waiting >= self._queue_size:
                 self._dropped += 1
                 self._last_drop_s = kwargs.get("log_time_s", _record_time(args))
-                return
+                return False
             if droppable:
                 self._waiting += 1
         self._queue.put_nowait((name, args, kwargs, droppable))  # unbounded: never raises
+        return True
 
     def _run(self) -> None:
         while True:
             item = self._queue.get()
             if item is _STOP:
+                if self._error is None:
+                    with contextlib.suppress(Exception):
+                        self._report_drops((), {}, final=True)
                 return
             name, args, kwargs, droppable = item
             if droppable:
@@ -139,11 +152,22 @@ class ThreadedRecorder:
             try:
                 getattr(self._rec, name)(*args, **kwargs)
                 self._report_drops(args, kwargs)
-            except Exception as e:
+            except OSError as e:
+                # The file itself failed (disk full, device gone): nothing more can be written.
                 self._error = e
                 log.error("recorder.failed", error=repr(e), record=name)
+            except Exception as e:
+                # One bad record (a non-finite time, a wrong image shape): refuse it, keep going.
+                self._rejected += 1
+                n = self._rejected
+                if n <= 10 or n % 1000 == 0:
+                    log.warning("recorder.rejected", error=repr(e), record=name, rejected=n)
 
-    def _report_drops(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+    def _report_drops(
+        self, args: tuple[Any, ...], kwargs: dict[str, Any], *, final: bool = False
+    ) -> None:
+        """Write a ``recorder.dropped`` event, at most once per second of log time, and always
+        a last one (``final``) so the log's total matches the count."""
         with self._lock:
             total, t_s = self._dropped, self._last_drop_s
         if total == self._reported:
@@ -152,7 +176,11 @@ class ThreadedRecorder:
             t_s = kwargs.get("log_time_s", _record_time(args))
         if t_s is None:
             return
-        if self._last_report_s is not None and t_s - self._last_report_s < DROP_REPORT_INTERVAL_S:
+        if (
+            not final
+            and self._last_report_s is not None
+            and t_s - self._last_report_s < DROP_REPORT_INTERVAL_S
+        ):
             return
         new = total - self._reported
         self._reported = total
@@ -163,14 +191,22 @@ class ThreadedRecorder:
     def close(self, *, timeout_s: float | None = 10.0) -> None:
         """Write everything queued, finish the file and stop the thread. Raises the writer
         thread's error, if it had one."""
-        if self._closed:
+        if self._finished:
             return
-        self._closed = True
-        self._queue.put(_STOP)
+        if not self._closed:
+            self._closed = True
+            self._queue.put(_STOP)
         self._thread.join(timeout_s)
         if self._thread.is_alive():
+            # Closing again waits again; the file is finished only once the thread is done.
             raise TimeoutError(f"recorder writer did not finish within {timeout_s} s")
-        self._rec.close()
+        self._finished = True
+        try:
+            self._rec.close()
+        except Exception:
+            if self._error is None:
+                raise
+            # Finishing a file that already failed fails too: report the first failure.
         if self._error is not None:
             raise RuntimeError(f"recorder writer failed: {self._error!r}") from self._error
 
@@ -206,13 +242,21 @@ class ThreadedRecorder:
         if n % self._decimation:
             return False
         # Copy: the caller may reuse its buffer for the next capture.
-        self._submit("frame", (t_s, np.array(image, copy=True)), {"decimate": False})
-        return True
+        return self._submit("frame", (t_s, np.array(image, copy=True)), {"decimate": False})
 
     def prepared_frame(
-        self, t_s: float, gray: np.ndarray, *, body_rates: BodyRates | None = None
+        self,
+        t_s: float,
+        gray: np.ndarray,
+        *,
+        body_rates: BodyRates | None = None,
+        body_velocity: BodyVelocity | None = None,
     ) -> None:
-        self._submit("prepared_frame", (t_s, np.array(gray, copy=True)), {"body_rates": body_rates})
+        self._submit(
+            "prepared_frame",
+            (t_s, np.array(gray, copy=True)),
+            {"body_rates": body_rates, "body_velocity": body_velocity},
+        )
 
     def flow_sample(
         self, sample: FlowSample, field: tuple[np.ndarray, np.ndarray] | None = None

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ofpilot.messages import Setpoint
+from ofpilot.messages import Hold, Setpoint
 from ofpilot.record import LogReader, Recorder, ThreadedRecorder, codec
 from ofpilot.record.config import RecordConfig
 from tests.record._flight import FakeEstimator, texture
@@ -131,11 +131,47 @@ def test_frames_are_decimated_before_the_queue(tmp_path: Path) -> None:
     assert times == pytest.approx([0.0, 0.4])
 
 
-def test_writer_errors_surface_on_close() -> None:
-    trec = ThreadedRecorder(Recorder(io.BytesIO(), config=RecordConfig()))
-    trec.setpoint(Setpoint(-1.0, 0.0, 0.0, 0.0, 0.0))  # negative time: the writer raises
-    with pytest.raises(RuntimeError, match="non-negative"):
+def test_a_bad_record_is_refused_and_the_rest_are_still_written(tmp_path: Path) -> None:
+    path = tmp_path / "bad.mcap"
+    trec = ThreadedRecorder(Recorder.open(path, config=RecordConfig()))
+    trec.event(1.0, "fault.before")
+    trec.setpoint(Setpoint(-1.0, 0.0, 0.0, 0.0, 0.0))  # negative time: refused
+    trec.event(float("nan"), "fault.nonfinite")  # refused
+    trec.event(2.0, "fault.after")
+    trec.guidance(Hold(3.0, "no flow samples"))
+    trec.close()  # a refused record is not a writer failure
+    assert trec.rejected == 2
+    names = [e.value.name for e in LogReader(path).entries([codec.TOPIC_EVENT])]
+    assert names == ["fault.before", "fault.after"]
+    assert len(list(LogReader(path).entries([codec.TOPIC_GUIDANCE]))) == 1
+
+
+class _FullDisk(io.BytesIO):
+    def write(self, b: Any) -> int:
+        if self.tell() > 2000:
+            raise OSError(28, "No space left on device")
+        return super().write(b)
+
+
+def test_a_failing_file_surfaces_on_close() -> None:
+    trec = ThreadedRecorder(Recorder(_FullDisk(), config=RecordConfig(chunk_size_kib=1)))
+    for i in range(200):
+        trec.event(0.01 * i, "filler", text="x" * 100)
+    with pytest.raises(RuntimeError, match="No space left"):
         trec.close()
+
+
+def test_the_last_drops_are_reported_at_close() -> None:
+    gate = _BlockingRecorder()
+    trec = ThreadedRecorder(gate, queue_size=2)  # type: ignore[arg-type]
+    for i in range(10):
+        trec.setpoint(Setpoint(0.01 * i, 0.0, 0.0, 0.0, 0.0))  # all within one second
+    gate.release.set()
+    trec.close()
+    reports = [c for c in gate.calls if c[0] == "event" and c[1][1] == "recorder.dropped"]
+    assert trec.dropped == 8
+    assert reports
+    assert reports[-1][2]["dropped_total"] == 8
 
 
 def test_log_time_is_stamped_at_hand_over(tmp_path: Path) -> None:
