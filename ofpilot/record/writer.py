@@ -208,11 +208,18 @@ class Recorder:
     ) -> Recorder:
         """Record to a file: ``target`` is a ``*.mcap`` path, or a directory in which a file
         named ``ofpilot-YYYYmmddTHHMMSSZ.mcap`` (UTC) is created. Rotated files get ``-001``,
-        ``-002`` ... suffixes. Never overwrites an existing file (``FileExistsError``)."""
+        ``-002`` ... suffixes; a name already taken in the directory (a restart within the same
+        second) gets ``-r2``, ``-r3`` .... An explicit ``*.mcap`` path is never overwritten
+        (``FileExistsError``)."""
         p = Path(target)
         if p.suffix != ".mcap":
             p.mkdir(parents=True, exist_ok=True)
-            p = p / f"ofpilot-{datetime.now(UTC):%Y%m%dT%H%M%SZ}.mcap"
+            stem = f"ofpilot-{datetime.now(UTC):%Y%m%dT%H%M%SZ}"
+            p = p / f"{stem}.mcap"
+            n = 1
+            while p.exists() or p.with_name(f"{p.stem}-001.mcap").exists():
+                n += 1  # a restart within the same second: never overwrite, never fail
+                p = p.with_name(f"{stem}-r{n}.mcap")
         else:
             p.parent.mkdir(parents=True, exist_ok=True)
         self = cls.__new__(cls)

@@ -293,3 +293,12 @@ def test_age_closed_chunks_are_fsynced_on_files_only(
         for i in range(35):
             rec.setpoint(Setpoint(i * 0.1, 0, 0, 0, 0))
     assert synced == []
+
+
+def test_two_logs_opened_in_the_same_second_get_distinct_files(tmp_path: Path) -> None:
+    a = Recorder.open(tmp_path, config=RecordConfig())
+    b = Recorder.open(tmp_path, config=RecordConfig())  # a daemon restarted at once
+    a.close()
+    b.close()
+    assert len(set(a.paths + b.paths)) == 2
+    assert len(list(tmp_path.glob("*.mcap"))) == 2
