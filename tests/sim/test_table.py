@@ -43,3 +43,19 @@ def test_text_table_puts_ours_beside_the_papers() -> None:
     assert rows["min distance [m]  (ours)"] == ["0.75"]
     assert rows["min distance [m]  (paper)"] == ["0.62"]
     assert rows["SD [m]            (paper)"] == ["0.0747"]
+
+
+def test_the_table_does_not_depend_on_the_worker_count() -> None:
+    from ofpilot.sim.config import load_sim_config
+    from ofpilot.sim.table import run_jobs
+
+    cfg = load_sim_config().with_overrides({"sim": {"time_limit_s": 2.0}})
+    jobs = [("l-shape", 0, cfg), ("ramp", 1, cfg), ("t-junction", 2, cfg)]
+
+    def key(r: RunSummary) -> tuple[object, ...]:
+        return (r.world, r.seed, r.status, r.min_distance_m, r.flight_time_s)
+
+    serial = [key(r) for r in run_jobs(jobs, workers=1)]
+    parallel = [key(r) for r in run_jobs(jobs, workers=2)]
+    assert serial == parallel
+    assert [k[:2] for k in serial] == [("l-shape", 0), ("ramp", 1), ("t-junction", 2)]
