@@ -241,6 +241,8 @@ def run(args: argparse.Namespace) -> int:
         ("direct, zstd (default)", direct()),
         ("direct, lz4", direct(compression="lz4")),
         ("direct, no compression", direct(compression="none")),
+        # Fed as fast as it encodes (not paced): a deep queue so the CPU figure counts every
+        # record; the paced latency run below uses the shipped queue size.
         ("threaded, zstd", threaded(queue_size=100_000)),
         ("direct, zstd, no prepared frames", direct(prepared_frames=False)),
         ("direct, zstd, no flow overlay", direct(flow_overlay=False)),
@@ -248,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
     rows = [_measure(name, make, inputs, args, base) for name, make in variants]
     latency = {
         "direct": _caller_latency(direct(), inputs, args),
-        "threaded": _caller_latency(threaded(queue_size=100_000), inputs, args),
+        "threaded": _caller_latency(threaded(), inputs, args),
     }
     report = {
         "machine": _machine(),
