@@ -387,6 +387,11 @@ class FakeAutopilot:
                         now, h.north_m, h.east_m, self._takeoff_down_m + bias, h.yaw_rad
                     )
                 self._takeoff_down_m = None
+                # The landed state leaves TAKEOFF now: report it on this tick (one phase of
+                # PX4's 5 Hz stream), not after the mode change a heartbeat may already carry.
+                ess = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+                if ess in self._next_send:
+                    self._next_send[ess] = now
                 log.info("takeoff_done")
         else:
             h = self._hold_here(tr)
