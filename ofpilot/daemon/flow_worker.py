@@ -28,7 +28,7 @@ import structlog
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import FlowEstimator
 from ofpilot.flow.config import FlowConfig
-from ofpilot.messages import BodyRates, CameraIntrinsics, FlowSample
+from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
 log = structlog.get_logger("ofpilot.flow_worker")
 
@@ -49,9 +49,14 @@ def _init_worker(config_json: str, intrinsics: CameraIntrinsics, mount_pitch_rad
     )
 
 
-def _update(prepared: np.ndarray, t_s: float, body_rates: BodyRates | None) -> FlowSample | None:
+def _update(
+    prepared: np.ndarray,
+    t_s: float,
+    body_rates: BodyRates | None,
+    body_velocity: BodyVelocity | None,
+) -> FlowSample | None:
     assert _estimator is not None, "worker not initialised"
-    return _estimator.update(prepared, t_s=t_s, body_rates=body_rates)
+    return _estimator.update(prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +64,11 @@ class _Job:
     prepared: np.ndarray
     t_s: float
     body_rates: BodyRates | None
+    body_velocity: BodyVelocity | None = None
+
+
+JobCallback = Callable[[np.ndarray, float, BodyRates | None, BodyVelocity | None], None]
+"""``on_job(prepared, t_s, body_rates, body_velocity)``."""
 
 
 class FlowWorker:
@@ -76,7 +86,7 @@ class FlowWorker:
         mount_pitch_rad: float = 0.0,
         clock: Clock,
         on_sample: Callable[[FlowSample], None],
-        on_job: Callable[[np.ndarray, float, BodyRates | None], None] | None = None,
+        on_job: JobCallback | None = None,
         on_restart: Callable[[float], None] | None = None,
         max_restarts: int = 3,
         restart_window_s: float = 60.0,
@@ -100,14 +110,22 @@ class FlowWorker:
         self.samples = 0
         self.crashes = 0
 
-    def submit(self, prepared: np.ndarray, *, t_s: float, body_rates: BodyRates | None) -> None:
-        """Offer a prepared frame; never blocks. Replaces a frame still waiting."""
+    def submit(
+        self,
+        prepared: np.ndarray,
+        *,
+        t_s: float,
+        body_rates: BodyRates | None,
+        body_velocity: BodyVelocity | None = None,
+    ) -> None:
+        """Offer a prepared frame with the FRD body rates (rad/s) and body velocity (m/s)
+        measured at its capture; never blocks. Replaces a frame still waiting."""
         self.frames_submitted += 1
         if self._pending is not None:
             self.frames_dropped += 1
             if self.frames_dropped in (1, 10, 100) or self.frames_dropped % 1000 == 0:
                 log.warning("flow_frames_dropped", dropped=self.frames_dropped)
-        self._pending = _Job(prepared, t_s, body_rates)
+        self._pending = _Job(prepared, t_s, body_rates, body_velocity)
         self._wake.set()
 
     def _new_pool(self) -> ProcessPoolExecutor:
@@ -145,11 +163,16 @@ class FlowWorker:
                 if self._on_job is not None:
                     # The frames the estimator really consumes (not the dropped ones), in order:
                     # what a replay must feed it.
-                    self._on_job(job.prepared, job.t_s, job.body_rates)
+                    self._on_job(job.prepared, job.t_s, job.body_rates, job.body_velocity)
                 started = self._clock()
                 try:
                     sample = await loop.run_in_executor(
-                        self._pool, _update, job.prepared, job.t_s, job.body_rates
+                        self._pool,
+                        _update,
+                        job.prepared,
+                        job.t_s,
+                        job.body_rates,
+                        job.body_velocity,
                     )
                 except BrokenProcessPool as e:
                     self._crashed(e)

@@ -2,7 +2,8 @@
 
 camera -> prepare -> flow worker (own process) -> samples since the last tick -> guidance (1 Hz)
 -> latest-setpoint cell -> setpoint streamer (>= 10 Hz) -> autopilot, with telemetry from the
-autopilot into guidance and the flow's derotation, and every stage written to the recorder.
+autopilot into guidance, the flow's derotation (body rates) and its focus-of-expansion split
+(body velocity), and every stage written to the recorder.
 
 Shutdown: the trigger is an injected awaitable (``main`` wires SIGTERM/SIGINT to it; tests pass
 their own). When it fires, or any task fails, the tree is cancelled downwards: guidance stops,
@@ -33,6 +34,7 @@ from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     CameraIntrinsics,
     FlowSample,
     Hold,
@@ -49,7 +51,9 @@ class RecorderLike(Protocol):
     """The recorder methods the daemon writes (``ThreadedRecorder`` in production)."""
 
     def frame(self, t_s: float, image: Any) -> Any: ...
-    def prepared_frame(self, t_s: float, image: Any, *, body_rates: Any = None) -> Any: ...
+    def prepared_frame(
+        self, t_s: float, image: Any, *, body_rates: Any = None, body_velocity: Any = None
+    ) -> Any: ...
     def flow_sample(self, sample: FlowSample) -> None: ...
     def guidance(self, output: Any, *, samples: Any = None, vehicle: Any = None) -> None: ...
     def telemetry(self, state: VehicleState) -> None: ...
@@ -134,34 +138,63 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.flow_sample(sample)
 
-    def _on_flow_job(self, prepared: Any, t_s: float, body_rates: BodyRates | None) -> None:
+    def _on_flow_job(
+        self,
+        prepared: Any,
+        t_s: float,
+        body_rates: BodyRates | None,
+        body_velocity: BodyVelocity | None,
+    ) -> None:
         if self.recorder is not None:
-            self.recorder.prepared_frame(t_s, prepared, body_rates=body_rates)
+            self.recorder.prepared_frame(
+                t_s, prepared, body_rates=body_rates, body_velocity=body_velocity
+            )
 
     def _on_flow_restart(self, t_s: float) -> None:
         if self.recorder is not None:
             self.recorder.event(t_s, "flow.reset", reason="flow worker restarted")
 
-    def _rates_at(self, t_s: float) -> BodyRates | None:
-        """Body rates for a frame captured at ``t_s``: the latest telemetry's, if fresh. With
-        derotation on and no fresh rates the rates are NaN, so the flow marks the sample
-        invalid (and guidance holds) instead of silently not derotating."""
+    def _fresh_state(self, t_s: float) -> VehicleState | None:
         s = self.latest
         if (
             s is not None
             and s.is_finite()
             and t_s - s.time_s <= self.config.link.telemetry_timeout_s
         ):
+            return s
+        return None
+
+    def _rates_at(self, t_s: float) -> BodyRates | None:
+        """Body rates for a frame captured at ``t_s``: the latest telemetry's, if fresh. With
+        derotation on and no fresh rates the rates are NaN, so the flow marks the sample
+        invalid (and guidance holds) instead of silently not derotating."""
+        s = self._fresh_state(t_s)
+        if s is not None:
             return s.body_rates
         if self.config.flow.derotate:
             return BodyRates(math.nan, math.nan, math.nan)
+        return None
+
+    def _velocity_at(self, t_s: float) -> BodyVelocity | None:
+        """Body velocity (FRD) for a frame captured at ``t_s``, from the latest telemetry if
+        fresh; NaN with ``flow.foe_split`` on and none fresh (the sample is then invalid)."""
+        s = self._fresh_state(t_s)
+        if s is not None:
+            return s.body_velocity
+        if self.config.flow.foe_split:
+            return BodyVelocity(math.nan, math.nan, math.nan)
         return None
 
     async def _camera(self) -> None:
         async for frame in self.camera.frames():
             self.stats.frames += 1
             prepared = prepare_frame(frame.image, config=self.config.flow)
-            self.flow.submit(prepared, t_s=frame.t_s, body_rates=self._rates_at(frame.t_s))
+            self.flow.submit(
+                prepared,
+                t_s=frame.t_s,
+                body_rates=self._rates_at(frame.t_s),
+                body_velocity=self._velocity_at(frame.t_s),
+            )
             if self.recorder is not None:
                 self.recorder.frame(frame.t_s, frame.image)
 

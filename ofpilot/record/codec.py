@@ -18,6 +18,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     Command,
     FlowSample,
     GuidanceOutput,
@@ -242,7 +243,13 @@ CONFIG_SCHEMA: dict[str, Any] = {
 BODY_RATES_SCHEMA: dict[str, Any] = {
     "title": "ofpilot.FlowInput",
     "type": "object",
-    "properties": {"t_s": {"type": "number"}, "body_rates": dataclass_schema(BodyRates)},
+    "description": "What the flow step was handed with the prepared frame at t_s (either "
+    "may be absent).",
+    "properties": {
+        "t_s": {"type": "number"},
+        "body_rates": dataclass_schema(BodyRates),
+        "body_velocity": dataclass_schema(BodyVelocity),
+    },
 }
 
 WAYPOINTS_SCHEMA: dict[str, Any] = {

@@ -25,6 +25,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from ofpilot.errors import OfpilotError
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
@@ -81,10 +82,12 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class FlowInput:
-    """The body rates that were handed to the flow step with the prepared frame at ``t_s``."""
+    """The body rates and body velocity that were handed to the flow step with the prepared
+    frame at ``t_s`` (None: not handed over)."""
 
     t_s: float
-    body_rates: BodyRates
+    body_rates: BodyRates | None
+    body_velocity: BodyVelocity | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,7 +133,13 @@ def _decode_json(topic: str, data: bytes) -> Any:
     if topic == codec.TOPIC_EVENT:
         return Event(float(d["time_s"]), str(d["name"]), dict(d.get("fields") or {}))
     if topic == codec.TOPIC_BODY_RATES:
-        return FlowInput(float(d["t_s"]), codec.from_dict(BodyRates, d["body_rates"]))
+        rates = d.get("body_rates")
+        velocity = d.get("body_velocity")
+        return FlowInput(
+            float(d["t_s"]),
+            codec.from_dict(BodyRates, rates) if rates is not None else None,
+            codec.from_dict(BodyVelocity, velocity) if velocity is not None else None,
+        )
     if topic == codec.TOPIC_WAYPOINTS:
         wps = tuple(codec.from_dict(Waypoint, w) for w in d["waypoints"])
         return Waypoints(float(d["time_s"]), wps, float(d.get("origin_down_m", 0.0)))

@@ -1,7 +1,7 @@
 """Replay a recorded flight through the same flow and guidance code.
 
-Open loop: the recorded prepared frames (with the body rates handed over with them) go through
-a fresh ``FlowEstimator``; the replayed flow samples and the recorded telemetry go through a
+Open loop: the recorded prepared frames (with the body rates and velocity handed over with them) go
+through a fresh ``FlowEstimator``; the replayed flow samples and the recorded telemetry go through a
 fresh ``Guidance`` at the recorded tick times. With the recorded configuration every sample and
 every command must come out identical (the core is deterministic); with a new configuration the
 report says what would have changed on the recorded trajectory (the vehicle does not fly
@@ -33,6 +33,7 @@ from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
@@ -63,7 +64,12 @@ class ReplayError(OfpilotError, ValueError):
 
 class _Estimator(Protocol):
     def update(
-        self, prepared: Any, *, t_s: float, body_rates: BodyRates | None = None
+        self,
+        prepared: Any,
+        *,
+        t_s: float,
+        body_rates: BodyRates | None = None,
+        body_velocity: BodyVelocity | None = None,
     ) -> FlowSample | None: ...
 
 
@@ -357,7 +363,7 @@ def replay_log(
         intrinsics = config.camera.intrinsics()
         notes.append("no recorded camera intrinsics: derived from the camera configuration")
 
-    # Phase 1: flow. The body rates record follows its prepared frame (same t_s).
+    # Phase 1: flow. The body rates / velocity record follows its prepared frame (same t_s).
     make_est = estimator_factory or _estimator_for(config.camera)
     estimator = make_est(config.flow, intrinsics)
     replayed: dict[float, FlowSample] = {}
@@ -366,10 +372,10 @@ def replay_log(
     pending: Frame | None = None
     flow_compared = flow_mismatches = 0
 
-    def run(frame: Frame, rates: BodyRates | None) -> None:
+    def run(frame: Frame, rates: BodyRates | None, velocity: BodyVelocity | None = None) -> None:
         nonlocal frames
         frames += 1
-        s = estimator.update(frame.image(), t_s=frame.t_s, body_rates=rates)
+        s = estimator.update(frame.image(), t_s=frame.t_s, body_rates=rates, body_velocity=velocity)
         if s is not None:
             replayed[s.t_curr_s] = s
 
@@ -388,7 +394,7 @@ def replay_log(
             pending = v
         elif isinstance(v, FlowInput):
             if pending is not None and pending.t_s == v.t_s:
-                run(pending, v.body_rates)
+                run(pending, v.body_rates, v.body_velocity)
                 pending = None
         elif isinstance(v, FlowSample):
             recorded[v.t_curr_s] = v

@@ -6,7 +6,8 @@ flow (``camera.fps_hz``, 8 Hz), the setpoint stream (``sim.stream_hz``, 20 Hz) a
 (world, seed, config): the same arguments give the same trajectory bit for bit.
 
 Order within a step at time t: the camera renders the true pose at t (with the vehicle's tilt),
-the flow step consumes it with the body rates measured over the frame interval; at a guidance
+the flow step consumes it with the body rates measured over the frame interval and the body
+velocity at t (the focus-of-expansion split, ``flow.foe_split``); at a guidance
 tick, guidance consumes every flow sample since the previous tick and the true state at t
 (the "fused motion capture" of the paper's setup); at a stream tick the latest decision becomes
 a setpoint (re-sent, or re-projected from the pose at t); then the vehicle model advances to
@@ -33,6 +34,7 @@ from ofpilot.guidance import Guidance, project_setpoint
 from ofpilot.guidance.aggregate import HoldReason
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     Command,
     FlowSample,
     GuidanceOutput,
@@ -60,7 +62,12 @@ class RecorderLike(Protocol):
 
     def frame(self, t_s: float, image: np.ndarray) -> bool: ...
     def prepared_frame(
-        self, t_s: float, gray: np.ndarray, *, body_rates: BodyRates | None = None
+        self,
+        t_s: float,
+        gray: np.ndarray,
+        *,
+        body_rates: BodyRates | None = None,
+        body_velocity: BodyVelocity | None = None,
     ) -> None: ...
     def flow_sample(self, sample: FlowSample) -> None: ...
     def guidance(
@@ -271,11 +278,12 @@ def run_flight(
             )
             rates = _body_rates(prev_rot, rot, t - prev_frame_t) if prev_rot is not None else None
             prev_rot, prev_frame_t = rot, t
+            velocity = vs.body_velocity
             prepared = prepare_frame(image, config=cfg.flow)
-            sample = estimator.update(prepared, t_s=t, body_rates=rates)
+            sample = estimator.update(prepared, t_s=t, body_rates=rates, body_velocity=velocity)
             if recorder is not None:
                 recorder.frame(t, image)
-                recorder.prepared_frame(t, prepared, body_rates=rates)
+                recorder.prepared_frame(t, prepared, body_rates=rates, body_velocity=velocity)
                 if sample is not None:
                     recorder.flow_sample(sample)
             if sample is not None:

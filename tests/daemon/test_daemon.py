@@ -39,7 +39,9 @@ async def wait_until(cond: Callable[[], bool], timeout_s: float, what: str) -> N
         await asyncio.sleep(0.05)
 
 
-def daemon_config(link_port: int, **link: Any) -> OfpilotConfig:
+def daemon_config(
+    link_port: int, *, flow: dict[str, Any] | None = None, **link: Any
+) -> OfpilotConfig:
     return OfpilotConfig.model_validate(
         {
             "camera": {
@@ -48,7 +50,13 @@ def daemon_config(link_port: int, **link: Any) -> OfpilotConfig:
                 "height_px": 120,
                 "hfov_deg": 90.0,
             },
-            "flow": {"width_px": 80, "height_px": 60, "iterations": 30, "derotate": True},
+            "flow": {
+                "width_px": 80,
+                "height_px": 60,
+                "iterations": 30,
+                "derotate": True,
+                **(flow or {}),
+            },
             "link": {
                 "url": f"udpin://127.0.0.1:{link_port}",
                 "autopilot": "px4",
@@ -137,6 +145,43 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
     report = replay_log(LogReader(path))
     assert report.identical, report.summary()
     assert report.guidance_ticks == len(commands)
+
+
+async def test_foe_split_flight_uses_the_telemetry_velocity_and_replays_identically(
+    px4: tuple[FakeAutopilot, int], tmp_path: Path
+) -> None:
+    _, port = px4
+    config = daemon_config(port, flow={"foe_split": True}, engage="auto", start_altitude_m=1.5)
+    path = tmp_path / "foe.mcap"
+    recorder = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump())
+    stop = asyncio.Event()
+    clock = asyncio.get_running_loop().time
+    async with open_link(config.link) as link:
+        from ofpilot.daemon.supervisor import default_camera
+
+        daemon = Daemon(
+            config,
+            camera=default_camera(config, link, clock),
+            link=link,
+            recorder=recorder,
+            clock=clock,
+        )
+        task = asyncio.create_task(daemon.run(stop.wait()))
+        await wait_until(lambda: daemon.stats.commands >= 4, 40, "four guidance commands")
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
+    recorder.close()
+
+    entries = list(LogReader(path).entries(["/flow/sample", "/flow/body_rates"]))
+    inputs = [e.value for e in entries if e.topic == "/flow/body_rates"]
+    assert inputs, "the velocity handed to the flow is logged"
+    assert all(i.body_velocity is not None for i in inputs)
+    samples = [e.value for e in entries if e.topic == "/flow/sample"]
+    # flying north at cruise: the windows split at the FOE the telemetry velocity predicts
+    assert any(not math.isnan(s.foe_x_px) for s in samples)
+    report = replay_log(LogReader(path))
+    assert report.identical, report.summary()
+    assert report.flow_compared > 10
 
 
 async def test_stale_telemetry_turns_guidance_into_hold(

@@ -17,6 +17,7 @@ from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.guidance import Guidance
 from ofpilot.messages import (
     BodyRates,
+    BodyVelocity,
     CameraIntrinsics,
     Command,
     FlowSample,
@@ -68,7 +69,12 @@ class FakeEstimator:
         self.gain = gain
 
     def update(
-        self, prepared: np.ndarray, *, t_s: float, body_rates: BodyRates | None = None
+        self,
+        prepared: np.ndarray,
+        *,
+        t_s: float,
+        body_rates: BodyRates | None = None,
+        body_velocity: BodyVelocity | None = None,
     ) -> FlowSample | None:
         prev, prev_t = self._prev, self._prev_t
         self._prev, self._prev_t = prepared.astype(np.float64), t_s
@@ -79,11 +85,12 @@ class FakeEstimator:
         left, right = float(np.abs(d[:, : w // 2]).mean()), float(np.abs(d[:, w // 2 :]).mean())
         up, down = float(np.abs(d[: h // 2]).mean()), float(np.abs(d[h // 2 :]).mean())
         yaw = body_rates.yaw_rate_rad_s if body_rates is not None else 0.0
+        sideways = body_velocity.right_m_s if body_velocity is not None else 0.0
         return FlowSample(
             t_prev_s=prev_t,
             t_curr_s=t_s,
             m_left_rad_s=left + yaw,
-            m_right_rad_s=right,
+            m_right_rad_s=right + sideways,
             m_up_rad_s=up,
             m_down_rad_s=down,
             eta_left_1_s=left * 2,
@@ -132,10 +139,10 @@ def fly(
             shift = 3 * (k // per_frame)
             frame = np.ascontiguousarray(tex[:, shift : shift + 320])
             prepared = prepare(frame)
-            rates = vs.body_rates
-            sample = estimator.update(prepared, t_s=t, body_rates=rates)
+            rates, velocity = vs.body_rates, vs.body_velocity
+            sample = estimator.update(prepared, t_s=t, body_rates=rates, body_velocity=velocity)
             recorder.frame(t, frame)
-            recorder.prepared_frame(t, prepared, body_rates=rates)
+            recorder.prepared_frame(t, prepared, body_rates=rates, body_velocity=velocity)
             if sample is not None:
                 recorder.flow_sample(sample)
                 pending.append(sample)

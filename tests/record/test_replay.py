@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance import Guidance, GuidanceConfig
 from ofpilot.messages import Command
-from ofpilot.record import LogReader, Recorder
+from ofpilot.record import LogReader, Recorder, codec
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import ReplayConfig, ReplayError, replay_log
 from tests.record._flight import CONFIG, WAYPOINTS, FakeEstimator, fly, record_flight
@@ -91,8 +93,11 @@ def test_replay_without_recorded_inputs_matches_by_time(tmp_path: Path) -> None:
     assert report.guidance_ticks == 4
 
 
-def test_replay_feeds_the_recorded_body_rates_to_the_estimator(tmp_path: Path) -> None:
-    # FakeEstimator adds the yaw rate to M_left: replay without the rates would differ.
+def test_replay_feeds_the_recorded_body_rates_and_velocity_to_the_estimator(
+    tmp_path: Path,
+) -> None:
+    # FakeEstimator adds the yaw rate to M_left and the sideways velocity to M_right: replay
+    # without either would differ.
     rec = Recorder.open(
         tmp_path / "r.mcap", config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json")
     )
@@ -106,6 +111,13 @@ def test_replay_feeds_the_recorded_body_rates_to_the_estimator(tmp_path: Path) -
     )
     assert lossy.flow_mismatches == lossy.flow_compared > 0
 
+    class NoVelocity(FakeEstimator):
+        def update(self, prepared: Any, *, t_s: float, **inputs: Any) -> Any:
+            return super().update(prepared, t_s=t_s, body_rates=inputs.get("body_rates"))
+
+    blind = replay_log(LogReader(tmp_path / "r.mcap"), estimator_factory=lambda c, i: NoVelocity())
+    assert blind.flow_mismatches == blind.flow_compared > 0
+
 
 def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> None:
     class Restarting:
@@ -114,11 +126,15 @@ def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> N
         def __init__(self, rec: Recorder) -> None:
             self.rec, self.est = rec, FakeEstimator()
 
-        def update(self, prepared: Any, *, t_s: float, body_rates: Any = None) -> Any:
+        def update(
+            self, prepared: Any, *, t_s: float, body_rates: Any = None, body_velocity: Any = None
+        ) -> Any:
             if t_s == 12.0:
                 self.est = FakeEstimator()
                 self.rec.event(t_s, "flow.reset")
-            return self.est.update(prepared, t_s=t_s, body_rates=body_rates)
+            return self.est.update(
+                prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity
+            )
 
     path = tmp_path / "restart.mcap"
     rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
@@ -141,16 +157,23 @@ def test_a_log_without_configuration_cannot_be_replayed(tmp_path: Path) -> None:
         )
 
 
-@pytest.mark.parametrize("mount_pitch_deg", [0.0, 15.0])
-def test_a_simulated_flight_replays_identically(tmp_path: Path, mount_pitch_deg: float) -> None:
+@pytest.mark.parametrize(
+    ("mount_pitch_deg", "foe_split"), [(0.0, False), (15.0, False), (10.0, True)]
+)
+def test_a_simulated_flight_replays_identically(
+    tmp_path: Path, mount_pitch_deg: float, foe_split: bool
+) -> None:
     from ofpilot.sim.config import load_sim_config
     from ofpilot.sim.loop import run_flight
     from ofpilot.sim.world import load_world
 
     world = load_world("l-shape")
-    # Derotation depends on the mount pitch: replay must use the recorded camera's.
+    # Derotation and the FOE depend on the mount pitch: replay must use the recorded camera's.
     cfg = load_sim_config().with_overrides(
-        {"camera": {"mount_pitch_deg": mount_pitch_deg}, "flow": {"derotate": True}}
+        {
+            "camera": {"mount_pitch_deg": mount_pitch_deg},
+            "flow": {"derotate": True, "foe_split": foe_split},
+        }
     )
     path = tmp_path / "sim.mcap"
     rec = Recorder.open(
@@ -167,6 +190,24 @@ def test_a_simulated_flight_replays_identically(tmp_path: Path, mount_pitch_deg:
     assert report.identical, report.summary()
     assert report.guidance_ticks >= 5
     assert report.flow_compared >= 40
+    samples = [e.value for e in LogReader(path).entries([codec.TOPIC_FLOW])]
+    split = [s for s in samples if not math.isnan(s.foe_x_px)]
+    if foe_split:
+        # at cruise the FOE sits below the centre of a camera pitched up 10 degrees
+        assert len(split) > len(samples) // 2
+        assert (
+            np.median([s.foe_y_px for s in split])
+            > cfg.intrinsics().scaled(cfg.flow.width_px, cfg.flow.height_px).cy_px
+        )
+        # replayed with the paper's centre split instead, the samples change
+        centre = ReplayConfig(
+            camera=cfg.camera,
+            flow=cfg.flow.model_copy(update={"foe_split": False}),
+            guidance=cfg.guidance,
+        )
+        assert replay_log(LogReader(path), config=centre).flow_mismatches > 0
+    else:
+        assert not split
     # The same log without the horizontal balance term (eq 14) changes the commands.
     new = ReplayConfig(
         camera=cfg.camera, flow=cfg.flow, guidance=cfg.guidance.model_copy(update={"k_p_rl": 0.0})
