@@ -4,7 +4,7 @@ A source is an async iterator of ``Frame``. Blocking OpenCV reads run in a worke
 event loop never waits on the camera. Every frame is stamped with the injected monotonic clock
 at the moment the read returned (the capture time the flow and derotation use).
 
-Faults (SPEC §6), each a log event:
+Faults (docs/design.md §6), each a log event:
 
 * ``camera_frame_corrupt`` — a read returned an empty / wrongly shaped / non-uint8 image: the
   frame is dropped and counted, the stream goes on.

@@ -1,6 +1,6 @@
 """The strategies of the hybrid law as pure scalar functions (eqs 14-29).
 
-Sign conventions are those of the vehicle, NED with yaw clockwise from north (SPEC §2): a
+Sign conventions are those of the vehicle, NED with yaw clockwise from north (docs/design.md §2): a
 positive yaw rate turns right, a positive climb rate goes up. They are chosen so that the
 vehicle turns away from the half of the horizontal window with more flow (eq 14) or more
 expansion (eq 19) and climbs when the lower half of the vertical window has more flow (eq 16).

@@ -46,7 +46,7 @@ def project_setpoint(
     """Re-anchor a guidance command's setpoint at the current pose, for the streamer.
 
     Between guidance ticks the streamer may re-send the last command's setpoint unchanged, or
-    re-project it from the pose telemetry reports now (SPEC §2). Re-projection keeps the
+    re-project it from the pose telemetry reports now (docs/design.md §2). Re-projection keeps the
     tick's decision and invents none:
 
     * heading: the decided heading ψ_d (``command.setpoint.yaw_rad``), unchanged;

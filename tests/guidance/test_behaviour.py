@@ -1,4 +1,4 @@
-"""The law's behaviour in NED (SPEC §2): what the vehicle does, not which formula runs."""
+"""The law's behaviour in NED (docs/design.md §2): what the vehicle does, not which formula runs."""
 
 from __future__ import annotations
 
