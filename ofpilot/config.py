@@ -61,8 +61,24 @@ def format_validation_error(err: ValidationError, *, origin: str) -> str:
     lines = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(root)"
-        lines.append(f"{origin}: {loc}: {e['msg']} (got {e.get('input')!r})")
+        msg = e["msg"].removeprefix("Value error, ")
+        got = repr(e.get("input"))
+        if len(got) > 60:
+            got = got[:57] + "..."
+        lines.append(f"{origin}: {loc}: {msg} (got {got})")
     return "\n".join(lines)
+
+
+def read_toml(path: Path | str, *, error: type[Exception] = ConfigError) -> dict[str, Any]:
+    """A TOML file as a dict; ``error`` (``ConfigError`` by default) names the file when it is
+    missing or not valid TOML."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{p}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{p}: not valid TOML: {e}") from None
 
 
 def load_config(path: Path | str | None = None, *, use_environment: bool = True) -> OfpilotConfig:
@@ -73,14 +89,8 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
     data: dict[str, Any] = {}
     origin = "defaults"
     if path is not None:
-        p = Path(path)
-        origin = str(p)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        origin = str(path)
+        data = read_toml(path)
     try:
         if use_environment:
             return OfpilotConfig.model_validate(_EnvOverlay(**data).model_dump())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -128,18 +127,12 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from ofpilot.config import read_toml
     from ofpilot.errors import ConfigError
     from ofpilot.record.reader import LogReader
     from ofpilot.record.replay import replay_log
 
-    overrides = None
-    if args.config is not None:
-        try:
-            overrides = tomllib.loads(args.config.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{args.config}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{args.config}: not valid TOML: {e}") from None
+    overrides = read_toml(args.config) if args.config is not None else None
     try:
         report = replay_log(
             LogReader(args.file, recover=args.recover),

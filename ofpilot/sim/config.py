@@ -19,7 +19,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ofpilot.camera.config import CameraConfig
-from ofpilot.config import OfpilotConfig, format_validation_error
+from ofpilot.config import OfpilotConfig, format_validation_error, read_toml
 from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
@@ -174,14 +174,8 @@ def load_sim_config(
         _merge(data, tomllib.loads(p.read_text(encoding="utf-8")))
     origin = f"preset {preset}" if preset else "defaults"
     if path is not None:
-        p = Path(path)
-        origin = str(p)
-        try:
-            _merge(data, tomllib.loads(p.read_text(encoding="utf-8")))
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        origin = str(path)
+        _merge(data, read_toml(path))
     # Sections the daemon has and the sim does not use (link, daemon, ...) are left out;
     # anything else is a mistake and is named.
     known = set(SimConfig.model_fields)

@@ -35,6 +35,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ofpilot.config import format_validation_error
 from ofpilot.errors import OfpilotError
 from ofpilot.messages import Waypoint
 
@@ -405,17 +406,6 @@ class World:
         return allc.min(axis=0), allc.max(axis=0)
 
 
-def _format(err: ValidationError, origin: str) -> str:
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
-        msg = e["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, ") :]
-        lines.append(f"{origin}: {loc}: {msg}")
-    return "\n".join(lines)
-
-
 def parse_world_toml(text: str, *, origin: str = "<world>") -> World:
     """Parse and validate a world from TOML text; ``WorldError`` names every bad field."""
     try:
@@ -425,7 +415,7 @@ def parse_world_toml(text: str, *, origin: str = "<world>") -> World:
     try:
         spec = WorldSpec.model_validate(data)
     except ValidationError as e:
-        raise WorldError(_format(e, origin)) from None
+        raise WorldError(format_validation_error(e, origin=origin)) from None
     return World(spec, source_text=text)
 
 
