@@ -251,20 +251,21 @@ def _window_sums(
     """Sums over the calculation windows, float64 (see ``windows.window_statistics``).
 
     ``omega`` (3,) is the camera angular rate (x right, y down, z forward) in rad/s whose
-    rotational flow is subtracted (zeros: no derotation). ``split`` (4,) float64, px: the
-    column and row the halves split at (a pixel exactly on it belongs to neither half), then
-    the point the EOF r vectors start from. Returns 20 float64: [0:4] Σ|F| over left, right,
+    rotational flow is subtracted (zeros: no derotation). ``split`` (6,) float64, px: the
+    column and row the halves split at (a pixel exactly on it belongs to neither half), the
+    point the EOF r vectors start from, and how far each half reaches from the split column
+    and row (inf: to the image edge). Returns 20 float64: [0:4] Σ|F| over left, right,
     up, down (rad/s); [4:8] their pixel counts; [8:11] Ση over left, right, whole horizontal
     window (1/s); [11:14] their counts; [16:20] textured-pixel counts L, R, U, D.
     """
     h, w = u.shape
     out = np.zeros(20, np.float64)
     wx, wy, wz = omega[0], omega[1], omega[2]
-    sx, sy, ex, ey = split[0], split[1], split[2], split[3]
+    sx, sy, ex, ey, reach_x, reach_y = split[0], split[1], split[2], split[3], split[4], split[5]
     for i in range(h):
         in_h = h_rows[0] <= i < h_rows[1]
         yn = (i - cy) / fy
-        vert = 0 if i < sy else (1 if i > sy else -1)
+        vert = -1 if abs(i - sy) > reach_y else (0 if i < sy else (1 if i > sy else -1))
         for j in range(w):
             in_v = v_cols[0] <= j < v_cols[1]
             if not (in_h or in_v):
@@ -276,7 +277,7 @@ def _window_sums(
             mag = np.sqrt((fu / fx) ** 2 + (fv / fy) ** 2)  # rad/s
             textured = 1.0 if ix[i, j] * ix[i, j] + iy[i, j] * iy[i, j] > texture_g2 else 0.0
             if in_h:
-                side = 0 if j < sx else (1 if j > sx else -1)
+                side = -1 if abs(j - sx) > reach_x else (0 if j < sx else (1 if j > sx else -1))
                 rx = j - ex
                 ry = i - ey
                 r2 = rx * rx + ry * ry

@@ -69,6 +69,12 @@ class FlowConfig(BaseModel):
         description="Below this speed along the optical axis the FOE is not trusted and the "
         "windows split at the image centre, m/s.",
     )
+    foe_symmetric_halves: bool = Field(
+        True,
+        description="With foe_split, both halves reach equally far from the FOE (the wider "
+        "side is cut to the narrower one's width), so neither half sees flow from larger angles "
+        "off the direction of travel just because it is wider.",
+    )
     foe_min_half_fraction: float = Field(
         0.25,
         gt=0,

@@ -21,6 +21,8 @@ to infinity). The FOE is clamped to the image, and the split column (row) furthe
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ofpilot.flow.config import FlowConfig
@@ -56,19 +58,28 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 
 
 def foe_window_split(
-    foe_px: tuple[float, float], *, intrinsics: CameraIntrinsics, min_half_fraction: float
+    foe_px: tuple[float, float],
+    *,
+    intrinsics: CameraIntrinsics,
+    min_half_fraction: float,
+    symmetric: bool = False,
 ) -> WindowSplit:
     """The split at an FOE (x, y) px: r from the FOE clamped to the image, halves at it clamped
-    so that each keeps ``min_half_fraction`` of the width (height)."""
+    so that each keeps ``min_half_fraction`` of the width (height); ``symmetric``: each half
+    reaches only as far from the split as the narrower one does."""
     w, h = intrinsics.width_px, intrinsics.height_px
     f = min_half_fraction
     x = _clamp(foe_px[0], 0.0, w - 1.0)
     y = _clamp(foe_px[1], 0.0, h - 1.0)
+    sx = _clamp(x, f * w - 0.5, (1.0 - f) * w - 0.5)
+    sy = _clamp(y, f * h - 0.5, (1.0 - f) * h - 0.5)
     return WindowSplit(
-        split_x_px=_clamp(x, f * w - 0.5, (1.0 - f) * w - 0.5),
-        split_y_px=_clamp(y, f * h - 0.5, (1.0 - f) * h - 0.5),
+        split_x_px=sx,
+        split_y_px=sy,
         eof_x_px=x,
         eof_y_px=y,
+        reach_x_px=min(sx, w - 1.0 - sx) if symmetric else math.inf,
+        reach_y_px=min(sy, h - 1.0 - sy) if symmetric else math.inf,
     )
 
 
@@ -95,6 +106,9 @@ def window_split_for(
     if foe is None:
         return centred, None
     split = foe_window_split(
-        foe, intrinsics=intrinsics, min_half_fraction=config.foe_min_half_fraction
+        foe,
+        intrinsics=intrinsics,
+        min_half_fraction=config.foe_min_half_fraction,
+        symmetric=config.foe_symmetric_halves,
     )
     return split, (split.eof_x_px, split.eof_y_px)

@@ -32,6 +32,7 @@ With F the flow in px/s (pixel flow / dt, minus the rotational field when derota
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,13 +70,17 @@ class WindowSplit:
     flow's processing size (origin at the centre of the top-left pixel).
 
     ``split_x_px`` divides left from right in the horizontal window, ``split_y_px`` up from down
-    in the vertical window; ``eof_x_px``, ``eof_y_px`` is the origin of r in eq 18.
+    in the vertical window; ``eof_x_px``, ``eof_y_px`` is the origin of r in eq 18. Each half
+    reaches at most ``reach_x_px`` (``reach_y_px``) from its split column (row); pixels
+    beyond are in neither half (they still count in η_sum). inf: to the image edge.
     """
 
     split_x_px: float
     split_y_px: float
     eof_x_px: float
     eof_y_px: float
+    reach_x_px: float = math.inf
+    reach_y_px: float = math.inf
 
     @classmethod
     def centred(cls, intrinsics: CameraIntrinsics) -> WindowSplit:
@@ -148,7 +153,10 @@ def window_statistics(
         (win.v_col_start, win.v_col_stop),
         config.eta_exclusion_radius_px**2,
         config.texture_threshold**2,
-        np.array([sp.split_x_px, sp.split_y_px, sp.eof_x_px, sp.eof_y_px], np.float64),
+        np.array(
+            [sp.split_x_px, sp.split_y_px, sp.eof_x_px, sp.eof_y_px, sp.reach_x_px, sp.reach_y_px],
+            np.float64,
+        ),
     )
     return WindowStats(
         m_left_rad_s=_mean(s[0], s[4]),

@@ -234,3 +234,34 @@ def test_vehicle_state_velocity_in_body_axes(
     tilted = dataclasses.replace(s, pitch_rad=math.radians(-10.0)).body_velocity
     if forward:
         assert tilted.down_m_s == pytest.approx(-math.sin(math.radians(10.0)))
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_symmetric_halves_reach_equally_far_from_the_foe(symmetric: bool) -> None:
+    # translational flow grows with the distance from the FOE: halves of unequal width about an
+    # off-centre FOE see different mean flow from the geometry alone
+    k = K160
+    x0, y0 = 100.0, 40.0  # pixel centres: the split column and row belong to neither half
+    xs, ys = synth.grid(160, 120)
+    u = (0.02 * (xs - x0)).astype(np.float32)
+    v = (0.02 * (ys - y0)).astype(np.float32)
+    g = np.ones_like(u)
+    split = foe_window_split((x0, y0), intrinsics=k, min_half_fraction=0.25, symmetric=symmetric)
+    st = window_statistics(
+        u,
+        v,
+        g,
+        g,
+        dt_s=0.125,
+        config=flow_config(),
+        intrinsics=k,
+        omega_cam_rad_s=None,
+        split=split,
+    )
+    if symmetric:
+        assert (split.reach_x_px, split.reach_y_px) == (59.0, 40.0)
+        assert st.m_left_rad_s == pytest.approx(st.m_right_rad_s, rel=1e-6)
+        assert st.m_up_rad_s == pytest.approx(st.m_down_rad_s, rel=1e-6)
+    else:
+        assert st.m_left_rad_s > 1.3 * st.m_right_rad_s
+        assert st.m_down_rad_s > 1.3 * st.m_up_rad_s
