@@ -20,17 +20,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from ofpilot.guidance.law import wrap_angle_rad as wrap_pi
 from ofpilot.messages import Setpoint, VehicleState
 
 GRAVITY_M_S2 = 9.80665
 
-
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    a = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
+__all__ = ["GRAVITY_M_S2", "TruthState", "VehicleParams", "step", "wrap_pi"]
 
 
 @dataclass(frozen=True, slots=True)
