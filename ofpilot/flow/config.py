@@ -69,6 +69,11 @@ class FlowConfig(BaseModel):
         description="Below this speed along the optical axis the FOE is not trusted and the "
         "windows split at the image centre, m/s.",
     )
+    foe_eof_origin: bool = Field(
+        True,
+        description="With foe_split, measure the EOF r vectors (eq 18) from the FOE (off: from "
+        "the principal point, as the paper; only the halves move).",
+    )
     foe_symmetric_halves: bool = Field(
         True,
         description="With foe_split, both halves reach equally far from the FOE (the wider "

@@ -21,6 +21,7 @@ to infinity). The FOE is clamped to the image, and the split column (row) furthe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -93,7 +94,8 @@ def window_split_for(
     """The split the flow step uses, and the (clamped) FOE it split at (None: centre split).
 
     The centre split (``WindowSplit.centred``) unless ``config.foe_split`` is on, a finite
-    velocity is given and it moves forward along the optical axis fast enough.
+    velocity is given and it moves forward along the optical axis fast enough. With
+    ``config.foe_eof_origin`` off the r vectors still start from the principal point.
     """
     centred = WindowSplit.centred(intrinsics)
     if not config.foe_split or velocity is None or not velocity.is_finite():
@@ -111,4 +113,7 @@ def window_split_for(
         min_half_fraction=config.foe_min_half_fraction,
         symmetric=config.foe_symmetric_halves,
     )
-    return split, (split.eof_x_px, split.eof_y_px)
+    at = (split.eof_x_px, split.eof_y_px)
+    if not config.foe_eof_origin:
+        split = dataclasses.replace(split, eof_x_px=intrinsics.cx_px, eof_y_px=intrinsics.cy_px)
+    return split, at

@@ -265,3 +265,18 @@ def test_symmetric_halves_reach_equally_far_from_the_foe(symmetric: bool) -> Non
     else:
         assert st.m_left_rad_s > 1.3 * st.m_right_rad_s
         assert st.m_down_rad_s > 1.3 * st.m_up_rad_s
+
+
+def test_eof_origin_off_moves_only_the_halves(
+    off_centre_zoom: tuple[np.ndarray, np.ndarray],
+) -> None:
+    prev, curr = off_centre_zoom
+    velocity = towards(K160.cx_px + FOE_OFFSET_PX, K160.cy_px, K160)
+    cfg = flow_config(iterations=100, foe_split=True, foe_eof_origin=False)
+    split, foe = window_split_for(velocity, config=cfg, intrinsics=K160, mount_pitch_rad=0.0)
+    assert foe == pytest.approx((K160.cx_px + FOE_OFFSET_PX, K160.cy_px))
+    assert split.split_x_px == pytest.approx(K160.cx_px + FOE_OFFSET_PX)
+    assert (split.eof_x_px, split.eof_y_px) == (K160.cx_px, K160.cy_px)
+    s = run(prev, curr, cfg, velocity)
+    # r from the principal point: the halves at the FOE still read the spurious imbalance
+    assert s.eta_left_1_s - s.eta_right_1_s > 0.25 * 0.02 * synth.FPS_HZ
