@@ -81,7 +81,7 @@ def _mul_add_chains(x: np.ndarray, reps: int) -> None:  # pragma: no cover - com
 
 def measure_flop_rate_gflops(*, repeats: int = 3) -> float:
     """Float32 multiply + add rate of numba-vectorised code (no FMA, as the kernel is compiled:
-    fastmath off), L1-resident data, one core."""
+    fastmath off; the same vector width as the kernel), L1-resident data, one core."""
     x = np.ones(4096, np.float32)
     reps = 4000
     ms = _best_ms(lambda: _mul_add_chains(x, reps), repeats)
@@ -201,7 +201,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "bandwidth_method": f"best of 5 np.copyto of {args.bandwidth_mib} MiB float32, "
         "read + write bytes",
         "flop_rate_gflops": _sig(fl),
-        "flop_rate_method": "numba float32 multiply+add chains, L1-resident, no FMA",
+        "flop_rate_method": "numba float32 multiply+add chains, L1-resident, no FMA, "
+        f"{512 if _kernels.WIDE_VECTORS else 256}-bit vectors as the kernel",
+        "vector_bits": 512 if _kernels.WIDE_VECTORS else 256,
         "bytes_per_px_iter": BYTES_PER_PX_ITER,
         "flops_per_px_iter": FLOPS_PER_PX_ITER,
     }
