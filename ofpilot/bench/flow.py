@@ -115,7 +115,8 @@ def bench_size(
     fast_ms = _best_ms(
         lambda: horn_schunck(prev, curr, alpha=alpha, iterations=iterations), repeats
     )
-    # the same kernel with one iteration per sweep (no temporal blocking), for comparison
+    # the two kernels the default picks between: whole-image single sweeps and 16 iterations
+    # per sweep (temporal blocking); bit-identical results
     ix, iy, it = _kernels._gradients(prev.astype(np.float32), curr.astype(np.float32))
     coef = _kernels._coefficients(ix, iy, it, alpha * alpha)
     z = np.zeros(prev.shape, np.float32)

@@ -25,6 +25,13 @@ r - k + 1, reading iterate k-1 from a ring of three rows. Only the input and the
 touch full-size arrays; the intermediate iterates live in a few rows that stay in cache. Every
 pixel sees exactly the same operations in the same order whatever the block depth, so the result
 is bit-identical to ``block=1`` (the plain single-sweep kernel).
+
+Single sweeps
+-------------
+With ``block=1`` the interior rows are iterated by ``_flat_sweep``: one loop over the padded rows
+seen as a single long row (neighbours at ±1 and ±(W + 2)), so the loop set-up, the vectoriser's
+overlap checks and the remainder are paid once per sweep instead of once per row (about 45 ns a
+row, a third of a 160x120 row). Same arithmetic, same order: bit-identical to the wavefront.
 """
 
 from __future__ import annotations
@@ -190,10 +197,57 @@ def _sweep(
 
 
 @njit(cache=True, fastmath=False)
+def _flat_sweep(
+    us: np.ndarray,
+    vs: np.ndarray,
+    ud: np.ndarray,
+    vd: np.ndarray,
+    ca: np.ndarray,
+    cb: np.ndarray,
+    cc: np.ndarray,
+    h: int,
+    w: int,
+) -> None:  # pragma: no cover - compiled
+    """One Jacobi iteration of the interior rows 1..h-2 as a single loop over the padded rows.
+
+    ``us, vs`` (source) and ``ud, vd`` (destination) are the fields flattened over padded rows
+    of W + 2, ``ca, cb, cc`` the coefficients flattened the same way (zeros in the border
+    columns). Treating the interior as one long row (neighbours at offsets ±1 and ±(W + 2))
+    removes the per-row loop set-up. Index ``q`` is the upper-left neighbour, so every offset
+    is non-negative (no wrap-around test per load). The border columns come out with junk and
+    are then overwritten by the replicate border. Same operations in the same order as
+    ``_row_update``, so the result is the same to the bit.
+    """
+    # offsets LLVM can see are >= 0: no wrap-around per load, so the loop vectorises
+    s = max(w, 0) + 2
+    s2 = 2 * s
+    e = np.float32(1.0 / 6.0)
+    d = np.float32(1.0 / 12.0)
+    n = (h - 2) * s - 2
+    for q in range(n):
+        ub = e * ((us[q + 1] + us[q + s2 + 1]) + (us[q + s] + us[q + s + 2])) + d * (
+            (us[q] + us[q + 2]) + (us[q + s2] + us[q + s2 + 2])
+        )
+        vb = e * ((vs[q + 1] + vs[q + s2 + 1]) + (vs[q + s] + vs[q + s + 2])) + d * (
+            (vs[q] + vs[q + 2]) + (vs[q + s2] + vs[q + s2 + 2])
+        )
+        t = ca[q + s + 1] * ub + cb[q + s + 1] * vb + cc[q + s + 1]
+        ud[q + s + 1] = ub - ca[q + s + 1] * t
+        vd[q + s + 1] = vb - cb[q + s + 1] * t
+    for i in range(1, h - 1):
+        r = i * s
+        ud[r] = ud[r + 1]
+        ud[r + w + 1] = ud[r + w]
+        vd[r] = vd[r + 1]
+        vd[r + w + 1] = vd[r + w]
+
+
+@njit(cache=True, fastmath=False)
 def _iterate(
     coef: np.ndarray, u0: np.ndarray, v0: np.ndarray, iterations: int, block: int
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
-    """``iterations`` HS iterations from (u0, v0), ``block`` of them per sweep.
+    """``iterations`` HS iterations from (u0, v0), ``block`` of them per sweep (``block=1``:
+    whole-image single sweeps, ``_flat_sweep``; the result does not depend on ``block``).
 
     ``coef`` is (3, H, W): a, b, c of ``_coefficients``. Returns float32 (u, v), each (H, W).
     """
@@ -212,6 +266,21 @@ def _iterate(
     src = 0
     dst = h
     done = 0
+    if depth == 1 and h >= 3:
+        coefp = np.zeros((3, h * (w + 2)), np.float32)
+        coefp.reshape(3, h, w + 2)[:, :, 1 : w + 1] = coef
+        n = h * (w + 2)
+        fa = (store[0, :h].reshape(n), store[1, :h].reshape(n))
+        fb = (store[0, h : 2 * h].reshape(n), store[1, h : 2 * h].reshape(n))
+        while done < iterations:
+            if src == 0:
+                _flat_sweep(fa[0], fa[1], fb[0], fb[1], coefp[0], coefp[1], coefp[2], h, w)
+            else:
+                _flat_sweep(fb[0], fb[1], fa[0], fa[1], coefp[0], coefp[1], coefp[2], h, w)
+            _row_update(store, coef, 0, src, src, src + 1, dst)
+            _row_update(store, coef, h - 1, src + h - 2, src + h - 1, src + h - 1, dst + h - 1)
+            src, dst = dst, src
+            done += 1
     while done < iterations:
         k = min(depth, iterations - done)
         _sweep(store, coef, src, dst, 2 * h, k)

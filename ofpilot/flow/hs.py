@@ -29,9 +29,16 @@ from ofpilot.flow.validation import check_hs_inputs
 MIN_LEVEL_SIZE_PX = 8
 
 
-def default_block(width_px: int) -> int:
-    """Iterations per sweep: deep blocks pay off once a sweep no longer fits in L1/L2."""
-    return 16 if width_px >= 256 else 4
+#: Largest image (pixels) iterated one full sweep at a time; larger ones use temporal blocking.
+SINGLE_SWEEP_MAX_PX = 320 * 240
+
+
+def default_block(width_px: int, height_px: int) -> int:
+    """Iterations per sweep. Up to ``SINGLE_SWEEP_MAX_PX`` the fields and coefficients
+    (28 B/px) stay in L2 and the single-sweep kernel, one loop over the whole image, is the
+    fastest (measured 1.3-1.5x the blocked kernel at 80x60 and 160x120, on par at 320x240);
+    beyond, a sweep streams from memory and 16 iterations per sweep win (1.4x at 640x480)."""
+    return 1 if width_px * height_px <= SINGLE_SWEEP_MAX_PX else 16
 
 
 def _level_solve(
@@ -88,7 +95,9 @@ def solve(
     h, w = prev.shape
     sizes = pyramid_sizes(w, h, levels)
     if len(sizes) == 1:
-        return _level_solve(prev, curr, alpha, iterations, u0, v0, False, block or default_block(w))
+        return _level_solve(
+            prev, curr, alpha, iterations, u0, v0, False, block or default_block(w, h)
+        )
     pp, cc = [prev], [curr]
     for _ in sizes[1:]:
         pp.append(cv2.pyrDown(pp[-1]))
@@ -112,7 +121,7 @@ def solve(
             np.ascontiguousarray(u, np.float32),
             np.ascontiguousarray(v, np.float32),
             True,
-            block or default_block(lw),
+            block or default_block(lw, lh),
         )
     return u, v, ix, iy
 

@@ -91,6 +91,23 @@ def test_temporal_blocking_is_bit_identical_to_single_sweeps(iterations: int) ->
         assert np.array_equal(v1, vb)
 
 
+@pytest.mark.parametrize(("w", "h"), [(3, 3), (4, 3), (3, 5), (9, 8), (33, 17)])
+def test_single_sweep_kernel_matches_blocked_kernel_on_small_and_odd_sizes(w: int, h: int) -> None:
+    # block 1 runs the one-loop-per-image kernel, block > 1 the row wavefront: same bits
+    rng = np.random.default_rng(w * 100 + h)
+    prev = rng.uniform(0, 255, (h, w)).astype(np.float32)
+    curr = rng.uniform(0, 255, (h, w)).astype(np.float32)
+    ix, iy, it = _kernels._gradients(prev, curr)
+    coef = _kernels._coefficients(ix, iy, it, 64.0)
+    u0 = rng.normal(0, 0.5, (h, w)).astype(np.float32)
+    v0 = rng.normal(0, 0.5, (h, w)).astype(np.float32)
+    u1, v1 = _kernels._iterate(coef, u0, v0, 9, 1)
+    ub, vb = _kernels._iterate(coef, u0, v0, 9, 4)
+    assert np.abs(u1).max() > 0.0
+    assert np.array_equal(u1, ub)
+    assert np.array_equal(v1, vb)
+
+
 def test_warm_start_from_the_answer_converges_faster() -> None:
     prev, curr = synth.pair_translate(96, 72, 0.6, 0.2)
     cold = horn_schunck(prev, curr, alpha=8.0, iterations=5)
