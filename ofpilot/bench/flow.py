@@ -160,10 +160,14 @@ def bench_size(
     }
 
 
-def bench_step(*, iterations: int, repeats: int) -> dict[str, float]:
+def bench_step(
+    *, iterations: int, repeats: int, pyramid_levels: int | None = None
+) -> dict[str, float]:
     """The whole flow step at 320x240: prepare a 640x480 BGR capture (gray, INTER_AREA) and
-    ``FlowEstimator.update`` (derivatives, HS iterations, windows, EOF, texture)."""
-    cfg = FlowConfig(width_px=320, height_px=240, iterations=iterations, derotate=True)
+    ``FlowEstimator.update`` (derivatives, HS iterations, windows, EOF, texture), with the
+    configured default pyramid or ``pyramid_levels`` (1: the paper's single scale)."""
+    levels = {} if pyramid_levels is None else {"pyramid_levels": pyramid_levels}
+    cfg = FlowConfig(width_px=320, height_px=240, iterations=iterations, derotate=True, **levels)
     k = CameraIntrinsics.from_hfov(width_px=640, height_px=480, hfov_rad=np.deg2rad(60.0))
     prev, curr = _texture_pair(640, 480)
     caps = [cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) for f in (prev, curr)]
@@ -221,11 +225,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             flop_rate_gflops=fl,
         )
     step = bench_step(iterations=args.iterations, repeats=args.repeats)
+    single = bench_step(iterations=args.iterations, repeats=args.repeats, pyramid_levels=1)
     return {
         "machine": machine,
         "sizes": sizes,
         "step_ms_320x240": step["step_ms"],
         "step_prepare_ms_320x240": step["prepare_ms"],
+        "step_pyramid_levels": FlowConfig().pyramid_levels,
+        "step_single_scale_ms_320x240": single["step_ms"],
     }
 
 
@@ -269,7 +276,8 @@ def _print_table(res: dict[str, Any]) -> None:
     print(
         f"whole FlowSample step at 320x240 ({next(iter(res['sizes'].values()))['iterations']} "
         f"iterations, incl. {res['step_prepare_ms_320x240']} ms frame preparation): "
-        f"{res['step_ms_320x240']} ms"
+        f"{res['step_ms_320x240']} ms with the default {res['step_pyramid_levels']}-level "
+        f"pyramid, {res['step_single_scale_ms_320x240']} ms single scale"
     )
 
 

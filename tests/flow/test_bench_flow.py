@@ -38,3 +38,4 @@ def test_bench_flow_json_has_every_figure(capsys: pytest.CaptureFixture[str]) ->
         assert row["max_abs_diff_px"] < 1e-4
         assert row["fast_vs_numpy"] == pytest.approx(row["numpy_ms"] / row["fast_ms"], rel=0.02)
     assert res["step_ms_320x240"] > 0
+    assert res["step_single_scale_ms_320x240"] > 0

@@ -91,7 +91,7 @@ def test_temporal_blocking_is_bit_identical_to_single_sweeps(iterations: int) ->
         assert np.array_equal(v1, vb)
 
 
-@pytest.mark.parametrize(("w", "h"), [(3, 3), (4, 3), (3, 5), (9, 8), (33, 17)])
+@pytest.mark.parametrize(("w", "h"), [(3, 3), (4, 3), (3, 5), (9, 8), (33, 17), (63, 9), (200, 7)])
 def test_single_sweep_kernel_matches_blocked_kernel_on_small_and_odd_sizes(w: int, h: int) -> None:
     # block 1 runs the one-loop-per-image kernel, block > 1 the row wavefront: same bits
     rng = np.random.default_rng(w * 100 + h)
