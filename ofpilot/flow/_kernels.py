@@ -110,7 +110,9 @@ def _gradients(
     return ix, iy, it
 
 
-@njit(cache=True, fastmath=False)
+# error_model="numpy": no zero-division test per pixel (alpha^2 > 0 so there is none to catch),
+# which lets the loop vectorise: 0.14 -> 0.03 ms at 320x240, the same bits.
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _coefficients(
     ix: np.ndarray, iy: np.ndarray, it: np.ndarray, alpha2: float
 ) -> np.ndarray:  # pragma: no cover - compiled
