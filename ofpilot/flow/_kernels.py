@@ -308,30 +308,51 @@ def _warp_cubic(
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """img sampled at (x + u, y + v) by cubic convolution (replicated border), and a mask of the
     samples inside the image. Cubic, not bilinear: bilinear interpolation blurs the warped
-    frame by an amount that depends on the sub-pixel phase, which biases the flow."""
+    frame by an amount that depends on the sub-pixel phase, which biases the flow.
+
+    Row by row in two passes: the sample positions and the 4 + 4 Keys weights of every pixel
+    of the row (no loads from ``img``, so LLVM vectorises it), then the 4x4 taps. The sums run
+    in the order of the plain per-pixel 4x4 loop: the same bits.
+    """
     h, w = img.shape
     out = np.empty((h, w), np.float32)
     inside = np.empty((h, w), np.bool_)
+    bx = np.empty(w, np.int64)
+    by = np.empty(w, np.int64)
+    wxs = np.empty((4, w), np.float64)
+    wys = np.empty((4, w), np.float64)
     for i in range(h):
         for j in range(w):
             x = j + u[i, j]
             y = i + v[i, j]
-            inside[i, j] = 0.0 <= x <= w - 1 and 0.0 <= y <= h - 1
+            inside[i, j] = (x >= 0.0) & (x <= w - 1) & (y >= 0.0) & (y <= h - 1)
             x = min(max(x, 0.0), w - 1.0)
             y = min(max(y, 0.0), h - 1.0)
             x0 = int(np.floor(x))
             y0 = int(np.floor(y))
             fx = x - x0
             fy = y - y0
+            bx[j] = x0
+            by[j] = y0
+            for m in range(4):
+                wxs[m, j] = _cubic_weight(m - 1 - fx)
+                wys[m, j] = _cubic_weight(m - 1 - fy)
+        for j in range(w):
+            x0 = bx[j]
+            y0 = by[j]
+            xa = min(max(x0 - 1, 0), w - 1)
+            xb = min(max(x0, 0), w - 1)
+            xc = min(max(x0 + 1, 0), w - 1)
+            xd = min(max(x0 + 2, 0), w - 1)
             acc = 0.0
-            for m in range(-1, 3):
-                wy = _cubic_weight(m - fy)
-                yy = min(max(y0 + m, 0), h - 1)
+            for m in range(4):
+                yy = min(max(y0 + m - 1, 0), h - 1)
                 row = 0.0
-                for n in range(-1, 3):
-                    xx = min(max(x0 + n, 0), w - 1)
-                    row += _cubic_weight(n - fx) * img[yy, xx]
-                acc += wy * row
+                row += wxs[0, j] * img[yy, xa]
+                row += wxs[1, j] * img[yy, xb]
+                row += wxs[2, j] * img[yy, xc]
+                row += wxs[3, j] * img[yy, xd]
+                acc += wys[m, j] * row
             out[i, j] = acc
     return out, inside
 
