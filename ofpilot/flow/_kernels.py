@@ -132,6 +132,37 @@ def _coefficients(
     return coef
 
 
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _coefficients_warped(
+    ix: np.ndarray,
+    iy: np.ndarray,
+    it: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    inside: np.ndarray,
+    alpha2: float,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``_coefficients`` of the data term linearised about (u0, v0), It_lin = It - Ix u0 - Iy v0
+    (float32, in that order), with all three zero where the warped sample left the image (no
+    data there: smoothness alone fills it in). One pass instead of four NumPy ones."""
+    h, w = ix.shape
+    coef = np.empty((3, h, w), np.float32)
+    al2 = np.float32(alpha2)
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    for i in range(h):
+        for j in range(w):
+            gx = ix[i, j]
+            gy = iy[i, j]
+            gt = it[i, j] - gx * u0[i, j] - gy * v0[i, j]
+            s = one / np.sqrt(al2 + gx * gx + gy * gy)
+            keep = inside[i, j]
+            coef[0, i, j] = gx * s if keep else zero
+            coef[1, i, j] = gy * s if keep else zero
+            coef[2, i, j] = gt * s if keep else zero
+    return coef
+
+
 @njit(cache=True, fastmath=False)
 def _row_update(
     store: np.ndarray,

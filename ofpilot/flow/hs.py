@@ -55,11 +55,9 @@ def _level_solve(
     if warp:
         warped, inside = _kernels._warp_cubic(curr, u0, v0)
         ix, iy, it = _kernels._gradients(prev, warped)
-        # linearised about (u0, v0): Ix (u - u0) + Iy (v - v0) + It_w = 0
-        it = it - ix * u0 - iy * v0
-        coef = _kernels._coefficients(ix, iy, it, alpha * alpha)
-        # samples from outside the image carry no data: smoothness alone fills them in
-        coef[:, ~inside] = 0.0
+        # linearised about (u0, v0): Ix (u - u0) + Iy (v - v0) + It_w = 0; samples from outside
+        # the image carry no data (zero coefficients): smoothness alone fills them in
+        coef = _kernels._coefficients_warped(ix, iy, it, u0, v0, inside, alpha * alpha)
     else:
         ix, iy, it = _kernels._gradients(prev, curr)
         coef = _kernels._coefficients(ix, iy, it, alpha * alpha)

@@ -108,6 +108,21 @@ def test_single_sweep_kernel_matches_blocked_kernel_on_small_and_odd_sizes(w: in
     assert np.array_equal(v1, vb)
 
 
+def test_warped_coefficients_are_the_linearised_data_term_and_zero_outside() -> None:
+    prev, curr = synth.pair_translate(48, 36, 0.7, 0.3, seed=4)
+    rng = np.random.default_rng(7)
+    u0 = rng.normal(0, 3.0, prev.shape).astype(np.float32)
+    v0 = rng.normal(0, 3.0, prev.shape).astype(np.float32)
+    warped, inside = _kernels._warp_cubic(curr, u0, v0)
+    assert 0 < int((~inside).sum()) < inside.size
+    ix, iy, it = _kernels._gradients(prev, warped)
+    got = _kernels._coefficients_warped(ix, iy, it, u0, v0, inside, 36.0)
+    want = _kernels._coefficients(ix, iy, it - ix * u0 - iy * v0, 36.0)
+    want[:, ~inside] = 0.0
+    assert np.array_equal(got, want)
+    assert np.abs(got[:, inside]).max() > 0.0
+
+
 def test_warm_start_from_the_answer_converges_faster() -> None:
     prev, curr = synth.pair_translate(96, 72, 0.6, 0.2)
     cold = horn_schunck(prev, curr, alpha=8.0, iterations=5)
