@@ -36,7 +36,7 @@ SINGLE_SWEEP_MAX_PX = 320 * 240
 def default_block(width_px: int, height_px: int) -> int:
     """Iterations per sweep. Up to ``SINGLE_SWEEP_MAX_PX`` the fields and coefficients
     (28 B/px) stay in L2 and the single-sweep kernel, one loop over the whole image, is the
-    fastest (measured 1.3-1.5x the blocked kernel at 80x60 and 160x120, on par at 320x240);
+    fastest (measured 1.3-1.5x the blocked kernel at 80x60 and 160x120, 1.1x at 320x240);
     beyond, a sweep streams from memory and 16 iterations per sweep win (1.4x at 640x480)."""
     return 1 if width_px * height_px <= SINGLE_SWEEP_MAX_PX else 16
 
