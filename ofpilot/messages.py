@@ -75,7 +75,7 @@ class BodyVelocity:
 
 @dataclass(frozen=True, slots=True)
 class FlowSample:
-    """What the flow step reports for one frame pair (SPEC §2 units).
+    """What the flow step reports for one frame pair (docs/design.md §2 units).
 
     Balance magnitudes are angular rates (rad/s): mean over the half-window's pixels of
     |pixel flow| x frame rate / focal length. EOF values are inverse time-to-contact (1/s):

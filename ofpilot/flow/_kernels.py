@@ -1,4 +1,4 @@
-"""Numba kernels of the Horn-Schunck solver (the hot path, SPEC §7). Private: no validation here.
+"""Numba kernels of the Horn-Schunck solver (the hot path, docs/design.md §7); no validation.
 
 Layout and arithmetic
 ---------------------

@@ -1,4 +1,4 @@
-"""Calculation windows (paper Figs 3-4, SPEC §2) and the per-window statistics of a flow field.
+"""Calculation windows (paper Figs 3-4, docs/design.md §2) and per-window flow statistics.
 
 Geometry
 --------

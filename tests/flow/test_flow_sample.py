@@ -209,7 +209,7 @@ def test_yaw_while_approaching_unbalances_without_derotation_only() -> None:
     der = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, r))
     e_raw = raw.m_left_rad_s - raw.m_right_rad_s
     e_der = der.m_left_rad_s - der.m_right_rad_s
-    # turning right adds leftward flow: more on the left (the positive feedback of SPEC §2)
+    # turning right adds leftward flow: more on the left (docs/design.md §2: a positive feedback)
     assert e_raw > 0.5 * raw.m_right_rad_s
     assert abs(e_der) < 0.2 * abs(e_raw)
     # and the expansion survives derotation
