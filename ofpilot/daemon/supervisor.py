@@ -91,7 +91,7 @@ class DaemonStats:
 
 
 class Daemon:
-    """One flight session: wires the stages together; ``run`` owns the task tree."""
+    """One flight: wires the stages together; ``run`` owns the task tree."""
 
     def __init__(
         self,
