@@ -1,8 +1,8 @@
 """The flow worker: Horn-Schunck in its own process behind a latest-value mailbox.
 
-``on_job`` sees each frame as the worker takes it (the recorder logs exactly those, so a replay
-feeds the estimator what it consumed); ``on_restart`` is told when a crashed worker was
-replaced by a fresh estimator.
+``on_job`` sees each frame once the estimator has consumed it, just before its sample (the
+recorder logs exactly those, so a replay feeds the estimator what it consumed);
+``on_restart`` is told when a crashed worker was replaced by a fresh estimator.
 
 At most one frame pair is in flight. A frame that arrives while the worker is busy replaces the
 one waiting (the older is dropped and counted), so the queue can never grow and the flow always
@@ -160,10 +160,6 @@ class FlowWorker:
                 job, self._pending = self._pending, None
                 if job is None:
                     continue
-                if self._on_job is not None:
-                    # The frames the estimator really consumes (not the dropped ones), in order:
-                    # what a replay must feed it.
-                    self._on_job(job.prepared, job.t_s, job.body_rates, job.body_velocity)
                 started = self._clock()
                 try:
                     sample = await loop.run_in_executor(
@@ -182,6 +178,10 @@ class FlowWorker:
                     if self._on_restart is not None:
                         self._on_restart(job.t_s)
                     continue
+                if self._on_job is not None:
+                    # The frames the estimator really consumed (not the dropped ones, not one
+                    # lost to a crash or a shutdown mid-update), in order: what a replay feeds.
+                    self._on_job(job.prepared, job.t_s, job.body_rates, job.body_velocity)
                 if sample is None:
                     continue
                 self.samples += 1
