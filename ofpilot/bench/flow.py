@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from ofpilot.bench.machine import cpu_name
 from ofpilot.flow import (
     FlowConfig,
     FlowEstimator,
@@ -196,7 +197,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     bw = measure_bandwidth_gb_s(megabytes=args.bandwidth_mib)
     fl = measure_flop_rate_gflops()
     machine = {
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "python": platform.python_version(),
         "numpy": np.__version__,
         "opencv": cv2.__version__,
@@ -234,17 +235,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "step_pyramid_levels": FlowConfig().pyramid_levels,
         "step_single_scale_ms_320x240": single["step_ms"],
     }
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _print_table(res: dict[str, Any]) -> None:

@@ -13,14 +13,13 @@ import argparse
 import asyncio
 import contextlib
 import json
-import os
-import platform
 import socket
 import subprocess
 import sys
 import time
 from typing import Any
 
+from ofpilot.bench.machine import machine_info
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.streamer import SetpointStreamer, period_stats_ms
 
@@ -29,21 +28,6 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _machine() -> dict[str, Any]:
-    model = platform.processor() or ""
-    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8") as f:
-        for line in f:
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return {
-        "cpu": model,
-        "cores_available": len(os.sched_getaffinity(0)),
-        "python": platform.python_version(),
-        "load_avg_1min": round(os.getloadavg()[0], 2),
-    }
 
 
 def register(sub: Any) -> None:
@@ -105,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         connect_timeout_s=10.0,
     )
     results: dict[str, Any] = {
-        "machine": _machine(),
+        "machine": machine_info(),
         "rate_hz": args.rate_hz,
         "backend": args.backend,
         "duration_s": args.duration_s,

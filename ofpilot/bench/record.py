@@ -21,8 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -31,6 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ofpilot.bench.machine import machine_line
 from ofpilot.messages import (
     BodyRates,
     Command,
@@ -43,20 +42,6 @@ from ofpilot.record.threaded import ThreadedRecorder
 from ofpilot.record.writer import Recorder
 
 PREPARED_SIZE = (160, 120)
-
-
-def _machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    cores = len(os.sched_getaffinity(0))
-    return f"{model}, {cores} cores available, Python {platform.python_version()}"
 
 
 def register(sub: Any) -> None:
@@ -253,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         "threaded": _caller_latency(threaded(), inputs, args),
     }
     report = {
-        "machine": _machine(),
+        "machine": machine_line(),
         "flight_s": args.seconds,
         "fps_hz": args.fps,
         "frame": f"{args.width}x{args.height} BGR, JPEG quality {args.jpeg_quality}",

@@ -11,31 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import statistics
 import time
 from typing import Any
 
+from ofpilot.bench.machine import machine_info
 from ofpilot.messages import CameraIntrinsics
-
-
-def _machine() -> dict[str, Any]:
-    model = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {
-        "cpu": model,
-        "cores_available": len(os.sched_getaffinity(0)),
-        "python": platform.python_version(),
-        "load_avg_1min": os.getloadavg()[0],
-    }
 
 
 def register(sub: Any) -> None:
@@ -66,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     )
     k: CameraIntrinsics = cfg.intrinsics()
     report: dict[str, Any] = {
-        "machine": _machine(),
+        "machine": machine_info(),
         "render_size": f"{k.width_px}x{k.height_px}",
         "flow_size": f"{cfg.flow.width_px}x{cfg.flow.height_px}",
         "rates_hz": {

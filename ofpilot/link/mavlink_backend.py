@@ -10,7 +10,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -25,7 +25,7 @@ from ofpilot.link.modes import (
     mode_name,
     offboard_mode,
 )
-from ofpilot.link.topic import Topic
+from ofpilot.link.topic import TelemetryTopics
 from ofpilot.link.transport import Transport, make_transport
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
 from ofpilot.link.url import parse_url
@@ -72,7 +72,7 @@ def autopilot_kind_of(autopilot: int) -> AutopilotKind | None:
     return None
 
 
-class MavlinkLink:
+class MavlinkLink(TelemetryTopics):
     """An ``AutopilotLink`` over pymavlink on asyncio sockets.
 
     Parameters
@@ -84,6 +84,7 @@ class MavlinkLink:
     """
 
     def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
         self.config = config
         self._clock = clock
         self._endpoint = parse_url(config.url)
@@ -105,10 +106,6 @@ class MavlinkLink:
         self._since_s = math.nan
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
-        self._states: Topic[VehicleState] = Topic("vehicle_state")
-        self._modes: Topic[ModeStatus] = Topic("mode")
-        self._landed: Topic[LandedStatus] = Topic("landed")
-        self._health: Topic[LinkHealth] = Topic("link_health")
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -171,8 +168,7 @@ class MavlinkLink:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         self._tasks = []
-        for topic in (self._states, self._modes, self._landed, self._health):
-            topic.close()
+        self._close_topics()
         if self._transport is not None:
             await self._transport.close()
             self._transport = None
@@ -325,18 +321,6 @@ class MavlinkLink:
             await asyncio.sleep(0.1)
 
     # -- telemetry -------------------------------------------------------------------------
-
-    def vehicle_states(self) -> AsyncIterator[VehicleState]:
-        return self._states.subscribe()
-
-    def mode_statuses(self) -> AsyncIterator[ModeStatus]:
-        return self._modes.subscribe()
-
-    def landed_statuses(self) -> AsyncIterator[LandedStatus]:
-        return self._landed.subscribe()
-
-    def link_healths(self) -> AsyncIterator[LinkHealth]:
-        return self._health.subscribe()
 
     # -- commands --------------------------------------------------------------------------
 

@@ -12,7 +12,7 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -20,7 +20,7 @@ import structlog
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import AutopilotKind
-from ofpilot.link.topic import Topic
+from ofpilot.link.topic import TelemetryTopics
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
 from ofpilot.messages import Setpoint, VehicleState
@@ -72,10 +72,11 @@ def _route_mavsdk_log() -> None:
     _mavsdk_log_routed = True
 
 
-class MavsdkLink:
+class MavsdkLink(TelemetryTopics):
     """An ``AutopilotLink`` to PX4 through MAVSDK."""
 
     def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
         self.config = config
         self._clock = clock
         self._url = mavsdk_url(parse_url(config.url))
@@ -95,10 +96,6 @@ class MavsdkLink:
         self._connected_flag = False
         self._since_s = math.nan
         self.bad_frames = 0  # MAVSDK drops bad frames itself and does not count them for us
-        self._states: Topic[VehicleState] = Topic("vehicle_state")
-        self._modes: Topic[ModeStatus] = Topic("mode")
-        self._landed: Topic[LandedStatus] = Topic("landed")
-        self._health: Topic[LinkHealth] = Topic("link_health")
 
     @property
     def kind(self) -> AutopilotKind:
@@ -206,8 +203,7 @@ class MavsdkLink:
         for unsubscribe, handle in self._subs:
             unsubscribe(handle)
         self._subs = []
-        for topic in (self._states, self._modes, self._landed, self._health):
-            topic.close()
+        self._close_topics()
         self._destroy()
 
     def _destroy(self) -> None:
@@ -285,18 +281,6 @@ class MavsdkLink:
                 self._health.publish(h)
                 last_pub = now
             await asyncio.sleep(0.1)
-
-    def vehicle_states(self) -> AsyncIterator[VehicleState]:
-        return self._states.subscribe()
-
-    def mode_statuses(self) -> AsyncIterator[ModeStatus]:
-        return self._modes.subscribe()
-
-    def landed_statuses(self) -> AsyncIterator[LandedStatus]:
-        return self._landed.subscribe()
-
-    def link_healths(self) -> AsyncIterator[LinkHealth]:
-        return self._health.subscribe()
 
     # -- commands --------------------------------------------------------------------------
 

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import AsyncIterator
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
+
+if TYPE_CHECKING:
+    from ofpilot.link.types import LandedStatus, LinkHealth, ModeStatus
+    from ofpilot.messages import VehicleState
 
 T = TypeVar("T")
 
@@ -53,3 +57,31 @@ class Topic(Generic[T]):
                 yield item  # type: ignore[misc]
         finally:
             self._queues.discard(q)
+
+
+class TelemetryTopics:
+    """The four telemetry streams every backend publishes, and the subscriptions the
+    ``AutopilotLink`` protocol promises on them (a base class of both backends)."""
+
+    def __init__(self) -> None:
+        self._states: Topic[VehicleState] = Topic("vehicle_state")
+        self._modes: Topic[ModeStatus] = Topic("mode")
+        self._landed: Topic[LandedStatus] = Topic("landed")
+        self._health: Topic[LinkHealth] = Topic("link_health")
+
+    def vehicle_states(self) -> AsyncIterator[VehicleState]:
+        return self._states.subscribe()
+
+    def mode_statuses(self) -> AsyncIterator[ModeStatus]:
+        return self._modes.subscribe()
+
+    def landed_statuses(self) -> AsyncIterator[LandedStatus]:
+        return self._landed.subscribe()
+
+    def link_healths(self) -> AsyncIterator[LinkHealth]:
+        return self._health.subscribe()
+
+    def _close_topics(self) -> None:
+        """End every subscription (the backend is closing)."""
+        for topic in (self._states, self._modes, self._landed, self._health):
+            topic.close()

@@ -7,7 +7,6 @@ import math
 import signal
 import socket
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,21 +21,7 @@ from ofpilot.messages import Setpoint
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import replay_log
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-async def wait_until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        if loop.time() > end:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.05)
+from tests.link.conftest import Operator, free_udp_port, wait_until
 
 
 def daemon_config(
@@ -306,8 +291,6 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
 
 
 async def test_operator_engage_and_the_fence(tmp_path: Path) -> None:
-    from tests.link.conftest import Operator
-
     port, gcs_port = free_udp_port(), free_udp_port()
     ap = FakeAutopilot(
         FakeAutopilotConfig(
