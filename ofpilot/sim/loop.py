@@ -69,7 +69,9 @@ class RecorderLike(Protocol):
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
     ) -> None: ...
-    def flow_sample(self, sample: FlowSample) -> None: ...
+    def flow_sample(
+        self, sample: FlowSample, field: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> None: ...
     def guidance(
         self,
         output: GuidanceOutput,
@@ -285,7 +287,7 @@ def run_flight(
                 recorder.frame(t, image)
                 recorder.prepared_frame(t, prepared, body_rates=rates, body_velocity=velocity)
                 if sample is not None:
-                    recorder.flow_sample(sample)
+                    recorder.flow_sample(sample, estimator.last_field)  # + the arrows overlay
             if sample is not None:
                 pending.append(sample)
 

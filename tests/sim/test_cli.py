@@ -28,6 +28,11 @@ def test_sim_run_writes_log_and_plot_and_prints_one_line(
     meta = reader.metadata()
     assert meta["ofpilot.run"] == {"world": "ramp", "seed": "2"}
     assert 'name = "ramp"' in meta["ofpilot.world"]["toml"]
+    counts: dict[str, int] = {}
+    for e in reader.entries(["/flow/sample", "/flow/overlay"], decode=False):
+        counts[e.topic] = counts.get(e.topic, 0) + 1
+    assert counts["/flow/sample"] >= 30  # 8 Hz for 4 s
+    assert counts["/flow/overlay"] == counts["/flow/sample"]  # the field drawn for Foxglove
 
 
 def test_sim_run_json_and_overrides(capsys: pytest.CaptureFixture[str]) -> None:
