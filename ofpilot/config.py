@@ -7,6 +7,7 @@ override the file, nested with a double underscore: ``OFPILOT_FLOW__ALPHA=10``.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -56,17 +57,29 @@ class _EnvOverlay(BaseSettings, OfpilotConfig):
         return (env_settings, init_settings)
 
 
-def format_validation_error(err: ValidationError, *, origin: str) -> str:
-    """One line per offending field: ``origin: flow.alpha: Input should be greater than 0``."""
+def format_validation_error(err: ValidationError, *, origin: str, prefix: str = "") -> str:
+    """One line per offending field: ``origin: flow.alpha: Input should be greater than 0``;
+    ``prefix`` names the section a sub-model was validated as."""
     lines = []
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+        loc = ".".join([*([prefix] if prefix else []), *(str(p) for p in e["loc"])]) or "(root)"
         msg = e["msg"].removeprefix("Value error, ")
         got = repr(e.get("input"))
         if len(got) > 60:
             got = got[:57] + "..."
         lines.append(f"{origin}: {loc}: {msg} (got {got})")
     return "\n".join(lines)
+
+
+def merge_tables(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` laid over it, table by table (TOML semantics); new dict."""
+    out = dict(base)
+    for k, v in overrides.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge_tables(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 def read_toml(path: Path | str, *, error: type[Exception] = ConfigError) -> dict[str, Any]:

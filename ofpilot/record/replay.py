@@ -28,6 +28,7 @@ from typing import Any, Protocol
 from pydantic import BaseModel, ValidationError
 
 from ofpilot.camera.config import CameraConfig
+from ofpilot.config import format_validation_error, merge_tables
 from ofpilot.errors import ConfigError, OfpilotError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
@@ -130,23 +131,10 @@ class ReplayConfig:
             try:
                 parsed[name] = model.model_validate(data.get(name, {}))
             except ValidationError as e:
-                for err in e.errors():
-                    loc = ".".join([name, *(str(p) for p in err["loc"])])
-                    problems.append(f"{origin}: {loc}: {err['msg']} (got {err.get('input')!r})")
+                problems.append(format_validation_error(e, origin=origin, prefix=name))
         if problems:
             raise ConfigError("\n".join(problems))
         return cls(**parsed)
-
-
-def merge_config(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` with ``overrides`` laid over it, table by table (TOML semantics)."""
-    out = dict(base)
-    for k, v in overrides.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
-            out[k] = merge_config(out[k], v)
-        else:
-            out[k] = v
-    return out
 
 
 def config_changes(
@@ -347,7 +335,7 @@ def replay_log(
         assert overrides is not None
         if not recorded_cfg:
             notes.append("no recorded configuration: overrides applied to the defaults")
-        merged = merge_config(recorded_cfg or {}, overrides)
+        merged = merge_tables(recorded_cfg or {}, overrides)
         config = ReplayConfig.from_resolved(merged, origin="replay configuration")
         unused = sorted(set(overrides) - {"camera", "flow", "guidance"})
         if unused:
@@ -526,6 +514,5 @@ __all__ = [
     "ReplayError",
     "ReplayReport",
     "config_changes",
-    "merge_config",
     "replay_log",
 ]

@@ -12,14 +12,13 @@ file holds any of the ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sec
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ofpilot.camera.config import CameraConfig
-from ofpilot.config import OfpilotConfig, format_validation_error, read_toml
+from ofpilot.config import OfpilotConfig, format_validation_error, merge_tables, read_toml
 from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
@@ -135,21 +134,11 @@ class SimConfig(BaseModel):
 
     def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> SimConfig:
         """A copy with some fields replaced: ``{"flow": {"derotate": True}, ...}``; validated."""
-        data = self.model_dump()
-        for section, values in overrides.items():
-            _merge(data.setdefault(section, {}), values)
+        data = merge_tables(self.model_dump(), overrides)
         try:
             return SimConfig.model_validate(data)
         except ValidationError as e:
             raise ConfigError(format_validation_error(e, origin="overrides")) from None
-
-
-def _merge(into: dict[str, Any], values: dict[str, Any]) -> None:
-    for k, v in values.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        else:
-            into[k] = v
 
 
 DEFAULT_PRESET: str | None = None
@@ -171,11 +160,11 @@ def load_sim_config(
             p = preset_path(preset)
         except ValueError as e:
             raise ConfigError(str(e)) from None
-        _merge(data, tomllib.loads(p.read_text(encoding="utf-8")))
+        data = merge_tables(data, read_toml(p))
     origin = f"preset {preset}" if preset else "defaults"
     if path is not None:
         origin = str(path)
-        _merge(data, read_toml(path))
+        data = merge_tables(data, read_toml(path))
     # Sections the daemon has and the sim does not use (link, daemon, ...) are left out;
     # anything else is a mistake and is named.
     known = set(SimConfig.model_fields)
