@@ -75,6 +75,13 @@ class SimSettings(BaseModel):
         le=0.5,
         description="Frame-to-frame brightness change: SD of a per-frame gain around 1.",
     )
+    gyro_noise_sd_rad_s: float = Field(
+        0.01,
+        ge=0,
+        description="Gaussian noise on each body rate handed to the flow step (derotation), "
+        "SD in rad/s; 0 = the exact rates of the simulated attitude. With 0.03 the L and T "
+        "success rates fall to 90 % and 85 % (docs/tuning.md).",
+    )
     physics_hz: float = Field(
         40.0,
         gt=0,

@@ -197,6 +197,7 @@ def run_flight(
     cfg = config
     rng_start = np.random.default_rng([seed, 0])
     rng_noise = np.random.default_rng([seed, 1])
+    rng_gyro = np.random.default_rng([seed, 2])  # its own stream: the images stay the same
     pose = start if start is not None else world.sample_start(rng_start)
     limit = time_limit_s or cfg.sim.time_limit_s or world.time_limit_s
     vparams = cfg.sim.vehicle.params()
@@ -279,6 +280,13 @@ def run_flight(
                 roll_rad=state.roll_rad, pitch_rad=state.pitch_rad, yaw_rad=state.yaw_rad
             )
             rates = _body_rates(prev_rot, rot, t - prev_frame_t) if prev_rot is not None else None
+            if rates is not None and cfg.sim.gyro_noise_sd_rad_s > 0:
+                n = rng_gyro.normal(0.0, cfg.sim.gyro_noise_sd_rad_s, 3)
+                rates = BodyRates(
+                    rates.roll_rate_rad_s + float(n[0]),
+                    rates.pitch_rate_rad_s + float(n[1]),
+                    rates.yaw_rate_rad_s + float(n[2]),
+                )
             prev_rot, prev_frame_t = rot, t
             velocity = vs.body_velocity
             prepared = prepare_frame(image, config=cfg.flow)
