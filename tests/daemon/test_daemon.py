@@ -14,7 +14,7 @@ import pytest
 
 from ofpilot.cli import main
 from ofpilot.config import OfpilotConfig
-from ofpilot.daemon.supervisor import Daemon
+from ofpilot.daemon.supervisor import Daemon, default_camera
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.link import open_link
 from ofpilot.messages import Setpoint
@@ -55,6 +55,22 @@ def daemon_config(
     )
 
 
+def start_daemon(
+    config: OfpilotConfig, link: Any, stop: asyncio.Event, *, recorder: Any = None
+) -> tuple[Daemon, asyncio.Task[int]]:
+    """A daemon on ``link`` with the camera rendering the configured world, running until
+    ``stop`` is set; the event loop's clock is the daemon's (as the link's)."""
+    clock = asyncio.get_running_loop().time
+    daemon = Daemon(
+        config,
+        camera=default_camera(config, link, clock),
+        link=link,
+        recorder=recorder,
+        clock=clock,
+    )
+    return daemon, asyncio.create_task(daemon.run(stop.wait()))
+
+
 @pytest.fixture
 async def px4() -> Any:
     port = free_udp_port()
@@ -79,16 +95,7 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
     recorder = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump())
     stop = asyncio.Event()
     async with open_link(config.link) as link:
-        from ofpilot.daemon.supervisor import default_camera
-
-        daemon = Daemon(
-            config,
-            camera=default_camera(config, link, asyncio.get_running_loop().time),
-            link=link,
-            recorder=recorder,
-            clock=asyncio.get_running_loop().time,
-        )
-        task = asyncio.create_task(daemon.run(stop.wait()))
+        daemon, task = start_daemon(config, link, stop, recorder=recorder)
         await wait_until(lambda: daemon.stats.commands >= 6, 40, "six guidance commands")
         north_before = ap.reported_pose()[0]
         assert daemon.stats.engagements == 1
@@ -140,18 +147,8 @@ async def test_foe_split_flight_uses_the_telemetry_velocity_and_replays_identica
     path = tmp_path / "foe.mcap"
     recorder = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump())
     stop = asyncio.Event()
-    clock = asyncio.get_running_loop().time
     async with open_link(config.link) as link:
-        from ofpilot.daemon.supervisor import default_camera
-
-        daemon = Daemon(
-            config,
-            camera=default_camera(config, link, clock),
-            link=link,
-            recorder=recorder,
-            clock=clock,
-        )
-        task = asyncio.create_task(daemon.run(stop.wait()))
+        daemon, task = start_daemon(config, link, stop, recorder=recorder)
         await wait_until(lambda: daemon.stats.commands >= 4, 40, "four guidance commands")
         stop.set()
         assert await asyncio.wait_for(task, 10) == 0
@@ -175,18 +172,8 @@ async def test_stale_telemetry_turns_guidance_into_hold(
     ap, port = px4
     config = daemon_config(port, engage="auto", start_altitude_m=1.0)
     stop = asyncio.Event()
-    clock = asyncio.get_running_loop().time
     async with open_link(config.link) as link:
-        from ofpilot.daemon.supervisor import default_camera
-
-        daemon = Daemon(
-            config,
-            camera=default_camera(config, link, clock),
-            link=link,
-            recorder=None,
-            clock=clock,
-        )
-        task = asyncio.create_task(daemon.run(stop.wait()))
+        daemon, task = start_daemon(config, link, stop, recorder=None)
         await wait_until(lambda: daemon.stats.commands >= 1, 40, "a guidance command")
         ap.stall_telemetry(3.0)
         await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "the stale fault")
@@ -265,18 +252,8 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
         }
     )
     stop = asyncio.Event()
-    clock = asyncio.get_running_loop().time
     async with open_link(config.link) as link:
-        from ofpilot.daemon.supervisor import default_camera
-
-        daemon = Daemon(
-            config,
-            camera=default_camera(config, link, clock),
-            link=link,
-            recorder=None,
-            clock=clock,
-        )
-        task = asyncio.create_task(daemon.run(stop.wait()))
+        daemon, task = start_daemon(config, link, stop, recorder=None)
         # The mission descends from the 1.5 m take-off climb toward 0.9 m; below 1.35 m the
         # take-off climb's completion test would fail again.
         await wait_until(
@@ -308,18 +285,8 @@ async def test_operator_engage_and_the_fence(tmp_path: Path) -> None:
         }
     )
     stop = asyncio.Event()
-    clock = asyncio.get_running_loop().time
     async with ap, open_link(config.link) as link:
-        from ofpilot.daemon.supervisor import default_camera
-
-        daemon = Daemon(
-            config,
-            camera=default_camera(config, link, clock),
-            link=link,
-            recorder=None,
-            clock=clock,
-        )
-        task = asyncio.create_task(daemon.run(stop.wait()))
+        daemon, task = start_daemon(config, link, stop, recorder=None)
         async with Operator(f"udpout://127.0.0.1:{ap.addresses['gcs'][1]}", "px4") as op:
             await asyncio.sleep(3.0)
             assert not ap.armed, "ofpilot does not arm by itself"
