@@ -25,7 +25,7 @@ from ofpilot.link.modes import (
     mode_name,
     offboard_mode,
 )
-from ofpilot.link.topic import TelemetryTopics
+from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.transport import Transport, make_transport
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
 from ofpilot.link.url import parse_url
@@ -102,8 +102,6 @@ class MavlinkLink(TelemetryTopics):
         self._attitude: Any = None
         self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self.bad_frames = 0
-        self._connected = False
-        self._since_s = math.nan
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
 
@@ -298,36 +296,26 @@ class MavlinkLink(TelemetryTopics):
     def _health_now(self) -> LinkHealth:
         now = self._clock()
         age = now - self._last_heartbeat_s
-        connected = age <= self.config.link_timeout_s
-        if connected and not self._connected:
-            self._since_s = now
-        return LinkHealth(
-            now, connected, age, self._since_s if connected else math.nan, self.bad_frames
+        return self._health_sample(
+            now,
+            connected=age <= self.config.link_timeout_s,
+            heartbeat_age_s=age,
+            bad_frames=self.bad_frames,
         )
 
     async def _health_loop(self) -> None:
-        last_pub = -math.inf
         while True:
             h = self._health_now()
-            if h.connected != self._connected or h.time_s - last_pub >= 1.0:
-                if h.connected != self._connected:
-                    log.warning("link_up" if h.connected else "link_lost", age_s=h.heartbeat_age_s)
-                    if h.connected and self._streams_requested and self._rerequest is None:
-                        # A rebooted ArduPilot (or a new SITL) streams nothing until asked again.
-                        self._rerequest = asyncio.create_task(self._rerequest_streams())
-                self._connected = h.connected
-                self._health.publish(h)
-                last_pub = h.time_s
+            came_up = self._publish_health(h) and h.connected
+            if came_up and self._streams_requested and self._rerequest is None:
+                # A rebooted ArduPilot (or a new SITL) streams nothing until asked again.
+                self._rerequest = asyncio.create_task(self._rerequest_streams())
             await asyncio.sleep(0.1)
-
-    # -- telemetry -------------------------------------------------------------------------
 
     # -- commands --------------------------------------------------------------------------
 
     async def send_setpoint(self, setpoint: Setpoint) -> None:
-        values = (setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_rad)
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"setpoint must be finite, got {setpoint!r}")
+        check_setpoint_finite(setpoint)
         if self._target is None:
             raise LinkError("NOT_CONNECTED", "send_setpoint")
         ms = int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF

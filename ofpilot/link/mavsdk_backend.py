@@ -20,8 +20,8 @@ import structlog
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import AutopilotKind
-from ofpilot.link.topic import TelemetryTopics
-from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
+from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
+from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
 from ofpilot.messages import Setpoint, VehicleState
 
@@ -93,8 +93,6 @@ class MavsdkLink(TelemetryTopics):
         self._armed = False
         self._mode = "UNKNOWN"
         self._last_mode_s = -math.inf
-        self._connected_flag = False
-        self._since_s = math.nan
         self.bad_frames = 0  # MAVSDK drops bad frames itself and does not count them for us
 
     @property
@@ -261,25 +259,16 @@ class MavsdkLink(TelemetryTopics):
         self._landed.publish(LandedStatus(self._clock(), _LANDED.get(state.name, "undefined")))
 
     async def _health_loop(self) -> None:
-        last_pub = -math.inf
         while True:
             now = self._clock()
             connected = bool(self._system is not None and self._system.is_connected())
-            if connected and not self._connected_flag:
-                self._since_s = now
-            h = LinkHealth(
+            h = self._health_sample(
                 now,
-                connected,
-                now - self._last_mode_s,
-                self._since_s if connected else math.nan,
-                self.bad_frames,
+                connected=connected,
+                heartbeat_age_s=now - self._last_mode_s,
+                bad_frames=self.bad_frames,
             )
-            if connected != self._connected_flag or now - last_pub >= 1.0:
-                if connected != self._connected_flag:
-                    log.warning("link_up" if connected else "link_lost")
-                self._connected_flag = connected
-                self._health.publish(h)
-                last_pub = now
+            self._publish_health(h)
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------
@@ -287,9 +276,7 @@ class MavsdkLink(TelemetryTopics):
     async def send_setpoint(self, setpoint: Setpoint) -> None:
         from mavsdk.plugins.offboard import OffboardError, PositionNedYaw
 
-        values = (setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_rad)
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"setpoint must be finite, got {setpoint!r}")
+        check_setpoint_finite(setpoint)
         if self._offboard is None:
             raise LinkError("NOT_CONNECTED", "send_setpoint")
         try:

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Generic, TypeVar
 
+import structlog
+
 if TYPE_CHECKING:
     from ofpilot.link.types import LandedStatus, LinkHealth, ModeStatus
-    from ofpilot.messages import VehicleState
+    from ofpilot.messages import Setpoint, VehicleState
+
+log = structlog.get_logger("ofpilot.link")
 
 T = TypeVar("T")
 
@@ -64,6 +69,9 @@ class TelemetryTopics:
     ``AutopilotLink`` protocol promises on them (a base class of both backends)."""
 
     def __init__(self) -> None:
+        self._link_connected = False
+        self._link_since_s = math.nan
+        self._health_published_s = -math.inf
         self._states: Topic[VehicleState] = Topic("vehicle_state")
         self._modes: Topic[ModeStatus] = Topic("mode")
         self._landed: Topic[LandedStatus] = Topic("landed")
@@ -81,7 +89,37 @@ class TelemetryTopics:
     def link_healths(self) -> AsyncIterator[LinkHealth]:
         return self._health.subscribe()
 
+    def _health_sample(
+        self, now: float, *, connected: bool, heartbeat_age_s: float, bad_frames: int
+    ) -> LinkHealth:
+        """A ``LinkHealth`` at ``now``; a connected spell's start is remembered across samples."""
+        from ofpilot.link.types import LinkHealth
+
+        if connected and not self._link_connected:
+            self._link_since_s = now
+        since = self._link_since_s if connected else math.nan
+        return LinkHealth(now, connected, heartbeat_age_s, since, bad_frames)
+
+    def _publish_health(self, h: LinkHealth) -> bool:
+        """Publish ``h`` when the link comes up or goes down, else at most once a second;
+        True when connectedness changed."""
+        changed = h.connected != self._link_connected
+        if changed:
+            log.warning("link_up" if h.connected else "link_lost", age_s=h.heartbeat_age_s)
+        if changed or h.time_s - self._health_published_s >= 1.0:
+            self._link_connected = h.connected
+            self._health.publish(h)
+            self._health_published_s = h.time_s
+        return changed
+
     def _close_topics(self) -> None:
         """End every subscription (the backend is closing)."""
         for topic in (self._states, self._modes, self._landed, self._health):
             topic.close()
+
+
+def check_setpoint_finite(setpoint: Setpoint) -> None:
+    """``ValueError`` unless every coordinate and the yaw of ``setpoint`` are finite."""
+    values = (setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_rad)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"setpoint must be finite, got {setpoint!r}")
