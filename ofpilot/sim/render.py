@@ -20,25 +20,11 @@ from numba import njit
 
 from ofpilot.messages import CameraIntrinsics
 from ofpilot.sim.textures import MIP_LEVELS, TILE_PX, make_tile
-from ofpilot.sim.world import World
+from ofpilot.sim.world import World, rotation_ned_from_body
 
 _LIGHT = np.array([0.35, 0.55, 0.76])
 """Direction (NED) *towards* which faces are darkest; faces are shaded 0.7..1.0 by it."""
 BACKGROUND = 0
-
-
-def rotation_ned_from_body(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
-    """(3, 3) NED-from-FRD-body rotation, ZYX Euler angles."""
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def rotation_body_from_camera(*, mount_pitch_rad: float) -> np.ndarray:

@@ -186,15 +186,19 @@ class WorldSpec(_Strict):
         return self
 
 
-def _rot_ned(yaw_rad: float, pitch_rad: float, roll_rad: float) -> np.ndarray:
-    """World(NED)-from-local rotation, ZYX Euler (the aerospace convention)."""
+def rotation_ned_from_body(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """(3, 3) NED-from-local rotation, ZYX Euler angles (the aerospace convention): a body's
+    FRD axes, or a world solid's local axes."""
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,8 +278,10 @@ class World:
                     b.name,
                     np.array([c[0], c[1], -c[2]]),
                     # File pitch is nose-up positive; NED pitch about the east axis is too.
-                    _rot_ned(
-                        math.radians(b.yaw_deg), math.radians(b.pitch_deg), math.radians(b.roll_deg)
+                    rotation_ned_from_body(
+                        roll_rad=math.radians(b.roll_deg),
+                        pitch_rad=math.radians(b.pitch_deg),
+                        yaw_rad=math.radians(b.yaw_deg),
                     ),
                     np.array(s) / 2.0,
                     b.texture,
@@ -289,7 +295,7 @@ class World:
             slope_len = math.hypot(run, rise)
             pitch = math.atan2(rise, run)
             yaw = math.atan2(de, dn)
-            rot = _rot_ned(yaw, pitch, 0.0)
+            rot = rotation_ned_from_body(roll_rad=0.0, pitch_rad=pitch, yaw_rad=yaw)
             # Top-surface midpoint, then half a thickness down along the slab's local "down".
             top_mid = np.array(
                 [
