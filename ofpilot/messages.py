@@ -62,6 +62,43 @@ class BodyRates:
 
 
 @dataclass(frozen=True, slots=True)
+class Attitude:
+    """The vehicle's attitude at one instant: ZYX Euler angles of the FRD body in local NED,
+    rad, with the FRD body rates reported alongside, rad/s.
+
+    ``time_s`` is when the attitude was true (the autopilot's own sample time, mapped onto the
+    daemon's clock), not when the message arrived: derotation needs the rotation between two
+    frames' exposure times, and a loaded event loop can deliver a sample tens of ms late.
+    """
+
+    time_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    roll_rate_rad_s: float = 0.0
+    pitch_rate_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+    @property
+    def body_rates(self) -> BodyRates:
+        return BodyRates(self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s)
+
+    def is_finite(self) -> bool:
+        return all(
+            math.isfinite(v)
+            for v in (
+                self.time_s,
+                self.roll_rad,
+                self.pitch_rad,
+                self.yaw_rad,
+                self.roll_rate_rad_s,
+                self.pitch_rate_rad_s,
+                self.yaw_rate_rad_s,
+            )
+        )
+
+
+@dataclass(frozen=True, slots=True)
 class BodyVelocity:
     """Velocity in the FRD body frame (x forward, y right, z down), m/s."""
 

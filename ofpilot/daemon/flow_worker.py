@@ -28,7 +28,7 @@ import structlog
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import FlowEstimator
 from ofpilot.flow.config import FlowConfig
-from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
+from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
 log = structlog.get_logger("ofpilot.flow_worker")
 
@@ -54,21 +54,25 @@ def _update(
     t_s: float,
     body_rates: BodyRates | None,
     body_velocity: BodyVelocity | None,
+    attitude: Attitude | None = None,
 ) -> FlowSample | None:
     assert _estimator is not None, "worker not initialised"
-    return _estimator.update(prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity)
+    return _estimator.update(
+        prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity, attitude=attitude
+    )
 
 
 @dataclass(frozen=True, slots=True)
-class _Job:
+class FlowJob:
     prepared: np.ndarray
     t_s: float
     body_rates: BodyRates | None
     body_velocity: BodyVelocity | None = None
+    attitude: Attitude | None = None
 
 
-JobCallback = Callable[[np.ndarray, float, BodyRates | None, BodyVelocity | None], None]
-"""``on_job(prepared, t_s, body_rates, body_velocity)``."""
+JobCallback = Callable[[np.ndarray, float, FlowJob], None]
+"""``on_job(prepared, t_s, job)``: the job's body rates, velocity and attitude ride along."""
 
 
 class FlowWorker:
@@ -100,7 +104,7 @@ class FlowWorker:
         self._on_restart = on_restart
         self._max_restarts = max_restarts
         self._restart_window_s = restart_window_s
-        self._pending: _Job | None = None
+        self._pending: FlowJob | None = None
         self._wake = asyncio.Event()
         self._pool: ProcessPoolExecutor | None = None
         self._running = asyncio.Event()
@@ -117,15 +121,18 @@ class FlowWorker:
         t_s: float,
         body_rates: BodyRates | None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
     ) -> None:
-        """Offer a prepared frame with the FRD body rates (rad/s) and body velocity (m/s)
-        measured at its capture; never blocks. Replaces a frame still waiting."""
+        """Offer a prepared frame with the FRD body rates (rad/s), body velocity (m/s) and
+        attitude measured at its exposure; never blocks. Replaces a frame still waiting. With
+        ``attitude``, derotation uses the rotation between the attitudes of the two frames the
+        estimator pairs (a dropped frame in between does not matter)."""
         self.frames_submitted += 1
         if self._pending is not None:
             self.frames_dropped += 1
             if self.frames_dropped in (1, 10, 100) or self.frames_dropped % 1000 == 0:
                 log.warning("flow_frames_dropped", dropped=self.frames_dropped)
-        self._pending = _Job(prepared, t_s, body_rates, body_velocity)
+        self._pending = FlowJob(prepared, t_s, body_rates, body_velocity, attitude)
         self._wake.set()
 
     def _new_pool(self) -> ProcessPoolExecutor:
@@ -169,6 +176,7 @@ class FlowWorker:
                         job.t_s,
                         job.body_rates,
                         job.body_velocity,
+                        job.attitude,
                     )
                 except BrokenProcessPool as e:
                     self._crashed(e)
@@ -181,7 +189,7 @@ class FlowWorker:
                 if self._on_job is not None:
                     # The frames the estimator really consumed (not the dropped ones, not one
                     # lost to a crash or a shutdown mid-update), in order: what a replay feeds.
-                    self._on_job(job.prepared, job.t_s, job.body_rates, job.body_velocity)
+                    self._on_job(job.prepared, job.t_s, job)
                 if sample is None:
                     continue
                 self.samples += 1

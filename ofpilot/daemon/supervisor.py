@@ -27,12 +27,14 @@ import structlog
 
 from ofpilot.camera.capture import FrameSource, OpenCVCamera
 from ofpilot.config import OfpilotConfig
-from ofpilot.daemon.flow_worker import FlowWorker
+from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import prepare_frame
+from ofpilot.flow.attitude import AttitudeHistory
 from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
@@ -46,13 +48,22 @@ log = structlog.get_logger("ofpilot.daemon")
 
 Clock = Callable[[], float]
 
+ATTITUDE_WAIT_S = 0.1
+"""How long a frame may wait for the attitude stream to reach its exposure time, s."""
+
 
 class RecorderLike(Protocol):
     """The recorder methods the daemon writes (``ThreadedRecorder`` in production)."""
 
     def frame(self, t_s: float, image: Any) -> Any: ...
     def prepared_frame(
-        self, t_s: float, image: Any, *, body_rates: Any = None, body_velocity: Any = None
+        self,
+        t_s: float,
+        image: Any,
+        *,
+        body_rates: Any = None,
+        body_velocity: Any = None,
+        attitude: Any = None,
     ) -> Any: ...
     def flow_sample(self, sample: FlowSample) -> None: ...
     def guidance(self, output: Any, *, samples: Any = None, vehicle: Any = None) -> None: ...
@@ -88,6 +99,10 @@ class DaemonStats:
     commands: int = 0
     holds: dict[str, int] = field(default_factory=dict)
     engagements: int = 0
+    attitude_missing: int = 0
+    """Frames for which the attitude at exposure was unknown (derotation impossible)."""
+    attitude_waits: int = 0
+    """Frames that waited for the attitude stream to reach their exposure time."""
 
 
 class Daemon:
@@ -115,6 +130,8 @@ class Daemon:
         self._samples: list[FlowSample] = []
         self._climb_done = config.link.engage != "auto"
         self._engage_origin: VehicleState | None = None
+        self.attitudes = AttitudeHistory()
+        self._attitude_arrived = asyncio.Event()
         self.stopping = asyncio.Event()
         """Set when the shutdown trigger fires; the ordered shutdown has begun."""
         self.flow = FlowWorker(
@@ -138,16 +155,14 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.flow_sample(sample)
 
-    def _on_flow_job(
-        self,
-        prepared: Any,
-        t_s: float,
-        body_rates: BodyRates | None,
-        body_velocity: BodyVelocity | None,
-    ) -> None:
+    def _on_flow_job(self, prepared: Any, t_s: float, job: FlowJob) -> None:
         if self.recorder is not None:
             self.recorder.prepared_frame(
-                t_s, prepared, body_rates=body_rates, body_velocity=body_velocity
+                t_s,
+                prepared,
+                body_rates=job.body_rates,
+                body_velocity=job.body_velocity,
+                attitude=job.attitude,
             )
 
     def _on_flow_restart(self, t_s: float) -> None:
@@ -185,6 +200,45 @@ class Daemon:
             return BodyVelocity(math.nan, math.nan, math.nan)
         return None
 
+    async def _attitude_at(self, t_s: float) -> Attitude | None:
+        """The attitude at a frame's exposure time ``t_s``, from the attitude stream; waits up
+        to ``ATTITUDE_WAIT_S`` for the stream to reach ``t_s`` (it arrives after the frame when
+        telemetry is late). With derotation off: None. Derotation on and the attitude
+        unknown: a NaN attitude, so the sample is invalid and guidance holds -- never a
+        derotation by a guess."""
+        if not self.config.flow.derotate:
+            return None
+        deadline = self.clock() + ATTITUDE_WAIT_S
+        a = self.attitudes.at(t_s)
+        while a is None:
+            newest = self.attitudes.newest
+            if newest is not None and newest.time_s >= t_s:
+                break  # the stream is past t_s and still cannot vouch for it (a gap)
+            remaining = deadline - self.clock()
+            if remaining <= 0.0:
+                break
+            self.stats.attitude_waits += 1
+            self._attitude_arrived.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._attitude_arrived.wait(), remaining)
+            a = self.attitudes.at(t_s)
+        if a is None:
+            n = self.stats.attitude_missing = self.stats.attitude_missing + 1
+            if n in (1, 10, 100) or n % 1000 == 0:
+                newest = self.attitudes.newest
+                log.warning(
+                    "attitude_unknown_at_frame",
+                    frames=n,
+                    lag_s=None if newest is None else round(t_s - newest.time_s, 3),
+                )
+            return Attitude(t_s, math.nan, math.nan, math.nan)
+        return a
+
+    async def _attitude_stream(self) -> None:
+        async for a in self.link.attitudes():
+            self.attitudes.add(a)
+            self._attitude_arrived.set()
+
     async def _camera(self) -> None:
         async for frame in self.camera.frames():
             self.stats.frames += 1
@@ -194,6 +248,7 @@ class Daemon:
                 t_s=frame.t_s,
                 body_rates=self._rates_at(frame.t_s),
                 body_velocity=self._velocity_at(frame.t_s),
+                attitude=await self._attitude_at(frame.t_s),
             )
             if self.recorder is not None:
                 self.recorder.frame(frame.t_s, frame.image)
@@ -310,6 +365,7 @@ class Daemon:
                 tg.create_task(self.streamer.run(), name="streamer")
                 tg.create_task(self.flow.run(), name="flow-worker")
                 tg.create_task(self._telemetry(), name="telemetry")
+                tg.create_task(self._attitude_stream(), name="attitude")
                 tg.create_task(self._camera(), name="camera")
                 tg.create_task(self._guidance(), name="guidance")
                 tg.create_task(self._events(), name="events")

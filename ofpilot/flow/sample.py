@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ofpilot.flow import _kernels
+from ofpilot.flow.attitude import mean_body_rates
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.derotation import camera_rates_rad_s
 from ofpilot.flow.dis import create_dis, dis_flow
@@ -21,7 +22,7 @@ from ofpilot.flow.foe import window_split_for
 from ofpilot.flow.hs import solve
 from ofpilot.flow.validation import check_field, check_gray
 from ofpilot.flow.windows import window_statistics
-from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
+from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
 
 def _rates_finite(body_rates: BodyRates) -> bool:
@@ -250,7 +251,11 @@ class FlowEstimator:
     - non-finite body rates while ``config.derotate``: the flow is computed and the state
       advances, but the sample is not derotated and is marked invalid;
     - non-finite velocity while ``config.foe_split``: the same, the sample is marked invalid
-      (the balance and EOF halves cannot be placed).
+      (the balance and EOF halves cannot be placed);
+    - with ``attitude`` given (the attitude at each frame's exposure), the derotation rate of a
+      pair is the rotation between the two frames' attitudes over their dt
+      (``ofpilot.flow.attitude.mean_body_rates``), not one rate sample; a non-finite attitude
+      on either frame of the pair while ``config.derotate`` marks the sample invalid.
     """
 
     def __init__(
@@ -266,6 +271,7 @@ class FlowEstimator:
         self._prev: np.ndarray | None = None
         self._t_prev_s = 0.0
         self._field: tuple[np.ndarray, np.ndarray] | None = None
+        self._attitude_prev: Attitude | None = None
 
     @property
     def last_field(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -276,6 +282,7 @@ class FlowEstimator:
         """Forget the previous frame and the warm start."""
         self._prev = None
         self._field = None
+        self._attitude_prev = None
 
     def _intrinsics_for(self, w: int, h: int) -> CameraIntrinsics:
         k = self._scaled.get((w, h))
@@ -284,10 +291,11 @@ class FlowEstimator:
             self._scaled[(w, h)] = k
         return k
 
-    def _restart(self, frame: np.ndarray, t_s: float) -> None:
+    def _restart(self, frame: np.ndarray, t_s: float, attitude: Attitude | None) -> None:
         self._prev = frame
         self._t_prev_s = t_s
         self._field = None
+        self._attitude_prev = attitude
 
     def update(
         self,
@@ -296,10 +304,12 @@ class FlowEstimator:
         t_s: float,
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
     ) -> FlowSample | None:
         """Feed the next prepared frame taken at ``t_s`` (s), with the FRD body rates (rad/s)
-        and body velocity (m/s) measured at it; the sample of the pair it closes, or None for
-        the very first frame."""
+        and body velocity (m/s) measured at it, and optionally the attitude at its exposure
+        (then the pair's derotation uses the rotation between the two frames' attitudes); the
+        sample of the pair it closes, or None for the very first frame."""
         if not isinstance(prepared, np.ndarray) or prepared.ndim != 2:
             shape = getattr(prepared, "shape", None)
             raise ValueError(f"prepared must be a 2-D grayscale array, got shape {shape}")
@@ -318,11 +328,11 @@ class FlowEstimator:
                 t_prev_s=t_prev, t_curr_s=t_s, reason="frame contains NaN/inf", method=method
             )
         if self._prev is None:
-            self._restart(frame, t_s)
+            self._restart(frame, t_s, attitude)
             return None
         if frame.shape != self._prev.shape:
             old = self._prev.shape
-            self._restart(frame, t_s)
+            self._restart(frame, t_s, attitude)
             return invalid_sample(
                 t_prev_s=t_prev,
                 t_curr_s=t_s,
@@ -331,10 +341,17 @@ class FlowEstimator:
                 method=method,
             )
         if t_s <= self._t_prev_s:
-            self._restart(frame, t_s)
+            self._restart(frame, t_s, attitude)
             return invalid_sample(
                 t_prev_s=t_prev, t_curr_s=t_s, reason="non-positive dt", method=method
             )
+        attitude_prev, self._attitude_prev = self._attitude_prev, attitude
+        if attitude is not None:
+            # The rotation between the two exposures, not a rate sample near one of them.
+            if attitude.is_finite() and attitude_prev is not None and attitude_prev.is_finite():
+                body_rates = mean_body_rates(attitude_prev, attitude, float(t_s) - self._t_prev_s)
+            else:
+                body_rates = BodyRates(math.nan, math.nan, math.nan)
         bad_rates = body_rates is not None and not _rates_finite(body_rates)
         bad_velocity = body_velocity is not None and not body_velocity.is_finite()
         h, w = frame.shape
@@ -358,7 +375,11 @@ class FlowEstimator:
             return invalid_sample(
                 t_prev_s=sample.t_prev_s,
                 t_curr_s=sample.t_curr_s,
-                reason="body rates not finite: cannot derotate",
+                reason=(
+                    "attitude unknown at a frame of the pair: cannot derotate"
+                    if attitude is not None
+                    else "body rates not finite: cannot derotate"
+                ),
                 method=method,
             )
         if bad_velocity and self._config.foe_split:

@@ -25,11 +25,12 @@ from ofpilot.link.modes import (
     mode_name,
     offboard_mode,
 )
+from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.transport import Transport, make_transport
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
 from ofpilot.link.url import parse_url
-from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.messages import Attitude, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavlink")
 
@@ -100,6 +101,7 @@ class MavlinkLink(TelemetryTopics):
         self._t0 = clock()
         self._last_heartbeat_s = -math.inf
         self._attitude: Any = None
+        self._remote_clock = RemoteClock()
         self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self.bad_frames = 0
         self._streams_requested = False
@@ -243,13 +245,24 @@ class MavlinkLink(TelemetryTopics):
             )
         elif mtype == "ATTITUDE":
             self._attitude = msg
+            self._attitudes.publish(
+                Attitude(
+                    self._remote_clock.to_local(msg.time_boot_ms / 1000.0, received_s=now),
+                    float(msg.roll),
+                    float(msg.pitch),
+                    float(msg.yaw),
+                    float(msg.rollspeed),
+                    float(msg.pitchspeed),
+                    float(msg.yawspeed),
+                )
+            )
         elif mtype == "LOCAL_POSITION_NED":
             att = self._attitude
             if att is None:
                 return  # no pose without attitude: a VehicleState is all or nothing
             self._states.publish(
                 VehicleState(
-                    time_s=now,
+                    time_s=self._remote_clock.to_local(msg.time_boot_ms / 1000.0, received_s=now),
                     north_m=float(msg.x),
                     east_m=float(msg.y),
                     down_m=float(msg.z),

@@ -20,10 +20,11 @@ import structlog
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import AutopilotKind
+from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
-from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.messages import Attitude, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavsdk")
 
@@ -89,6 +90,7 @@ class MavsdkLink(TelemetryTopics):
         self._subs: list[tuple[Callable[[Any], None], Any]] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._attitude: Any = None
+        self._remote_clock = RemoteClock()
         self._rates: Any = None
         self._armed = False
         self._mode = "UNKNOWN"
@@ -213,6 +215,20 @@ class MavsdkLink(TelemetryTopics):
 
     def _on_attitude(self, att: Any) -> None:
         self._attitude = att
+        rates = self._rates
+        if rates is None:
+            return  # an Attitude carries its rates (extrapolation uses them)
+        self._attitudes.publish(
+            Attitude(
+                self._remote_clock.to_local(att.timestamp_us / 1e6, received_s=self._clock()),
+                math.radians(att.roll_deg),
+                math.radians(att.pitch_deg),
+                math.radians(att.yaw_deg),
+                float(rates.roll_rad_s),
+                float(rates.pitch_rad_s),
+                float(rates.yaw_rad_s),
+            )
+        )
 
     def _on_rates(self, rates: Any) -> None:
         self._rates = rates

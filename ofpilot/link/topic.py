@@ -11,7 +11,7 @@ import structlog
 
 if TYPE_CHECKING:
     from ofpilot.link.types import LandedStatus, LinkHealth, ModeStatus
-    from ofpilot.messages import Setpoint, VehicleState
+    from ofpilot.messages import Attitude, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link")
 
@@ -65,7 +65,7 @@ class Topic(Generic[T]):
 
 
 class TelemetryTopics:
-    """The four telemetry streams every backend publishes, and the subscriptions the
+    """The five telemetry streams every backend publishes, and the subscriptions the
     ``AutopilotLink`` protocol promises on them (a base class of both backends)."""
 
     def __init__(self) -> None:
@@ -76,9 +76,13 @@ class TelemetryTopics:
         self._modes: Topic[ModeStatus] = Topic("mode")
         self._landed: Topic[LandedStatus] = Topic("landed")
         self._health: Topic[LinkHealth] = Topic("link_health")
+        self._attitudes: Topic[Attitude] = Topic("attitude", depth=256)
 
     def vehicle_states(self) -> AsyncIterator[VehicleState]:
         return self._states.subscribe()
+
+    def attitudes(self) -> AsyncIterator[Attitude]:
+        return self._attitudes.subscribe()
 
     def mode_statuses(self) -> AsyncIterator[ModeStatus]:
         return self._modes.subscribe()
@@ -114,7 +118,7 @@ class TelemetryTopics:
 
     def _close_topics(self) -> None:
         """End every subscription (the backend is closing)."""
-        for topic in (self._states, self._modes, self._landed, self._health):
+        for topic in (self._states, self._attitudes, self._modes, self._landed, self._health):
             topic.close()
 
 

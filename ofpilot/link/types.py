@@ -11,23 +11,100 @@ from types import TracebackType
 from typing import Literal, Protocol
 
 from ofpilot.errors import OfpilotError
-from ofpilot.link.modes import AutopilotKind
-from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.link.modes import AutopilotKind, mode_name
+from ofpilot.messages import Attitude, Setpoint, VehicleState
 
 LandedKind = Literal["undefined", "on_ground", "in_air", "takeoff", "landing"]
 
 
+MAV_STATE_CRITICAL = 5
+MAV_STATE_EMERGENCY = 6
+
+
 @dataclass(frozen=True, slots=True)
 class ModeStatus:
-    """Flight mode and arming as the autopilot's heartbeat reports them.
+    """Flight mode and arming as the autopilot reports them: one item per HEARTBEAT and, on
+    PX4, one per CURRENT_MODE (each carries the latest of the other message's fields).
 
     ``custom_mode`` is the raw MAVLink value, or -1 where the backend does not expose it.
+    ``intended_mode`` is the mode the user last asked for (CURRENT_MODE
+    ``intended_custom_mode``, PX4's ``nav_state_user_intention``): in a PX4 failsafe ``mode``
+    changes and ``intended_mode`` stays; an operator's switch changes both. None where it is
+    not known (no recent CURRENT_MODE: older PX4, ArduPilot, or an intended mode of 0).
+    ``system_status`` is HEARTBEAT ``system_status`` (MAV_STATE), None where not known; PX4
+    reports MAV_STATE_CRITICAL (5) while a failsafe is active, ACTIVE (4) otherwise.
     """
 
     time_s: float
     mode: str
     armed: bool
     custom_mode: int = -1
+    intended_mode: str | None = None
+    system_status: int | None = None
+
+    @property
+    def failsafe(self) -> bool | None:
+        """Whether the heartbeat says a failsafe is active (CRITICAL / EMERGENCY); None if
+        the status is not known."""
+        if self.system_status is None:
+            return None
+        return self.system_status in (MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY)
+
+
+class ModeReports:
+    """Turns HEARTBEAT and CURRENT_MODE into ``ModeStatus`` items (both backends use it).
+
+    A CURRENT_MODE item takes arming and ``system_status`` from the last heartbeat (none
+    before the first one); a heartbeat item takes ``intended_mode`` from the last
+    CURRENT_MODE, if that is at most ``intended_max_age_s`` old (PX4 sends it at 0.5 Hz by
+    default, at the 5 Hz ofpilot asks for otherwise): an intended mode older than that is
+    not known any more.
+    """
+
+    def __init__(self, kind: AutopilotKind, *, intended_max_age_s: float = 3.0) -> None:
+        self.kind = kind
+        self.intended_max_age_s = intended_max_age_s
+        self._armed: bool | None = None
+        self._status: int | None = None
+        self._intended: tuple[str, float] | None = None  # (mode name, time)
+
+    def _intended_now(self, now: float) -> str | None:
+        i = self._intended
+        if i is None or now - i[1] > self.intended_max_age_s:
+            return None
+        return i[0]
+
+    def heartbeat(
+        self, now: float, *, custom_mode: int, armed: bool, system_status: int | None
+    ) -> ModeStatus:
+        self._armed, self._status = armed, system_status
+        return ModeStatus(
+            now,
+            mode_name(self.kind, custom_mode),
+            armed,
+            custom_mode,
+            self._intended_now(now),
+            system_status,
+        )
+
+    def current_mode(
+        self, now: float, *, custom_mode: int, intended_custom_mode: int
+    ) -> ModeStatus | None:
+        """The item for a CURRENT_MODE (None before the first heartbeat: arming unknown)."""
+        if intended_custom_mode > 0:
+            self._intended = (mode_name(self.kind, intended_custom_mode), now)
+        else:  # 0: the autopilot does not say
+            self._intended = None
+        if self._armed is None:
+            return None
+        return ModeStatus(
+            now,
+            mode_name(self.kind, custom_mode),
+            self._armed,
+            custom_mode,
+            self._intended_now(now),
+            self._status,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,8 +169,13 @@ class AutopilotLink(Protocol):
         """Pose, velocity, attitude and body rates in local NED, as they arrive."""
         ...
 
+    def attitudes(self) -> AsyncIterator[Attitude]:
+        """Every attitude sample (~100 Hz on PX4), stamped with the time it was true (the
+        autopilot's sample time on the local clock, ``ofpilot.link.timesync``)."""
+        ...
+
     def mode_statuses(self) -> AsyncIterator[ModeStatus]:
-        """One item per heartbeat."""
+        """One item per autopilot heartbeat and (PX4) per CURRENT_MODE (``ModeReports``)."""
         ...
 
     def landed_statuses(self) -> AsyncIterator[LandedStatus]: ...

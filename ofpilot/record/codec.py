@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     Command,
@@ -249,6 +250,7 @@ BODY_RATES_SCHEMA: dict[str, Any] = {
         "t_s": {"type": "number"},
         "body_rates": dataclass_schema(BodyRates),
         "body_velocity": dataclass_schema(BodyVelocity),
+        "attitude": dataclass_schema(Attitude),
     },
 }
 

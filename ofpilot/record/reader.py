@@ -24,6 +24,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from ofpilot.errors import OfpilotError
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
@@ -88,6 +89,7 @@ class FlowInput:
     t_s: float
     body_rates: BodyRates | None
     body_velocity: BodyVelocity | None = None
+    attitude: Attitude | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,10 +137,12 @@ def _decode_json(topic: str, data: bytes) -> Any:
     if topic == codec.TOPIC_BODY_RATES:
         rates = d.get("body_rates")
         velocity = d.get("body_velocity")
+        attitude = d.get("attitude")
         return FlowInput(
             float(d["t_s"]),
             codec.from_dict(BodyRates, rates) if rates is not None else None,
             codec.from_dict(BodyVelocity, velocity) if velocity is not None else None,
+            codec.from_dict(Attitude, attitude) if attitude is not None else None,
         )
     if topic == codec.TOPIC_WAYPOINTS:
         wps = tuple(codec.from_dict(Waypoint, w) for w in d["waypoints"])

@@ -33,6 +33,7 @@ from ofpilot.errors import ConfigError, OfpilotError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
@@ -71,6 +72,7 @@ class _Estimator(Protocol):
         t_s: float,
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
     ) -> FlowSample | None: ...
 
 
@@ -360,10 +362,21 @@ def replay_log(
     pending: Frame | None = None
     flow_compared = flow_mismatches = 0
 
-    def run(frame: Frame, rates: BodyRates | None, velocity: BodyVelocity | None = None) -> None:
+    def run(
+        frame: Frame,
+        rates: BodyRates | None,
+        velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
+    ) -> None:
         nonlocal frames
         frames += 1
-        s = estimator.update(frame.image(), t_s=frame.t_s, body_rates=rates, body_velocity=velocity)
+        s = estimator.update(
+            frame.image(),
+            t_s=frame.t_s,
+            body_rates=rates,
+            body_velocity=velocity,
+            attitude=attitude,
+        )
         if s is not None:
             replayed[s.t_curr_s] = s
 
@@ -381,8 +394,10 @@ def replay_log(
                 run(pending, None)
             pending = v
         elif isinstance(v, FlowInput):
-            if pending is not None and pending.t_s == v.t_s:
-                run(pending, v.body_rates, v.body_velocity)
+            if pending is not None and codec.time_ns(pending.t_s) == codec.time_ns(v.t_s):
+                # The JSON record keeps the exact float time; the image stamp is ns-rounded.
+                exact = dataclasses.replace(pending, t_s=v.t_s)
+                run(exact, v.body_rates, v.body_velocity, v.attitude)
                 pending = None
         elif isinstance(v, FlowSample):
             recorded[v.t_curr_s] = v

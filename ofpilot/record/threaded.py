@@ -23,6 +23,7 @@ import numpy as np
 import structlog
 
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
@@ -251,11 +252,12 @@ class ThreadedRecorder:
         *,
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
     ) -> None:
         self._submit(
             "prepared_frame",
             (t_s, np.array(gray, copy=True)),
-            {"body_rates": body_rates, "body_velocity": body_velocity},
+            {"body_rates": body_rates, "body_velocity": body_velocity, "attitude": attitude},
         )
 
     def flow_sample(

@@ -42,6 +42,7 @@ from mcap.writer import CompressionType, Writer
 
 from ofpilot import __version__
 from ofpilot.messages import (
+    Attitude,
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
@@ -447,11 +448,12 @@ class Recorder:
         *,
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Attitude | None = None,
         log_time_s: float | None = None,
     ) -> None:
         """The exact processed frame the flow consumed (uint8 (H, W)), lossless PNG on
-        ``/flow/prepared``, plus the body rates and body velocity handed to the flow step with
-        it on ``/flow/body_rates`` (replay feeds all three back bit for bit)."""
+        ``/flow/prepared``, plus the body rates, body velocity and exposure attitude handed to
+        the flow step with it on ``/flow/body_rates`` (replay feeds them back bit for bit)."""
         if not self._cfg.prepared_frames:
             return
         _check_image(gray, name="prepared frame", gray_only=True)
@@ -459,13 +461,15 @@ class Recorder:
         if not ok:
             raise ValueError(f"PNG encoding failed for a frame of shape {gray.shape}")
         self._image(codec.TOPIC_PREPARED, t_s, buf.tobytes(), "png", log_time_s)
-        if body_rates is not None or body_velocity is not None:
+        if body_rates is not None or body_velocity is not None or attitude is not None:
             ns = codec.time_ns(t_s)
             record: dict[str, object] = {"t_s": t_s}
             if body_rates is not None:
                 record["body_rates"] = codec.to_dict(body_rates)
             if body_velocity is not None:
                 record["body_velocity"] = codec.to_dict(body_velocity)
+            if attitude is not None:
+                record["attitude"] = codec.to_dict(attitude)
             data = codec.dumps(record)
             self._write(
                 codec.TOPIC_BODY_RATES, data, publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)

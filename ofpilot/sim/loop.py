@@ -30,6 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ofpilot.flow import FlowEstimator, prepare_frame
+from ofpilot.flow.attitude import mean_body_rates_between
 from ofpilot.guidance import Guidance, project_setpoint
 from ofpilot.guidance.aggregate import HoldReason
 from ofpilot.messages import (
@@ -146,18 +147,6 @@ class RunResult:
             f"{self.u_turns} U-turns, yaw-rate sign changes "
             f"{self.yaw_rate_sign_changes_per_min:.1f}/min, {self.real_time_factor:.0f}x real time"
         )
-
-
-def _body_rates(r_prev: np.ndarray, r_curr: np.ndarray, dt_s: float) -> BodyRates:
-    """Mean FRD body rates over a frame interval from the two attitudes (what an integrating
-    gyro reports), rad/s."""
-    rel = r_prev.T @ r_curr
-    cos_a = max(-1.0, min(1.0, (np.trace(rel) - 1.0) / 2.0))
-    angle = math.acos(cos_a)
-    w = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
-    s = math.sin(angle)
-    vec = w * (0.5 if angle < 1e-9 else angle / (2.0 * s))
-    return BodyRates(float(vec[0] / dt_s), float(vec[1] / dt_s), float(vec[2] / dt_s))
 
 
 def _every(base_hz: float, hz: float) -> int:
@@ -279,7 +268,11 @@ def run_flight(
             rot = rotation_ned_from_body(
                 roll_rad=state.roll_rad, pitch_rad=state.pitch_rad, yaw_rad=state.yaw_rad
             )
-            rates = _body_rates(prev_rot, rot, t - prev_frame_t) if prev_rot is not None else None
+            rates = (
+                mean_body_rates_between(prev_rot, rot, t - prev_frame_t)
+                if prev_rot is not None
+                else None
+            )
             if rates is not None and cfg.sim.gyro_noise_sd_rad_s > 0:
                 n = rng_gyro.normal(0.0, cfg.sim.gyro_noise_sd_rad_s, 3)
                 rates = BodyRates(

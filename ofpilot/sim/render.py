@@ -18,9 +18,10 @@ import math
 import numpy as np
 from numba import njit
 
+from ofpilot.flow.attitude import rotation_ned_from_body
 from ofpilot.messages import CameraIntrinsics
 from ofpilot.sim.textures import MIP_LEVELS, TILE_PX, make_tile
-from ofpilot.sim.world import World, rotation_ned_from_body
+from ofpilot.sim.world import World
 
 _LIGHT = np.array([0.35, 0.55, 0.76])
 """Direction (NED) *towards* which faces are darkest; faces are shaded 0.7..1.0 by it."""

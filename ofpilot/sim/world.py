@@ -37,6 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from ofpilot.config import format_validation_error
 from ofpilot.errors import OfpilotError
+from ofpilot.flow.attitude import rotation_ned_from_body
 from ofpilot.messages import Waypoint
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -184,21 +185,6 @@ class WorldSpec(_Strict):
         if not (self.boxes or self.ramps or self.planes):
             raise ValueError("a world needs at least one box, ramp or plane")
         return self
-
-
-def rotation_ned_from_body(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
-    """(3, 3) NED-from-local rotation, ZYX Euler angles (the aerospace convention): a body's
-    FRD axes, or a world solid's local axes."""
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 @dataclass(frozen=True, slots=True)

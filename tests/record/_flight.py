@@ -75,6 +75,7 @@ class FakeEstimator:
         t_s: float,
         body_rates: BodyRates | None = None,
         body_velocity: BodyVelocity | None = None,
+        attitude: Any = None,
     ) -> FlowSample | None:
         prev, prev_t = self._prev, self._prev_t
         self._prev, self._prev_t = prepared.astype(np.float64), t_s

@@ -127,7 +127,13 @@ def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> N
             self.rec, self.est = rec, FakeEstimator()
 
         def update(
-            self, prepared: Any, *, t_s: float, body_rates: Any = None, body_velocity: Any = None
+            self,
+            prepared: Any,
+            *,
+            t_s: float,
+            body_rates: Any = None,
+            body_velocity: Any = None,
+            attitude: Any = None,
         ) -> Any:
             if t_s == 12.0:
                 self.est = FakeEstimator()
