@@ -12,7 +12,15 @@ from ofpilot.errors import ConfigError
 from ofpilot.logs import configure_logging
 
 # Each module under ofpilot.commands adds its subcommand(s) with register(subparsers).
-COMMAND_MODULES: tuple[str, ...] = ("config", "bench", "log", "sim", "run", "fake_autopilot")
+COMMAND_MODULES: tuple[str, ...] = (
+    "config",
+    "bench",
+    "log",
+    "sim",
+    "sitl",
+    "run",
+    "fake_autopilot",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

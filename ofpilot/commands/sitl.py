@@ -1,0 +1,171 @@
+"""``ofpilot sitl fly | table``: real flights through the daemon against a real autopilot."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from ofpilot.sim.world import WorldError, load_world
+
+AUTOPILOT_HELP = (
+    "fake = ofpilot fake-autopilot (PX4 personality); px4 = PX4 SITL with SIH from the "
+    "build in $PX4_DIR; ardupilot = ArduCopter SITL from the build in $ARDUPILOT_DIR"
+)
+
+
+def register(sub: Any) -> None:
+    s = sub.add_parser(
+        "sitl",
+        help="real flights: the daemon against the fake autopilot, PX4 SIH or ArduCopter SITL",
+        description="Fly the simulator's worlds through the real daemon (ofpilot run: camera "
+        "rendered from the pose the autopilot reports, flow worker process, guidance, setpoint "
+        "streamer) against a fresh autopilot per flight. A scripted ground station takes off, "
+        "flies to the seeded start pose and switches into OFFBOARD / GUIDED (the operator "
+        "engage); collisions and the goal are judged from the autopilot's reported pose "
+        "against the world, with sim table's boundary and start poses.",
+    )
+    ss = s.add_subparsers(dest="sitl_command", metavar="SUBCOMMAND", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--autopilot",
+            choices=["fake", "px4", "ardupilot"],
+            default="fake",
+            help=AUTOPILOT_HELP + " (default: fake)",
+        )
+        p.add_argument(
+            "--time-limit",
+            type=float,
+            metavar="S",
+            help="flight time limit after the engage, s (default: the world's)",
+        )
+        p.add_argument(
+            "--set",
+            metavar="SECTION.KEY=VALUE",
+            action="append",
+            default=[],
+            help="override one daemon setting, value in TOML syntax (repeatable), e.g. "
+            "--set link.reproject_setpoint=true",
+        )
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    f = ss.add_parser("fly", help="one flight; keeps every log in --out")
+    f.add_argument("--world", default="l-shape", help="world to fly (default l-shape)")
+    f.add_argument("--seed", type=int, default=0, help="start-pose seed (as sim table's)")
+    f.add_argument("--instance", type=int, default=0, help="autopilot instance (shifts ports)")
+    f.add_argument("--out", metavar="DIR", required=True, help="where the logs go")
+    common(f)
+    f.set_defaults(func=fly_cmd)
+
+    t = ss.add_parser("table", help="N flights per world, in the shape of sim table")
+    t.add_argument("--runs", type=int, default=20, help="flights per world (default 20)")
+    t.add_argument(
+        "--worlds", nargs="+", metavar="WORLD", default=["l-shape", "t-junction", "ramp", "complex"]
+    )
+    t.add_argument("--seed0", type=int, default=0, help="flight i uses seed SEED0 + i")
+    t.add_argument(
+        "--parallel", type=int, default=2, help="autopilot instances side by side (default 2)"
+    )
+    t.add_argument("--instance0", type=int, default=0, help="first instance number (ports)")
+    t.add_argument("--out", metavar="DIR", help="keep every flight's logs and table.json here")
+    common(t)
+    t.set_defaults(func=table_cmd)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    from ofpilot.commands.sim import _parse_set
+
+    return _parse_set(args.set)
+
+
+def _check(args: argparse.Namespace, worlds: list[str]) -> str | None:
+    from ofpilot.sitl.autopilots import available
+
+    for w in worlds:
+        try:
+            load_world(w)
+        except WorldError as e:
+            return f"invalid world:\n{e}"
+    return available(args.autopilot)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+def fly_cmd(args: argparse.Namespace) -> int:
+    from ofpilot.sitl.flight import FlightSpec, fly
+
+    why = _check(args, [args.world])
+    if why:
+        print(f"ofpilot sitl: {why}", file=sys.stderr)
+        return 2
+    r = fly(
+        FlightSpec(
+            world=args.world,
+            seed=args.seed,
+            autopilot=args.autopilot,
+            instance=args.instance,
+            out_dir=Path(args.out),
+            time_limit_s=args.time_limit,
+            daemon_overrides=_overrides(args),
+        )
+    )
+    if args.json:
+        print(json.dumps(_clean(asdict(r))))
+    else:
+        s = r.summary
+        print(
+            f"{s.world} seed {s.seed} against {r.autopilot}: {s.status} after "
+            f"{s.flight_time_s:.1f} s, min distance {s.min_distance_m:.2f} m, engaged at "
+            f"{r.engage_altitude_m:.2f} m, holds {r.holds or 'none'}, stream jitter p99 "
+            f"{r.stream_jitter_p99_ms:.1f} ms; log {r.log_path}"
+            + (f"; {r.error}" if r.error else "")
+        )
+    return 0 if s.status != "error" else 1
+
+
+def table_cmd(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ofpilot.sitl.table import format_real_table, run_real_table
+
+    why = _check(args, args.worlds)
+    if why:
+        print(f"ofpilot sitl: {why}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else None
+    with tqdm(
+        total=args.runs * len(args.worlds), unit="flight", file=sys.stderr, desc="sitl table"
+    ) as bar:
+        table = run_real_table(
+            autopilot=args.autopilot,
+            runs=args.runs,
+            worlds=args.worlds,
+            seed0=args.seed0,
+            parallel=args.parallel,
+            out_dir=out,
+            instance0=args.instance0,
+            time_limit_s=args.time_limit,
+            daemon_overrides=_overrides(args),
+            on_done=lambda r: bar.update(1),
+        )
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table.json").write_text(json.dumps(_clean(table), indent=2))
+    if args.json:
+        print(json.dumps(_clean({k: v for k, v in table.items() if k != "flights"})))
+    else:
+        print(format_real_table(table))
+    return 0

@@ -1,0 +1,239 @@
+"""The autopilots a real flight runs against, each a process of its own on its own ports.
+
+* ``fake`` -- ``ofpilot fake-autopilot`` (PX4 personality), started at the flight's start pose;
+* ``px4`` -- PX4 SITL with its SIH quadrotor from a build in ``PX4_DIR`` (no Gazebo);
+* ``ardupilot`` -- ArduCopter SITL from a build in ``ARDUPILOT_DIR``.
+
+Instance ``N`` shifts every port (as PX4's ``-i N`` and ArduPilot's ``-I N`` do), so several
+flights run side by side. Only processes started here are stopped here, by their own pid
+(process group); nothing is killed by name. The builds are the user's: nothing here builds
+them (README: "Flying against PX4 SITL / ArduPilot SITL").
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Literal
+
+AutopilotName = Literal["fake", "px4", "ardupilot"]
+
+PX4_SIH_AUTOSTART = 10040
+"""SYS_AUTOSTART of PX4's SIH quadrotor airframe (``sihsim_quadx``)."""
+
+
+class AutopilotUnavailable(RuntimeError):
+    """No build of that autopilot here (its ``*_DIR`` unset or wrong): says what to set."""
+
+
+@dataclass(frozen=True, slots=True)
+class Ports:
+    """Where the daemon and the ground station reach one autopilot instance."""
+
+    daemon_url: str
+    """``link.url`` for the daemon, as a user writes it."""
+    gcs_url: str
+    """pymavlink URL of the ground-station link."""
+    gcs_accept_port: int | None = None
+    """Source port of this instance's ground-station frames (a shared UDP port)."""
+
+
+def px4_dir() -> Path:
+    """The PX4 build to fly against: ``$PX4_DIR`` (a PX4-Autopilot tree with
+    ``build/px4_sitl_default`` built)."""
+    d = os.environ.get("PX4_DIR")
+    if not d:
+        raise AutopilotUnavailable(
+            "PX4_DIR is not set (a PX4-Autopilot tree with px4_sitl_default built)"
+        )
+    build = Path(d) / "build" / "px4_sitl_default"
+    if not (build / "bin" / "px4").is_file():
+        raise AutopilotUnavailable(
+            f"PX4_DIR={d}: no {build / 'bin' / 'px4'} (build px4_sitl_default)"
+        )
+    return Path(d)
+
+
+def ardupilot_dir() -> Path:
+    """The ArduPilot build to fly against: ``$ARDUPILOT_DIR`` (an ardupilot tree with
+    ``build/sitl/bin/arducopter`` built)."""
+    d = os.environ.get("ARDUPILOT_DIR")
+    if not d:
+        raise AutopilotUnavailable(
+            "ARDUPILOT_DIR is not set (an ardupilot tree with the sitl copter built)"
+        )
+    binary = Path(d) / "build" / "sitl" / "bin" / "arducopter"
+    if not binary.is_file():
+        raise AutopilotUnavailable(
+            f"ARDUPILOT_DIR={d}: no {binary} (./waf configure --board sitl && ./waf copter)"
+        )
+    return Path(d)
+
+
+def available(name: AutopilotName) -> str | None:
+    """None when ``name`` can be flown here, else the reason it cannot."""
+    try:
+        if name == "px4":
+            px4_dir()
+        elif name == "ardupilot":
+            ardupilot_dir()
+    except AutopilotUnavailable as e:
+        return str(e)
+    return None
+
+
+class AutopilotProcess:
+    """One running autopilot instance; ``stop`` ends it (SIGTERM, then SIGKILL)."""
+
+    kind: Literal["px4", "ardupilot"]
+
+    def __init__(self, name: AutopilotName, instance: int, workdir: Path) -> None:
+        self.name = name
+        self.instance = instance
+        self.workdir = workdir
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._log: IO[bytes] | None = None
+        self.kind = "ardupilot" if name == "ardupilot" else "px4"
+
+    def _spawn(self, argv: list[str], *, cwd: Path, env: dict[str, str] | None = None) -> None:
+        self._log = (self.workdir / f"{self.name}.log").open("wb")
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=cwd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # its own process group: stopped as a whole, by pid
+        )
+
+    def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
+        raise NotImplementedError
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        p = self.proc
+        if p is not None and p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+            try:
+                p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout_s)
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+
+class FakeProcess(AutopilotProcess):
+    """``ofpilot fake-autopilot`` at the start pose; its ground-station link on its own port."""
+
+    def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
+        n = self.instance
+        offboard_local, offboard_remote = 24580 + n, 24540 + n
+        gcs_local, gcs_remote = 28570 + n, 24650 + n
+        self._spawn(
+            [
+                sys.executable,
+                "-m",
+                "ofpilot",
+                "fake-autopilot",
+                "--listen",
+                f"127.0.0.1:{offboard_local}",
+                "--remote",
+                f"127.0.0.1:{offboard_remote}",
+                "--gcs-listen",
+                f"127.0.0.1:{gcs_local}",
+                "--gcs-remote",
+                f"127.0.0.1:{gcs_remote}",
+                "--start",
+                f"{north_m!r},{east_m!r},{yaw_rad!r}",
+                "--seed",
+                str(seed),
+            ],
+            cwd=self.workdir,
+        )
+        return Ports(f"udp://:{offboard_remote}", f"udpin:127.0.0.1:{gcs_remote}")
+
+
+class Px4Process(AutopilotProcess):
+    """PX4 SITL (SIH quadrotor, instance ``N``) from ``PX4_DIR``, in its own working directory.
+
+    Ports (PX4's own scheme): offboard-API link 14580+N -> 14540+N (the daemon's), ground
+    station 18570+N -> 14550 (shared by every instance; frames told apart by source port).
+    """
+
+    def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
+        root = px4_dir()
+        build = root / "build" / "px4_sitl_default"
+        n = self.instance
+        rootfs = self.workdir / "px4-rootfs"
+        rootfs.mkdir(exist_ok=True)
+        env = dict(os.environ)
+        env.update(
+            PX4_SYS_AUTOSTART=str(PX4_SIH_AUTOSTART),
+            PX4_SIMULATOR="sihsim",
+            PX4_SIM_MODEL="sihsim_quadx",
+            HEADLESS="1",
+        )
+        self._spawn(
+            [str(build / "bin" / "px4"), "-i", str(n), "-d", str(build / "etc")],
+            cwd=rootfs,
+            env=env,
+        )
+        return Ports(
+            f"udp://:{14540 + n}", "udpin:127.0.0.1:14550", gcs_accept_port=18570 + n
+        )
+
+
+class ArduPilotProcess(AutopilotProcess):
+    """ArduCopter SITL (instance ``N``) from ``ARDUPILOT_DIR``, GPS on (its default): SERIAL0
+    TCP 5760+10N for the daemon, SERIAL1 5762+10N for the ground station."""
+
+    def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
+        root = ardupilot_dir()
+        n = self.instance
+        defaults = root / "Tools" / "autotest" / "default_params" / "copter.parm"
+        home = "-35.363262,149.165237,584,0"
+        self._spawn(
+            [
+                str(root / "build" / "sitl" / "bin" / "arducopter"),
+                "--model",
+                "+",
+                "--speedup",
+                "1",
+                "--defaults",
+                str(defaults),
+                "-I",
+                str(n),
+                "--home",
+                home,
+            ],
+            cwd=self.workdir,
+        )
+        return Ports(f"tcp://127.0.0.1:{5760 + 10 * n}", f"tcp:127.0.0.1:{5762 + 10 * n}")
+
+
+def make(name: AutopilotName, instance: int, workdir: Path) -> AutopilotProcess:
+    cls = {"fake": FakeProcess, "px4": Px4Process, "ardupilot": ArduPilotProcess}[name]
+    return cls(name, instance, workdir)
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A fresh working directory for one flight's processes."""
+    return Path(tempfile.mkdtemp(prefix=prefix))
+
+
+def remove(path: Path) -> None:
+    shutil.rmtree(path, ignore_errors=True)

@@ -1,0 +1,425 @@
+"""One real flight: an autopilot process, the daemon as a user runs it (``ofpilot run``, its
+own processes, clocks and latencies), a scripted ground station, and a referee.
+
+The sequence, as an operator flies it:
+
+1. the autopilot starts (the fake at the flight's start pose; a SITL at its origin);
+2. the daemon starts with ``camera.source = "sim:WORLD"`` (the world at the autopilot's local
+   origin, rendered from the pose it reports), the world's goal as its mission in the local
+   frame, ``engage = "operator"``;
+3. the ground station sets the safety parameters, arms, takes off to the start height and (a
+   SITL) flies to the start pose -- PX4 with DO_REPOSITION in Hold, ArduCopter with a GUIDED
+   position target, then LOITER;
+4. the operator engages: OFFBOARD (PX4) / GUIDED (ArduCopter);
+5. the referee judges every reported pose (``Judge``) until the goal, a collision or the
+   world's time limit; then the daemon gets SIGTERM (its final hold), and everything stops.
+
+The start pose is drawn as ``sim table`` draws it for the same seed (``World.sample_start``
+with ``default_rng([seed, 0])``), so the two tables fly the same starts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import structlog
+
+from ofpilot.sim.config import SimConfig
+from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
+from ofpilot.sim.table import RunSummary
+from ofpilot.sim.world import World, load_world
+from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, make
+from ofpilot.sitl.ground import GroundStation, GroundStationError
+from ofpilot.sitl.judge import Judge
+
+log = structlog.get_logger("ofpilot.sitl")
+
+EARTH_RADIUS_M = 6_378_137.0
+
+
+@dataclass(frozen=True, slots=True)
+class FlightSpec:
+    """What to fly: world, seed, autopilot and instance (ports), where to keep the logs."""
+
+    world: str
+    seed: int
+    autopilot: AutopilotName = "fake"
+    instance: int = 0
+    out_dir: Path | None = None
+    """Keep the daemon's MCAP log and every process's output here (None: a scratch folder,
+    removed after the flight)."""
+    time_limit_s: float | None = None
+    """Flight time limit from the engage, s (None: the world's)."""
+    daemon_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """TOML sections merged into the daemon's configuration (e.g. ``{"link": {...}}``)."""
+    boot_timeout_s: float = 90.0
+
+
+@dataclass
+class FlightResult:
+    """A flight as ``sim table`` counts it (``summary``), plus what only the real loop has."""
+
+    summary: RunSummary
+    autopilot: str
+    holds: dict[str, int] = field(default_factory=dict)
+    stream_jitter_p99_ms: float = math.nan
+    engage_altitude_m: float = math.nan
+    daemon_rc: int | None = None
+    error: str | None = None
+    """Set when the flight could not be flown as scripted (the status is then ``error``)."""
+    log_path: str | None = None
+    setup_s: float = 0.0
+
+
+def start_pose(world: World, seed: int) -> tuple[float, float, float, float]:
+    """(north_m, east_m, down_m, yaw_rad) of run ``seed``, drawn as ``sim table`` does."""
+    p = world.sample_start(np.random.default_rng([seed, 0]))
+    return p.north_m, p.east_m, p.down_m, p.yaw_rad
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def daemon_config(
+    spec: FlightSpec, world: World, *, daemon_url: str, kind: str, record_dir: Path
+) -> dict[str, dict[str, Any]]:
+    """The daemon's configuration for this flight: the simulator's camera, flow and guidance
+    (so the two tables fly the same law), the world's goal in the local frame."""
+    sim = SimConfig()
+    cam = sim.camera.model_dump(exclude_none=True)
+    cam.update(
+        source=f"sim:{spec.world}",
+        width_px=sim.sim.render_width_px,
+        height_px=sim.sim.render_height_px,
+    )
+    cam.pop("fx_px", None)
+    goal = world.waypoints[-1]
+    sections: dict[str, dict[str, Any]] = {
+        "camera": cam,
+        "link": {
+            "url": daemon_url,
+            "autopilot": kind,
+            "engage": "operator",
+            "setpoint_frame": "local",
+        },
+        "record": {"directory": str(record_dir)},
+        "daemon": {
+            "waypoints": [
+                {
+                    "north_m": w.north_m,
+                    "east_m": w.east_m,
+                    "up_m": -w.down_m,
+                    "acceptance_radius_m": w.acceptance_radius_m,
+                }
+                for w in world.waypoints
+            ],
+            "fence_radius_m": 10.0 + math.hypot(goal.north_m, goal.east_m),
+        },
+    }
+    for name, table in spec.daemon_overrides.items():
+        sections.setdefault(name, {}).update(table)
+    return sections
+
+
+def write_toml(sections: dict[str, dict[str, Any]], path: Path) -> None:
+    lines: list[str] = []
+    for name, table in sections.items():
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items())
+        lines.append("")
+    path.write_text("\n".join(lines))
+
+
+def _daemon_env() -> dict[str, str]:
+    """The environment minus ``OFPILOT_*`` (the flight's own config file decides)."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("OFPILOT_")}
+
+
+class _Flight:
+    def __init__(self, spec: FlightSpec, workdir: Path) -> None:
+        self.spec = spec
+        self.workdir = workdir
+        self.world = load_world(spec.world)
+        self.judge = Judge(self.world)
+        self.autopilot: AutopilotProcess = make(spec.autopilot, spec.instance, workdir)
+        self.daemon: subprocess.Popen[bytes] | None = None
+        self.gcs: GroundStation | None = None
+        self.engaged_s = math.nan
+        self.result_error: str | None = None
+        self.engage_altitude_m = math.nan
+
+    # -- set-up ------------------------------------------------------------------------------
+
+    def start_daemon(self, daemon_url: str) -> None:
+        record_dir = self.workdir / "log"
+        record_dir.mkdir(exist_ok=True)
+        cfg = daemon_config(
+            self.spec,
+            self.world,
+            daemon_url=daemon_url,
+            kind=self.autopilot.kind,
+            record_dir=record_dir,
+        )
+        path = self.workdir / "ofpilot.toml"
+        write_toml(cfg, path)
+        out = (self.workdir / "daemon.log").open("wb")
+        self.daemon = subprocess.Popen(
+            [sys.executable, "-m", "ofpilot", "run", "--config", str(path)],
+            cwd=self.workdir,
+            env=_daemon_env(),
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        out.close()
+
+    def connect(self, gcs_url: str, accept_port: int | None) -> GroundStation:
+        gcs = GroundStation(gcs_url, kind=self.autopilot.kind, accept_port=accept_port)
+        self.gcs = gcs
+        gcs.wait("the autopilot's heartbeat", lambda: gcs.heartbeat_s > 0, self.spec.boot_timeout_s)
+        for msg_id, hz in ((32, 30.0), (30, 30.0), (245, 5.0), (33, 5.0)):
+            # LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT
+            with contextlib.suppress(GroundStationError):
+                gcs.request_interval(msg_id, hz)
+        return gcs
+
+    def take_off(self, gcs: GroundStation, altitude_m: float) -> None:
+        if gcs.kind == "px4":
+            for name, value, integer in (
+                ("COM_OBL_RC_ACT", 5, True),  # offboard loss: Hold
+                ("NAV_RCL_ACT", 0, True),  # no RC in SITL: no RC-loss failsafe
+                ("NAV_DLL_ACT", 0, True),
+                ("COM_RCL_EXCEPT", 4, True),
+                ("MIS_TAKEOFF_ALT", altitude_m, False),
+            ):
+                gcs.set_param(name, value, integer=integer)
+            gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 60.0)
+            gcs.arm(timeout_s=60.0)
+            gcs.takeoff(altitude_m)
+            gcs.wait(
+                f"the takeoff to {altitude_m:.2f} m",
+                lambda: -gcs.pose.down_m > altitude_m - 0.25 and gcs.mode == "AUTO.LOITER",
+                40.0,
+            )
+        else:
+            gcs.set_param("ARMING_CHECK", 1, integer=True)
+            gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 90.0)
+            gcs.set_mode("GUIDED")
+            gcs.wait("GUIDED", lambda: gcs.mode == "GUIDED", 10.0)
+            gcs.arm(timeout_s=90.0)
+            gcs.takeoff(altitude_m)
+            gcs.wait(
+                f"the takeoff to {altitude_m:.2f} m",
+                lambda: -gcs.pose.down_m > altitude_m - 0.25,
+                40.0,
+            )
+
+    def fly_to_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
+        north, east, down, yaw = pose
+        if self.spec.autopilot == "fake":
+            return  # it started there
+        if gcs.kind == "px4":
+            self._reposition_px4(gcs, north, east, down, yaw)
+        else:
+            for _ in range(200):
+                gcs.goto_local(north, east, down, yaw)
+                gcs.poll(0.1)
+                if self._arrived(gcs, north, east, down):
+                    break
+            gcs.set_mode("LOITER")
+            gcs.wait("LOITER", lambda: gcs.mode == "LOITER", 10.0)
+        gcs.wait(
+            "the vehicle at the start pose",
+            lambda: self._arrived(gcs, north, east, down),
+            30.0,
+        )
+
+    @staticmethod
+    def _arrived(gcs: GroundStation, north: float, east: float, down: float) -> bool:
+        p = gcs.pose
+        near = math.dist((p.north_m, p.east_m, p.down_m), (north, east, down)) < 0.4
+        return near and math.hypot(p.vn_m_s, p.ve_m_s) < 0.2
+
+    def _reposition_px4(
+        self, gcs: GroundStation, north: float, east: float, down: float, yaw: float
+    ) -> None:
+        """DO_REPOSITION in Hold to a local pose: the global reference from one
+        GLOBAL_POSITION_INT beside the local position (flat earth over metres)."""
+        ref = gcs.global_reference(timeout_s=10.0)
+        lat0, lon0, alt0 = ref
+        lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        gcs.reposition(lat, lon, alt0 - down, yaw)
+
+    def engage(self, gcs: GroundStation) -> None:
+        offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
+        end = time.monotonic() + 30.0
+        while gcs.mode != offboard:
+            if time.monotonic() > end:
+                raise GroundStationError(f"{offboard} was refused for 30 s")
+            if self.daemon is not None and self.daemon.poll() is not None:
+                raise GroundStationError(f"the daemon exited with {self.daemon.returncode}")
+            with contextlib.suppress(GroundStationError):
+                gcs.set_mode(offboard)
+            gcs.poll(1.0)
+        self.engaged_s = time.monotonic()
+        self.engage_altitude_m = -gcs.pose.down_m
+
+    # -- the flight --------------------------------------------------------------------------
+
+    def watch(self, gcs: GroundStation) -> None:
+        limit = self.spec.time_limit_s or self.world.time_limit_s
+        offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
+
+        def judge(p: Any) -> None:
+            self.judge.update(
+                p.time_s, north_m=p.north_m, east_m=p.east_m, down_m=p.down_m, yaw_rad=p.yaw_rad
+            )
+
+        gcs.on_pose = judge
+        while self.judge.status == "flying":
+            gcs.poll(0.1)
+            now = time.monotonic()
+            if now - self.engaged_s > limit:
+                self.judge.time_out(now)
+            elif gcs.mode != offboard and gcs.mode != "UNKNOWN":
+                self.result_error = f"left {offboard} for {gcs.mode} during the flight"
+                self.judge.time_out(now)
+            elif self.daemon is not None and self.daemon.poll() is not None:
+                self.result_error = f"the daemon exited with {self.daemon.returncode}"
+                self.judge.time_out(now)
+        gcs.on_pose = None
+
+    def stop_daemon(self) -> int | None:
+        d = self.daemon
+        if d is None:
+            return None
+        if d.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(d.pid, signal.SIGTERM)
+            try:
+                d.wait(15.0)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(d.pid, signal.SIGKILL)
+                d.wait(5.0)
+        return d.returncode
+
+
+def _from_log(workdir: Path) -> tuple[dict[str, int], float, list[float], str | None]:
+    """Holds by reason, setpoint-stream jitter p99 (ms) and the commanded yaw rates, from the
+    daemon's own MCAP log."""
+    from ofpilot.messages import Hold, Setpoint
+    from ofpilot.record.reader import GuidanceRecord, LogReader
+
+    logs = sorted((workdir / "log").glob("**/*.mcap"))
+    if not logs:
+        return {}, math.nan, [], None
+    holds: dict[str, int] = {}
+    yaw_rates: list[float] = []
+    sent: list[float] = []
+    for path in logs:
+        reader = LogReader(path, recover=True)
+        for e in reader.entries(["/guidance/output", "/setpoint"]):
+            v = e.value
+            if isinstance(v, GuidanceRecord):
+                out = v.output
+                if isinstance(out, Hold):
+                    key = str(getattr(out.reason, "value", out.reason))
+                    holds[key] = holds.get(key, 0) + 1
+                else:
+                    yaw_rates.append(out.yaw_rate_rad_s)
+            elif isinstance(v, Setpoint):
+                sent.append(v.time_s)
+    periods = np.diff(np.array(sent)) if len(sent) > 2 else np.array([])
+    jitter = (
+        float(np.percentile(np.abs(periods - statistics.median(periods)), 99) * 1e3)
+        if periods.size
+        else math.nan
+    )
+    return holds, jitter, yaw_rates, str(logs[-1])
+
+
+def fly(spec: FlightSpec) -> FlightResult:
+    """Fly ``spec`` once; never raises for a flight that went wrong (``error`` says why)."""
+    from ofpilot.sitl.autopilots import remove, scratch_dir
+
+    wall0 = time.monotonic()
+    workdir = spec.out_dir or scratch_dir(f"ofpilot-{spec.autopilot}-{spec.world}-{spec.seed}-")
+    workdir.mkdir(parents=True, exist_ok=True)
+    f = _Flight(spec, workdir)
+    pose = start_pose(f.world, spec.seed)
+    error: str | None = None
+    rc: int | None = None
+    setup_s = 0.0
+    try:
+        ports = f.autopilot.start(
+            north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=spec.seed
+        )
+        f.start_daemon(ports.daemon_url)
+        gcs = f.connect(ports.gcs_url, ports.gcs_accept_port)
+        f.take_off(gcs, -pose[2])
+        f.fly_to_start(gcs, pose)
+        gcs.poll(2.0)  # settle, and let the daemon's stream run before the switch
+        f.engage(gcs)
+        setup_s = time.monotonic() - wall0
+        f.watch(gcs)
+        error = f.result_error
+    except (GroundStationError, OSError, RuntimeError) as e:
+        error = str(e)
+        log.warning("sitl_flight_failed", world=spec.world, seed=spec.seed, error=error)
+    finally:
+        rc = f.stop_daemon()
+        if f.gcs is not None:
+            f.gcs.close()
+        f.autopilot.stop()
+    holds, jitter, yaw_rates, log_path = _from_log(workdir)
+    j = f.judge
+    status = j.status if error is None or j.status in ("collision", "goal") else "error"
+    if status == "flying":
+        status = "error"
+    summary = RunSummary(
+        spec.world,
+        spec.seed,
+        status,
+        j.min_distance_m if math.isfinite(j.min_distance_m) else math.nan,
+        j.flight_time_s,
+        j.u_turns,
+        yaw_rate_sign_changes_per_min(yaw_rates, j.flight_time_s) if j.flight_time_s > 0 else 0.0,
+        time.monotonic() - wall0,
+    )
+    result = FlightResult(
+        summary,
+        spec.autopilot,
+        holds=holds,
+        stream_jitter_p99_ms=jitter,
+        engage_altitude_m=f.engage_altitude_m,
+        daemon_rc=rc,
+        error=error,
+        log_path=log_path if spec.out_dir is not None else None,
+        setup_s=setup_s,
+    )
+    if spec.out_dir is None:
+        remove(workdir)
+    return result

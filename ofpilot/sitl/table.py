@@ -1,0 +1,144 @@
+"""The real-flight table: N flights per world through the daemon against a real autopilot,
+in the shape of ``sim table`` (same start poses per seed, same judge, same figures), plus what
+only the real loop has (holds by reason, setpoint-stream jitter, flights that could not be
+flown as scripted).
+
+Flights run side by side on ``parallel`` autopilot instances (instance N shifts the ports);
+each flight gets a fresh autopilot process.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from ofpilot.sim.table import TABLE_WORLDS, format_table, map_stats, paper_row
+from ofpilot.sitl.autopilots import AutopilotName
+from ofpilot.sitl.flight import FlightResult, FlightSpec, fly
+
+
+def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
+    """``sim table``'s per-map figures, plus holds by reason, jitter and scripting errors."""
+    stats = map_stats([r.summary for r in results], paper=None)
+    holds: dict[str, int] = {}
+    for r in results:
+        for k, v in r.holds.items():
+            holds[k] = holds.get(k, 0) + v
+    jitter = [r.stream_jitter_p99_ms for r in results if math.isfinite(r.stream_jitter_p99_ms)]
+    stats.update(
+        holds=holds,
+        stream_jitter_p99_ms_mean=statistics.fmean(jitter) if jitter else math.nan,
+        stream_jitter_p99_ms_max=max(jitter) if jitter else math.nan,
+        errors=[f"seed {r.summary.seed}: {r.error}" for r in results if r.error],
+        engage_altitude_mean_m=statistics.fmean(
+            r.engage_altitude_m for r in results if math.isfinite(r.engage_altitude_m)
+        )
+        if any(math.isfinite(r.engage_altitude_m) for r in results)
+        else math.nan,
+    )
+    stats["statuses"]["error"] = sum(r.summary.status == "error" for r in results)
+    return stats
+
+
+def run_real_table(
+    *,
+    autopilot: AutopilotName,
+    runs: int = 20,
+    worlds: Sequence[str] = TABLE_WORLDS,
+    seed0: int = 0,
+    parallel: int = 2,
+    out_dir: Path | None = None,
+    instance0: int = 0,
+    time_limit_s: float | None = None,
+    daemon_overrides: dict[str, dict[str, Any]] | None = None,
+    on_done: Callable[[FlightResult], None] | None = None,
+) -> dict[str, Any]:
+    """Fly ``runs`` seeded flights per world; the table as a dict shaped like ``run_table``'s
+    (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the real-loop extras."""
+    t0 = time.perf_counter()
+    instances: queue.Queue[int] = queue.Queue()
+    for i in range(parallel):
+        instances.put(instance0 + i)
+    specs = [
+        FlightSpec(
+            world=w,
+            seed=seed0 + i,
+            autopilot=autopilot,
+            out_dir=None if out_dir is None else out_dir / f"{w}-{seed0 + i}",
+            time_limit_s=time_limit_s,
+            daemon_overrides=daemon_overrides or {},
+        )
+        for w in worlds
+        for i in range(runs)
+    ]
+
+    def one(spec: FlightSpec) -> FlightResult:
+        n = instances.get()
+        try:
+            return fly(replace(spec, instance=n))
+        finally:
+            instances.put(n)
+
+    results: list[FlightResult | None] = [None] * len(specs)
+    with ThreadPoolExecutor(max_workers=parallel) as ex:
+        futures = {ex.submit(one, s): i for i, s in enumerate(specs)}
+        for f in as_completed(futures):
+            r = f.result()
+            results[futures[f]] = r
+            if on_done is not None:
+                on_done(r)
+    done = [r for r in results if r is not None]
+    maps: dict[str, Any] = {}
+    for w in worlds:
+        m = real_map_stats([r for r in done if r.summary.world == w])
+        m["paper"] = paper_row(w)
+        maps[w] = m
+    return {
+        "autopilot": autopilot,
+        "maps": maps,
+        "flights": [
+            {**asdict(r.summary), **{k: v for k, v in asdict(r).items() if k != "summary"}}
+            for r in done
+        ],
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def format_real_table(table: dict[str, Any]) -> str:
+    """``sim table``'s text, headed by the autopilot, with the real-loop rows under it."""
+    maps: dict[str, Any] = table["maps"]
+    names = list(maps)
+    w = 13
+    lines = [f"real flights through the daemon against: {table['autopilot']}"]
+    lines.append(format_table(table))
+    extra = []
+
+    def row(label: str, fn: Callable[[dict[str, Any]], str]) -> None:
+        extra.append(label.ljust(34) + "".join(fn(maps[n]).rjust(w) for n in names))
+
+    row("not flown as scripted", lambda m: str(m["statuses"].get("error", 0)))
+    row("engage altitude [m]", lambda m: f"{m['engage_altitude_mean_m']:.2f}")
+    row("stream jitter p99 [ms] mean", lambda m: f"{m['stream_jitter_p99_ms_mean']:.1f}")
+    row("stream jitter p99 [ms] max", lambda m: f"{m['stream_jitter_p99_ms_max']:.1f}")
+    reasons = sorted({k for m in maps.values() for k in m["holds"]})
+    for reason in reasons:
+
+        def count(m: dict[str, Any], r: str = reason) -> str:
+            return str(m["holds"].get(r, 0))
+
+        row(f"holds: {reason}"[:34], count)
+    # The wall-time line stays last.
+    body = lines[1].splitlines()
+    lines[1] = "\n".join(body[:-1] + extra + body[-1:])
+    errors = [e for m in maps.values() for e in m["errors"]]
+    if errors:
+        lines.append("flights not flown as scripted:")
+        lines.extend(f"  {e}" for e in errors)
+    return "\n".join(lines)
