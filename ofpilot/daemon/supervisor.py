@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from contextlib import AbstractAsyncContextManager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import structlog
@@ -38,7 +38,9 @@ from ofpilot.messages import (
     BodyRates,
     BodyVelocity,
     CameraIntrinsics,
+    Command,
     FlowSample,
+    GuidanceOutput,
     Hold,
     VehicleState,
     Waypoint,
@@ -71,6 +73,7 @@ class RecorderLike(Protocol):
     def setpoint(self, sp: Any) -> None: ...
     def event(self, t_s: float, name: str, **fields: Any) -> None: ...
     def intrinsics(self, intrinsics: CameraIntrinsics) -> None: ...
+    def metadata(self, name: str, data: Any) -> None: ...
     def waypoints(
         self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
     ) -> None: ...
@@ -298,6 +301,27 @@ class Daemon:
             return "outside fence"
         return None
 
+    def _within_altitude_band(self, now: float, out: GuidanceOutput) -> GuidanceOutput:
+        """A command whose setpoint leaves the absolute altitude band (``daemon.altitude_*``,
+        local frame) is clamped into it, and the clamp logged."""
+        lo, hi = self.config.daemon.altitude_min_m, self.config.daemon.altitude_max_m
+        if not isinstance(out, Command) or (lo is None and hi is None):
+            return out
+        # The setpoint is in the guidance frame: local minus the engage pose unless "local".
+        o = self._engage_origin
+        offset = o.down_m if o is not None and self.config.link.setpoint_frame == "engage" else 0.0
+        up = -(out.setpoint.down_m + offset)
+        clamped = min(
+            max(up, lo if lo is not None else -math.inf), hi if hi is not None else math.inf
+        )
+        if clamped == up:
+            return out
+        if self.recorder is not None:
+            self.recorder.event(now, "guidance.altitude_limited", asked_up_m=up, up_m=clamped)
+        log.info("altitude_limited", asked_up_m=round(up, 2), up_m=clamped)
+        sp = replace(out.setpoint, down_m=-clamped - offset)
+        return replace(out, setpoint=sp, terms={**out.terms, "altitude_limited_up_m": clamped})
+
     def _climbing(self, pose: VehicleState | None) -> bool:
         """Auto policy: the streamer is still flying the take-off climb after this engage."""
         if self._climb_done:
@@ -337,6 +361,7 @@ class Daemon:
                     self.recorder.event(now, "guidance.reset", reason=reason)
                 continue
             out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
+            out = self._within_altitude_band(now, out)
             if isinstance(out, Hold):
                 self.stats.holds[out.reason] = self.stats.holds.get(out.reason, 0) + 1
             else:
@@ -358,6 +383,12 @@ class Daemon:
         log.info("daemon_started", autopilot=self.link.kind, mode=self.link.offboard_mode)
         if self.recorder is not None:
             self.recorder.intrinsics(self.config.camera.intrinsics())
+            world = getattr(self.camera, "world", None)
+            if world is not None:
+                # A rendered world: `log plot` draws it, `sitl` judges against it.
+                self.recorder.metadata(
+                    "ofpilot.world", {"toml": world.source_text, "name": world.name}
+                )
         rc = 0
         try:
             async with asyncio.TaskGroup() as tg:
