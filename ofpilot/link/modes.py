@@ -41,11 +41,28 @@ COPTER_MODES: dict[str, int] = {
     "RTL": 6,
     "CIRCLE": 7,
     "LAND": 9,
+    "DRIFT": 11,
+    "SPORT": 13,
+    "FLIP": 14,
+    "AUTOTUNE": 15,
     "POSHOLD": 16,
     "BRAKE": 17,
+    "THROW": 18,
+    "AVOID_ADSB": 19,
+    "GUIDED_NOGPS": 20,
+    "SMART_RTL": 21,
+    "FLOWHOLD": 22,
+    "FOLLOW": 23,
+    "ZIGZAG": 24,
+    "SYSTEMID": 25,
+    "AUTOROTATE": 26,
+    "AUTO_RTL": 27,
+    "TURTLE": 28,
 }
+"""ArduCopter's flight modes (``Copter::Mode::Number``, ArduCopter 4.x)."""
 COPTER_GUIDED = "GUIDED"
-COPTER_FAILSAFE_MODES = ("LAND", "RTL")
+COPTER_FAILSAFE_MODES = ("LAND", "RTL", "SMART_RTL", "AUTO_RTL")
+"""Modes ArduCopter's failsafes switch to (FS_THR_ENABLE / FS_GCS_ENABLE / battery actions)."""
 
 
 def px4_custom_mode(name: str) -> int:
