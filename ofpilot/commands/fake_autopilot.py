@@ -1,5 +1,6 @@
 """``ofpilot fake-autopilot``: a MAVLink autopilot on real sockets that behaves like PX4 SITL
-(or ArduCopter SITL), flying the shared vehicle model. Faults are typed on stdin."""
+(or ArduCopter SITL), flying the shared vehicle model -- for PX4 by default its PX4-like
+response with hover noise, as recorded on a real PX4 v1.16 SIH. Faults are typed on stdin."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import structlog
 
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.fakeap.start import start_pose, world_choices
+from ofpilot.sim.vehicle import PX4_SIH_NOISE, PX4_SIH_VEHICLE, HoverNoiseParams, VehicleParams
 
 log = structlog.get_logger("ofpilot.fake_autopilot")
 
@@ -39,6 +41,16 @@ def _hostport(text: str) -> tuple[str, int]:
     if not sep or not 0 <= p < 65536:
         raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT")
     return host or "127.0.0.1", p
+
+
+def _start(text: str) -> tuple[float, float, float]:
+    try:
+        north, east, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NORTH,EAST,YAW") from None
+    if not all(math.isfinite(v) for v in (north, east, yaw)):
+        raise argparse.ArgumentTypeError(f"{text!r}: values must be finite")
+    return north, east, yaw
 
 
 def register(sub: Any) -> None:
@@ -89,8 +101,29 @@ def register(sub: Any) -> None:
         help=f"start pose drawn from this world's start distribution ({', '.join(world_choices())}"
         " or a world file; default: none = the origin)",
     )
+    p.add_argument(
+        "--start",
+        type=_start,
+        default=None,
+        metavar="NORTH,EAST,YAW",
+        help="start at this pose instead (metres north and east of the origin, yaw in "
+        "radians); overrides --world's draw",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the start pose and z drift")
     p.add_argument("--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north")
+    p.add_argument(
+        "--vehicle",
+        choices=["default", "px4-sih", "kinematic"],
+        default="default",
+        help="vehicle model: px4-sih (PX4 v1.16's cascade as recorded on SIH: lag, overshoot, "
+        "tilt, with hover wander and attitude jitter), kinematic (the simulator's default "
+        "first-order model, no noise); default: px4-sih for PX4, kinematic for ArduCopter",
+    )
+    p.add_argument(
+        "--no-hover-noise",
+        action="store_true",
+        help="no hold wander and no attitude jitter (a clean vehicle response)",
+    )
     p.add_argument(
         "--duration",
         type=float,
@@ -101,9 +134,23 @@ def register(sub: Any) -> None:
 
 
 def build_config(args: argparse.Namespace) -> FakeAutopilotConfig:
-    north, east, yaw = start_pose(
-        world=args.world, seed=args.seed, yaw_rad=math.radians(args.yaw_deg)
-    )
+    if args.start is not None:
+        north, east, yaw = args.start
+    else:
+        north, east, yaw = start_pose(
+            world=args.world, seed=args.seed, yaw_rad=math.radians(args.yaw_deg)
+        )
+    choice = args.vehicle
+    vehicle: VehicleParams | None = {
+        "default": None,  # the personality's own
+        "px4-sih": PX4_SIH_VEHICLE,
+        "kinematic": VehicleParams(),
+    }[choice]
+    noise: HoverNoiseParams | None = None  # the personality's own
+    if args.no_hover_noise:
+        noise = HoverNoiseParams()  # all zero
+    elif choice == "px4-sih":
+        noise = PX4_SIH_NOISE
     return FakeAutopilotConfig(
         personality="ardupilot" if args.ardupilot else "px4",
         offboard_local=args.listen,
@@ -115,6 +162,8 @@ def build_config(args: argparse.Namespace) -> FakeAutopilotConfig:
         start_east_m=east,
         start_yaw_rad=yaw,
         seed=args.seed,
+        vehicle=vehicle,
+        hover_noise=noise,
     )
 
 

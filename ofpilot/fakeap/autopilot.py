@@ -1,18 +1,28 @@
 """A fake autopilot that speaks real MAVLink on real sockets and behaves like PX4 (or, with a
 switch, like ArduCopter) where ofpilot depends on it (docs/design.md §4).
 
-PX4 personality (observed on PX4 v1.16 SITL):
+PX4 personality (observed on PX4 v1.16 SITL; checked against recordings of a real PX4 v1.16
+SIH by tests/fakeap/test_px4_recordings.py, numbers in docs/design.md):
 * sits where PX4 SITL's offboard-API link does: listens on UDP 14580, sends to 14540; a ground
   station link listens on 18570 and sends to 14550;
 * streams ATTITUDE ~100 Hz, LOCAL_POSITION_NED and ODOMETRY ~33 Hz, SYS_STATUS and
-  EXTENDED_SYS_STATE 5 Hz, HEARTBEAT 1 Hz with ``custom_mode = main << 16 | sub << 24``;
+  EXTENDED_SYS_STATE 5 Hz, HEARTBEAT 1 Hz with ``custom_mode = main << 16 | sub << 24`` and
+  PX4's ``base_mode`` flags, CURRENT_MODE (436: standard mode, custom mode and the user's
+  ``intended_custom_mode``) every 2 s or at the interval SET_MESSAGE_INTERVAL asks -- but, as
+  PX4 sends it only on a fresh vehicle_status (2 Hz, and on every change), never faster than
+  that: asked for 5 Hz, PX4 sent 2 Hz and showed a change up to one interval late;
 * OFFBOARD: switching while disarmed is accepted with no setpoints, arming in OFFBOARD (or
   switching while armed) is refused unless setpoints arrived within COM_OF_LOSS_T; every
   accepted setpoint counts as offboard signal in any mode; DO_SET_MODE is acknowledged twice;
-* offboard loss: COM_OF_LOSS_T after the last setpoint -> hold (AUTO.LOITER), then after
-  COM_FAIL_ACT_T the COM_OBL_RC_ACT action (4 = land; 5 = stay in hold; 0, PX4's default
-  "Position", descends to the ground with no RC: modelled as land); when setpoints resume during
-  the failsafe it returns to OFFBOARD by itself;
+* offboard loss: COM_OF_LOSS_T (+ PX4's ~0.07 s) after the last setpoint -> hold (AUTO.LOITER),
+  then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (4 = land; 5 = stay in hold; 0, PX4's
+  default "Position", descends to the ground with no RC: modelled as land). While the failsafe
+  lasts HEARTBEAT.system_status is CRITICAL and CURRENT_MODE keeps the intended mode OFFBOARD;
+  when setpoints resume it returns to OFFBOARD by itself. A commanded (or operator) switch
+  changes the intended mode too and ends the failsafe;
+* the vehicle is ``PX4_SIH_VEHICLE`` (PX4's cascade as recorded: lag, overshoot, tilt) with
+  ``PX4_SIH_NOISE`` (the hold wanders ~0.3 m, the attitude jitters) unless the config names
+  another; AUTO.TAKEOFF climbs at MPC_TKO_SPEED and AUTO.LAND descends at MPC_LAND_SPEED;
 * the local z estimate wanders +-0.3 m (a slow seeded drift), so "z at rest" is not 0.
 
 ArduCopter personality (observed on ArduCopter 4.7-dev SITL): TCP server on 5760; nothing but
@@ -23,6 +33,9 @@ direction of travel; takeoff (MAV_CMD_NAV_TAKEOFF) in GUIDED climbs to param7 m 
 
 The vehicle is ``ofpilot.sim.vehicle.step``; this module adds what an autopilot adds around it:
 arming, modes, ground contact, land detection and the estimate's z drift.
+
+The clock is injectable and ``attach`` / ``tick`` drive the fake without sockets or asyncio
+(``ofpilot.fakeap.lockstep``: faster than real time, same MAVLink bytes).
 """
 
 from __future__ import annotations
@@ -33,11 +46,12 @@ import math
 import random
 import struct
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import structlog
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.dialects.v20 import all as mavlink  # "all": ardupilotmega + CURRENT_MODE (436)
 
 from ofpilot.fakeap.endpoints import Endpoint, TcpServerEndpoint, UdpEndpoint
 from ofpilot.link.modes import (
@@ -49,7 +63,17 @@ from ofpilot.link.modes import (
     px4_mode_of,
 )
 from ofpilot.messages import Setpoint
-from ofpilot.sim.vehicle import TruthState, VehicleParams, step, wrap_pi
+from ofpilot.sim.vehicle import (
+    PX4_SIH_NOISE,
+    PX4_SIH_VEHICLE,
+    HoverNoise,
+    HoverNoiseParams,
+    NoiseSample,
+    TruthState,
+    VehicleParams,
+    step,
+    wrap_pi,
+)
 
 log = structlog.get_logger("ofpilot.fakeap")
 
@@ -64,6 +88,7 @@ PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MIS_TAKEOFF_ALT": (2.5, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_XY_VEL_MAX": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_TKO_SPEED": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10040, mavlink.MAV_PARAM_TYPE_INT32),
 }
@@ -83,6 +108,23 @@ _PX4_STREAM_INTERVALS_S = {
     mavlink.MAVLINK_MSG_ID_ODOMETRY: 0.03,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.2,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+    mavlink.MAVLINK_MSG_ID_CURRENT_MODE: 2.0,  # PX4's 0.5 Hz default
+}
+_PX4_STATUS_PERIOD_S = 0.5
+"""PX4 publishes vehicle_status at 2 Hz (and on every change); CURRENT_MODE follows it."""
+_PX4_FAILSAFE_LATENCY_S = 0.07
+"""PX4 declares offboard loss ~1.07 s after the last setpoint with COM_OF_LOSS_T = 1.0."""
+_PX4_LAND_DETECT_S = 3.5
+"""PX4 SIH's land detector reported ON_GROUND ~3.5 s after touchdown (recorded); the
+COM_DISARM_LAND delay starts then."""
+# CURRENT_MODE.standard_mode of PX4 modes (MAV_STANDARD_MODE; LOITER and OFFBOARD report 0).
+_PX4_STANDARD_MODES = {
+    "POSCTL": mavlink.MAV_STANDARD_MODE_POSITION_HOLD,
+    "ALTCTL": mavlink.MAV_STANDARD_MODE_ALTITUDE_HOLD,
+    "AUTO.RTL": mavlink.MAV_STANDARD_MODE_SAFE_RECOVERY,
+    "AUTO.MISSION": mavlink.MAV_STANDARD_MODE_MISSION,
+    "AUTO.LAND": mavlink.MAV_STANDARD_MODE_LAND,
+    "AUTO.TAKEOFF": mavlink.MAV_STANDARD_MODE_TAKEOFF,
 }
 _TELEMETRY_IDS = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -112,7 +154,24 @@ class FakeAutopilotConfig:
     z_wander_period_s: float = 40.0
     arm_refused_for_s: float = 0.0
     """ArduPilot pre-arm checks: arming is refused (FAILED) for this long after start, s."""
-    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    vehicle: VehicleParams | None = None
+    """None: the personality's own -- PX4: ``PX4_SIH_VEHICLE`` (PX4's cascade, as recorded);
+    ArduPilot: the kinematic ``VehicleParams()``."""
+    hover_noise: HoverNoiseParams | None = None
+    """None: ``PX4_SIH_NOISE`` when the vehicle is the PX4 personality's own, else none (a
+    named vehicle flies clean unless noise is named too)."""
+
+    def vehicle_params(self) -> VehicleParams:
+        """The vehicle this config flies."""
+        if self.vehicle is not None:
+            return self.vehicle
+        return PX4_SIH_VEHICLE if self.personality == "px4" else VehicleParams()
+
+    def hover_noise_params(self) -> HoverNoiseParams | None:
+        """The hover noise this config flies with (None: none)."""
+        if self.hover_noise is not None:
+            return self.hover_noise
+        return PX4_SIH_NOISE if self.personality == "px4" and self.vehicle is None else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,18 +195,33 @@ class ReceivedSetpoint:
 class FakeAutopilot:
     """Run with ``async with FakeAutopilot(cfg) as ap:``; faults are methods."""
 
-    def __init__(self, config: FakeAutopilotConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: FakeAutopilotConfig | None = None,
+        *,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        """``clock``: seconds, monotonic (default ``time.monotonic``); a lockstep driver passes
+        its own and calls ``tick``."""
         self.config = cfg = config or FakeAutopilotConfig()
         self.personality = cfg.personality
+        self._clock = clock or time.monotonic
         self._rng = random.Random(cfg.seed)
         self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
-        self._t0 = time.monotonic()
+        self.vehicle = cfg.vehicle_params()
+        noise = cfg.hover_noise_params()
+        self._noise = HoverNoise(noise, seed=cfg.seed + 1) if noise is not None else None
+        self._noise_now = NoiseSample()
+        self._t0 = self._clock()
         self.truth = TruthState(
             0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad
         )
         self.ground_down_m = 0.0
         self.armed = False
         self.mode = "POSCTL" if cfg.personality == "px4" else "STABILIZE"
+        self.intended_mode = self.mode
+        """The mode the user asked for (PX4's ``nav_state_user_intention``): a failsafe
+        changes ``mode`` and leaves this."""
         self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
         self.setpoints: list[ReceivedSetpoint] = []
         self.heartbeats_from_companion = 0
@@ -166,6 +240,7 @@ class FakeAutopilot:
         self._last_sp_s = -math.inf
         self._failsafe_since: float | None = None
         self._landed_since: float | None = 0.0
+        self._land_detected_at: float | None = 0.0  # PX4's land detector (ESS, auto-disarm)
         self._takeoff_down_m: float | None = None
         self._face_travel = False
         self._intervals: dict[int, float] = (
@@ -173,6 +248,8 @@ class FakeAutopilot:
         )
         self._next_send: dict[int, float] = {}
         self._next_heartbeat = 0.0
+        self._status_fresh = True  # a vehicle_status not yet streamed as CURRENT_MODE
+        self._next_status_s = 0.0
         # injected faults
         self._drop_until = -math.inf
         self._stall_until = -math.inf
@@ -184,7 +261,25 @@ class FakeAutopilot:
 
     @property
     def now_s(self) -> float:
-        return time.monotonic() - self._t0
+        return self._clock() - self._t0
+
+    @property
+    def failsafe_active(self) -> bool:
+        """An offboard-loss failsafe holds (or lands) the vehicle (PX4)."""
+        return self._failsafe_since is not None
+
+    def attach(self, endpoint: Endpoint) -> None:
+        """Serve ``endpoint`` too (it hands messages to ``on_message``); for lockstep drivers,
+        whose endpoints need no start."""
+        self._endpoints.append(endpoint)
+
+    def on_message(self, msg: Any, ep: Endpoint) -> None:
+        """A parsed MAVLink message from ``ep``."""
+        self._on_message(msg, ep)
+
+    def tick(self, dt_s: float) -> None:
+        """One physics step of ``dt_s`` at the clock's now: failsafes, vehicle, streams."""
+        self._tick(dt_s)
 
     async def __aenter__(self) -> FakeAutopilot:
         cfg = self.config
@@ -209,7 +304,7 @@ class FakeAutopilot:
             )
         for ep in self._endpoints:
             await ep.start()
-        self._t0 = time.monotonic()
+        self._t0 = self._clock()
         self._tasks.append(asyncio.create_task(self._run(), name="fake-autopilot"))
         log.info("fake_autopilot_up", personality=cfg.personality, addresses=self.addresses)
         return self
@@ -323,17 +418,23 @@ class FakeAutopilot:
             for ep in self._endpoints:
                 ep.enabled = True
             log.warning("fault_link_restored")
+        if now >= self._next_status_s:
+            self._next_status_s = now + _PX4_STATUS_PERIOD_S
+            self._status_fresh = True
         self._failsafe_logic(now)
+        if self._noise is not None:
+            self._noise_now = self._noise.step(dt)
         self._fly(dt, now)
         self._stream(now)
 
     def _failsafe_logic(self, now: float) -> None:
         if self.personality != "px4":
             return
-        loss_t = float(self.params["COM_OF_LOSS_T"][0])
+        loss_t = float(self.params["COM_OF_LOSS_T"][0]) + _PX4_FAILSAFE_LATENCY_S
         if self.mode == "OFFBOARD" and self.armed and now - self._last_sp_s > loss_t:
             self._set_mode("AUTO.LOITER", by="failsafe")
             self._failsafe_since = now
+            self._status_fresh = True
             log.warning("offboard_loss_failsafe", after_s=now - self._last_sp_s)
         if self._failsafe_since is not None and self.mode == "AUTO.LOITER":
             action = int(self.params["COM_OBL_RC_ACT"][0])
@@ -354,18 +455,11 @@ class FakeAutopilot:
         bias = self._z_bias_m(now)
         sp: Setpoint | None
         if not self.armed:
-            self.truth = replace(
-                tr,
-                time_s=now,
-                vn_m_s=0.0,
-                ve_m_s=0.0,
-                vd_m_s=0.0,
-                yaw_rate_rad_s=0.0,
-                roll_rad=0.0,
-                pitch_rad=0.0,
-            )
+            self.truth = _at_rest(tr, now)
             return
         mode = self.mode
+        px4_like = self.vehicle.response == "px4"
+        z_noise = True  # the hold wanders vertically too (not while landing or taking off)
         if mode in ("OFFBOARD", "GUIDED") and self._target is not None:
             t = self._target
             yaw = t.yaw_rad
@@ -375,10 +469,19 @@ class FakeAutopilot:
             sp = Setpoint(now, t.north_m, t.east_m, t.down_m - bias, yaw)
         elif mode in ("AUTO.LAND", "LAND"):
             h = self._hold_here(tr)
-            sp = Setpoint(now, h.north_m, h.east_m, self.ground_down_m + 1.0, h.yaw_rad)
+            down = self.ground_down_m + 1.0
+            if px4_like:  # PX4 descends at MPC_LAND_SPEED (recorded: 0.7-0.9 m/s)
+                down = tr.down_m + float(self.params["MPC_LAND_SPEED"][0]) / self.vehicle.mpc_z_p
+            sp = Setpoint(now, h.north_m, h.east_m, down, h.yaw_rad)
+            z_noise = False
         elif self._takeoff_down_m is not None and mode in ("AUTO.TAKEOFF", "GUIDED"):
             h = self._hold_here(tr)
-            sp = Setpoint(now, h.north_m, h.east_m, self._takeoff_down_m, h.yaw_rad)
+            down = self._takeoff_down_m
+            if px4_like and self.personality == "px4":  # climbs at MPC_TKO_SPEED
+                tko = float(self.params["MPC_TKO_SPEED"][0]) / self.vehicle.mpc_z_p
+                down = max(down, tr.down_m - tko)
+            sp = Setpoint(now, h.north_m, h.east_m, down, h.yaw_rad)
+            z_noise = False
             if abs(tr.down_m - self._takeoff_down_m) < 0.1:
                 if mode == "AUTO.TAKEOFF":
                     self._set_mode("AUTO.LOITER", by="takeoff_done")
@@ -401,32 +504,40 @@ class FakeAutopilot:
         copter_idle = self.personality == "ardupilot" and on_ground and self._takeoff_down_m is None
         if copter_idle or (on_ground and sp.down_m >= self.ground_down_m - 0.05):
             # Sitting on the ground with nowhere to climb to: the motors idle.
-            self.truth = replace(
-                tr,
-                time_s=now,
-                vn_m_s=0.0,
-                ve_m_s=0.0,
-                vd_m_s=0.0,
-                yaw_rate_rad_s=0.0,
-                roll_rad=0.0,
-                pitch_rad=0.0,
-                down_m=self.ground_down_m,
-            )
+            self.truth = _at_rest(tr, now, down_m=self.ground_down_m)
         else:
-            nxt = step(tr, sp, dt, self.config.vehicle)
+            if self._noise is not None and not on_ground:
+                # Where a real vehicle holds wanders (PX4 SIH: ~0.3 m from its target).
+                w = self._noise_now
+                sp = replace(
+                    sp,
+                    north_m=sp.north_m + w.north_m,
+                    east_m=sp.east_m + w.east_m,
+                    down_m=sp.down_m + (w.down_m if z_noise else 0.0),
+                )
+            nxt = step(tr, sp, dt, self.vehicle)
             if nxt.down_m > self.ground_down_m:  # ground contact
                 nxt = replace(nxt, down_m=self.ground_down_m, vd_m_s=0.0)
             self.truth = replace(nxt, time_s=now)
         if self._on_ground():
             self._landed_since = now if self._landed_since is None else self._landed_since
-            if mode in ("AUTO.LAND", "LAND") and now - self._landed_since > float(
-                self.params.get("COM_DISARM_LAND", (2.0, 0))[0]
+            if self._land_detected_at is None and (
+                self.personality != "px4" or now - self._landed_since >= _PX4_LAND_DETECT_S
+            ):
+                self._land_detected_at = now
+            if (
+                mode in ("AUTO.LAND", "LAND")
+                and self._land_detected_at is not None
+                and now - self._land_detected_at
+                > float(self.params.get("COM_DISARM_LAND", (2.0, 0))[0])
             ):
                 self.armed = False
                 self._takeoff_down_m = None
+                self._failsafe_since = None
                 log.info("landed_disarmed")
         else:
             self._landed_since = None
+            self._land_detected_at = None
 
     def _hold_here(self, tr: TruthState) -> TruthState:
         if self._hold_truth is None:
@@ -440,10 +551,16 @@ class FakeAutopilot:
         return mode in (PX4_MODES if self.personality == "px4" else COPTER_MODES)
 
     def _set_mode(self, mode: str, *, by: str) -> None:
+        """``by``: operator / command / takeoff_done (the user's intention follows), failsafe /
+        offboard_resume (it stays)."""
+        if by in ("operator", "command", "takeoff_done") and mode != self.intended_mode:
+            self.intended_mode = mode
+            self._status_fresh = True
         if mode == self.mode:
             return
         if by in ("operator", "command"):
             self._failsafe_since = None
+        self._status_fresh = True
         self.mode = mode
         self._hold_truth = None
         if mode not in ("OFFBOARD", "GUIDED"):
@@ -565,8 +682,13 @@ class FakeAutopilot:
                 else (self._target.yaw_rad if self._target else self.truth.yaw_rad)
             )
             self._target = Setpoint(now, msg.x, msg.y, msg.z, yaw)
-            if self._failsafe_since is not None and self.mode in ("AUTO.LOITER", "AUTO.LAND"):
-                # PX4 goes back to OFFBOARD by itself once setpoints resume.
+            if (
+                self._failsafe_since is not None
+                and self.mode in ("AUTO.LOITER", "AUTO.LAND")
+                and self.intended_mode == "OFFBOARD"
+            ):
+                # PX4 goes back to OFFBOARD by itself once setpoints resume (the user's
+                # intention never left it).
                 self._set_mode("OFFBOARD", by="offboard_resume")
                 log.warning("offboard_resumed_by_autopilot")
             return
@@ -605,10 +727,14 @@ class FakeAutopilot:
                 self._ack(ep, cmd, mavlink.MAV_RESULT_DENIED, src)
                 return
             msg_id, interval_us = int(msg.param1), msg.param2
+            default = (_PX4_STREAM_INTERVALS_S if self.personality == "px4" else {}).get(msg_id)
             if interval_us < 0:
                 self._intervals.pop(msg_id, None)
             elif interval_us > 0:
                 self._intervals[msg_id] = interval_us / 1e6
+            elif default is not None:  # 0: the default rate (PX4's own streams)
+                self._intervals[msg_id] = default
+            self._next_send.pop(msg_id, None)
             self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
         elif cmd in (
             mavlink.MAV_CMD_REQUEST_MESSAGE,
@@ -634,6 +760,7 @@ class FakeAutopilot:
             if self._on_ground() or force:
                 self.armed = False
                 self._takeoff_down_m = None
+                self._failsafe_since = None
                 return mavlink.MAV_RESULT_ACCEPTED
             return mavlink.MAV_RESULT_DENIED
         if self.armed:
@@ -703,6 +830,13 @@ class FakeAutopilot:
         for ep in self._endpoints:
             ep.send(data)
 
+    def _system_status(self) -> int:
+        if not self.armed:
+            return int(mavlink.MAV_STATE_STANDBY)
+        if self.personality == "px4" and self._failsafe_since is not None:
+            return int(mavlink.MAV_STATE_CRITICAL)  # PX4 while a failsafe is active
+        return int(mavlink.MAV_STATE_ACTIVE)
+
     def _heartbeat(self) -> Any:
         s = self._sender
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
@@ -712,9 +846,9 @@ class FakeAutopilot:
             return s.heartbeat_encode(
                 mavlink.MAV_TYPE_QUADROTOR,
                 mavlink.MAV_AUTOPILOT_PX4,
-                base,
+                base | _px4_mode_flags(self.mode),
                 px4_custom_mode(self.mode),
-                mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY,
+                self._system_status(),
             )
         return s.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR,
@@ -727,7 +861,7 @@ class FakeAutopilot:
     def _landed_state(self) -> int:
         if self.armed and self._takeoff_down_m is not None:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if not self.armed or self._on_ground():
+        if not self.armed or (self._on_ground() and self._land_detected_at is not None):
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.mode in ("AUTO.LAND", "LAND"):
             return mavlink.MAV_LANDED_STATE_LANDING
@@ -739,6 +873,8 @@ class FakeAutopilot:
         ms = int(now * 1000) & 0xFFFFFFFF
         nan = now < self._nan_until
         z = tr.down_m + self._z_bias_m(now)
+        if msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ODOMETRY):
+            tr = self._attitude_reported(tr)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             if nan:
                 return s.attitude_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
@@ -799,6 +935,12 @@ class FakeAutopilot:
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
+        if msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE and self.personality == "px4":
+            return s.current_mode_encode(
+                _PX4_STANDARD_MODES.get(self.mode, mavlink.MAV_STANDARD_MODE_NON_STANDARD),
+                px4_custom_mode(self.mode),
+                px4_custom_mode(self.intended_mode),
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -830,10 +972,29 @@ class FakeAutopilot:
             if stalled and msg_id in _TELEMETRY_IDS:
                 continue
             if now >= self._next_send.get(msg_id, 0.0):
+                if msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
+                    if not self._status_fresh:
+                        continue  # PX4 sends it on a fresh vehicle_status only
+                    self._status_fresh = False
                 self._next_send[msg_id] = now + interval
                 msg = self._message(msg_id, now)
                 if msg is not None:
                     self._broadcast(msg)
+
+    def _attitude_reported(self, tr: TruthState) -> TruthState:
+        """The attitude as ATTITUDE / ODOMETRY report it: with the hover jitter in the air."""
+        if self._noise is None or not self.armed or self._on_ground():
+            return tr
+        w = self._noise_now
+        return replace(
+            tr,
+            roll_rad=tr.roll_rad + w.roll_rad,
+            pitch_rad=tr.pitch_rad + w.pitch_rad,
+            yaw_rad=wrap_pi(tr.yaw_rad + w.yaw_rad),
+            roll_rate_rad_s=tr.roll_rate_rad_s + w.roll_rate_rad_s,
+            pitch_rate_rad_s=tr.pitch_rate_rad_s + w.pitch_rate_rad_s,
+            yaw_rate_rad_s=tr.yaw_rate_rad_s + w.yaw_rate_rad_s,
+        )
 
     # -- observation helpers (tests) -------------------------------------------------------
 
@@ -841,3 +1002,50 @@ class FakeAutopilot:
         """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them."""
         tr = self.truth
         return tr.north_m, tr.east_m, tr.down_m + self._z_bias_m(self.now_s), wrap_pi(tr.yaw_rad)
+
+
+def _at_rest(tr: TruthState, now: float, **kw: float) -> TruthState:
+    """``tr`` standing still, level, its controller state reset (PX4 resets its integrators
+    on the ground)."""
+    return replace(
+        tr,
+        time_s=now,
+        vn_m_s=0.0,
+        ve_m_s=0.0,
+        vd_m_s=0.0,
+        yaw_rate_rad_s=0.0,
+        roll_rad=0.0,
+        pitch_rad=0.0,
+        roll_rate_rad_s=0.0,
+        pitch_rate_rad_s=0.0,
+        vel_int_n_m_s2=0.0,
+        vel_int_e_m_s2=0.0,
+        vel_int_d_m_s2=0.0,
+        accel_d_m_s2=0.0,
+        yaw_acc_rad_s2=0.0,
+        **kw,
+    )
+
+
+def _px4_mode_flags(mode: str) -> int:
+    """HEARTBEAT.base_mode flags PX4 sets for ``mode`` (besides CUSTOM_MODE and ARMED).
+    Recorded on PX4 v1.16: OFFBOARD 16 (stabilize), AUTO.* 28 (auto, guided, stabilize); the
+    manual modes' flags follow PX4's mavlink module (not recorded)."""
+    f = mavlink
+    if mode.startswith("AUTO."):
+        return int(
+            f.MAV_MODE_FLAG_AUTO_ENABLED
+            | f.MAV_MODE_FLAG_GUIDED_ENABLED
+            | f.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
+    if mode == "POSCTL":
+        return int(
+            f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | f.MAV_MODE_FLAG_GUIDED_ENABLED
+            | f.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
+    if mode in ("ALTCTL", "STABILIZED", "MANUAL"):
+        return int(f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | f.MAV_MODE_FLAG_STABILIZE_ENABLED)
+    if mode == "ACRO":
+        return int(f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+    return int(f.MAV_MODE_FLAG_STABILIZE_ENABLED)  # OFFBOARD

@@ -1,4 +1,5 @@
-"""The fake autopilot's sockets: a PX4-style UDP link and an ArduPilot-style TCP server.
+"""The fake autopilot's sockets: a PX4-style UDP link and an ArduPilot-style TCP server, and a
+socket-free loopback for lockstep drivers.
 
 Each endpoint hands parsed MAVLink messages to the autopilot and sends it bytes; every peer
 has its own pymavlink parser so interleaved streams never mix partial frames.
@@ -13,7 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 import structlog
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.dialects.v20 import all as mavlink  # ardupilotmega + CURRENT_MODE (436)
 
 log = structlog.get_logger("ofpilot.fakeap")
 
@@ -62,6 +63,37 @@ class Endpoint:
 
     async def close(self) -> None:
         raise NotImplementedError
+
+
+class LoopbackEndpoint(Endpoint):
+    """No socket: ``deliver`` hands bytes to the autopilot's parser, what it sends collects in
+    ``outbox`` (take it with ``drain``). Drives the fake in lockstep, faster than real time,
+    with the same MAVLink bytes a socket would carry."""
+
+    def __init__(self, on_message: OnMessage, *, name: str = "loopback") -> None:
+        super().__init__(on_message)
+        self.name = name
+        self.local = ("loopback", 0)
+        self.outbox: list[bytes] = []
+        self._parser = _parser()
+
+    def deliver(self, data: bytes) -> None:
+        self._parse(self._parser, data)
+
+    def drain(self) -> bytes:
+        data = b"".join(self.outbox)
+        self.outbox.clear()
+        return data
+
+    def send(self, data: bytes) -> None:
+        if self.enabled:
+            self.outbox.append(data)
+
+    async def start(self) -> None:
+        pass
+
+    async def close(self) -> None:
+        pass
 
 
 class _Datagram(asyncio.DatagramProtocol):

@@ -3,7 +3,9 @@
 Pure and clock-free: ``step(state, setpoint, dt_s, params)`` returns the next state. The same
 model flies the simulator and the fake autopilot.
 
-Model (a kinematic sketch of PX4 ``mc_pos_control`` + ``mc_att_control``):
+Two responses, chosen by ``VehicleParams.response``:
+
+``kinematic`` (the default; a sketch of PX4 ``mc_pos_control`` + ``mc_att_control``):
 
 * position P loop -> desired velocity, ``MPC_XY_P`` / ``MPC_Z_P`` gains, limited to
   ``MPC_XY_VEL_MAX``, ``MPC_Z_VEL_MAX_UP`` / ``MPC_Z_VEL_MAX_DN``;
@@ -13,19 +15,57 @@ Model (a kinematic sketch of PX4 ``mc_pos_control`` + ``mc_att_control``):
   with ``tau_yaw_s``;
 * tilt from acceleration (switchable): a multicopter leans into its horizontal acceleration,
   pitch = -atan(a_forward / g), roll = atan(a_right / g), so the camera sees it.
+
+``px4`` (PX4 v1.16's cascade on an SIH-like airframe, fitted to recordings of a real PX4 v1.16
+SIH answering OFFBOARD position + yaw steps; docs/design.md, "The fake autopilot against a real
+PX4 v1.16 SIH"; ``PX4_SIH_VEHICLE`` holds the fitted values):
+
+* position P (``MPC_XY_P``, ``MPC_Z_P``) -> velocity setpoint, no trajectory smoothing (PX4 feeds
+  OFFBOARD position setpoints to the position controller as they come);
+* velocity PID (``MPC_XY_VEL_P/I/D_ACC``, ``MPC_Z_VEL_P/I_ACC``, PX4's tracking anti-windup)
+  -> acceleration setpoint, tilt-limited (``MPC_TILTMAX_AIR``);
+* attitude: roll / pitch follow the tilt the acceleration asks for through a P loop
+  (``MC_ROLL_P``/``MC_PITCH_P``) limited to ``MC_ROLLRATE_MAX``, its rate lagging by
+  ``tau_rate_s`` (what bounds the jerk and makes the tilt overshoot, as PX4's does);
+* the airframe accelerates with its tilt, g*tan(tilt), against a linear drag (SIH_KDV /
+  SIH_MASS), vertically through a thrust lag ``tau_thrust_s``;
+* yaw: P loop -> yaw rate (``MC_YAWRATE_MAX``), the yaw acceleration limited and lagging (a
+  quadrotor's weak yaw authority: PX4 overshoots a 90 deg step by about 10 deg).
+
+Signs (both responses): accelerating forward pitches the nose down (pitch < 0), accelerating
+to the right rolls right (roll > 0), as PX4 reports them in ATTITUDE.
+
+``HoverNoise`` adds what a real vehicle does on top (seeded; not part of ``step``): a slow
+wander of where it holds and broadband attitude jitter.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, replace
+from typing import Literal
 
 from ofpilot.guidance.law import wrap_angle_rad as wrap_pi
 from ofpilot.messages import Setpoint, VehicleState
 
 GRAVITY_M_S2 = 9.80665
 
-__all__ = ["GRAVITY_M_S2", "TruthState", "VehicleParams", "step", "wrap_pi"]
+__all__ = [
+    "GRAVITY_M_S2",
+    "PX4_SIH_NOISE",
+    "PX4_SIH_VEHICLE",
+    "HoverNoise",
+    "HoverNoiseParams",
+    "NoiseSample",
+    "Response",
+    "TruthState",
+    "VehicleParams",
+    "step",
+    "wrap_pi",
+]
+
+Response = Literal["kinematic", "px4"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +104,40 @@ class VehicleParams:
     """Vehicle width, m (the paper's vehicle: collision radius 1.5 x 0.665/2 = 0.499 m)."""
     size_z_m: float = 0.165
     """Vehicle height, m (the paper's vehicle: collision radius 1.5 x 0.165/2 = 0.124 m)."""
+    response: Response = "kinematic"
+    """``kinematic`` (the first-order sketch) or ``px4`` (PX4's cascade, see the module doc).
+    The fields below are used by ``px4`` only; ``tau_vel_s``, ``tau_yaw_s``, the ``mpc_acc_*``
+    limits, ``mpc_yawrauto_max_rad_s`` and ``tilt_from_accel`` by ``kinematic`` only."""
+    mpc_xy_vel_p_acc: float = 1.8
+    """MPC_XY_VEL_P_ACC: horizontal velocity P gain, 1/s (PX4 default 1.8)."""
+    mpc_xy_vel_i_acc: float = 0.4
+    """MPC_XY_VEL_I_ACC: horizontal velocity I gain, 1/s^2 (PX4 default 0.4)."""
+    mpc_xy_vel_d_acc: float = 0.2
+    """MPC_XY_VEL_D_ACC: horizontal velocity D gain, dimensionless (PX4 default 0.2)."""
+    mpc_z_vel_p_acc: float = 4.0
+    """MPC_Z_VEL_P_ACC: vertical velocity P gain, 1/s (PX4 default 4)."""
+    mpc_z_vel_i_acc: float = 2.0
+    """MPC_Z_VEL_I_ACC: vertical velocity I gain, 1/s^2 (PX4 default 2)."""
+    mpc_tiltmax_air_rad: float = math.radians(45.0)
+    """MPC_TILTMAX_AIR: tilt limit, rad (PX4 default 45 deg)."""
+    mc_att_p: float = 6.5
+    """MC_ROLL_P / MC_PITCH_P: roll and pitch angle gain, 1/s (PX4 default 6.5)."""
+    mc_rp_rate_max_rad_s: float = math.radians(220.0)
+    """MC_ROLLRATE_MAX / MC_PITCHRATE_MAX: roll and pitch rate limit, rad/s (PX4: 220 deg/s)."""
+    tau_rate_s: float = 0.10
+    """How the roll / pitch rate lags its setpoint (rate loop and airframe), s (fitted)."""
+    tau_thrust_s: float = 0.045
+    """How the vertical acceleration lags its setpoint, s (fitted)."""
+    drag_per_s: float = 1.0
+    """Linear drag per unit mass, 1/s (SIH_KDV 1 N s/m over SIH_MASS 1 kg; fitted: 1.0)."""
+    mc_yawrate_max_rad_s: float = math.radians(200.0)
+    """MC_YAWRATE_MAX: yaw-rate limit, rad/s (PX4 default 200 deg/s)."""
+    yaw_rate_gain_per_s: float = 3.34
+    """Yaw acceleration per unit yaw-rate error, 1/s (rate loop and airframe; fitted)."""
+    yaw_acc_max_rad_s2: float = 6.7
+    """Yaw acceleration limit, rad/s^2 (the airframe's yaw authority; fitted)."""
+    tau_yaw_acc_s: float = 0.21
+    """How the yaw acceleration lags, s (fitted)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +157,14 @@ class TruthState:
     pitch_rad: float = 0.0
     roll_rate_rad_s: float = 0.0
     pitch_rate_rad_s: float = 0.0
+    # Controller state of the ``px4`` response (stays 0 with ``kinematic``).
+    vel_int_n_m_s2: float = 0.0
+    """Velocity integrator, north, m/s^2."""
+    vel_int_e_m_s2: float = 0.0
+    vel_int_d_m_s2: float = 0.0
+    accel_d_m_s2: float = 0.0
+    """Vertical acceleration from thrust (after the thrust lag), down, m/s^2."""
+    yaw_acc_rad_s2: float = 0.0
 
     def to_vehicle_state(self) -> VehicleState:
         return VehicleState(
@@ -129,6 +211,8 @@ def step(
     if not dt_s > 0.0:
         raise ValueError(f"dt_s must be positive, got {dt_s!r}")
     p = params
+    if p.response == "px4":
+        return _step_px4(state, setpoint, dt_s, p)
     if setpoint is None:
         vn_des, ve_des, vd_des = 0.0, 0.0, 0.0
         yaw_rate_des = 0.0
@@ -193,3 +277,245 @@ def step(
         roll_rate_rad_s=(roll - state.roll_rad) / dt_s,
         pitch_rate_rad_s=(pitch - state.pitch_rad) / dt_s,
     )
+
+
+def _step_px4(
+    state: TruthState, setpoint: Setpoint | None, dt: float, p: VehicleParams
+) -> TruthState:
+    """The ``px4`` response: PX4 v1.16 ``PositionControl`` + attitude loop on an SIH-like
+    airframe (semi-implicit Euler; fitted at dt = 0.01 s)."""
+    g = GRAVITY_M_S2
+    s = state
+    if setpoint is None:
+        vn_sp = ve_sp = vd_sp = 0.0
+        yaw_rate_sp = 0.0
+    else:
+        vn_sp, ve_sp = _limit_norm(
+            p.mpc_xy_p * (setpoint.north_m - s.north_m),
+            p.mpc_xy_p * (setpoint.east_m - s.east_m),
+            p.mpc_xy_vel_max_m_s,
+        )
+        vd_sp = _clamp(
+            p.mpc_z_p * (setpoint.down_m - s.down_m),
+            -p.mpc_z_vel_max_up_m_s,
+            p.mpc_z_vel_max_dn_m_s,
+        )
+        yaw_rate_sp = _clamp(
+            p.mc_yaw_p * wrap_pi(setpoint.yaw_rad - s.yaw_rad),
+            -p.mc_yawrate_max_rad_s,
+            p.mc_yawrate_max_rad_s,
+        )
+    c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+
+    # The velocity derivative the D term uses: the acceleration the airframe has now.
+    a_fwd = -g * math.tan(s.pitch_rad)
+    a_right = g * math.tan(s.roll_rad)
+    dvn = a_fwd * c - a_right * sn - p.drag_per_s * s.vn_m_s
+    dve = a_fwd * sn + a_right * c - p.drag_per_s * s.ve_m_s
+
+    # Velocity PID -> acceleration setpoint (PositionControl::_velocityControl).
+    en, ee, ed = vn_sp - s.vn_m_s, ve_sp - s.ve_m_s, vd_sp - s.vd_m_s
+    an = p.mpc_xy_vel_p_acc * en + s.vel_int_n_m_s2 - p.mpc_xy_vel_d_acc * dvn
+    ae = p.mpc_xy_vel_p_acc * ee + s.vel_int_e_m_s2 - p.mpc_xy_vel_d_acc * dve
+    ad = _clamp(p.mpc_z_vel_p_acc * ed + s.vel_int_d_m_s2, -g, 0.75 * g)
+    lan, lae = _limit_norm(an, ae, g * math.tan(p.mpc_tiltmax_air_rad))
+    # PX4's tracking anti-windup: a saturated output bleeds the integrator.
+    arw = 2.0 / p.mpc_xy_vel_p_acc
+    int_n = s.vel_int_n_m_s2 + p.mpc_xy_vel_i_acc * (en - arw * (an - lan)) * dt
+    int_e = s.vel_int_e_m_s2 + p.mpc_xy_vel_i_acc * (ee - arw * (ae - lae)) * dt
+    int_d = _clamp(s.vel_int_d_m_s2 + p.mpc_z_vel_i_acc * ed * dt, -g, g)
+
+    # Attitude: the tilt the acceleration asks for, in the body frame, through a rate-limited
+    # P loop whose rate lags.
+    pitch_sp = -math.atan2(lan * c + lae * sn, g)
+    roll_sp = math.atan2(-lan * sn + lae * c, g)
+    rmax = p.mc_rp_rate_max_rad_s
+    blend = min(1.0, dt / p.tau_rate_s)
+    pitch_rate_sp = _clamp(p.mc_att_p * (pitch_sp - s.pitch_rad), -rmax, rmax)
+    roll_rate_sp = _clamp(p.mc_att_p * (roll_sp - s.roll_rad), -rmax, rmax)
+    pitch_rate = s.pitch_rate_rad_s + (pitch_rate_sp - s.pitch_rate_rad_s) * blend
+    roll_rate = s.roll_rate_rad_s + (roll_rate_sp - s.roll_rate_rad_s) * blend
+    pitch = s.pitch_rad + pitch_rate * dt
+    roll = s.roll_rad + roll_rate * dt
+    accel_d = s.accel_d_m_s2 + (ad - s.accel_d_m_s2) * min(1.0, dt / p.tau_thrust_s)
+
+    # The airframe: it accelerates where it leans, against its drag.
+    a_fwd = -g * math.tan(pitch)
+    a_right = g * math.tan(roll)
+    vn = s.vn_m_s + (a_fwd * c - a_right * sn - p.drag_per_s * s.vn_m_s) * dt
+    ve = s.ve_m_s + (a_fwd * sn + a_right * c - p.drag_per_s * s.ve_m_s) * dt
+    vd = s.vd_m_s + (accel_d - p.drag_per_s * s.vd_m_s) * dt
+
+    # Yaw: a rate-limited P loop, the yaw acceleration limited and lagging.
+    yaw_acc_sp = _clamp(
+        p.yaw_rate_gain_per_s * (yaw_rate_sp - s.yaw_rate_rad_s),
+        -p.yaw_acc_max_rad_s2,
+        p.yaw_acc_max_rad_s2,
+    )
+    yaw_acc = s.yaw_acc_rad_s2 + (yaw_acc_sp - s.yaw_acc_rad_s2) * min(1.0, dt / p.tau_yaw_acc_s)
+    yaw_rate = s.yaw_rate_rad_s + yaw_acc * dt
+
+    return replace(
+        s,
+        time_s=s.time_s + dt,
+        north_m=s.north_m + vn * dt,
+        east_m=s.east_m + ve * dt,
+        down_m=s.down_m + vd * dt,
+        vn_m_s=vn,
+        ve_m_s=ve,
+        vd_m_s=vd,
+        yaw_rad=wrap_pi(s.yaw_rad + yaw_rate * dt),
+        yaw_rate_rad_s=yaw_rate,
+        roll_rad=roll,
+        pitch_rad=pitch,
+        roll_rate_rad_s=roll_rate,
+        pitch_rate_rad_s=pitch_rate,
+        vel_int_n_m_s2=int_n,
+        vel_int_e_m_s2=int_e,
+        vel_int_d_m_s2=int_d,
+        accel_d_m_s2=accel_d,
+        yaw_acc_rad_s2=yaw_acc,
+    )
+
+
+PX4_SIH_VEHICLE = VehicleParams(
+    response="px4",
+    mpc_xy_vel_max_m_s=12.0,  # PX4 defaults: the recorded 3 m step asked for 2.75 m/s
+    mpc_z_vel_max_up_m_s=3.0,
+    mpc_z_vel_max_dn_m_s=1.5,
+    mc_yaw_p=1.75,  # effective (MC_YAW_P 2.8 through MC_YAW_WEIGHT and the rate loop; fitted)
+)
+"""PX4 v1.16 SIH at its defaults, as recorded (``../shared/real-px4``)."""
+
+
+@dataclass(frozen=True, slots=True)
+class HoverNoiseParams:
+    """What a real vehicle adds to the controller's response: where it holds wanders slowly
+    (a Gauss-Markov process, per axis), and its attitude jitters. The jitter of each axis is a
+    resonant low-frequency part (an angle wobble, ``jitter_freq_hz``; its rate SD given) plus
+    a white part on the rate only (as a gyro's); the rate SD is their quadrature sum."""
+
+    wander_xy_sd_m: float = 0.0
+    """Horizontal wander SD per axis, m."""
+    wander_z_sd_m: float = 0.0
+    """Vertical wander SD, m."""
+    wander_tau_s: float = 4.0
+    """Correlation time of the horizontal wander, s."""
+    wander_z_tau_s: float = 15.0
+    """Correlation time of the vertical wander, s (slower: PX4's z offset held for a hover)."""
+    wander_smooth_s: float = 2.0
+    """Low-pass on the wander (keeps its velocity small), s."""
+    roll_rate_lf_sd_rad_s: float = 0.0
+    roll_rate_hf_sd_rad_s: float = 0.0
+    pitch_rate_lf_sd_rad_s: float = 0.0
+    pitch_rate_hf_sd_rad_s: float = 0.0
+    yaw_rate_lf_sd_rad_s: float = 0.0
+    yaw_rate_hf_sd_rad_s: float = 0.0
+    jitter_freq_hz: float = 1.5
+    """Centre of the low-frequency jitter, Hz."""
+    jitter_damping: float = 0.5
+    """Damping ratio of the low-frequency jitter (its bandwidth)."""
+
+
+PX4_SIH_NOISE = HoverNoiseParams(
+    wander_xy_sd_m=0.25,
+    wander_z_sd_m=0.08,
+    roll_rate_lf_sd_rad_s=0.086,
+    roll_rate_hf_sd_rad_s=0.070,
+    pitch_rate_lf_sd_rad_s=0.033,
+    pitch_rate_hf_sd_rad_s=0.037,
+    yaw_rate_lf_sd_rad_s=0.010,
+    yaw_rate_hf_sd_rad_s=0.015,
+)
+"""PX4 v1.16 SIH hovering at a fixed OFFBOARD target (recorded): horizontal hold error
+0.32 m mean / 0.6 m max, roll-rate SD 0.11 rad/s (half its power above 4 Hz), pitch-rate SD
+0.05 rad/s (~65 % above 4 Hz), yaw-rate SD 0.02-0.03 rad/s."""
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseSample:
+    """One step of ``HoverNoise``: add the offsets to the hold target and the attitude terms
+    to the reported attitude and body rates."""
+
+    north_m: float = 0.0
+    east_m: float = 0.0
+    down_m: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    roll_rate_rad_s: float = 0.0
+    pitch_rate_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+
+class _Wander:
+    """A second-order Gauss-Markov process with SD ``sd`` (stationary from the start)."""
+
+    def __init__(self, rng: random.Random, sd: float, tau_s: float, smooth_s: float) -> None:
+        self._rng = rng
+        self._tau = tau_s
+        self._smooth = smooth_s
+        k = tau_s / (tau_s + smooth_s)
+        self._sd1 = sd / math.sqrt(k) if sd > 0 else 0.0
+        self.x1 = rng.gauss(0.0, self._sd1) if sd > 0 else 0.0
+        self.x2 = k * self.x1 + rng.gauss(0.0, math.sqrt(max(sd * sd - k * k * self._sd1**2, 0.0)))
+
+    def step(self, dt: float) -> float:
+        if self._sd1 == 0.0:
+            return 0.0
+        self.x1 += -self.x1 / self._tau * dt + self._sd1 * math.sqrt(
+            2.0 * dt / self._tau
+        ) * self._rng.gauss(0.0, 1.0)
+        self.x2 += (self.x1 - self.x2) * min(1.0, dt / self._smooth)
+        return self.x2
+
+
+class _Jitter:
+    """A resonant angle wobble whose rate has SD ``lf_sd`` plus white rate noise ``hf_sd``."""
+
+    def __init__(
+        self, rng: random.Random, lf_sd: float, hf_sd: float, freq_hz: float, zeta: float
+    ) -> None:
+        self._rng = rng
+        self._w = 2.0 * math.pi * freq_hz
+        self._zeta = zeta
+        self._q = lf_sd * math.sqrt(4.0 * zeta * self._w)
+        self._hf = hf_sd
+        self.angle = rng.gauss(0.0, lf_sd / self._w) if lf_sd > 0 else 0.0
+        self.rate = rng.gauss(0.0, lf_sd) if lf_sd > 0 else 0.0
+
+    def step(self, dt: float) -> tuple[float, float]:
+        """(angle, rate) offsets, rad and rad/s."""
+        w = self._w
+        if self._q > 0.0:
+            self.rate += (-2.0 * self._zeta * w * self.rate - w * w * self.angle) * dt + self._q * (
+                math.sqrt(dt) * self._rng.gauss(0.0, 1.0)
+            )
+            self.angle += self.rate * dt
+        hf = self._rng.gauss(0.0, self._hf) if self._hf > 0.0 else 0.0
+        return self.angle, self.rate + hf
+
+
+class HoverNoise:
+    """Seeded ``HoverNoiseParams`` in time: ``step(dt_s)`` -> ``NoiseSample``."""
+
+    def __init__(self, params: HoverNoiseParams, seed: int = 0) -> None:
+        self.params = p = params
+        rng = random.Random(seed)
+        self._n = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s)
+        self._e = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s)
+        self._d = _Wander(rng, p.wander_z_sd_m, p.wander_z_tau_s, p.wander_smooth_s)
+        f, z = p.jitter_freq_hz, p.jitter_damping
+        self._roll = _Jitter(rng, p.roll_rate_lf_sd_rad_s, p.roll_rate_hf_sd_rad_s, f, z)
+        self._pitch = _Jitter(rng, p.pitch_rate_lf_sd_rad_s, p.pitch_rate_hf_sd_rad_s, f, z)
+        self._yaw = _Jitter(rng, p.yaw_rate_lf_sd_rad_s, p.yaw_rate_hf_sd_rad_s, f, z)
+
+    def step(self, dt_s: float) -> NoiseSample:
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+        r, rr = self._roll.step(dt_s)
+        pt, pr = self._pitch.step(dt_s)
+        y, yr = self._yaw.step(dt_s)
+        return NoiseSample(
+            self._n.step(dt_s), self._e.step(dt_s), self._d.step(dt_s), r, pt, y, rr, pr, yr
+        )

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import struct
+from typing import Any
 
+from pymavlink.dialects.v20 import all as mavlink_all
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ofpilot.link.modes import px4_custom_mode, px4_mode_name, px4_mode_of
 
-from .conftest import Rig, wait_until
+from .conftest import Operator, Rig, wait_until
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
 
@@ -106,6 +108,104 @@ async def test_px4_offboard_loss_hold_then_land(px4_rig: Rig) -> None:
         op.send(hold_target(op, px4_rig))
         await asyncio.sleep(0.05)
         assert ap.mode == "OFFBOARD"
+
+
+class Px4Operator(Operator):
+    """An operator whose parser knows CURRENT_MODE (436: the "all" dialect)."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(url, "px4")
+        self._mav = mavlink_all.MAVLink(None, srcSystem=255, srcComponent=190)
+        self._mav.robust_parsing = True
+
+    async def __aenter__(self) -> Px4Operator:
+        await super().__aenter__()
+        return self
+
+    def current_modes(self, since: float = 0.0) -> list[tuple[float, Any]]:
+        return [(t, m) for t, m in self.messages if t >= since and m.get_type() == "CURRENT_MODE"]
+
+
+OFFBOARD, LOITER = px4_custom_mode("OFFBOARD"), px4_custom_mode("AUTO.LOITER")
+
+
+async def test_px4_current_mode_at_0_5_hz_and_as_asked(px4_rig: Rig) -> None:
+    """PX4 streams CURRENT_MODE every 2 s by default, at the interval SET_MESSAGE_INTERVAL
+    asks -- but only on a fresh vehicle_status (2 Hz): asked for 5 Hz, PX4 v1.16 sent 2 Hz."""
+    async with Px4Operator(px4_rig.operator_url) as op:
+        cm = mavlink_all.MAVLINK_MSG_ID_CURRENT_MODE
+        # Interval 0 asks for the default rate (and restarts the stream: one comes at once).
+        assert await op.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, cm, 0) == ACCEPTED
+        await wait_until(lambda: len(op.current_modes()) >= 2, 3.0, "two CURRENT_MODE")
+        (t1, m1), (t2, _) = op.current_modes()[:2]
+        assert 1.7 <= t2 - t1 <= 2.4
+        assert (m1.standard_mode, m1.custom_mode, m1.intended_custom_mode) == (
+            mavlink_all.MAV_STANDARD_MODE_POSITION_HOLD,
+            px4_custom_mode("POSCTL"),
+            px4_custom_mode("POSCTL"),
+        )
+        assert await op.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, cm, 200_000) == ACCEPTED
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.sleep(1.6)
+        assert 2 <= len(op.current_modes(t0 + 0.1)) <= 4  # ~2 Hz, not 5 Hz
+
+
+async def test_px4_failsafe_is_critical_keeps_the_intention_and_resumes(px4_rig: Rig) -> None:
+    """Over UDP: offboard loss -> AUTO.LOITER with status CRITICAL and intended OFFBOARD;
+    setpoints back -> OFFBOARD by itself; a commanded Hold -> intended LOITER, status ACTIVE."""
+    ap = px4_rig.ap
+    ap.params["COM_OF_LOSS_T"] = (0.3, mavlink.MAV_PARAM_TYPE_REAL32)
+    ap.params["COM_OBL_RC_ACT"] = (5, mavlink.MAV_PARAM_TYPE_INT32)
+    async with Px4Operator(px4_rig.operator_url) as op:
+        cm = mavlink_all.MAVLINK_MSG_ID_CURRENT_MODE
+        assert await op.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, cm, 100_000) == ACCEPTED
+        for _ in range(4):
+            op.send(hold_target(op, px4_rig))
+            await asyncio.sleep(0.05)
+        assert await op.set_mode("OFFBOARD") == ACCEPTED
+        assert await op.arm() == ACCEPTED
+        op.send(hold_target(op, px4_rig))
+        await wait_until(lambda: ap.mode == "AUTO.LOITER", 1.5, "offboard-loss failsafe")
+        loop = asyncio.get_running_loop()
+        t_fs = loop.time()
+
+        def latest(since: float) -> tuple[int, int] | None:
+            c = op.current_modes(since)
+            return (c[-1][1].custom_mode, c[-1][1].intended_custom_mode) if c else None
+
+        def heartbeat_after(since: float) -> Any:
+            hb = op.of_type("HEARTBEAT", since)
+            return hb[-1] if hb else None
+
+        await wait_until(lambda: latest(t_fs) == (LOITER, OFFBOARD), 0.8, "failsafe CURRENT_MODE")
+        await wait_until(lambda: heartbeat_after(t_fs) is not None, 1.5, "a heartbeat")
+        assert heartbeat_after(t_fs).system_status == mavlink.MAV_STATE_CRITICAL
+        assert heartbeat_after(t_fs).custom_mode == LOITER
+        # Setpoints resume: PX4 goes back to OFFBOARD by itself.
+        op.send(hold_target(op, px4_rig))
+        t_back = loop.time()
+        await wait_until(lambda: latest(t_back) == (OFFBOARD, OFFBOARD), 0.8, "back in OFFBOARD")
+        streaming = True
+
+        async def stream() -> None:
+            while streaming:
+                op.send(hold_target(op, px4_rig))
+                await asyncio.sleep(0.05)
+
+        task = asyncio.create_task(stream())
+        try:
+            await wait_until(lambda: heartbeat_after(t_back) is not None, 1.5, "a heartbeat")
+            assert heartbeat_after(t_back).system_status == mavlink.MAV_STATE_ACTIVE
+            # An operator's (commanded) Hold changes the intention too, and is no failsafe.
+            assert await op.set_mode("AUTO.LOITER") == ACCEPTED
+            t_op = loop.time()
+            await wait_until(lambda: latest(t_op) == (LOITER, LOITER), 0.8, "commanded Hold")
+            await wait_until(lambda: heartbeat_after(t_op) is not None, 1.5, "a heartbeat")
+            assert heartbeat_after(t_op).system_status == mavlink.MAV_STATE_ACTIVE
+            assert ap.mode == "AUTO.LOITER"  # setpoints flowing do not bring it back
+        finally:
+            streaming = False
+            await task
 
 
 async def test_px4_int32_params_travel_as_raw_bits(px4_rig: Rig) -> None:
