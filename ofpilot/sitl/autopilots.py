@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Literal
@@ -43,6 +44,8 @@ class Ports:
     """pymavlink URL of the ground-station link."""
     gcs_accept_port: int | None = None
     """Source port of this instance's ground-station frames (a shared UDP port)."""
+    system_id: int = 1
+    """The autopilot's MAVLink system id (PX4 SITL instance N is N + 1)."""
 
 
 def px4_dir() -> Path:
@@ -168,10 +171,13 @@ class FakeProcess(AutopilotProcess):
 
 
 class Px4Process(AutopilotProcess):
-    """PX4 SITL (SIH quadrotor, instance ``N``) from ``PX4_DIR``, in its own working directory.
+    """PX4 SITL (SIH quadrotor, instance ``N``) from ``PX4_DIR``, working in its own directory
+    (fresh parameters every flight); PX4's startup gives instance N the system id N + 1.
 
-    Ports (PX4's own scheme): offboard-API link 14580+N -> 14540+N (the daemon's), ground
-    station 18570+N -> 14550 (shared by every instance; frames told apart by source port).
+    Ports: PX4's own offboard-API link 14580+N -> 14540+N (the daemon's). PX4 sends its
+    ground-station link to 14550 from every instance, so the ground station here gets a
+    MAVLink instance of its own, started in the running PX4 (``px4-mavlink start``):
+    18600+N -> 14650+N.
     """
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
@@ -185,21 +191,63 @@ class Px4Process(AutopilotProcess):
             PX4_SYS_AUTOSTART=str(PX4_SIH_AUTOSTART),
             PX4_SIMULATOR="sihsim",
             PX4_SIM_MODEL="sihsim_quadx",
-            HEADLESS="1",
+            PX4_PARAM_COM_OBL_RC_ACT="5",  # offboard loss: Hold (the default descends)
         )
         self._spawn(
-            [str(build / "bin" / "px4"), "-i", str(n), "-d", str(build / "etc")],
+            [str(build / "bin" / "px4"), "-d", str(build / "etc"), "-i", str(n), "-w", str(rootfs)],
             cwd=rootfs,
             env=env,
         )
-        return Ports(
-            f"udp://:{14540 + n}", "udpin:127.0.0.1:14550", gcs_accept_port=18570 + n
-        )
+        gcs_local, gcs_remote = 18600 + n, 14650 + n
+        deadline = time.monotonic() + 20.0
+        log_path = self.workdir / f"{self.name}.log"
+        # Once its own startup script is done (it starts five MAVLink instances of six).
+        while b"Startup script returned" not in log_path.read_bytes():
+            if not self.alive() or time.monotonic() > deadline:
+                raise AutopilotUnavailable(f"PX4 instance {n} did not start (see {log_path})")
+            time.sleep(0.2)
+        while True:
+            done = subprocess.run(
+                [
+                    str(build / "bin" / "px4-mavlink"),
+                    "--instance",
+                    str(n),
+                    "start",
+                    "-u",
+                    str(gcs_local),
+                    "-o",
+                    str(gcs_remote),
+                    "-r",
+                    "400000",
+                    "-m",
+                    "onboard",
+                ],
+                cwd=rootfs,
+                env=env,
+                capture_output=True,
+                check=False,
+            )
+            if done.returncode == 0:
+                break
+            if not self.alive() or time.monotonic() > deadline:
+                raise AutopilotUnavailable(
+                    f"PX4 instance {n} did not take a ground-station link: "
+                    f"{done.stdout.decode(errors='replace')[-300:]}"
+                )
+            time.sleep(0.5)
+        return Ports(f"udp://:{14540 + n}", f"udpin:127.0.0.1:{gcs_remote}", system_id=n + 1)
 
 
 class ArduPilotProcess(AutopilotProcess):
     """ArduCopter SITL (instance ``N``) from ``ARDUPILOT_DIR``, GPS on (its default): SERIAL0
-    TCP 5760+10N for the daemon, SERIAL1 5762+10N for the ground station."""
+    TCP 5760+10N for the daemon, SERIAL1 5762+10N for the ground station.
+
+    It boots at ``BOOT_SPEEDUP`` times real time (the EKF takes ~42 s of simulated time to
+    align on GPS) and SERIAL0 does not wait for a client; the ground station sets
+    ``SIM_SPEEDUP`` back to 1 before anything flies (``real_time``).
+    """
+
+    BOOT_SPEEDUP = 10
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         root = ardupilot_dir()
@@ -212,7 +260,9 @@ class ArduPilotProcess(AutopilotProcess):
                 "--model",
                 "+",
                 "--speedup",
-                "1",
+                str(self.BOOT_SPEEDUP),
+                "--serial0",
+                "tcp:0",
                 "--defaults",
                 str(defaults),
                 "-I",

@@ -9,7 +9,7 @@ The sequence, as an operator flies it:
    frame, ``engage = "operator"``;
 3. the ground station sets the safety parameters, arms, takes off to the start height and (a
    SITL) flies to the start pose -- PX4 with DO_REPOSITION in Hold, ArduCopter with a GUIDED
-   position target, then LOITER;
+   position target, then BRAKE (it holds with no stick input);
 4. the operator engages: OFFBOARD (PX4) / GUIDED (ArduCopter);
 5. the referee judges every reported pose (``Judge``) until the goal, a collision or the
    world's time limit; then the daemon gets SIGTERM (its final hold), and everything stops.
@@ -39,7 +39,7 @@ from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
 from ofpilot.sim.table import RunSummary
 from ofpilot.sim.world import World, load_world
-from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, make
+from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, Ports, make
 from ofpilot.sitl.ground import GroundStation, GroundStationError
 from ofpilot.sitl.judge import Judge
 
@@ -194,8 +194,27 @@ class _Flight:
         )
         out.close()
 
-    def connect(self, gcs_url: str, accept_port: int | None) -> GroundStation:
-        gcs = GroundStation(gcs_url, kind=self.autopilot.kind, accept_port=accept_port)
+    def wait_daemon_ready(self, timeout_s: float = 60.0) -> None:
+        """Until the daemon's log says its task tree runs (link up, streaming)."""
+        path = self.workdir / "daemon.log"
+        end = time.monotonic() + timeout_s
+        while b"daemon_started" not in (path.read_bytes() if path.exists() else b""):
+            if self.daemon is not None and self.daemon.poll() is not None:
+                raise GroundStationError(f"the daemon exited with {self.daemon.returncode}")
+            if time.monotonic() > end:
+                raise GroundStationError(f"the daemon did not start within {timeout_s:g} s")
+            if self.gcs is not None:
+                self.gcs.poll(0.2)
+            else:
+                time.sleep(0.2)
+
+    def connect(self, ports: Ports) -> GroundStation:
+        gcs = GroundStation(
+            ports.gcs_url,
+            kind=self.autopilot.kind,
+            target_system=ports.system_id,
+            accept_port=ports.gcs_accept_port,
+        )
         self.gcs = gcs
         gcs.wait("the autopilot's heartbeat", lambda: gcs.heartbeat_s > 0, self.spec.boot_timeout_s)
         for msg_id, hz in ((32, 30.0), (30, 30.0), (245, 5.0), (33, 5.0)):
@@ -223,8 +242,10 @@ class _Flight:
                 40.0,
             )
         else:
-            gcs.set_param("ARMING_CHECK", 1, integer=True)
+            # The EKF has an origin once LOCAL_POSITION_NED flows; from then on real time.
             gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 90.0)
+            if not gcs.set_param("SIM_SPEEDUP", 1.0, integer=False):
+                raise GroundStationError("SIM_SPEEDUP could not be set back to 1")
             gcs.set_mode("GUIDED")
             gcs.wait("GUIDED", lambda: gcs.mode == "GUIDED", 10.0)
             gcs.arm(timeout_s=90.0)
@@ -247,8 +268,10 @@ class _Flight:
                 gcs.poll(0.1)
                 if self._arrived(gcs, north, east, down):
                     break
-            gcs.set_mode("LOITER")
-            gcs.wait("LOITER", lambda: gcs.mode == "LOITER", 10.0)
+            # BRAKE holds position and height with no stick input (LOITER with the SITL's
+            # throttle at its low default descends to the ground).
+            gcs.set_mode("BRAKE")
+            gcs.wait("BRAKE", lambda: gcs.mode == "BRAKE", 10.0)
         gcs.wait(
             "the vehicle at the start pose",
             lambda: self._arrived(gcs, north, east, down),
@@ -264,13 +287,35 @@ class _Flight:
     def _reposition_px4(
         self, gcs: GroundStation, north: float, east: float, down: float, yaw: float
     ) -> None:
-        """DO_REPOSITION in Hold to a local pose: the global reference from one
+        """DO_REPOSITION in Hold to a local position: the global reference from one
         GLOBAL_POSITION_INT beside the local position (flat earth over metres)."""
         ref = gcs.global_reference(timeout_s=10.0)
-        lat0, lon0, alt0 = ref
+        lat0, lon0, _ = ref
         lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        gcs.reposition(lat, lon, alt0 - down, yaw)
+        # Altitude NaN: stay at the takeoff height (MIS_TAKEOFF_ALT is the start height; an
+        # AMSL altitude from GLOBAL_POSITION_INT would carry its offset to the local z).
+        gcs.reposition(lat, lon, math.nan, yaw)
+
+    @staticmethod
+    def settle(gcs: GroundStation, *, speed_m_s: float = 0.25, for_s: float = 1.0) -> None:
+        """Until the vehicle has been still (3-D speed under ``speed_m_s``) for ``for_s``: an
+        operator engages a hovering vehicle, not one still coasting from its takeoff or
+        reposition (the law starts as the simulator starts, at rest)."""
+        still_since: float | None = None
+        end = time.monotonic() + 30.0
+        while True:
+            gcs.poll(0.1)
+            p = gcs.pose
+            now = time.monotonic()
+            if math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
+                still_since = now if still_since is None else still_since
+                if now - still_since >= for_s:
+                    return
+            else:
+                still_since = None
+            if now > end:
+                raise GroundStationError("the vehicle did not come to rest within 30 s")
 
     def engage(self, gcs: GroundStation) -> None:
         offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
@@ -377,11 +422,20 @@ def fly(spec: FlightSpec) -> FlightResult:
         ports = f.autopilot.start(
             north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=spec.seed
         )
-        f.start_daemon(ports.daemon_url)
-        gcs = f.connect(ports.gcs_url, ports.gcs_accept_port)
+        if f.autopilot.kind == "px4":
+            # PX4 takes OFFBOARD only while setpoints flow: the daemon streams hold-here
+            # from the start (ignored outside OFFBOARD).
+            f.start_daemon(ports.daemon_url)
+        gcs = f.connect(ports)
         f.take_off(gcs, -pose[2])
         f.fly_to_start(gcs, pose)
-        gcs.poll(2.0)  # settle, and let the daemon's stream run before the switch
+        if f.daemon is None:
+            # ArduCopter: started once the vehicle waits in LOITER (its hold-here stream in
+            # GUIDED would cancel the ground station's takeoff and its "fly to here").
+            f.start_daemon(ports.daemon_url)
+        f.wait_daemon_ready()
+        gcs.poll(1.0)  # let the daemon's stream run before the switch
+        f.settle(gcs)
         f.engage(gcs)
         setup_s = time.monotonic() - wall0
         f.watch(gcs)

@@ -269,7 +269,7 @@ class GroundStation:
                 math.nan if not math.isfinite(yaw_rad) else math.degrees(yaw_rad),
                 round(lat_deg * 1e7),
                 round(lon_deg * 1e7),
-                alt_amsl_m,
+                alt_amsl_m,  # NaN: keep the current altitude
             )
             end = self.clock() + 1.0
             while self.clock() < end:

@@ -25,8 +25,20 @@ from ofpilot.sitl.flight import FlightResult, FlightSpec, fly
 
 
 def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
-    """``sim table``'s per-map figures, plus holds by reason, jitter and scripting errors."""
-    stats = map_stats([r.summary for r in results], paper=None)
+    """``sim table``'s per-map figures, plus holds by reason, jitter and scripting errors.
+
+    A flight that could not be flown as scripted (status ``error``) counts as a failure in
+    the rates; the distance and time figures are over the flights that were flown."""
+    flown = [r.summary for r in results if r.summary.status != "error"]
+    stats = map_stats(flown, paper=None)
+    n = len(results)
+    for key, status in (("success_rate", "goal"), ("goal_rate", "goal")):
+        stats[key] = sum(r.summary.status == status for r in results) / n if n else 0.0
+    stats["collision_free_rate"] = (
+        sum(r.summary.status in ("goal", "timeout") for r in results) / n if n else 0.0
+    )
+    stats["runs"] = n
+    stats["flown"] = len(flown)
     holds: dict[str, int] = {}
     for r in results:
         for k, v in r.holds.items():
