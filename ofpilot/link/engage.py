@@ -4,22 +4,40 @@ Pure and clock-free: every input carries its time, ``tick(time_s=...)`` returns 
 send now (or ``None``) and the events to log. The streamer (``ofpilot.link.streamer``) drives it
 from the link; tests step it by hand.
 
-Rules (docs/design.md §4):
+Rules (docs/design.md §4, SPEC §4 "what the engage rule must use"):
 
-* **Engage** only on a change seen by this process that puts the vehicle into the offboard
-  mode (OFFBOARD / GUIDED) while armed — the operator's switch (or, with the ``auto`` policy,
-  our own). It counts only if the link and our setpoint stream have been up for
-  ``engage_min_stream_s`` and no fault is active: PX4 re-enters OFFBOARD by itself ~20 ms after
-  setpoints resume, and after a restart or failsafe that must never resume guidance.
-* **Failsafe return**: an engage within ``failsafe_engage_block_s`` of an offboard -> failsafe
-  mode change (AUTO.LOITER, AUTO.LAND, ...) that ofpilot did not request is refused: after
-  one-way packet loss our sends succeed but PX4 failsafed, and it re-enters OFFBOARD by itself
-  once they reach it again.
+* **Engage** only on an *operator's* switch into the offboard mode (OFFBOARD / GUIDED) seen
+  by this process -- or, with the ``auto`` policy, our own -- while armed and airborne, with
+  the link and our setpoint stream up for ``engage_min_stream_s`` and no fault active.
+  What counts as the operator's switch:
+
+  - With CURRENT_MODE (``ModeStatus.intended_mode`` known, PX4): the intended mode going from
+    another mode to the offboard mode between two reports. Only a user (or our own request)
+    changes PX4's intended mode into OFFBOARD, so this holds whatever the time between the
+    reports. A failsafe excursion (``mode`` leaves OFFBOARD while ``intended_mode`` stays
+    OFFBOARD) and PX4's own return to OFFBOARD afterwards never count; an operator's Hold ->
+    OFFBOARD (intended LOITER -> OFFBOARD) always does, with no time window. Whether the
+    heartbeat or the CURRENT_MODE comes first does not matter: an OFFBOARD report whose
+    intended mode still lags waits for the next one.
+  - Without it (older PX4, ArduPilot): a change into the offboard mode between two
+    *consecutive* reports at most ``mode_report_gap_s`` apart -- an engage is never inferred
+    across a lost heartbeat -- and, where the autopilot returns to the offboard mode by itself
+    (PX4: ``autopilot_returns_to_offboard``), only if the report before it was made while our
+    stream had already been established (PX4 re-enters OFFBOARD within ~0.2 s of setpoints
+    reaching it, so a vehicle still outside OFFBOARD by then is not about to return by itself)
+    and did not report a failsafe (HEARTBEAT ``system_status`` CRITICAL). An engage within
+    ``failsafe_engage_block_s`` of an unrequested offboard -> failsafe-mode change is refused
+    too (after one-way packet loss our sends succeed but PX4 failsafed, and it re-enters
+    OFFBOARD by itself once they reach it again).
+
+  A refused engage is an ``engage_refused`` event with a ``reason`` code and a plain
+  ``message`` for the operator (e.g. "PX4 returned to OFFBOARD by itself after a failsafe;
+  switch away and back to engage"), said once per spell in the offboard mode.
 * **Takeover**: the instant the mode leaves the offboard mode (or the vehicle disarms) no more
   guidance setpoints; then hold-here (the vehicle's current position, ``kind == "hold"``) if
   ``hold_after_takeover``, else silence.
 * **Faults** (telemetry stale or not finite, link lost) disengage and latch: hold until a fresh
-  engage.
+  engage, i.e. an operator's switch whose both sides were seen after the fault.
 * While engaged: the guidance cell's command (relative to the pose at engage, unless
   ``setpoint_frame == "local"``), optionally re-projected from the current pose; a stale cell or
   a ``Hold`` holds position at the point where the hold began.
@@ -42,7 +60,9 @@ GuidanceInput = Command | Hold | Setpoint
 @dataclass(frozen=True, slots=True)
 class EngageEvent:
     """Something the log must show: ``engaged``, ``takeover``, ``disarmed``, ``fault``,
-    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed``."""
+    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed``.
+    ``engage_refused`` carries ``reason`` (a short code) and ``message`` (plain words for the
+    operator)."""
 
     time_s: float
     name: str
@@ -83,12 +103,36 @@ class EngageSettings:
     failsafe_modes: tuple[str, ...] = ()
     """Modes a failsafe leaves the offboard mode for (``modes.failsafe_modes``)."""
     failsafe_engage_block_s: float = 3.0
-    """An engage within this long, s, of an offboard -> failsafe-mode change ofpilot did not
-    request is refused: PX4 re-enters OFFBOARD by itself once setpoints reach it again, and
-    our own sends succeeding does not show they reached it (one-way packet loss)."""
+    """Without CURRENT_MODE only: an engage within this long, s, of an offboard ->
+    failsafe-mode change ofpilot did not request is refused: PX4 re-enters OFFBOARD by itself
+    once setpoints reach it again, and our own sends succeeding does not show they reached it
+    (one-way packet loss). With CURRENT_MODE the intended mode tells a failsafe from an
+    operator's switch, and no time window applies."""
+    autopilot_returns_to_offboard: bool = True
+    """The autopilot re-enters the offboard mode by itself when setpoints resume after an
+    offboard-loss failsafe and reports a failsafe as HEARTBEAT ``system_status`` CRITICAL
+    (PX4). Without CURRENT_MODE a switch into the offboard mode then counts only if the
+    report before it was made with our stream already established and reported no
+    failsafe. ArduPilot: False."""
+    mode_report_gap_s: float = 1.5
+    """Without CURRENT_MODE: the longest time, s, between the last report outside the offboard
+    mode and the first one in it for the change to count as a switch seen (heartbeats come at
+    1 Hz: one lost heartbeat makes a 2 s gap, and the change then was not seen)."""
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Excursion:
+    """A failsafe excursion out of the offboard mode (or an exit that may have been one)."""
+
+    mode: str
+    time_s: float
+    evidence: str  # "intended_<offboard mode>", "system_status_critical" or "unrequested"
+
+
+Refusal = tuple[str, str]  # (reason code, message for the operator)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,9 +162,13 @@ class EngageMachine:
         self._last_sent: float | None = None
         self._guidance_stale = False
         self._nonfinite_reported = False
-        self._switch_seen = False  # a change into the offboard mode seen since a fault/takeover
+        self._switch_seen = False  # an operator's switch into the offboard mode, not yet void
+        self._switch_refusal: Refusal | None = None  # why the last entry did not count
+        self._refusal_said = False  # the no-switch refusal was said in this offboard spell
         self._requested: tuple[str, float] | None = None  # our last set_mode (mode, time)
-        self._failsafe_exit: tuple[str, float] | None = None  # unrequested exit (mode, time)
+        self._excursion: _Excursion | None = None  # the last failsafe exit out of offboard
+        self._intended: str | None = None  # the last intended mode seen (CURRENT_MODE)
+        self._last_report: ModeStatus | None = None
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -131,6 +179,11 @@ class EngageMachine:
     @property
     def in_offboard(self) -> bool:
         return self.mode == self.settings.offboard_mode
+
+    @property
+    def link_up(self) -> bool:
+        """Whether link health has said the link is up (and not lost since)."""
+        return self._link_up_since is not None
 
     def on_pose(self, state: VehicleState) -> list[EngageEvent]:
         """A telemetry pose (local NED). A non-finite one is a fault and is not kept."""
@@ -165,39 +218,183 @@ class EngageMachine:
         return []
 
     def on_mode(self, status: ModeStatus) -> list[EngageEvent]:
-        """A heartbeat's mode and arming."""
-        was_active = self.mode is not None and self._active()
-        was_offboard_armed = self.in_offboard and self.armed
-        first = self.mode is None
-        left_offboard = self.mode == self.settings.offboard_mode and status.mode != self.mode
-        entered_offboard = (
-            not first and status.mode == self.settings.offboard_mode and self.mode != status.mode
-        )
-        self.mode, self.armed = status.mode, status.armed
+        """A mode report (HEARTBEAT or CURRENT_MODE): mode, arming, and where known the
+        intended mode and the failsafe status."""
+        off = self.settings.offboard_mode
         now = status.time_s
-        events: list[EngageEvent] = []
-        if entered_offboard:
-            self._switch_seen = True
-        elif left_offboard:
+        prev = self._last_report
+        first = prev is None
+        was_active = not first and self._active()
+        was_offboard_armed = self.in_offboard and self.armed
+        left_offboard = self.mode == off and status.mode != off
+        entered_offboard = not first and status.mode == off and self.mode != off
+        if left_offboard:
             self._switch_seen = False
-            if status.mode in self.settings.failsafe_modes and not self._was_requested(
-                status.mode, now
-            ):
-                self._failsafe_exit = (status.mode, now)
+        newly_seen = self._observe_switch(status, prev, entered_offboard)
+        self.mode, self.armed = status.mode, status.armed
+        self._last_report = status
+        self._observe_excursion(status, left_offboard)
+        events: list[EngageEvent] = []
         if left_offboard or (not status.armed):
             self._hold_point = None  # outside the offboard mode hold-here follows the vehicle
+        if not (self.in_offboard and self.armed):
+            self._refusal_said = False
         if self.state == "engaged" and not (self.in_offboard and self.armed):
             self.state = "taken_over"
             self._switch_seen = False
             self._hold_point = None
             name = "takeover" if not self.in_offboard else "disarmed"
-            events.append(EngageEvent(now, name, {"mode": status.mode, "armed": status.armed}))
+            detail: dict[str, object] = {"mode": status.mode, "armed": status.armed}
+            ex = self._excursion
+            if name == "takeover" and ex is not None and ex.time_s == now:
+                detail["failsafe"] = ex.evidence
+            events.append(EngageEvent(now, name, detail))
             return events
-        if not first and not was_active and self._active():
-            events += self._try_engage(now)
+        if self.state == "engaged":
+            return events
+        if self._active():
+            if self._switch_seen:
+                if not was_active or newly_seen:
+                    events += self._try_engage(now)
+            elif not self._refusal_said and not self._intent_lags(status) and not self.faults:
+                code, message = self._no_switch_reason()
+                events.append(self._refused(now, code, message))
+                self._refusal_said = True
         elif not first and not was_offboard_armed and self.in_offboard and self.armed:
-            events.append(EngageEvent(now, "engage_refused", {"reason": f"landed:{self.landed}"}))
+            events.append(
+                self._refused(
+                    now,
+                    f"landed:{self.landed}",
+                    f"armed in {off} while {self.landed}: ofpilot engages only in the air; "
+                    f"switch to {off} once airborne",
+                )
+            )
         return events
+
+    def _observe_switch(
+        self, status: ModeStatus, prev: ModeStatus | None, entered_offboard: bool
+    ) -> bool:
+        """Update whether an operator's switch into the offboard mode has been seen; True if
+        this report is the one that shows it."""
+        off = self.settings.offboard_mode
+        if status.intended_mode is not None:
+            before, self._intended = self._intended, status.intended_mode
+            if status.intended_mode != off:
+                # The operator asked for another mode: an earlier switch is void.
+                self._switch_seen = False
+                self._switch_refusal = None
+                return False
+            if before is not None and before != off and not self._switch_seen:
+                self._switch_seen = True
+                self._switch_refusal = None
+                return True
+            return False
+        if entered_offboard:
+            assert prev is not None
+            refusal = self._heartbeat_switch_refusal(prev, status)
+            self._switch_seen = refusal is None
+            self._switch_refusal = refusal
+            return self._switch_seen
+        return False
+
+    def _heartbeat_switch_refusal(self, prev: ModeStatus, status: ModeStatus) -> Refusal | None:
+        """Without CURRENT_MODE: why the change ``prev`` -> ``status`` into the offboard mode
+        is no operator's switch (None if it is one)."""
+        s = self.settings
+        off = s.offboard_mode
+        now = status.time_s
+        if self._was_requested(off, now):
+            return None  # our own request (auto policy): it reached the autopilot
+        if s.autopilot_returns_to_offboard and prev.failsafe:
+            return f"unrequested_exit_to:{prev.mode}:system_status_critical", self._returned()
+        ex = self._excursion
+        if ex is not None and now - ex.time_s < s.failsafe_engage_block_s:
+            code = f"unrequested_exit_to:{ex.mode}:{now - ex.time_s:.2f}s_ago"
+            if ex.evidence != "unrequested":
+                return code, self._returned()
+            return (
+                code,
+                f"{off} re-entered {now - ex.time_s:.1f} s after a change to {ex.mode} that "
+                f"ofpilot did not ask for and may have been a failsafe ({self._ap} returns to "
+                f"{off} by itself after one); switch away and back to engage",
+            )
+        if s.autopilot_returns_to_offboard and not self._established_by(prev.time_s):
+            return (
+                "stream_not_established_before_switch",
+                f"{off} was entered before ofpilot's setpoint stream had been up "
+                f"{s.engage_min_stream_s:g} s ({self._ap} re-enters {off} by itself when "
+                "setpoints resume); switch away and back to engage",
+            )
+        gap = now - prev.time_s
+        if gap > s.mode_report_gap_s:
+            return (
+                f"switch_not_seen:{gap:.1f}s_between_reports",
+                f"the switch into {off} was not seen: the mode reports before and after it "
+                f"were {gap:.1f} s apart (a heartbeat lost); switch away and back to engage",
+            )
+        return None
+
+    def _observe_excursion(self, status: ModeStatus, left_offboard: bool) -> None:
+        """Note a failsafe excursion out of the offboard mode (for refusals and the window)."""
+        s = self.settings
+        off = s.offboard_mode
+        if status.intended_mode is not None and status.intended_mode != off:
+            self._excursion = None  # the operator asked for another mode: no failsafe
+            return
+        if status.mode == off:
+            return
+        evidence: str | None = None
+        if status.intended_mode == off:
+            evidence = f"intended_{off.lower()}"
+        elif s.autopilot_returns_to_offboard and status.failsafe:
+            evidence = "system_status_critical"
+        elif (
+            left_offboard
+            and status.mode in s.failsafe_modes
+            and not self._was_requested(status.mode, status.time_s)
+        ):
+            evidence = "unrequested"
+        if evidence is not None and (self._excursion is None or left_offboard):
+            self._excursion = _Excursion(status.mode, status.time_s, evidence)
+        elif left_offboard and evidence is None:
+            self._excursion = None  # requested by ofpilot, or no sign of a failsafe
+
+    def _intent_lags(self, status: ModeStatus) -> bool:
+        """In the offboard mode with an intended mode that still says otherwise: the
+        CURRENT_MODE showing the operator's switch has not arrived yet (a failsafe never
+        goes *into* the offboard mode)."""
+        off = self.settings.offboard_mode
+        return status.mode == off and status.intended_mode not in (None, off)
+
+    @property
+    def _ap(self) -> str:
+        return "PX4" if self.settings.offboard_mode == "OFFBOARD" else "the autopilot"
+
+    def _returned(self) -> str:
+        off = self.settings.offboard_mode
+        return (
+            f"{self._ap} returned to {off} by itself after a failsafe; switch away and back "
+            "to engage"
+        )
+
+    def _no_switch_reason(self) -> Refusal:
+        """Why the vehicle is active in the offboard mode without an engage."""
+        if self._switch_refusal is not None:
+            return self._switch_refusal
+        ex = self._excursion
+        if ex is not None:
+            return f"unrequested_exit_to:{ex.mode}:{ex.evidence}", self._returned()
+        off = self.settings.offboard_mode
+        return (
+            "no_switch_seen",
+            f"the vehicle is in {off} but ofpilot has seen no switch into it (it was already "
+            f"in {off} when ofpilot started, or since a fault); switch away and back to engage",
+        )
+
+    def _refused(self, now: float, code: str, message: str) -> EngageEvent:
+        return EngageEvent(
+            now, "engage_refused", {"reason": code, "message": message, "mode": self.mode}
+        )
 
     def on_mode_requested(self, mode: str, *, time_s: float) -> None:
         """ofpilot itself asked for ``mode`` at ``time_s`` (so a change into it is no
@@ -242,7 +439,11 @@ class EngageMachine:
         if reason in self.faults:
             return []
         self.faults.add(reason)
-        self._switch_seen = False  # after a fault only a fresh operator switch may engage
+        # After a fault only a fresh operator switch may engage: one whose both sides (the
+        # intended mode outside and then in the offboard mode) are seen from now on.
+        self._switch_seen = False
+        self._switch_refusal = None
+        self._intended = None
         events = [EngageEvent(now, "fault", {"reason": reason, "state": self.state})]
         if self.state == "engaged":
             self.state = "faulted"
@@ -272,22 +473,39 @@ class EngageMachine:
             return "stream_not_established"
         return None
 
+    def _established_by(self, t: float) -> bool:
+        """Whether the link and (where streamed while waiting) the current unbroken setpoint
+        stream had been up ``engage_min_stream_s`` at time ``t`` (up to now)."""
+        need = self.settings.engage_min_stream_s
+        if self._link_up_since is None or t - self._link_up_since < need:
+            return False
+        if not self.settings.stream_while_waiting:
+            return True
+        return self._stream_since is not None and t - self._stream_since >= need
+
     def _try_engage(self, now: float) -> list[EngageEvent]:
-        reason: str | None
+        off = self.settings.offboard_mode
+        need = self.settings.engage_min_stream_s
+        refusal: Refusal | None = None
         if self.faults:
-            reason = "fault:" + ",".join(sorted(self.faults))
+            faults = ",".join(sorted(self.faults))
+            refusal = (
+                f"fault:{faults}",
+                f"a fault is active ({faults}); switch away and back to engage once it clears",
+            )
         elif self.pose is None or now - self.pose.time_s > self.settings.telemetry_timeout_s:
-            reason = "no_pose"
-        elif (
-            self._failsafe_exit is not None
-            and now - self._failsafe_exit[1] < self.settings.failsafe_engage_block_s
-        ):
-            mode, t = self._failsafe_exit
-            reason = f"unrequested_exit_to:{mode}:{now - t:.2f}s_ago"
+            refusal = ("no_pose", "no fresh pose from the autopilot; switch away and back")
         else:
             reason = self._established(now)
-        if reason is not None:
-            return [EngageEvent(now, "engage_refused", {"reason": reason, "mode": self.mode})]
+            if reason is not None:
+                what = "the link" if reason == "link_not_established" else "the setpoint stream"
+                refusal = (
+                    reason,
+                    f"{what} has not been up {need:g} s yet ({self._ap} may have entered {off} "
+                    "by itself); switch away and back to engage",
+                )
+        if refusal is not None:
+            return [self._refused(now, *refusal)]
         assert self.pose is not None
         self.state = "engaged"
         self.origin = self.pose

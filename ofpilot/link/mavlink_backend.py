@@ -2,6 +2,12 @@
 
 Framing and CRCs are pymavlink's; this module converts units and scalings and keeps the
 request/acknowledge bookkeeping. Nothing from pymavlink leaves it.
+
+The dialect is pymavlink's ``all`` (ardupilotmega plus development): pymavlink 2.4 has
+CURRENT_MODE (436) only there, and ``ardupilotmega`` would drop it as an unknown message.
+Each sender address gets its own parser, and only frames from the address the autopilot's
+first heartbeat came from count (``SourceLatch``): a second sender claiming its system id is
+dropped, counted (``spoofed_frames``) and never answered.
 """
 
 from __future__ import annotations
@@ -15,20 +21,25 @@ from types import TracebackType
 from typing import Any
 
 import structlog
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.dialects.v20 import all as mavlink
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import (
     PX4_MODES,
     AutopilotKind,
     copter_custom_mode,
-    mode_name,
     offboard_mode,
 )
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
-from ofpilot.link.transport import Transport, make_transport
-from ofpilot.link.types import LandedKind, LandedStatus, LinkError, LinkHealth, ModeStatus
+from ofpilot.link.transport import SourceLatch, Transport, make_transport
+from ofpilot.link.types import (
+    LandedKind,
+    LandedStatus,
+    LinkError,
+    LinkHealth,
+    ModeReports,
+)
 from ofpilot.link.url import parse_url
 from ofpilot.messages import Attitude, Setpoint, VehicleState
 
@@ -63,6 +74,10 @@ _NOT_AUTOPILOT_TYPES = {
     mavlink.MAV_TYPE_CAMERA,
     mavlink.MAV_TYPE_ADSB,
 }
+# PX4 streams CURRENT_MODE at 0.5 Hz by default; the engage rule wants it sooner.
+CURRENT_MODE_RATE_HZ = 5.0
+_MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
+_SPOOF_LOG_PERIOD_S = 5.0
 
 
 def autopilot_kind_of(autopilot: int) -> AutopilotKind | None:
@@ -89,10 +104,11 @@ class MavlinkLink(TelemetryTopics):
         self.config = config
         self._clock = clock
         self._endpoint = parse_url(config.url)
-        self._mav = mavlink.MAVLink(
-            None, srcSystem=config.system_id, srcComponent=config.component_id
-        )
-        self._mav.robust_parsing = True
+        self._mav = self._new_mav()  # for sending; each sender has a parser of its own
+        self._parsers: dict[str | None, Any] = {}
+        self._latch = SourceLatch()
+        self._spoof_logged_s = -math.inf
+        self._reports: ModeReports | None = None
         self._transport: Transport | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._kind: AutopilotKind | None = None if config.autopilot == "auto" else config.autopilot
@@ -106,6 +122,23 @@ class MavlinkLink(TelemetryTopics):
         self.bad_frames = 0
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
+
+    def _new_mav(self) -> Any:
+        mav = mavlink.MAVLink(
+            None, srcSystem=self.config.system_id, srcComponent=self.config.component_id
+        )
+        mav.robust_parsing = True
+        return mav
+
+    @property
+    def spoofed_frames(self) -> int:
+        """Frames claiming the autopilot's system id from another address (dropped)."""
+        return self._latch.spoofed
+
+    @property
+    def autopilot_address(self) -> str | None:
+        """The address the autopilot's frames are accepted from (None: the fixed peer)."""
+        return self._latch.address
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -143,10 +176,20 @@ class MavlinkLink(TelemetryTopics):
                 f"no autopilot heartbeat on {self._endpoint} "
                 f"within {self.config.connect_timeout_s} s",
             ) from None
-        log.info("link_connected", autopilot=self._kind, target=self._target, url=self.config.url)
+        log.info(
+            "link_connected",
+            autopilot=self._kind,
+            target=self._target,
+            url=self.config.url,
+            address=self._latch.address,
+        )
         if self.kind == "ardupilot":
             await self._request_streams()
-            self._streams_requested = True
+        else:
+            # PX4 streams by itself; CURRENT_MODE is asked for in the background (an older
+            # PX4 may not know it: the engage rule then falls back on heartbeats).
+            self._rerequest = asyncio.create_task(self._rerequest_streams())
+        self._streams_requested = True
         return self
 
     async def __aexit__(
@@ -180,14 +223,20 @@ class MavlinkLink(TelemetryTopics):
             self._rerequest = None
 
     async def _request_streams(self) -> None:
-        """ArduPilot streams nothing until asked (SET_MESSAGE_INTERVAL, acknowledged)."""
+        """ArduPilot streams nothing until asked (SET_MESSAGE_INTERVAL, acknowledged); PX4
+        is asked for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ``."""
         rate = self.config.telemetry_rate_hz
-        for msg_id, hz in (
-            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
-            (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
-            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
-            (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
-        ):
+        streams: tuple[tuple[int, float], ...] = (
+            (
+                (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
+                (mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
+                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
+                (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+            )
+            if self.kind == "ardupilot"
+            else ((mavlink.MAVLINK_MSG_ID_CURRENT_MODE, CURRENT_MODE_RATE_HZ),)
+        )
+        for msg_id, hz in streams:
             try:
                 await self._command_long(
                     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -199,9 +248,23 @@ class MavlinkLink(TelemetryTopics):
 
     # -- receive ---------------------------------------------------------------------------
 
+    def _parser(self, sender: str | None) -> Any:
+        """The parser for ``sender``'s bytes (a frame split across two senders' datagrams
+        must not parse, nor one sender's garbage corrupt another's frames)."""
+        p = self._parsers.get(sender)
+        if p is None:
+            if len(self._parsers) >= _MAX_PARSERS:
+                for k in self._parsers:
+                    if k != self._latch.address:
+                        del self._parsers[k]
+                        break
+            p = self._parsers[sender] = self._new_mav()
+        return p
+
     def _on_bytes(self, data: bytes) -> None:
+        sender = self._transport.sender if self._transport is not None else None
         try:
-            msgs = self._mav.parse_buffer(data) or []
+            msgs = self._parser(sender).parse_buffer(data) or []
         except Exception as e:  # a malformed frame pymavlink chokes on: count it, go on
             self.bad_frames += 1
             log.debug("mavlink_parse_error", error=str(e))
@@ -211,12 +274,26 @@ class MavlinkLink(TelemetryTopics):
                 self.bad_frames += 1
                 continue
             try:
-                self._dispatch(msg)
+                self._dispatch(msg, sender)
             except Exception as e:  # e.g. a field pymavlink decoded into something odd
                 self.bad_frames += 1
                 log.warning("mavlink_message_rejected", type=msg.get_type(), error=str(e))
 
-    def _dispatch(self, msg: Any) -> None:
+    def _spoofed(self, sender: str | None, msg: Any) -> None:
+        now = self._clock()
+        if now - self._spoof_logged_s >= _SPOOF_LOG_PERIOD_S:  # rate-limited: this can flood
+            self._spoof_logged_s = now
+            log.warning(
+                "spoofed_frames",
+                count=self._latch.spoofed,
+                address=sender,
+                autopilot_address=self._latch.address,
+                system_id=msg.get_srcSystem(),
+                component_id=msg.get_srcComponent(),
+                type=msg.get_type(),
+            )
+
+    def _dispatch(self, msg: Any, sender: str | None = None) -> None:
         mtype = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self._target is None:
@@ -227,22 +304,45 @@ class MavlinkLink(TelemetryTopics):
                 if self._kind is not None and kind is not None and kind != self._kind:
                     log.warning("heartbeat_wrong_autopilot", expected=self._kind, got=kind)
                     return
-                self._kind = self._kind or kind
+                self._kind = resolved = self._kind or kind
+                assert resolved is not None  # one of the two is known (checked above)
                 self._target = src
+                self._reports = ModeReports(resolved)
+                self._latch.latch(sender, src[0])
+                if self._transport is not None:
+                    self._transport.adopt_sender()  # udpin: reply to the autopilot only
                 self._heard.set()
             else:
                 return
+        if not self._latch.accepts(sender, src[0]):
+            self._spoofed(sender, msg)
+            return
         if src != self._target:
             return
         now = self._clock()
+        reports = self._reports
+        assert reports is not None
         if mtype == "HEARTBEAT":
             self._last_heartbeat_s = now
-            if self._transport is not None:
-                self._transport.adopt_sender()  # udpin: reply to the autopilot, to no one else
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self._modes.publish(
-                ModeStatus(now, mode_name(self.kind, msg.custom_mode), armed, msg.custom_mode)
+                reports.heartbeat(
+                    now,
+                    custom_mode=int(msg.custom_mode),
+                    armed=armed,
+                    system_status=int(msg.system_status),
+                )
             )
+        elif mtype == "CURRENT_MODE":
+            if self.kind != "px4":
+                return  # ArduPilot's intended mode was not measured: heartbeats only there
+            item = reports.current_mode(
+                now,
+                custom_mode=int(msg.custom_mode),
+                intended_custom_mode=int(msg.intended_custom_mode),
+            )
+            if item is not None:
+                self._modes.publish(item)
         elif mtype == "ATTITUDE":
             self._attitude = msg
             self._attitudes.publish(

@@ -4,12 +4,21 @@ binding over ``libcmavsdk``).
 MAVSDK calls back from its own thread; every callback is handed to the event loop with
 ``call_soon_threadsafe``. Blocking requests (offboard start, arm) run in the default executor.
 Nothing from MAVSDK leaves this module; its errors become ``LinkError``.
+
+Modes come from the raw HEARTBEAT (``custom_mode``, arming, ``system_status``) and CURRENT_MODE
+(``intended_custom_mode``) through MAVSDK's MavlinkDirect plugin (libmav, with CURRENT_MODE in
+its common.xml), CURRENT_MODE asked for at 5 Hz with MAV_CMD_SET_MESSAGE_INTERVAL; MAVSDK's
+Telemetry ``flight_mode`` / ``armed`` carry neither, and are the fallback where MavlinkDirect
+is missing. MavlinkDirect hands over no sender address: which UDP peer a frame came from, and
+so a second sender claiming system id 1, is MAVSDK's own business on this backend (the
+pymavlink backend latches the autopilot's address and drops such frames).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
 import time
 from collections.abc import Callable
@@ -22,7 +31,7 @@ from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import AutopilotKind
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
-from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeStatus
+from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeReports, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
 from ofpilot.messages import Attitude, Setpoint, VehicleState
 
@@ -51,6 +60,11 @@ _LANDED: dict[str, LandedKind] = {
     "LANDING": "landing",
 }
 _mavsdk_log_routed = False
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAVLINK_MSG_ID_CURRENT_MODE = 436
+CURRENT_MODE_RATE_HZ = 5.0
 
 
 def _route_mavsdk_log() -> None:
@@ -87,6 +101,8 @@ class MavsdkLink(TelemetryTopics):
         self._telemetry: Any = None
         self._offboard: Any = None
         self._action: Any = None
+        self._direct: Any = None  # MavlinkDirect, where available
+        self._reports = ModeReports("px4")
         self._subs: list[tuple[Callable[[Any], None], Any]] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._attitude: Any = None
@@ -160,10 +176,89 @@ class MavsdkLink(TelemetryTopics):
         self._telemetry = Telemetry(system)
         self._offboard = Offboard(system)
         self._action = Action(system)
+        self._direct = self._open_direct(system)
         self._subscribe()
+        # The health loop also asks for CURRENT_MODE, each time the link comes up (a rebooted
+        # PX4 is back at its 0.5 Hz default).
         self._tasks.append(asyncio.create_task(self._health_loop(), name="mavsdk-health"))
-        log.info("link_connected", autopilot="px4", backend="mavsdk", url=self._url)
+        log.info(
+            "link_connected",
+            autopilot="px4",
+            backend="mavsdk",
+            url=self._url,
+            raw_modes=self._direct is not None,
+        )
         return self
+
+    @staticmethod
+    def _open_direct(system: Any) -> Any:
+        try:
+            from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+            return MavlinkDirect(system)
+        except Exception as e:  # an older MAVSDK without the plugin
+            log.warning(
+                "mavlink_direct_unavailable",
+                error=str(e),
+                effect="modes from Telemetry.flight_mode: no intended mode, no system_status",
+            )
+            return None
+
+    async def _request_current_mode(self) -> None:
+        """Ask PX4 for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ`` (0.5 Hz by default)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
+
+        system, direct = self._system, self._direct
+        if system is None or direct is None:
+            return
+        sysid = int(system.get_system_id())
+        fields = {
+            "target_system": sysid,
+            "target_component": MAV_COMP_ID_AUTOPILOT1,
+            "command": MAV_CMD_SET_MESSAGE_INTERVAL,
+            "confirmation": 0,
+            "param1": float(MAVLINK_MSG_ID_CURRENT_MODE),
+            "param2": 1e6 / CURRENT_MODE_RATE_HZ,
+            "param3": 0.0,
+            "param4": 0.0,
+            "param5": 0.0,
+            "param6": 0.0,
+            "param7": 0.0,
+        }
+        command = MavlinkMessage(
+            "COMMAND_LONG",
+            self.config.system_id,
+            self.config.component_id,
+            sysid,
+            MAV_COMP_ID_AUTOPILOT1,
+            json.dumps(fields),
+        )
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[tuple[Any, Any]] = loop.create_future()
+
+        def resolve(outcome: tuple[Any, Any]) -> None:
+            if not done.done():
+                done.set_result(outcome)
+
+        def on_ack(result: Any, ack: Any, _user: Any) -> None:  # on MAVSDK's thread
+            loop.call_soon_threadsafe(resolve, (result, ack))
+
+        # Asynchronous, so that closing the link never waits for (or races) a blocked call.
+        direct.send_command_async(command, on_ack)
+        try:
+            result, ack = await asyncio.wait_for(done, 10.0)
+            ok = result == MavlinkDirectResult.SUCCESS  # a final COMMAND_ACK came
+            mav_result = json.loads(ack.fields_json).get("result") if ok else None
+        except (TimeoutError, ValueError, TypeError, AttributeError) as e:
+            log.warning("stream_request_failed", msg_id=MAVLINK_MSG_ID_CURRENT_MODE, error=str(e))
+            return
+        if mav_result != 0:
+            log.warning(
+                "stream_request_failed",
+                msg_id=MAVLINK_MSG_ID_CURRENT_MODE,
+                result=getattr(result, "name", result),
+                mav_result=mav_result,
+            )
 
     def _subscribe(self) -> None:
         assert self._loop is not None
@@ -180,13 +275,21 @@ class MavsdkLink(TelemetryTopics):
             ("position_velocity_ned", self._on_pos_vel),
             ("attitude_euler", self._on_attitude),
             ("attitude_angular_velocity_body", self._on_rates),
-            ("flight_mode", self._on_flight_mode),
-            ("armed", self._on_armed),
             ("landed_state", self._on_landed),
         ]
+        direct = self._direct
+        if direct is None:
+            pairs += [("flight_mode", self._on_flight_mode), ("armed", self._on_armed)]
         for name, fn in pairs:
             handle = getattr(tel, f"subscribe_{name}")(threadsafe(fn))
             self._subs.append((getattr(tel, f"unsubscribe_{name}"), handle))
+        if direct is not None:
+            for message, fn in (
+                ("HEARTBEAT", self._on_raw_heartbeat),
+                ("CURRENT_MODE", self._on_raw_current_mode),
+            ):
+                handle = direct.subscribe_message(message, threadsafe(fn))
+                self._subs.append((direct.unsubscribe_message, handle))
 
     async def __aexit__(
         self,
@@ -210,6 +313,7 @@ class MavsdkLink(TelemetryTopics):
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._mavsdk = self._system = self._telemetry = self._offboard = self._action = None
+        self._direct = None
 
     # -- telemetry callbacks (on the loop) -------------------------------------------------
 
@@ -271,6 +375,55 @@ class MavsdkLink(TelemetryTopics):
             self._armed = bool(armed)
             self._publish_mode()
 
+    def _raw_fields(self, msg: Any) -> dict[str, Any] | None:
+        """The fields of a MavlinkDirect message from the autopilot (None: not from it, or
+        not readable)."""
+        system = self._system
+        if msg.component_id != MAV_COMP_ID_AUTOPILOT1 or (
+            system is not None and msg.system_id != system.get_system_id()
+        ):
+            return None
+        try:
+            fields = json.loads(msg.fields_json)
+        except (TypeError, ValueError):
+            self.bad_frames += 1
+            return None
+        return fields if isinstance(fields, dict) else None
+
+    def _on_raw_heartbeat(self, msg: Any) -> None:
+        f = self._raw_fields(msg)
+        if f is None:
+            return
+        try:
+            custom_mode = int(f["custom_mode"])
+            armed = bool(int(f["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
+            status = int(f["system_status"])
+        except (KeyError, TypeError, ValueError):
+            self.bad_frames += 1
+            return
+        self._last_mode_s = now = self._clock()
+        item = self._reports.heartbeat(
+            now, custom_mode=custom_mode, armed=armed, system_status=status
+        )
+        self._mode, self._armed = item.mode, armed
+        self._modes.publish(item)
+
+    def _on_raw_current_mode(self, msg: Any) -> None:
+        f = self._raw_fields(msg)
+        if f is None:
+            return
+        try:
+            custom_mode = int(f["custom_mode"])
+            intended = int(f.get("intended_custom_mode", 0))
+        except (KeyError, TypeError, ValueError):
+            self.bad_frames += 1
+            return
+        item = self._reports.current_mode(
+            self._clock(), custom_mode=custom_mode, intended_custom_mode=intended
+        )
+        if item is not None:
+            self._modes.publish(item)
+
     def _on_landed(self, state: Any) -> None:
         self._landed.publish(LandedStatus(self._clock(), _LANDED.get(state.name, "undefined")))
 
@@ -284,7 +437,12 @@ class MavsdkLink(TelemetryTopics):
                 heartbeat_age_s=now - self._last_mode_s,
                 bad_frames=self.bad_frames,
             )
-            self._publish_health(h)
+            came_up = self._publish_health(h) and h.connected
+            if came_up and self._direct is not None:
+                self._tasks = [t for t in self._tasks if not t.done()]
+                self._tasks.append(
+                    asyncio.create_task(self._request_current_mode(), name="mavsdk-current-mode")
+                )
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------

@@ -35,6 +35,7 @@ def engage_settings(
         engage_on_liftoff=kind == "ardupilot",
         failsafe_modes=failsafe_modes("px4" if kind == "px4" else "ardupilot"),
         failsafe_engage_block_s=config.failsafe_engage_block_s,
+        autopilot_returns_to_offboard=kind == "px4",
         allow_ground_engage=config.engage == "auto",
         hold_after_takeover=config.hold_after_takeover,
         setpoint_frame=config.setpoint_frame,
@@ -223,7 +224,11 @@ class SetpointStreamer:
     async def _auto_engage(self) -> None:
         """Switch mode, arm (retrying through pre-arm checks), climb to the start altitude."""
         cfg = self.config
-        while self.machine.pose is None or not self.machine.mode:  # noqa: ASYNC110
+        m = self.machine
+        # Pose, a mode report and a link-health sample: the first health sample after our
+        # subscription may come up to a second after the link came up, and mode reports
+        # (CURRENT_MODE) sooner than that.
+        while m.pose is None or not m.mode or not m.link_up:  # noqa: ASYNC110
             await asyncio.sleep(0.05)  # the machine is plain state, not awaitable
         # Setpoints must already be flowing before PX4 accepts OFFBOARD and arming.
         await asyncio.sleep(cfg.engage_min_stream_s + 0.2)

@@ -1,7 +1,11 @@
 """Byte transports on asyncio: UDP (listen or send), TCP (client with reconnect), serial.
 
-They move bytes only; MAVLink framing is pymavlink's job (``ofpilot.link.mavlink_backend``),
-which also tells a ``udpin`` transport which sender is the autopilot (``adopt_sender``).
+They move bytes only; MAVLink framing is pymavlink's job (``ofpilot.link.mavlink_backend``).
+While bytes are delivered, ``Transport.sender`` names where they came from (the UDP sender's
+``host:port``, a ``tcpin`` client's; None on a link with one fixed peer). The backend keeps a
+``SourceLatch``: the first address a heartbeat from the autopilot came from is the autopilot's
+for the life of the link, frames claiming its system id from anywhere else are spoofed, and
+the transport is told once which sender to answer (``adopt_sender``), never again.
 """
 
 from __future__ import annotations
@@ -21,26 +25,63 @@ log = structlog.get_logger("ofpilot.link.transport")
 OnBytes = Callable[[bytes], None]
 
 
+class SourceLatch:
+    """Which address speaks for the autopilot (pure; one per link).
+
+    ``latch`` names the address of the first heartbeat from the autopilot (its system id);
+    from then on ``accepts`` is False for a frame claiming that system id from any other
+    address -- a spoof (or a second vehicle misconfigured with the same id) -- and counts it
+    in ``spoofed``. Frames of other system ids are the caller's to judge. Never re-latched:
+    an autopilot that really moves to another address needs a new link.
+    """
+
+    def __init__(self) -> None:
+        self.latched = False
+        self.address: str | None = None
+        self.system_id: int | None = None
+        self.spoofed = 0
+
+    def latch(self, address: str | None, system_id: int) -> bool:
+        """Latch ``address`` for ``system_id`` unless already latched; True if it latched."""
+        if self.latched:
+            return False
+        self.latched, self.address, self.system_id = True, address, system_id
+        return True
+
+    def accepts(self, address: str | None, system_id: int) -> bool:
+        if not self.latched or system_id != self.system_id or address == self.address:
+            return True
+        self.spoofed += 1
+        return False
+
+
 class Transport:
-    """A byte pipe to one autopilot. ``send`` never blocks; received bytes go to ``on_bytes``."""
+    """A byte pipe to one autopilot. ``send`` never blocks; received bytes go to ``on_bytes``,
+    with ``sender`` naming their origin during the call."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         self.endpoint = endpoint
         self._on_bytes = on_bytes
         self.bytes_in = 0
         self.bytes_out = 0
+        self.sender: str | None = None
+        """Where the bytes being delivered come from (None: the link's one fixed peer)."""
 
-    def _deliver(self, data: bytes) -> None:
+    def _deliver(self, data: bytes, sender: str | None = None) -> None:
         self.bytes_in += len(data)
-        self._on_bytes(data)
+        self.sender = sender
+        try:
+            self._on_bytes(data)
+        finally:
+            self.sender = None
 
     def send(self, data: bytes) -> None:
         raise NotImplementedError
 
     def adopt_sender(self) -> None:
-        """Called from ``on_bytes`` once those bytes proved to come from the autopilot (a
-        valid heartbeat from its system id): reply to that sender from now on. Only ``udpin``
-        has a peer to learn; elsewhere nothing to do."""
+        """Called from ``on_bytes`` once those bytes proved to come from the autopilot (the
+        first valid heartbeat from it): reply to that sender from now on. Only ``udpin`` and
+        ``tcpin`` have a peer to learn, once: a later call for another sender is ignored."""
 
     async def start(self) -> None:
         raise NotImplementedError
@@ -67,9 +108,9 @@ class _Datagram(asyncio.DatagramProtocol):
 
 
 class UdpTransport(Transport):
-    """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it (a datagram
-    from anyone else, even garbage, never redirects our setpoints). ``udpout``: send to a
-    fixed address."""
+    """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it -- once: a
+    datagram from anyone else, even a valid heartbeat claiming the autopilot's system id,
+    never redirects our setpoints. ``udpout``: send to a fixed address."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
@@ -101,14 +142,21 @@ class UdpTransport(Transport):
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self._sender = addr
         try:
-            self._deliver(data)
+            self._deliver(data, f"{addr[0]}:{addr[1]}")
         finally:
             self._sender = None
 
     def adopt_sender(self) -> None:
         if self.endpoint.kind != "udpin" or self._sender is None or self._sender == self._peer:
             return
-        log.info("udp_peer", address=f"{self._sender[0]}:{self._sender[1]}", previous=self._peer)
+        if self._peer is not None:
+            log.warning(
+                "udp_peer_kept",
+                peer=f"{self._peer[0]}:{self._peer[1]}",
+                ignored=f"{self._sender[0]}:{self._sender[1]}",
+            )
+            return
+        log.info("udp_peer", address=f"{self._sender[0]}:{self._sender[1]}")
         self._peer = self._sender
 
     def send(self, data: bytes) -> None:
@@ -199,12 +247,16 @@ class TcpClientTransport(Transport):
 
 
 class TcpServerTransport(Transport):
-    """``tcpin``: accept clients on ``host:port``; send to every connected client."""
+    """``tcpin``: accept clients on ``host:port``; send to every connected client until
+    ``adopt_sender`` names the autopilot's, then to that one only (an autopilot that
+    reconnects comes from a new port: that needs a new link)."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
         self._server: asyncio.Server | None = None
         self._writers: set[asyncio.StreamWriter] = set()
+        self._current: asyncio.StreamWriter | None = None  # the client being delivered
+        self._adopted: asyncio.StreamWriter | None = None
 
     async def start(self) -> None:
         self._server = await asyncio.start_server(
@@ -213,17 +265,28 @@ class TcpServerTransport(Transport):
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._writers.add(writer)
+        peer = writer.get_extra_info("peername")
+        name = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
         try:
             while data := await reader.read(65536):
-                self._deliver(data)
+                self._current = writer
+                try:
+                    self._deliver(data, name)
+                finally:
+                    self._current = None
         except OSError:
             pass
         finally:
             self._writers.discard(writer)
             writer.close()
 
+    def adopt_sender(self) -> None:
+        if self._adopted is None and self._current is not None:
+            self._adopted = self._current
+
     def send(self, data: bytes) -> None:
-        for w in list(self._writers):
+        targets = list(self._writers) if self._adopted is None else [self._adopted]
+        for w in targets:
             if not w.is_closing():
                 w.write(data)
                 self.bytes_out += len(data)

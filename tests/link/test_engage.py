@@ -23,23 +23,34 @@ def machine(**kw: object) -> EngageMachine:
     return EngageMachine(EngageSettings(offboard_mode=OFF, **kw))  # type: ignore[arg-type]
 
 
-def stream(m: EngageMachine, t0: float, t1: float, *, dt: float = 0.05, n: float = 0.0) -> None:
-    """Feed poses and send ticks from t0 to t1 as a healthy 20 Hz loop would."""
-    t = t0
-    while t <= t1 + 1e-9:
+def stream(
+    m: EngageMachine,
+    t0: float,
+    t1: float,
+    *,
+    dt: float = 0.05,
+    n: float = 0.0,
+    heartbeat: str | None = None,
+) -> None:
+    """Feed poses and send ticks from t0 to t1 as a healthy 20 Hz loop would; with
+    ``heartbeat``, also a 1 Hz heartbeat in that mode (armed) at t0, t0 + 1, ..."""
+    k = 0
+    while (t := t0 + k * dt) <= t1 + 1e-9:
+        if heartbeat is not None and k % round(1.0 / dt) == 0:
+            m.on_mode(ModeStatus(t, heartbeat, True))
         m.on_pose(pose(t, n=n))
         sp, _ = m.tick(time_s=t)
         if sp is not None:
             m.on_sent(time_s=t)
-        t += dt
+        k += 1
 
 
 def ready(m: EngageMachine, *, mode: str = "POSCTL") -> None:
-    """Link up, airborne, armed in ``mode``, stream established for 2 s."""
+    """Link up, airborne, armed in ``mode`` (1 Hz heartbeats, the last at 2 s), stream
+    established for 2 s."""
     m.on_link(time_s=0.0, connected=True)
     m.on_landed(LandedStatus(0.0, "in_air"))
-    m.on_mode(ModeStatus(0.0, mode, True))
-    stream(m, 0.0, 2.0)
+    stream(m, 0.0, 2.0, heartbeat=mode)
 
 
 def engage(m: EngageMachine, t: float = 2.0) -> None:
@@ -63,9 +74,13 @@ def test_offboard_already_active_at_start_never_engages() -> None:
     m = machine()
     m.on_link(time_s=0.0, connected=True)
     m.on_landed(LandedStatus(0.0, "in_air"))
-    assert m.on_mode(ModeStatus(0.0, OFF, True)) == []
+    # Said at once, and with words the operator can act on ...
+    events = m.on_mode(ModeStatus(0.0, OFF, True))
+    assert [e.name for e in events] == ["engage_refused"]
+    assert events[0].detail["reason"] == "no_switch_seen"
+    assert "switch away and back" in str(events[0].detail["message"])
     stream(m, 0.0, 3.0)
-    m.on_mode(ModeStatus(3.0, OFF, True))
+    assert m.on_mode(ModeStatus(3.0, OFF, True)) == []  # ... once, not every heartbeat
     assert m.state == "waiting"
     m.on_guidance(Setpoint(3.0, 5.0, 0.0, -2.0, 0.0), time_s=3.0)
     sp, _ = m.tick(time_s=3.05)
@@ -82,18 +97,23 @@ def test_px4_auto_return_after_stream_resumes_is_not_an_engage() -> None:
     stream(m, 10.0, 10.02)
     events = m.on_mode(ModeStatus(10.03, OFF, True))
     assert [e.name for e in events] == ["engage_refused"]
-    assert events[0].detail["reason"] == "stream_not_established"
+    # The report before it came long before our stream (re)started: PX4 may have returned.
+    assert events[0].detail["reason"] == "stream_not_established_before_switch"
     assert not m.engaged
 
 
-def test_engage_needs_link_up_long_enough() -> None:
-    m = machine(engage_min_stream_s=1.5)
+@pytest.mark.parametrize(
+    ("returns_by_itself", "reason"),
+    [(False, "link_not_established"), (True, "stream_not_established_before_switch")],
+)
+def test_engage_needs_link_up_long_enough(returns_by_itself: bool, reason: str) -> None:
+    m = machine(engage_min_stream_s=1.5, autopilot_returns_to_offboard=returns_by_itself)
     m.on_landed(LandedStatus(0.0, "in_air"))
     m.on_mode(ModeStatus(0.0, "POSCTL", True))
     m.on_link(time_s=0.0, connected=True)
     stream(m, 0.0, 1.0)
     events = m.on_mode(ModeStatus(1.0, OFF, True))
-    assert events[0].detail["reason"] == "link_not_established"
+    assert events[0].detail["reason"] == reason
 
 
 def test_no_engage_on_the_ground_unless_allowed() -> None:
@@ -101,8 +121,10 @@ def test_no_engage_on_the_ground_unless_allowed() -> None:
         m = machine(allow_ground_engage=allow)
         m.on_link(time_s=0.0, connected=True)
         m.on_landed(LandedStatus(0.0, "on_ground"))
-        m.on_mode(ModeStatus(0.0, OFF, False))
+        m.on_mode(ModeStatus(0.0, "POSCTL", False))
         stream(m, 0.0, 2.0)
+        m.on_mode(ModeStatus(1.5, "POSCTL", False))
+        m.on_mode(ModeStatus(1.8, OFF, False))  # a switch into OFFBOARD seen, disarmed
         events = m.on_mode(ModeStatus(2.0, OFF, True))  # armed in OFFBOARD on the ground
         assert m.state == expect
         if not allow:
@@ -116,6 +138,7 @@ def ardupilot_machine(**kw: object) -> EngageMachine:
             offboard_mode="GUIDED",
             stream_while_waiting=False,
             engage_on_liftoff=True,
+            autopilot_returns_to_offboard=False,
             **kw,  # type: ignore[arg-type]
         )
     )
