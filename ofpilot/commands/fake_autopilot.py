@@ -19,6 +19,7 @@ import structlog
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.fakeap.start import start_pose, world_choices
 from ofpilot.sim.vehicle import PX4_SIH_NOISE, PX4_SIH_VEHICLE, HoverNoiseParams, VehicleParams
+from ofpilot.sim.world import WorldError, load_world
 
 log = structlog.get_logger("ofpilot.fake_autopilot")
 
@@ -109,6 +110,11 @@ def register(sub: Any) -> None:
         help="start at this pose instead (metres north and east of the origin, yaw in "
         "radians); overrides --world's draw",
     )
+    p.add_argument(
+        "--judge",
+        action="store_true",
+        help="judge collisions against --world: a contact is logged and sent as a STATUSTEXT",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the start pose and z drift")
     p.add_argument("--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north")
     p.add_argument(
@@ -164,7 +170,20 @@ def build_config(args: argparse.Namespace) -> FakeAutopilotConfig:
         seed=args.seed,
         vehicle=vehicle,
         hover_noise=noise,
+        judge_world=_judged_world(args),
     )
+
+
+def _judged_world(args: argparse.Namespace) -> str | None:
+    if not args.judge:
+        return None
+    if args.world == "none":
+        raise ValueError("--judge needs --world: the world to judge collisions against")
+    try:
+        load_world(args.world)
+    except WorldError as e:
+        raise ValueError(f"--world {args.world!r}: {e}") from None
+    return str(args.world)
 
 
 def apply_fault(ap: FakeAutopilot, line: str) -> str:
@@ -230,7 +249,10 @@ async def serve(cfg: FakeAutopilotConfig, *, duration_s: float) -> None:
             faults.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await faults
-    log.info("fake_autopilot_stopped")
+        judged = {}
+        if cfg.judge_world is not None:
+            judged = {"collisions": ap.collisions, "min_distance_m": round(ap.min_distance_m, 3)}
+    log.info("fake_autopilot_stopped", **judged)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -74,6 +74,7 @@ from ofpilot.sim.vehicle import (
     step,
     wrap_pi,
 )
+from ofpilot.sim.world import load_world
 
 log = structlog.get_logger("ofpilot.fakeap")
 
@@ -157,6 +158,11 @@ class FakeAutopilotConfig:
     vehicle: VehicleParams | None = None
     """None: the personality's own -- PX4: ``PX4_SIH_VEHICLE`` (PX4's cascade, as recorded);
     ArduPilot: the kinematic ``VehicleParams()``."""
+    judge_world: str | None = None
+    """A world (built-in name or file) to judge collisions against: the fake's true pose
+    within the world's collision radius of an obstacle is logged and sent as a STATUSTEXT
+    (once per contact); ``FakeAutopilot.collisions`` and ``min_distance_m`` keep count. A
+    flight is judged from when it is first clear of every obstacle, armed, until it lands."""
     hover_noise: HoverNoiseParams | None = None
     """None: ``PX4_SIH_NOISE`` when the vehicle is the PX4 personality's own, else none (a
     named vehicle flies clean unless noise is named too)."""
@@ -217,6 +223,13 @@ class FakeAutopilot:
             0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad
         )
         self.ground_down_m = 0.0
+        self._judged = load_world(cfg.judge_world) if cfg.judge_world is not None else None
+        self._in_contact = False
+        self._judging = False
+        self.collisions = 0
+        """Contacts with the judged world (each counted once, until the vehicle is clear)."""
+        self.min_distance_m = math.inf
+        """Smallest distance of the true pose to the judged world's obstacles, m."""
         self.armed = False
         self.mode = "POSCTL" if cfg.personality == "px4" else "STABILIZE"
         self.intended_mode = self.mode
@@ -412,6 +425,43 @@ class FakeAutopilot:
             2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase
         )
 
+    def _judge(self, now: float) -> None:
+        """The referee: the true pose against the judged world (docs: ``judge_world``)."""
+        w = self._judged
+        if w is None:
+            return
+        tr = self.truth
+        d = w.distance_m(tr.north_m, tr.east_m, tr.down_m)
+        # A flight is judged from the moment it is clear of everything (the takeoff leaves
+        # the floor) until it lands or disarms: standing on the floor is no collision.
+        if not self.armed or self.mode in ("AUTO.LAND", "LAND"):
+            self._judging = False
+            return
+        if not self._judging:
+            self._judging = d >= w.collision_radius_m
+            if not self._judging:
+                return
+        self.min_distance_m = min(self.min_distance_m, d)
+        touching = d < w.collision_radius_m
+        if touching and not self._in_contact:
+            self.collisions += 1
+            log.warning(
+                "collision",
+                world=w.name,
+                distance_m=round(d, 3),
+                north_m=round(tr.north_m, 2),
+                east_m=round(tr.east_m, 2),
+                down_m=round(tr.down_m, 2),
+                t_s=round(now, 2),
+            )
+            self._broadcast(
+                self._sender.statustext_encode(
+                    mavlink.MAV_SEVERITY_CRITICAL,
+                    f"collision: {d:.2f} m from {w.name}"[:50].encode(),
+                )
+            )
+        self._in_contact = touching
+
     def _tick(self, dt: float) -> None:
         now = self.now_s
         if now >= self._drop_until and not all(ep.enabled for ep in self._endpoints):
@@ -425,6 +475,7 @@ class FakeAutopilot:
         if self._noise is not None:
             self._noise_now = self._noise.step(dt)
         self._fly(dt, now)
+        self._judge(now)
         self._stream(now)
 
     def _failsafe_logic(self, now: float) -> None:

@@ -97,8 +97,11 @@ class AutopilotProcess:
 
     kind: Literal["px4", "ardupilot"]
 
-    def __init__(self, name: AutopilotName, instance: int, workdir: Path) -> None:
+    def __init__(
+        self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
+    ) -> None:
         self.name = name
+        self.world = world
         self.instance = instance
         self.workdir = workdir
         self.proc: subprocess.Popen[bytes] | None = None
@@ -162,6 +165,9 @@ class FakeProcess(AutopilotProcess):
                 f"127.0.0.1:{gcs_remote}",
                 "--start",
                 f"{north_m!r},{east_m!r},{yaw_rad!r}",
+                "--world",
+                self.world,
+                "--judge",
                 "--seed",
                 str(seed),
             ],
@@ -275,9 +281,12 @@ class ArduPilotProcess(AutopilotProcess):
         return Ports(f"tcp://127.0.0.1:{5760 + 10 * n}", f"tcp:127.0.0.1:{5762 + 10 * n}")
 
 
-def make(name: AutopilotName, instance: int, workdir: Path) -> AutopilotProcess:
+def make(
+    name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
+) -> AutopilotProcess:
+    """An instance of ``name``; ``world``: the fake judges collisions against it too."""
     cls = {"fake": FakeProcess, "px4": Px4Process, "ardupilot": ArduPilotProcess}[name]
-    return cls(name, instance, workdir)
+    return cls(name, instance, workdir, world=world)
 
 
 def scratch_dir(prefix: str) -> Path:

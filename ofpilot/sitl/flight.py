@@ -161,7 +161,9 @@ class _Flight:
         self.workdir = workdir
         self.world = load_world(spec.world)
         self.judge = Judge(self.world)
-        self.autopilot: AutopilotProcess = make(spec.autopilot, spec.instance, workdir)
+        self.autopilot: AutopilotProcess = make(
+            spec.autopilot, spec.instance, workdir, world=spec.world
+        )
         self.daemon: subprocess.Popen[bytes] | None = None
         self.gcs: GroundStation | None = None
         self.engaged_s = math.nan
