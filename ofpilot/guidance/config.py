@@ -45,6 +45,19 @@ class GuidanceConfig(BaseModel):
     cruise_speed_m_s: float = Field(
         1.0, gt=0, description="Cruise speed, m/s: r_c of eq 30 (forward distance per second)."
     )
+    setpoint_anchor: Literal["pose", "path"] = Field(
+        "pose",
+        description="Where eq 30 starts each new setpoint: 'pose' = the current position P_c "
+        "(the paper); 'path' = the previous setpoint, while the vehicle is within "
+        "setpoint_leash_m of it -- an autopilot's hold error (PX4 SIH: ~0.3 m) then stays an "
+        "error around the path instead of being added to it at every tick.",
+    )
+    setpoint_leash_m: float = Field(
+        2.5,
+        gt=0,
+        description="With setpoint_anchor = 'path': farther than this from the previous "
+        "setpoint, m, the next one starts from the current position again.",
+    )
 
     # --- horizontal balance, eq 14 -----------------------------------------------------------
     k_p_rl: float = Field(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 from ofpilot.guidance.aggregate import AggregateResult, HoldReason, aggregate_samples
 from ofpilot.guidance.config import GuidanceConfig
@@ -23,8 +24,8 @@ from ofpilot.guidance.law import (
     waypoint_yaw_rate_rad_s,
     wrap_angle_rad,
 )
-from ofpilot.guidance.setpoint import guidance_setpoint
-from ofpilot.messages import Command, FlowSample, Hold, VehicleState, Waypoint
+from ofpilot.guidance.setpoint import guidance_setpoint, path_anchor
+from ofpilot.messages import Command, FlowSample, Hold, Setpoint, VehicleState, Waypoint
 
 
 def _validate_waypoints(waypoints: Sequence[Waypoint]) -> tuple[Waypoint, ...]:
@@ -104,6 +105,7 @@ class Guidance:
         self._d_h = FilteredDerivative(tau)
         self._last_tick_s: float | None = None
         self._direction: int | None = None
+        self._last_setpoint: Setpoint | None = None
 
     @staticmethod
     def _checked_origin(origin_down_m: float) -> float:
@@ -157,6 +159,7 @@ class Guidance:
             d.reset()
         self._last_tick_s = None
         self._direction = None
+        self._last_setpoint = None
 
     def _hold(self, t_s: float, reason: HoldReason, terms: dict[str, float]) -> Hold:
         self._forget_history()
@@ -329,6 +332,11 @@ class Guidance:
         climb_cmd = limit_climb_rate_m_s(
             climb_rate_m_s=climb_sum, altitude_m=altitude, period_s=period, config=cfg
         )
+        anchor = (
+            path_anchor(self._last_setpoint, vehicle, leash_m=cfg.setpoint_leash_m)
+            if cfg.setpoint_anchor == "path"
+            else None
+        )
         setpoint = guidance_setpoint(
             vehicle=vehicle,
             yaw_rate_rad_s=yaw_cmd,
@@ -336,7 +344,13 @@ class Guidance:
             t_s=t_s,
             period_s=period,
             cruise_speed_m_s=cfg.cruise_speed_m_s,
+            anchor=anchor,
         )
+        if anchor is not None:
+            # The band (eq 29's limits) holds for the setpoint, whatever it was anchored on.
+            lo = self._origin_down_m - cfg.max_altitude_m
+            hi = self._origin_down_m - cfg.min_altitude_m
+            setpoint = replace(setpoint, down_m=clamp(setpoint.down_m, lo, hi))
 
         terms.update(
             e_rl_rad_s=e_rl,
@@ -373,6 +387,7 @@ class Guidance:
             altitude_setpoint_m=self._origin_down_m - setpoint.down_m,
             heading_setpoint_rad=setpoint.yaw_rad,
             period_s=period,
+            anchored_on_path=1.0 if anchor is not None else 0.0,
         )
         outputs = (
             yaw_cmd,
@@ -385,6 +400,7 @@ class Guidance:
         if not all(math.isfinite(v) for v in (*outputs, *terms.values())):
             return self._hold(t_s, HoldReason.NON_FINITE_OUTPUT, terms)
         self._last_tick_s = t_s
+        self._last_setpoint = setpoint
         return Command(
             time_s=t_s,
             yaw_rate_rad_s=yaw_cmd,

@@ -16,23 +16,42 @@ def guidance_setpoint(
     t_s: float,
     period_s: float,
     cruise_speed_m_s: float,
+    anchor: Setpoint | None = None,
 ) -> Setpoint:
     """Eqs 30-31: the setpoint one guidance period ahead of the current pose.
 
     ψ_d = ψ_c + ψ̇_d·dt (eq 31); P_d = P_c + r_c·dt·[cos ψ_d, sin ψ_d] horizontally with r_c the
     cruise speed (eq 30, north = cos, east = sin for yaw clockwise from north); the height
     rises by climb·dt, so ``down_m`` falls by it. ``dt`` is ``period_s``.
+
+    ``anchor`` (``guidance.setpoint_anchor = "path"``): start P_d from this point (the previous
+    setpoint) instead of P_c; the heading still turns from the measured ψ_c.
     """
     heading = vehicle.yaw_rad + yaw_rate_rad_s * period_s
     step_m = cruise_speed_m_s * period_s
+    start = anchor if anchor is not None else vehicle
     return Setpoint(
         time_s=t_s,
-        north_m=vehicle.north_m + step_m * math.cos(heading),
-        east_m=vehicle.east_m + step_m * math.sin(heading),
-        down_m=vehicle.down_m - climb_rate_m_s * period_s,
+        north_m=start.north_m + step_m * math.cos(heading),
+        east_m=start.east_m + step_m * math.sin(heading),
+        down_m=start.down_m - climb_rate_m_s * period_s,
         yaw_rad=wrap_angle_rad(heading),
         kind="guidance",
     )
+
+
+def path_anchor(
+    previous: Setpoint | None, vehicle: VehicleState, *, leash_m: float
+) -> Setpoint | None:
+    """The previous setpoint as the start of the next one, while the vehicle is within
+    ``leash_m`` (3-D) of it; None (start from the pose) otherwise or without one."""
+    if previous is None:
+        return None
+    gap = math.dist(
+        (previous.north_m, previous.east_m, previous.down_m),
+        (vehicle.north_m, vehicle.east_m, vehicle.down_m),
+    )
+    return previous if gap <= leash_m else None
 
 
 def project_setpoint(

@@ -77,5 +77,7 @@ TERMS: dict[str, str] = {
     "altitude_setpoint_m": "Setpoint altitude above the origin, m.",
     "heading_setpoint_rad": "Eq 31 heading setpoint ψ_d, wrapped to (-pi, pi], rad.",
     "period_s": "The dt of eqs 30-31 (one guidance period), s.",
+    "anchored_on_path": "1 when eq 30 started from the previous setpoint "
+    "(guidance.setpoint_anchor = 'path'), 0 when from the current position.",
 }
 """Every term name, with its meaning and unit."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -100,6 +100,13 @@ class SimSettings(BaseModel):
     )
     time_limit_s: float | None = Field(
         None, gt=0, description="Flight time limit, s (None = the world's)."
+    )
+    autopilot: Literal["kinematic", "px4-sih"] = Field(
+        "kinematic",
+        description="The vehicle the simulator flies: 'kinematic' = the first-order sketch "
+        "[sim.vehicle] describes; 'px4-sih' = PX4 v1.16's position/attitude cascade as recorded "
+        "on PX4 SIH, with its hover wander (~0.3 m) and attitude jitter (the fake autopilot's "
+        "PX4 vehicle; [sim.vehicle] is then not used).",
     )
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
 

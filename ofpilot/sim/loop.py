@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any, Protocol
 
@@ -46,7 +46,15 @@ from ofpilot.messages import (
 from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import u_turn_count, yaw_rate_sign_changes_per_min
 from ofpilot.sim.render import Renderer, rotation_ned_from_body
-from ofpilot.sim.vehicle import TruthState, step
+from ofpilot.sim.vehicle import (
+    PX4_SIH_NOISE,
+    PX4_SIH_VEHICLE,
+    HoverNoise,
+    NoiseSample,
+    TruthState,
+    step,
+    wrap_pi,
+)
 from ofpilot.sim.world import StartPose, World
 
 
@@ -149,6 +157,23 @@ class RunResult:
         )
 
 
+def _observed(state: TruthState, noise: NoiseSample) -> TruthState:
+    """The state as the autopilot reports it and the camera sees it: the attitude jitter
+    added (the position wander is already in ``state``: the vehicle tracks a wandering
+    target)."""
+    if noise == NoiseSample():
+        return state
+    return replace(
+        state,
+        roll_rad=state.roll_rad + noise.roll_rad,
+        pitch_rad=state.pitch_rad + noise.pitch_rad,
+        yaw_rad=wrap_pi(state.yaw_rad + noise.yaw_rad),
+        roll_rate_rad_s=state.roll_rate_rad_s + noise.roll_rate_rad_s,
+        pitch_rate_rad_s=state.pitch_rate_rad_s + noise.pitch_rate_rad_s,
+        yaw_rate_rad_s=state.yaw_rate_rad_s + noise.yaw_rate_rad_s,
+    )
+
+
 def _every(base_hz: float, hz: float) -> int:
     return max(1, round(base_hz / hz))
 
@@ -189,7 +214,12 @@ def run_flight(
     rng_gyro = np.random.default_rng([seed, 2])  # its own stream: the images stay the same
     pose = start if start is not None else world.sample_start(rng_start)
     limit = time_limit_s or cfg.sim.time_limit_s or world.time_limit_s
-    vparams = cfg.sim.vehicle.params()
+    vparams = PX4_SIH_VEHICLE if cfg.sim.autopilot == "px4-sih" else cfg.sim.vehicle.params()
+    # PX4 SIH's hold wanders ~0.3 m and its attitude jitters (the recordings): the same seeded
+    # process as the fake autopilot's, added to the target the vehicle tracks and to the
+    # attitude the camera sees and reports.
+    hover = HoverNoise(PX4_SIH_NOISE, seed=seed + 1) if cfg.sim.autopilot == "px4-sih" else None
+    noise = NoiseSample()
 
     intrinsics = cfg.intrinsics()
     mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
@@ -237,7 +267,8 @@ def run_flight(
     k = 0
     for k in range(n_steps + 1):
         t = k * dt
-        vs = state.to_vehicle_state()
+        seen = _observed(state, noise)
+        vs = seen.to_vehicle_state()
         if distance < world.collision_radius_m:
             status = Status.COLLISION
             break
@@ -256,17 +287,17 @@ def run_flight(
 
         if k % n_flow == 0:
             image = renderer.render(
-                north_m=state.north_m,
-                east_m=state.east_m,
-                down_m=state.down_m,
-                roll_rad=state.roll_rad,
-                pitch_rad=state.pitch_rad,
-                yaw_rad=state.yaw_rad,
+                north_m=seen.north_m,
+                east_m=seen.east_m,
+                down_m=seen.down_m,
+                roll_rad=seen.roll_rad,
+                pitch_rad=seen.pitch_rad,
+                yaw_rad=seen.yaw_rad,
             )
             image = _sensor(image, rng_noise, cfg.sim.noise_sd, cfg.sim.brightness_sd)
             frames += 1
             rot = rotation_ned_from_body(
-                roll_rad=state.roll_rad, pitch_rad=state.pitch_rad, yaw_rad=state.yaw_rad
+                roll_rad=seen.roll_rad, pitch_rad=seen.pitch_rad, yaw_rad=seen.yaw_rad
             )
             rates = (
                 mean_body_rates_between(prev_rot, rot, t - prev_frame_t)
@@ -339,7 +370,17 @@ def run_flight(
                 )
             )
 
-        state = step(state, setpoint, dt, vparams)
+        if hover is not None:
+            noise = hover.step(dt)
+            target = replace(
+                setpoint,
+                north_m=setpoint.north_m + noise.north_m,
+                east_m=setpoint.east_m + noise.east_m,
+                down_m=setpoint.down_m + noise.down_m,
+            )
+        else:
+            target = setpoint
+        state = step(state, target, dt, vparams)
         distance = world.distance_m(state.north_m, state.east_m, state.down_m)
         min_distance = min(min_distance, distance)
 

@@ -125,3 +125,45 @@ def test_command_setpoint_uses_the_config_period_and_cruise_speed() -> None:
     assert isinstance(c, Command)
     assert math.hypot(c.setpoint.north_m, c.setpoint.east_m) == pytest.approx(0.8)
     assert c.terms["period_s"] == 0.5
+
+
+# -- guidance.setpoint_anchor = "path" -------------------------------------------------------
+
+
+def test_path_anchor_starts_the_next_setpoint_from_the_previous_one_within_the_leash() -> None:
+    from ofpilot.guidance.setpoint import path_anchor
+    from ofpilot.messages import Setpoint
+
+    prev = Setpoint(1.0, 5.0, 0.0, -1.5, 0.0)
+    near = state(2.0, north=4.2, east=0.3)  # 0.85 m behind and beside it: the hold error
+    far = state(2.0, north=1.0, east=0.0)
+    assert path_anchor(prev, near, leash_m=2.5) is prev
+    assert path_anchor(prev, far, leash_m=2.5) is None
+    assert path_anchor(None, near, leash_m=2.5) is None
+    sp = guidance_setpoint(
+        vehicle=near,
+        yaw_rate_rad_s=0.0,
+        climb_rate_m_s=0.0,
+        t_s=2.0,
+        period_s=1.0,
+        cruise_speed_m_s=1.0,
+        anchor=prev,
+    )
+    # One step along the heading from the previous setpoint, not from the pose: the 0.3 m the
+    # vehicle is off to the side does not move the path.
+    assert (sp.north_m, sp.east_m) == pytest.approx((6.0, 0.0))
+
+
+def test_a_vehicle_off_the_path_is_steered_back_and_not_followed() -> None:
+    # Two ticks on the same straight samples: with the path anchor the second setpoint stays
+    # on the first's line although the vehicle drifted 0.4 m east; with the pose anchor the
+    # line moves east with it.
+    def second_setpoint_east(anchor: str) -> float:
+        g = Guidance(avoidance_only(setpoint_anchor=anchor), [])
+        g.step(t_s=1.0, samples=samples(1.0), vehicle=state(1.0))
+        out = g.step(t_s=2.0, samples=samples(2.0), vehicle=state(2.0, north=1.0, east=0.4))
+        assert isinstance(out, Command)
+        return out.setpoint.east_m
+
+    assert second_setpoint_east("path") == pytest.approx(0.0, abs=1e-3)
+    assert second_setpoint_east("pose") == pytest.approx(0.4, abs=1e-3)
