@@ -90,6 +90,11 @@ class Transport:
         raise NotImplementedError
 
 
+CLOSE_LINGER_S = 0.3
+"""A TCP link's close: how long to wait for the last writes to drain, and to keep reading after
+its FIN (s)."""
+
+
 class _Datagram(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
@@ -236,6 +241,18 @@ class TcpClientTransport(Transport):
         self.bytes_out += len(data)
 
     async def close(self) -> None:
+        w = self._writer
+        if w is not None and not w.is_closing():
+            # The last writes (a final hold) must reach the autopilot: flush them, end our
+            # side with a FIN and keep reading for a moment. Closing at once, with telemetry
+            # still unread in our receive buffer, makes the kernel reset the connection, and
+            # the peer may drop what it had not read yet (ArduCopter kept flying to its last
+            # guidance target).
+            with contextlib.suppress(OSError, TimeoutError, RuntimeError):
+                await asyncio.wait_for(w.drain(), CLOSE_LINGER_S)
+                if w.can_write_eof():
+                    w.write_eof()
+                await asyncio.sleep(CLOSE_LINGER_S)
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError, ConnectionError):

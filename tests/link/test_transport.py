@@ -113,6 +113,45 @@ async def test_tcp_client_start_leaves_no_waiter_task() -> None:
     assert _pending_event_waits() == []
 
 
+async def test_tcp_close_delivers_the_last_writes_to_a_streaming_busy_peer() -> None:
+    # ArduCopter streams telemetry all the time and reads what we send in its own loop. The
+    # final hold written just before close must reach it: closing with telemetry unread makes
+    # the kernel reset the connection, and a peer that had not read our bytes yet loses them.
+    got = bytearray()
+    done = asyncio.Event()
+
+    async def autopilot(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        async def stream() -> None:
+            with contextlib.suppress(OSError):
+                while not writer.is_closing():
+                    writer.write(b"telemetry" * 10)
+                    await asyncio.sleep(0.005)
+
+        streamer = asyncio.create_task(stream())
+        await asyncio.sleep(0.15)  # busy in its main loop for a moment: it reads nothing
+        try:
+            while chunk := await reader.read(65536):
+                got.extend(chunk)
+        except OSError:
+            pass
+        streamer.cancel()
+        writer.close()
+        done.set()
+
+    server = await asyncio.start_server(autopilot, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    tr = TcpClientTransport(parse_url(f"tcp://127.0.0.1:{port}"), lambda b: None)
+    await tr.start()
+    await asyncio.sleep(0.05)  # telemetry is flowing in
+    for i in range(5):
+        tr.send(f"final-hold-{i};".encode())
+    await tr.close()
+    await asyncio.wait_for(done.wait(), 5.0)
+    server.close()
+    await server.wait_closed()
+    assert got.decode() == "".join(f"final-hold-{i};" for i in range(5))
+
+
 @contextlib.contextmanager
 def _pty() -> Iterator[tuple[int, str]]:
     master, slave = os.openpty()
