@@ -62,6 +62,19 @@ def register(sub: Any) -> None:
     common(f)
     f.set_defaults(func=fly_cmd)
 
+    st = ss.add_parser(
+        "start",
+        help="start a built PX4 SIH / ArduCopter SITL for flying by hand; Ctrl-C stops it",
+        description="Starts PX4 SITL with its SIH quadrotor (from $PX4_DIR) or ArduCopter SITL "
+        "(from $ARDUPILOT_DIR) in a fresh working directory, prints where the daemon and a "
+        "ground station connect, and stops it (by its pid) on Ctrl-C or SIGTERM. Nothing is "
+        "built: build them first (README).",
+    )
+    st.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
+    st.add_argument("--instance", type=int, default=0, help="instance N (shifts the ports)")
+    st.add_argument("--dir", metavar="DIR", help="working directory (default: a fresh one)")
+    st.set_defaults(func=start_cmd)
+
     t = ss.add_parser("table", help="N flights per world, in the shape of sim table")
     t.add_argument("--runs", type=int, default=20, help="flights per world (default 20)")
     t.add_argument(
@@ -168,4 +181,52 @@ def table_cmd(args: argparse.Namespace) -> int:
         print(json.dumps(_clean({k: v for k, v in table.items() if k != "flights"})))
     else:
         print(format_real_table(table))
+    return 0
+
+
+def start_cmd(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from ofpilot.sitl.autopilots import (
+        ArduPilotProcess,
+        AutopilotUnavailable,
+        available,
+        make,
+        scratch_dir,
+    )
+
+    why = available(args.autopilot)
+    if why:
+        print(f"ofpilot sitl: {why}", file=sys.stderr)
+        return 2
+    workdir = Path(args.dir) if args.dir else scratch_dir(f"ofpilot-{args.autopilot}-")
+    workdir.mkdir(parents=True, exist_ok=True)
+    ap = make(args.autopilot, args.instance, workdir)
+    if isinstance(ap, ArduPilotProcess):
+        ap.boot_speedup = 1  # flown by hand: real time from the start (the EKF takes ~40 s)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        ports = ap.start(north_m=0.0, east_m=0.0, yaw_rad=0.0, seed=0)
+    except AutopilotUnavailable as e:
+        ap.stop()
+        print(f"ofpilot sitl: {e}", file=sys.stderr)
+        return 1
+    print(
+        f"{args.autopilot} instance {args.instance} running in {workdir} (output in "
+        f"{workdir / (args.autopilot + '.log')})\n"
+        f"  daemon:         [link] url = \"{ports.daemon_url}\"\n"
+        f"  ground station: {ports.gcs_url} (system id {ports.system_id})\n"
+        "Ctrl-C stops it.",
+        flush=True,
+    )
+    try:
+        while not stop.wait(0.5):
+            if not ap.alive():
+                print("ofpilot sitl: the autopilot exited", file=sys.stderr)
+                return 1
+    finally:
+        ap.stop()
     return 0

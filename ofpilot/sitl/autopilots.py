@@ -248,12 +248,13 @@ class ArduPilotProcess(AutopilotProcess):
     """ArduCopter SITL (instance ``N``) from ``ARDUPILOT_DIR``, GPS on (its default): SERIAL0
     TCP 5760+10N for the daemon, SERIAL1 5762+10N for the ground station.
 
-    It boots at ``BOOT_SPEEDUP`` times real time (the EKF takes ~42 s of simulated time to
+    It boots at ``boot_speedup`` times real time (the EKF takes ~42 s of simulated time to
     align on GPS) and SERIAL0 does not wait for a client; the ground station sets
     ``SIM_SPEEDUP`` back to 1 before anything flies (``real_time``).
     """
 
-    BOOT_SPEEDUP = 10
+    boot_speedup = 10
+    """Times real time until the ground station sets SIM_SPEEDUP to 1 (``sitl start``: 1)."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         root = ardupilot_dir()
@@ -266,7 +267,7 @@ class ArduPilotProcess(AutopilotProcess):
                 "--model",
                 "+",
                 "--speedup",
-                str(self.BOOT_SPEEDUP),
+                str(self.boot_speedup),
                 "--serial0",
                 "tcp:0",
                 "--defaults",

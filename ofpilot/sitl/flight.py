@@ -155,7 +155,7 @@ def _daemon_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if not k.startswith("OFPILOT_")}
 
 
-class _Flight:
+class Flight:
     def __init__(self, spec: FlightSpec, workdir: Path) -> None:
         self.spec = spec
         self.workdir = workdir
@@ -169,6 +169,7 @@ class _Flight:
         self.engaged_s = math.nan
         self.result_error: str | None = None
         self.engage_altitude_m = math.nan
+        self.ports: Ports | None = None
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -333,6 +334,40 @@ class _Flight:
         self.engaged_s = time.monotonic()
         self.engage_altitude_m = -gcs.pose.down_m
 
+    def begin(self) -> GroundStation:
+        """Everything up to the operator's engage: autopilot, daemon, ground station, takeoff,
+        the start pose, at rest, the switch. Raises ``GroundStationError`` (or ``OSError``,
+        ``RuntimeError``) when it cannot be done as scripted."""
+        pose = start_pose(self.world, self.spec.seed)
+        ports = self.autopilot.start(
+            north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=self.spec.seed
+        )
+        self.ports = ports
+        if self.autopilot.kind == "px4":
+            # PX4 takes OFFBOARD only while setpoints flow: the daemon streams hold-here
+            # from the start (ignored outside OFFBOARD).
+            self.start_daemon(ports.daemon_url)
+        gcs = self.connect(ports)
+        self.take_off(gcs, -pose[2])
+        self.fly_to_start(gcs, pose)
+        if self.daemon is None:
+            # ArduCopter: started once the vehicle waits in BRAKE (its hold-here stream in
+            # GUIDED would cancel the ground station's takeoff and its "fly to here").
+            self.start_daemon(ports.daemon_url)
+        self.wait_daemon_ready()
+        gcs.poll(1.0)  # let the daemon's stream run before the switch
+        self.settle(gcs)
+        self.engage(gcs)
+        return gcs
+
+    def end(self) -> int | None:
+        """SIGTERM to the daemon (its final hold), then everything stops; the daemon's rc."""
+        rc = self.stop_daemon()
+        if self.gcs is not None:
+            self.gcs.close()
+        self.autopilot.stop()
+        return rc
+
     # -- the flight --------------------------------------------------------------------------
 
     def watch(self, gcs: GroundStation) -> None:
@@ -415,30 +450,12 @@ def fly(spec: FlightSpec) -> FlightResult:
     wall0 = time.monotonic()
     workdir = spec.out_dir or scratch_dir(f"ofpilot-{spec.autopilot}-{spec.world}-{spec.seed}-")
     workdir.mkdir(parents=True, exist_ok=True)
-    f = _Flight(spec, workdir)
-    pose = start_pose(f.world, spec.seed)
+    f = Flight(spec, workdir)
     error: str | None = None
     rc: int | None = None
     setup_s = 0.0
     try:
-        ports = f.autopilot.start(
-            north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=spec.seed
-        )
-        if f.autopilot.kind == "px4":
-            # PX4 takes OFFBOARD only while setpoints flow: the daemon streams hold-here
-            # from the start (ignored outside OFFBOARD).
-            f.start_daemon(ports.daemon_url)
-        gcs = f.connect(ports)
-        f.take_off(gcs, -pose[2])
-        f.fly_to_start(gcs, pose)
-        if f.daemon is None:
-            # ArduCopter: started once the vehicle waits in LOITER (its hold-here stream in
-            # GUIDED would cancel the ground station's takeoff and its "fly to here").
-            f.start_daemon(ports.daemon_url)
-        f.wait_daemon_ready()
-        gcs.poll(1.0)  # let the daemon's stream run before the switch
-        f.settle(gcs)
-        f.engage(gcs)
+        gcs = f.begin()
         setup_s = time.monotonic() - wall0
         f.watch(gcs)
         error = f.result_error
@@ -446,10 +463,7 @@ def fly(spec: FlightSpec) -> FlightResult:
         error = str(e)
         log.warning("sitl_flight_failed", world=spec.world, seed=spec.seed, error=error)
     finally:
-        rc = f.stop_daemon()
-        if f.gcs is not None:
-            f.gcs.close()
-        f.autopilot.stop()
+        rc = f.end()
     holds, jitter, yaw_rates, log_path = _from_log(workdir)
     j = f.judge
     status = j.status if error is None or j.status in ("collision", "goal") else "error"

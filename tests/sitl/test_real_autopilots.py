@@ -1,0 +1,219 @@
+"""The daemon as users run it (``ofpilot run``, its own processes) against real autopilots: the
+fake always, PX4 SIH when ``PX4_DIR`` names a build, ArduCopter SITL when ``ARDUPILOT_DIR``
+does (skipped with the reason otherwise). A scripted ground station engages by mode switch;
+each check is one flight of the T-junction world.
+
+What they check is the safety behaviour, not the success rate (the real-flight table's
+business): an engage by the operator's switch, guidance until the operator takes over and
+none after, an operator re-engage, no guidance after an offboard-loss failsafe and PX4's own
+return to OFFBOARD, none from a restarted daemon, and a final hold that takes effect.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from ofpilot.messages import Setpoint
+from ofpilot.record.reader import Event, LogReader
+from ofpilot.sitl.autopilots import available
+from ofpilot.sitl.flight import Flight, FlightSpec
+from ofpilot.sitl.ground import GroundStation
+
+AUTOPILOTS = ["fake", "px4", "ardupilot"]
+INSTANCE = 7  # ports of their own: a SITL the developer runs on instance 0 is not disturbed
+
+# SIH holding a fixed target wanders ~0.3 m, 0.5 m at most (recorded); ArduCopter less.
+HOLD_TOLERANCE_M = {"fake": 0.8, "px4": 0.8, "ardupilot": 0.6}
+
+
+def _need(autopilot: str) -> None:
+    why = available(autopilot)  # type: ignore[arg-type]
+    if why:
+        pytest.skip(f"{autopilot}: {why}")
+
+
+def _spec(autopilot: str, tmp_path: Path, **kw: object) -> FlightSpec:
+    return FlightSpec(
+        world="t-junction",
+        seed=0,
+        autopilot=autopilot,  # type: ignore[arg-type]
+        instance=INSTANCE,
+        out_dir=tmp_path,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def _daemon_log(workdir: Path, index: int = -1) -> tuple[list[Event], list[Setpoint]]:
+    logs = sorted((workdir / "log").glob("*.mcap"))
+    assert logs, f"no daemon log in {workdir / 'log'}"
+    events: list[Event] = []
+    setpoints: list[Setpoint] = []
+    for e in LogReader(logs[index], recover=True).entries(["/events", "/setpoint"]):
+        if isinstance(e.value, Event):
+            events.append(e.value)
+        elif isinstance(e.value, Setpoint):
+            setpoints.append(e.value)
+    return events, setpoints
+
+
+def _named(events: list[Event], name: str) -> list[Event]:
+    return [e for e in events if e.name == name]
+
+
+def _hold_mode(gcs: GroundStation) -> str:
+    return "AUTO.LOITER" if gcs.kind == "px4" else "BRAKE"
+
+
+def _offboard(gcs: GroundStation) -> str:
+    return "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
+
+
+def _switch(gcs: GroundStation, mode: str, timeout_s: float = 10.0) -> None:
+    gcs.set_mode(mode)
+    gcs.wait(mode, lambda: gcs.mode == mode, timeout_s)
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
+    autopilot: str, tmp_path: Path
+) -> None:
+    _need(autopilot)
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    try:
+        gcs = f.begin()
+        gcs.poll(4.0)  # guidance flies the corridor
+        rc = f.stop_daemon()  # SIGTERM: the daemon's last act is a hold-here target
+        gcs.poll(4.0)
+        settled = (gcs.pose.north_m, gcs.pose.east_m)
+    finally:
+        f.end()
+    assert rc == 0
+    events, setpoints = _daemon_log(tmp_path)
+    assert len(_named(events, "engage.engaged")) == 1
+    guidance = [sp for sp in setpoints if sp.kind == "guidance"]
+    assert guidance, "guidance flew after the operator's switch"
+    hold = _final_hold(tmp_path / "daemon.log")
+    last_target = (guidance[-1].north_m, guidance[-1].east_m)
+    # The vehicle stays at the final hold (within the autopilot's own hold wander), not at
+    # the last guidance target it was flying to (a metre ahead).
+    assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
+    assert math.dist(hold, last_target) > 0.5
+
+
+def _final_hold(daemon_log: Path) -> tuple[float, float]:
+    """(north_m, east_m) of the daemon's ``final_hold_sent`` line."""
+    for line in daemon_log.read_text(errors="replace").splitlines():
+        if "final_hold_sent" in line:
+            fields = dict(w.split("=", 1) for w in line.split() if "=" in w)
+            return float(fields["north_m"]), float(fields["east_m"])
+    raise AssertionError(f"no final_hold_sent in {daemon_log}")
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_takeover_stops_guidance_and_the_operator_can_re_engage(
+    autopilot: str, tmp_path: Path
+) -> None:
+    _need(autopilot)
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    try:
+        gcs = f.begin()
+        gcs.poll(3.0)  # guidance flies
+        _switch(gcs, _hold_mode(gcs))  # the operator takes over
+        taken_at = time.monotonic()
+        gcs.poll(3.0)
+        p = gcs.pose
+        held = (p.north_m, p.east_m)
+        gcs.poll(2.0)
+        drift = math.dist(held, (gcs.pose.north_m, gcs.pose.east_m))
+        _switch(gcs, _offboard(gcs))  # and gives it back
+        gcs.poll(2.5)
+        assert f.daemon is not None
+        assert f.daemon.poll() is None, "the daemon keeps running through a takeover"
+    finally:
+        rc = f.end()
+    assert rc == 0
+    assert time.monotonic() > taken_at
+    assert drift < HOLD_TOLERANCE_M[autopilot], "the vehicle holds where the operator left it"
+    events, setpoints = _daemon_log(tmp_path)
+    engaged = _named(events, "engage.engaged")
+    takeovers = _named(events, "engage.takeover")
+    assert len(engaged) == 2, [e.name for e in events]
+    assert len(takeovers) >= 1
+    t_over, t_back = takeovers[0].time_s, engaged[1].time_s
+    between = [sp for sp in setpoints if t_over < sp.time_s < t_back]
+    assert between, "hold-here streams after the takeover"
+    assert all(sp.kind == "hold" for sp in between), "no guidance setpoint after takeover"
+    assert any(sp.kind == "guidance" and sp.time_s > t_back for sp in setpoints)
+
+
+def test_px4_offboard_loss_and_its_own_return_to_offboard_never_re_engage(
+    tmp_path: Path,
+) -> None:
+    _need("px4")
+    _offboard_loss(tmp_path, "px4")
+
+
+def test_the_fake_offboard_loss_answers_as_px4_did(tmp_path: Path) -> None:
+    _offboard_loss(tmp_path, "fake")
+
+
+def _offboard_loss(tmp_path: Path, autopilot: str) -> None:
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    modes: list[tuple[str, int]] = []
+    try:
+        gcs = f.begin()
+        gcs.poll(2.0)
+        assert f.daemon is not None
+        os.killpg(f.daemon.pid, signal.SIGSTOP)  # the companion falls silent
+        frozen_at = time.monotonic()
+        try:
+            end = frozen_at + 3.0
+            while time.monotonic() < end:
+                gcs.poll(0.1)
+                modes.append((gcs.mode, gcs.system_status))
+        finally:
+            os.killpg(f.daemon.pid, signal.SIGCONT)
+        gcs.wait("PX4's own return to OFFBOARD", lambda: gcs.mode == "OFFBOARD", 10.0)
+        gcs.poll(4.0)  # guidance would have ticked several times by now
+    finally:
+        rc = f.end()
+    assert rc == 0
+    assert ("AUTO.LOITER", 5) in modes, f"a failsafe (Hold, CRITICAL) was expected: {modes[-5:]}"
+    events, setpoints = _daemon_log(tmp_path)
+    assert len(_named(events, "engage.engaged")) == 1
+    stopped = max(sp.time_s for sp in setpoints if sp.kind == "guidance")
+    late = [sp for sp in setpoints if sp.time_s > stopped]
+    assert late, "the daemon streams after it resumes"
+    assert all(sp.kind == "hold" for sp in late)
+    assert _named(events, "engage.engage_refused") or _named(events, "engage.fault")
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_a_restarted_daemon_never_guides_before_a_fresh_engage(
+    autopilot: str, tmp_path: Path
+) -> None:
+    _need(autopilot)
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    try:
+        gcs = f.begin()
+        gcs.poll(2.0)
+        assert f.daemon is not None
+        assert f.ports is not None
+        os.killpg(f.daemon.pid, signal.SIGKILL)  # the daemon dies mid-flight
+        f.daemon.wait(10.0)
+        f.start_daemon(f.ports.daemon_url)  # systemd restarts it
+        f.wait_daemon_ready()
+        gcs.poll(6.0)
+    finally:
+        rc = f.end()
+    assert rc == 0
+    events, setpoints = _daemon_log(tmp_path)  # the restarted daemon's log
+    assert setpoints, "the restarted daemon streams"
+    assert not any(sp.kind == "guidance" for sp in setpoints)
+    assert not _named(events, "engage.engaged")
