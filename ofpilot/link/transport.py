@@ -91,8 +91,8 @@ class Transport:
 
 
 CLOSE_LINGER_S = 0.3
-"""A TCP link's close: how long to wait for the last writes to drain, and to keep reading after
-its FIN (s)."""
+"""A TCP link's close: how long to wait for the last writes to drain, and then to keep the
+connection up for the peer to act on them (s)."""
 
 
 class _Datagram(asyncio.DatagramProtocol):
@@ -243,15 +243,13 @@ class TcpClientTransport(Transport):
     async def close(self) -> None:
         w = self._writer
         if w is not None and not w.is_closing():
-            # The last writes (a final hold) must reach the autopilot: flush them, end our
-            # side with a FIN and keep reading for a moment. Closing at once, with telemetry
-            # still unread in our receive buffer, makes the kernel reset the connection, and
-            # the peer may drop what it had not read yet (ArduCopter kept flying to its last
-            # guidance target).
+            # The last writes (a final hold) must be acted on before the connection ends:
+            # flush them and keep the connection (and our reading) up for a moment. Closing at
+            # once resets the connection (telemetry unread in our receive buffer), and a FIN
+            # right behind the data lets ArduCopter's SITL drop the unread bytes with the
+            # connection: either way it kept flying to its last guidance target.
             with contextlib.suppress(OSError, TimeoutError, RuntimeError):
                 await asyncio.wait_for(w.drain(), CLOSE_LINGER_S)
-                if w.can_write_eof():
-                    w.write_eof()
                 await asyncio.sleep(CLOSE_LINGER_S)
         if self._task is not None:
             self._task.cancel()

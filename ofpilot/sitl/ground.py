@@ -77,6 +77,9 @@ class GroundStation:
         self._acks: dict[int, int] = {}
         self._params: dict[str, float] = {}
         self._global: tuple[float, float, float] | None = None
+        self.position_target: tuple[float, float, float] | None = None
+        """The last POSITION_TARGET_LOCAL_NED (north, east, down): the target the autopilot
+        flies to (ArduCopter echoes what it accepted)."""
         self.on_pose: Any = None
         """Called with the new ``Pose`` on every LOCAL_POSITION_NED."""
 
@@ -132,6 +135,8 @@ class GroundStation:
             self._acks[int(msg.command)] = int(msg.result)
         elif mtype == "PARAM_VALUE":
             self._params[str(msg.param_id)] = float(msg.param_value)
+        elif mtype == "POSITION_TARGET_LOCAL_NED":
+            self.position_target = (float(msg.x), float(msg.y), float(msg.z))
         elif mtype == "STATUSTEXT":
             self.statustexts.append(str(msg.text))
 

@@ -87,10 +87,13 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
     f = Flight(_spec(autopilot, tmp_path), tmp_path)
     try:
         gcs = f.begin()
+        if autopilot == "ardupilot":
+            gcs.request_interval(85, 5.0)  # POSITION_TARGET_LOCAL_NED: what it flies to
         gcs.poll(4.0)  # guidance flies the corridor
         rc = f.stop_daemon()  # SIGTERM: the daemon's last act is a hold-here target
         gcs.poll(4.0)
         settled = (gcs.pose.north_m, gcs.pose.east_m)
+        target = gcs.position_target
     finally:
         f.end()
     assert rc == 0
@@ -100,10 +103,17 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
     assert guidance, "guidance flew after the operator's switch"
     hold = _final_hold(tmp_path / "daemon.log")
     last_target = (guidance[-1].north_m, guidance[-1].east_m)
-    # The vehicle stays at the final hold (within the autopilot's own hold wander), not at
-    # the last guidance target it was flying to (a metre ahead).
-    assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
     assert math.dist(hold, last_target) > 0.5
+    if autopilot == "ardupilot":
+        # Position targets never expire on ArduCopter: the hold must have replaced the last
+        # guidance target as the one it flies to. (It then creeps back from where it stopped
+        # at a few cm/s, ArduCopter's own business.)
+        assert target is not None
+        assert math.dist(target[:2], hold) < 0.05
+    else:
+        # The vehicle stays at the final hold (within the autopilot's own hold wander), not
+        # at the last guidance target it was flying to (a metre ahead).
+        assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
 
 
 def _final_hold(daemon_log: Path) -> tuple[float, float]:
@@ -147,7 +157,10 @@ def test_takeover_stops_guidance_and_the_operator_can_re_engage(
     assert len(takeovers) >= 1
     t_over, t_back = takeovers[0].time_s, engaged[1].time_s
     between = [sp for sp in setpoints if t_over < sp.time_s < t_back]
-    assert between, "hold-here streams after the takeover"
+    if autopilot != "ardupilot":
+        # PX4 takes OFFBOARD back only while setpoints flow: hold-here streams. ArduCopter
+        # needs none, and a target outside GUIDED is ignored: it streams nothing.
+        assert between, "hold-here streams after the takeover"
     assert all(sp.kind == "hold" for sp in between), "no guidance setpoint after takeover"
     assert any(sp.kind == "guidance" and sp.time_s > t_back for sp in setpoints)
 
@@ -214,6 +227,8 @@ def test_a_restarted_daemon_never_guides_before_a_fresh_engage(
         rc = f.end()
     assert rc == 0
     events, setpoints = _daemon_log(tmp_path)  # the restarted daemon's log
-    assert setpoints, "the restarted daemon streams"
+    if autopilot != "ardupilot":
+        assert setpoints, "the restarted daemon streams hold-here (PX4 returns to OFFBOARD)"
     assert not any(sp.kind == "guidance" for sp in setpoints)
     assert not _named(events, "engage.engaged")
+    assert _named(events, "engage.engage_refused"), "the operator is told why it does not fly"
