@@ -48,11 +48,15 @@ async def _serve(config: OfpilotConfig, *, record: bool) -> int:
             clock=time.monotonic,
         )
         log.info("recording", directory=config.record.directory)
+    # A task, not a bare coroutine: a link that fails before the daemon awaits it must not
+    # leave a never-awaited coroutine behind.
+    shutdown = asyncio.create_task(stop.wait(), name="shutdown-signal")
     try:
         return await run_daemon(
-            config, shutdown=stop.wait(), clock=time.monotonic, recorder=recorder
+            config, shutdown=shutdown, clock=time.monotonic, recorder=recorder
         )
     finally:
+        shutdown.cancel()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
 

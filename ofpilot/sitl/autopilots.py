@@ -163,8 +163,7 @@ class FakeProcess(AutopilotProcess):
                 f"127.0.0.1:{gcs_local}",
                 "--gcs-remote",
                 f"127.0.0.1:{gcs_remote}",
-                "--start",
-                f"{north_m!r},{east_m!r},{yaw_rad!r}",
+                f"--start={north_m!r},{east_m!r},{yaw_rad!r}",  # "=": a negative north
                 "--world",
                 self.world,
                 "--judge",
