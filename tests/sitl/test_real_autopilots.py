@@ -25,6 +25,8 @@ from ofpilot.sitl.autopilots import available
 from ofpilot.sitl.flight import Flight, FlightSpec
 from ofpilot.sitl.ground import GroundStation
 
+pytestmark = pytest.mark.sitl
+
 AUTOPILOTS = ["fake", "px4", "ardupilot"]
 INSTANCE = 7  # ports of their own: a SITL the developer runs on instance 0 is not disturbed
 
