@@ -38,6 +38,15 @@ def register(sub: Any) -> None:
     q.set_defaults(func=run_info)
 
     q = add(
+        "timing",
+        "how late each input was where the daemon used it (ms percentiles)",
+        "From a daemon log: telemetry rate and age, exposure to flow sample, the age of the "
+        "samples each guidance tick used, tick to first setpoint, setpoint-stream jitter, and "
+        "the attitude's time against each frame's exposure (p50 / p99 / max, ms).",
+    )
+    q.set_defaults(func=run_timing)
+
+    q = add(
         "plot",
         "PNG figures: trajectory, EOF, weights, flow differences, yaw rate, altitude",
         "Write PNG figures: the trajectory from above and from the side (with the world's "
@@ -150,4 +159,16 @@ def run_replay(args: argparse.Namespace) -> int:
     print(report.summary())
     if overrides is None and not report.identical:
         return 1
+    return 0
+
+
+def run_timing(args: argparse.Namespace) -> int:
+    from ofpilot.record.reader import LogReader
+    from ofpilot.record.timing import format_timing, log_timing
+
+    try:
+        print(format_timing(log_timing(LogReader(args.file, recover=args.recover))))
+    except (OfpilotError, OSError) as e:
+        print(f"ofpilot log timing: {e}", file=sys.stderr)
+        return 2
     return 0

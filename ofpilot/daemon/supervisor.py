@@ -134,6 +134,7 @@ class Daemon:
         self._climb_done = config.link.engage != "auto"
         self._engage_origin: VehicleState | None = None
         self.attitudes = AttitudeHistory()
+        self._sample_arrived = asyncio.Event()
         self._attitude_arrived = asyncio.Event()
         self.stopping = asyncio.Event()
         """Set when the shutdown trigger fires; the ordered shutdown has begun."""
@@ -153,6 +154,7 @@ class Daemon:
     def _on_sample(self, sample: FlowSample) -> None:
         self.stats.samples += 1
         self._samples.append(sample)
+        self._sample_arrived.set()
         if len(self._samples) > 1000:  # guidance not consuming (not engaged): keep it bounded
             del self._samples[:500]
         if self.recorder is not None:
@@ -284,6 +286,18 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.waypoints(now, self.mission, origin_down_m=0.0)
 
+    async def _next_sample(self) -> None:
+        """Tick on a fresh sample: wait for the next flow sample, at most one frame period
+        (+ 50 ms). A tick at a fixed phase to the camera decided on a sample up to a frame
+        old (measured: 120 ms at p50 against the fake); this puts the tick just behind the
+        flow, as the lockstep simulator ticks. No sample in time: tick on what there is
+        (guidance's own age checks hold on stale samples)."""
+        self._sample_arrived.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(
+                self._sample_arrived.wait(), 1.0 / self.config.camera.fps_hz + 0.05
+            )
+
     def _vetoed(self, now: float, state: VehicleState | None) -> str | None:
         """Reasons to hold that guidance cannot see: stale pose, outside the fence (measured
         from the pose at engage, in the autopilot's local frame)."""
@@ -335,12 +349,13 @@ class Daemon:
         next_t = self.clock() + period
         while True:
             await asyncio.sleep(max(0.0, next_t - self.clock()))
-            now = self.clock()
-            next_t = max(next_t + period, now)
+            next_t = max(next_t + period, self.clock())
             machine = self.streamer.machine
             if not machine.engaged:
                 self._samples.clear()
                 continue
+            await self._next_sample()
+            now = self.clock()
             if machine.origin is not self._engage_origin:
                 self._start_mission(now, machine.origin)
             local = self.latest

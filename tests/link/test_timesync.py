@@ -25,15 +25,18 @@ def test_samples_delivered_in_a_burst_keep_their_own_times() -> None:
     assert worst < 0.005, worst  # the least-delayed arrivals fix the offset (2 ms of it inherent)
 
 
-def test_a_remote_clock_running_slow_is_followed() -> None:
-    clock = RemoteClock(max_drift=0.01)
+@pytest.mark.parametrize("rate", [0.99, 1.0, 1.02])
+def test_a_remote_clock_at_another_rate_is_followed(rate: float) -> None:
+    # PX4 SITL's clock ran ~1 % slow: 0.55 s behind after a minute.
+    clock = RemoteClock(window_s=1.0)
     errors = []
-    for i in range(3000):
+    for i in range(6000):  # 60 s
         local = 100.0 + i * 0.01
-        remote = 2.0 + i * 0.01 * 0.995  # a simulator at 99.5 % of real time
+        remote = 2.0 + i * 0.01 * rate
         mapped = clock.to_local(remote, received_s=local + 0.002)
         errors.append(abs(mapped - local))
-    assert max(errors[500:]) < 0.005
+    # Behind by at most the window times the rate difference, plus the least delay.
+    assert max(errors[200:]) < 1.0 * abs(1.0 - rate) + 0.004
 
 
 def test_a_reboot_starts_over() -> None:
