@@ -17,6 +17,8 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -42,8 +44,21 @@ class FlowWorkerError(OfpilotError):
 _estimator: FlowEstimator | None = None
 
 
+def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    """A worker whose daemon died (SIGKILL, OOM) must not live on holding ~190 MB: exit as
+    soon as the parent is gone (the worker is re-parented)."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(period_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker(config_json: str, intrinsics: CameraIntrinsics, mount_pitch_rad: float) -> None:
     global _estimator
+    _exit_with_parent(os.getppid())
     _estimator = FlowEstimator(
         FlowConfig.model_validate_json(config_json), intrinsics, mount_pitch_rad=mount_pitch_rad
     )

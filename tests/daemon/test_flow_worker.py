@@ -93,3 +93,51 @@ async def test_crash_loop_ends_the_worker() -> None:
             await asyncio.wait_for(task, 30)
     finally:
         task.cancel()
+
+
+_ORPHAN_SCRIPT = """
+import asyncio, sys
+from ofpilot.daemon.flow_worker import FlowWorker
+from ofpilot.flow import FlowConfig
+from ofpilot.messages import CameraIntrinsics
+
+async def main():
+    w = FlowWorker(FlowConfig(), CameraIntrinsics.from_hfov(width_px=160, height_px=120,
+                   hfov_rad=1.0), clock=lambda: 0.0, on_sample=lambda s: None)
+    task = asyncio.create_task(w.run())
+    print(await w.worker_pid(), flush=True)
+    await asyncio.sleep(60)
+
+asyncio.run(main())
+"""
+
+
+def test_a_killed_daemon_takes_its_flow_worker_with_it() -> None:
+    # SIGKILL gives the daemon no chance to shut its pool down: the worker must notice by
+    # itself that its parent is gone, not live on holding ~190 MB.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = subprocess.Popen(
+        [sys.executable, "-c", _ORPHAN_SCRIPT], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert parent.stdout is not None
+        worker = int(parent.stdout.readline())
+        os.kill(worker, 0)  # alive
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
+        raise AssertionError(f"flow worker {worker} outlived its killed daemon")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
