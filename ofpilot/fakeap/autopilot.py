@@ -1036,16 +1036,7 @@ class FakeAutopilot:
         """The attitude as ATTITUDE / ODOMETRY report it: with the hover jitter in the air."""
         if self._noise is None or not self.armed or self._on_ground():
             return tr
-        w = self._noise_now
-        return replace(
-            tr,
-            roll_rad=tr.roll_rad + w.roll_rad,
-            pitch_rad=tr.pitch_rad + w.pitch_rad,
-            yaw_rad=wrap_pi(tr.yaw_rad + w.yaw_rad),
-            roll_rate_rad_s=tr.roll_rate_rad_s + w.roll_rate_rad_s,
-            pitch_rate_rad_s=tr.pitch_rate_rad_s + w.pitch_rate_rad_s,
-            yaw_rate_rad_s=tr.yaw_rate_rad_s + w.yaw_rate_rad_s,
-        )
+        return self._noise_now.on_attitude(tr)
 
     # -- observation helpers (tests) -------------------------------------------------------
 

@@ -53,7 +53,6 @@ from ofpilot.sim.vehicle import (
     NoiseSample,
     TruthState,
     step,
-    wrap_pi,
 )
 from ofpilot.sim.world import StartPose, World
 
@@ -161,17 +160,7 @@ def _observed(state: TruthState, noise: NoiseSample) -> TruthState:
     """The state as the autopilot reports it and the camera sees it: the attitude jitter
     added (the position wander is already in ``state``: the vehicle tracks a wandering
     target)."""
-    if noise == NoiseSample():
-        return state
-    return replace(
-        state,
-        roll_rad=state.roll_rad + noise.roll_rad,
-        pitch_rad=state.pitch_rad + noise.pitch_rad,
-        yaw_rad=wrap_pi(state.yaw_rad + noise.yaw_rad),
-        roll_rate_rad_s=state.roll_rate_rad_s + noise.roll_rate_rad_s,
-        pitch_rate_rad_s=state.pitch_rate_rad_s + noise.pitch_rate_rad_s,
-        yaw_rate_rad_s=state.yaw_rate_rad_s + noise.yaw_rate_rad_s,
-    )
+    return state if noise == NoiseSample() else noise.on_attitude(state)
 
 
 def _every(base_hz: float, hz: float) -> int:

@@ -447,6 +447,19 @@ class NoiseSample:
     pitch_rate_rad_s: float = 0.0
     yaw_rate_rad_s: float = 0.0
 
+    def on_attitude(self, tr: TruthState) -> TruthState:
+        """``tr`` with the attitude jitter added: the attitude and body rates as the
+        autopilot reports them and the camera sees them."""
+        return replace(
+            tr,
+            roll_rad=tr.roll_rad + self.roll_rad,
+            pitch_rad=tr.pitch_rad + self.pitch_rad,
+            yaw_rad=wrap_pi(tr.yaw_rad + self.yaw_rad),
+            roll_rate_rad_s=tr.roll_rate_rad_s + self.roll_rate_rad_s,
+            pitch_rate_rad_s=tr.pitch_rate_rad_s + self.pitch_rate_rad_s,
+            yaw_rate_rad_s=tr.yaw_rate_rad_s + self.yaw_rate_rad_s,
+        )
+
 
 class _Wander:
     """A second-order Gauss-Markov process with SD ``sd`` (stationary from the start)."""
