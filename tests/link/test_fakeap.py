@@ -51,11 +51,16 @@ async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -
                 "HEARTBEAT",
             )
         }
-        assert 60 <= rate["ATTITUDE"] <= 110  # ~100 Hz; a busy shared machine slows the fake
-        assert 25 <= rate["LOCAL_POSITION_NED"] <= 40
-        assert 25 <= rate["ODOMETRY"] <= 40
-        assert 4 <= rate["EXTENDED_SYS_STATE"] <= 6
-        assert 0.5 <= rate["HEARTBEAT"] <= 1.5
+        # Every stream flows, in PX4's proportions (ATTITUDE ~100 Hz, LOCAL_POSITION_NED and
+        # ODOMETRY ~30 Hz, EXTENDED_SYS_STATE 5 Hz, HEARTBEAT 1 Hz). The absolute rates are
+        # checked in lockstep (tests/fakeap); on a loaded machine the fake's ticks run late and
+        # every stream slows alike, so here only the ratios are asserted.
+        assert rate["HEARTBEAT"] >= 0.5
+        # ATTITUDE goes out on every physics tick: late ticks slow it most.
+        assert 1.5 <= rate["ATTITUDE"] / rate["LOCAL_POSITION_NED"] <= 4.5
+        assert 0.8 <= rate["ODOMETRY"] / rate["LOCAL_POSITION_NED"] <= 1.25
+        assert 4.0 <= rate["LOCAL_POSITION_NED"] / rate["EXTENDED_SYS_STATE"] <= 8.0
+        assert rate["LOCAL_POSITION_NED"] >= 10.0
         hb = op.of_type("HEARTBEAT")[-1]
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         assert hb.custom_mode == 196608  # POSCTL
