@@ -24,6 +24,7 @@ import contextlib
 import math
 import os
 import signal
+import socket
 import statistics
 import subprocess
 import sys
@@ -212,6 +213,18 @@ class Flight:
                 time.sleep(0.2)
 
     def connect(self, ports: Ports) -> GroundStation:
+        if ports.gcs_url.startswith("tcp:"):
+            # Until the SITL listens (pymavlink would print a line per refused retry).
+            host, port = ports.gcs_url.removeprefix("tcp:").rsplit(":", 1)
+            end = time.monotonic() + self.spec.boot_timeout_s
+            while True:
+                try:
+                    socket.create_connection((host, int(port)), timeout=1.0).close()
+                    break
+                except OSError as e:
+                    if time.monotonic() > end or not self.autopilot.alive():
+                        raise GroundStationError(f"no ground-station port {port}: {e}") from e
+                    time.sleep(0.2)
         gcs = GroundStation(
             ports.gcs_url,
             kind=self.autopilot.kind,
