@@ -40,10 +40,11 @@ class LinkConfig(BaseModel):
         "setpoint by itself; there the last target is hold-here kept at the current position.",
     )
     reproject_setpoint: bool = Field(
-        False,
+        True,
         description="Between guidance ticks re-project the last command from the current pose "
         "(the decided heading and height, the point cruise x lookahead ahead of the current "
-        "position) instead of re-sending it unchanged.",
+        "position) instead of re-sending it unchanged. On, as the simulator flies (its "
+        "sim.reproject_setpoints): off, the lockstep L-shape falls from 10/10 to 1/10.",
     )
     reproject_lookahead_s: float | None = Field(
         None,
