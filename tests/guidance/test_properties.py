@@ -166,7 +166,12 @@ def test_physical_inputs_give_bounded_finite_commands(
             check_command(result, cfg, vehicle, origin)
 
 
-SAMPLE_FIELDS = [f.name for f in dataclasses.fields(FlowSample) if f.type in ("float", float)]
+# foe_x_px / foe_y_px are NaN by design ("split at the centre") and guidance does not read them.
+SAMPLE_FIELDS = [
+    f.name
+    for f in dataclasses.fields(FlowSample)
+    if f.type in ("float", float) and f.name not in ("foe_x_px", "foe_y_px")
+]
 VEHICLE_FIELDS = [f.name for f in dataclasses.fields(VehicleState)]
 
 
