@@ -235,3 +235,26 @@ async def flying(rig: Rig, cfg: LinkConfig, *, engage: bool = True) -> AsyncIter
                 t.cancel()
             results = await asyncio.gather(*tasks, return_exceptions=True)
             f.run_result = results[0]  # type: ignore[attr-defined]
+
+
+def udp_socket() -> socket.socket:
+    """A non-blocking UDP socket on a free loopback port (a second sender, a listener)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def received_messages(sock: socket.socket) -> list[Any]:
+    """Every MAVLink message waiting on ``sock``, parsed (CURRENT_MODE included)."""
+    from pymavlink.dialects.v20 import all as dialect
+
+    mav = dialect.MAVLink(None)
+    mav.robust_parsing = True
+    out: list[Any] = []
+    while True:
+        try:
+            data = sock.recv(65536)
+        except BlockingIOError:
+            return out
+        out += mav.parse_buffer(data) or []

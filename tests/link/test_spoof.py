@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
-from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import all as mavlink
@@ -18,29 +17,18 @@ from ofpilot.link.modes import px4_custom_mode
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import VehicleParams
 
-from .conftest import FAST_VEHICLE, flying, free_udp_port, start_rig, wait_until
+from .conftest import (
+    FAST_VEHICLE,
+    flying,
+    free_udp_port,
+    received_messages,
+    start_rig,
+    udp_socket,
+    wait_until,
+)
 
 FAST = VehicleParams(**FAST_VEHICLE)  # type: ignore[arg-type]
 ARMED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-
-
-def _udp_socket() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setblocking(False)
-    return s
-
-
-def _received(sock: socket.socket) -> list[Any]:
-    mav = mavlink.MAVLink(None)
-    mav.robust_parsing = True
-    out: list[Any] = []
-    while True:
-        try:
-            data = sock.recv(65536)
-        except BlockingIOError:
-            return out
-        out += mav.parse_buffer(data) or []
 
 
 class Px4Sender:
@@ -69,7 +57,7 @@ class Px4Sender:
 async def test_second_sender_claiming_system_1_is_dropped_and_never_answered() -> None:
     port = free_udp_port()
     cfg = LinkConfig(url=f"udpin://127.0.0.1:{port}", autopilot="px4", connect_timeout_s=3.0)
-    with contextlib.closing(_udp_socket()) as ap_sock, contextlib.closing(_udp_socket()) as spy:
+    with contextlib.closing(udp_socket()) as ap_sock, contextlib.closing(udp_socket()) as spy:
         ap, spoofer = Px4Sender(ap_sock, port), Px4Sender(spy, port)
         link = MavlinkLink(cfg)
         seen: list[ModeStatus] = []
@@ -93,7 +81,7 @@ async def test_second_sender_claiming_system_1_is_dropped_and_never_answered() -
                 assert seen[-1].intended_mode == "OFFBOARD"  # CURRENT_MODE parsed
                 ap_addr = f"127.0.0.1:{ap_sock.getsockname()[1]}"
                 assert link.autopilot_address == ap_addr
-                _received(ap_sock)  # drop what came so far (the CURRENT_MODE request)
+                received_messages(ap_sock)  # drop what came so far (the CURRENT_MODE request)
                 # Three heartbeats and a CURRENT_MODE claiming system 1 from another port.
                 for _ in range(3):
                     spoofer.heartbeat("POSCTL")
@@ -101,8 +89,8 @@ async def test_second_sender_claiming_system_1_is_dropped_and_never_answered() -
                 await wait_until(lambda: link.spoofed_frames >= 4, 2.0, "spoofed frames counted")
                 await link.send_setpoint(Setpoint(0.0, 1.0, 2.0, -3.0, 0.5))
                 await asyncio.sleep(0.3)
-                assert _received(spy) == []  # no reply went to the spoofer
-                got = _received(ap_sock)
+                assert received_messages(spy) == []  # no reply went to the spoofer
+                got = received_messages(ap_sock)
                 assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in got)
                 assert link.autopilot_address == ap_addr
                 assert all(s.mode == "OFFBOARD" for s in seen)  # nothing of the spoof seen
@@ -120,7 +108,7 @@ async def test_spoofed_heartbeats_cause_no_takeover_and_no_re_engage() -> None:
         link_port = int(rig.link_url.rsplit(":", 1)[1])
         async with flying(rig, cfg) as f:
             assert f.st.machine.engaged
-            with contextlib.closing(_udp_socket()) as spy:
+            with contextlib.closing(udp_socket()) as spy:
                 spoofer = Px4Sender(spy, link_port)
                 for _ in range(3):
                     spoofer.heartbeat("POSCTL")  # a takeover, if believed
@@ -135,7 +123,7 @@ async def test_spoofed_heartbeats_cause_no_takeover_and_no_re_engage() -> None:
                 spoofer.heartbeat("OFFBOARD")
                 n0 = len(ap.setpoints)
                 await asyncio.sleep(0.7)
-                assert _received(spy) == []
+                assert received_messages(spy) == []
                 assert len(ap.setpoints) > n0  # setpoints still go to the real autopilot
             assert f.link.spoofed_frames >= 7
             assert f.st.machine.engaged

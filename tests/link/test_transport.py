@@ -6,9 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import socket
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -19,26 +17,7 @@ from ofpilot.link.transport import SerialTransport, TcpClientTransport
 from ofpilot.link.url import parse_url
 from ofpilot.messages import Setpoint
 
-from .conftest import free_udp_port, wait_until
-
-
-def _udp_socket() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    s.setblocking(False)
-    return s
-
-
-def _received(sock: socket.socket) -> list[Any]:
-    mav = mavlink.MAVLink(None)
-    mav.robust_parsing = True
-    out: list[Any] = []
-    while True:
-        try:
-            data = sock.recv(65536)
-        except BlockingIOError:
-            return out
-        out += mav.parse_buffer(data) or []
+from .conftest import free_udp_port, received_messages, udp_socket, wait_until
 
 
 async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
@@ -46,7 +25,7 @@ async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
     cfg = LinkConfig(url=f"udpin://127.0.0.1:{port}", autopilot="px4", connect_timeout_s=3.0)
     ap_mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     gcs_mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    with contextlib.closing(_udp_socket()) as ap, contextlib.closing(_udp_socket()) as other:
+    with contextlib.closing(udp_socket()) as ap, contextlib.closing(udp_socket()) as other:
         link = MavlinkLink(cfg)
 
         def autopilot_heartbeat() -> None:
@@ -66,7 +45,9 @@ async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
                 sp = Setpoint(0.0, 1.0, 2.0, -3.0, 0.5)
                 await link.send_setpoint(sp)
                 await asyncio.sleep(0.1)
-                assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in _received(ap))
+                assert any(
+                    m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in received_messages(ap)
+                )
                 # Another sender: garbage, then a valid heartbeat that is not the autopilot's.
                 beater.cancel()
                 other.sendto(os.urandom(300), ("127.0.0.1", port))
@@ -77,8 +58,10 @@ async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
                 await asyncio.sleep(0.1)
                 await link.send_setpoint(sp)
                 await asyncio.sleep(0.1)
-                assert _received(other) == []  # nothing redirected to the other sender
-                assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in _received(ap))
+                assert received_messages(other) == []  # nothing redirected to the other sender
+                assert any(
+                    m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in received_messages(ap)
+                )
         finally:
             beater.cancel()
             with contextlib.suppress(asyncio.CancelledError):
