@@ -252,9 +252,10 @@ class Flight:
             gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 60.0)
             gcs.arm(timeout_s=60.0)
             gcs.takeoff(altitude_m)
+            # PX4 SIH's height estimate wanders (SD ~0.2 m): near the height, and holding.
             gcs.wait(
                 f"the takeoff to {altitude_m:.2f} m",
-                lambda: -gcs.pose.down_m > altitude_m - 0.25 and gcs.mode == "AUTO.LOITER",
+                lambda: -gcs.pose.down_m > altitude_m - 0.5 and gcs.mode == "AUTO.LOITER",
                 40.0,
             )
         else:

@@ -21,6 +21,7 @@ from ofpilot.messages import Setpoint
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import replay_log
+from ofpilot.sim.vehicle import VehicleParams
 from tests.link.conftest import Operator, free_udp_port, wait_until
 
 
@@ -80,6 +81,9 @@ async def px4() -> Any:
             offboard_local=("127.0.0.1", 0),
             offboard_remote=("127.0.0.1", port),
             gcs_local=None,
+            # These check the daemon's logic: a vehicle that flies its setpoints cleanly (the
+            # PX4-like one, with SIH's hold wander, is flown by tests/sitl and sitl table).
+            vehicle=VehicleParams(),
         )
     )
     async with ap:
