@@ -158,7 +158,9 @@ def test_takeover_stops_guidance_and_the_operator_can_re_engage(
     assert len(engaged) == 2, [e.name for e in events]
     assert len(takeovers) >= 1
     t_over, t_back = takeovers[0].time_s, engaged[1].time_s
-    between = [sp for sp in setpoints if t_over < sp.time_s < t_back]
+    # A setpoint already on its way when the mode report came in may carry a later stamp by
+    # one stream slot (the report's own stamp is its arrival): none after that.
+    between = [sp for sp in setpoints if t_over + 0.06 < sp.time_s < t_back]
     if autopilot != "ardupilot":
         # PX4 takes OFFBOARD back only while setpoints flow: hold-here streams. ArduCopter
         # needs none, and a target outside GUIDED is ignored: it streams nothing.
