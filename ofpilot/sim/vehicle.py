@@ -200,6 +200,35 @@ def _limit_norm(a: float, b: float, limit: float) -> tuple[float, float]:
     return a, b
 
 
+def _position_loop(
+    state: TruthState,
+    setpoint: Setpoint | None,
+    p: VehicleParams,
+    *,
+    yaw_rate_max_rad_s: float,
+) -> tuple[float, float, float, float]:
+    """PX4's position P loop: velocity setpoint (north, east, down, m/s, speed-limited) and
+    yaw-rate setpoint (rad/s); all zero without a setpoint."""
+    if setpoint is None:
+        return 0.0, 0.0, 0.0, 0.0
+    vn, ve = _limit_norm(
+        p.mpc_xy_p * (setpoint.north_m - state.north_m),
+        p.mpc_xy_p * (setpoint.east_m - state.east_m),
+        p.mpc_xy_vel_max_m_s,
+    )
+    vd = _clamp(
+        p.mpc_z_p * (setpoint.down_m - state.down_m),
+        -p.mpc_z_vel_max_up_m_s,
+        p.mpc_z_vel_max_dn_m_s,
+    )
+    yaw_rate = _clamp(
+        p.mc_yaw_p * wrap_pi(setpoint.yaw_rad - state.yaw_rad),
+        -yaw_rate_max_rad_s,
+        yaw_rate_max_rad_s,
+    )
+    return vn, ve, vd, yaw_rate
+
+
 def step(
     state: TruthState, setpoint: Setpoint | None, dt_s: float, params: VehicleParams
 ) -> TruthState:
@@ -213,25 +242,9 @@ def step(
     p = params
     if p.response == "px4":
         return _step_px4(state, setpoint, dt_s, p)
-    if setpoint is None:
-        vn_des, ve_des, vd_des = 0.0, 0.0, 0.0
-        yaw_rate_des = 0.0
-    else:
-        vn_des, ve_des = _limit_norm(
-            p.mpc_xy_p * (setpoint.north_m - state.north_m),
-            p.mpc_xy_p * (setpoint.east_m - state.east_m),
-            p.mpc_xy_vel_max_m_s,
-        )
-        vd_des = _clamp(
-            p.mpc_z_p * (setpoint.down_m - state.down_m),
-            -p.mpc_z_vel_max_up_m_s,
-            p.mpc_z_vel_max_dn_m_s,
-        )
-        yaw_rate_des = _clamp(
-            p.mc_yaw_p * wrap_pi(setpoint.yaw_rad - state.yaw_rad),
-            -p.mpc_yawrauto_max_rad_s,
-            p.mpc_yawrauto_max_rad_s,
-        )
+    vn_des, ve_des, vd_des, yaw_rate_des = _position_loop(
+        state, setpoint, p, yaw_rate_max_rad_s=p.mpc_yawrauto_max_rad_s
+    )
 
     # First-order velocity response, acceleration limited; dividing by max(tau, dt) keeps a
     # long step from overshooting the desired velocity.
@@ -286,25 +299,9 @@ def _step_px4(
     airframe (semi-implicit Euler; fitted at dt = 0.01 s)."""
     g = GRAVITY_M_S2
     s = state
-    if setpoint is None:
-        vn_sp = ve_sp = vd_sp = 0.0
-        yaw_rate_sp = 0.0
-    else:
-        vn_sp, ve_sp = _limit_norm(
-            p.mpc_xy_p * (setpoint.north_m - s.north_m),
-            p.mpc_xy_p * (setpoint.east_m - s.east_m),
-            p.mpc_xy_vel_max_m_s,
-        )
-        vd_sp = _clamp(
-            p.mpc_z_p * (setpoint.down_m - s.down_m),
-            -p.mpc_z_vel_max_up_m_s,
-            p.mpc_z_vel_max_dn_m_s,
-        )
-        yaw_rate_sp = _clamp(
-            p.mc_yaw_p * wrap_pi(setpoint.yaw_rad - s.yaw_rad),
-            -p.mc_yawrate_max_rad_s,
-            p.mc_yawrate_max_rad_s,
-        )
+    vn_sp, ve_sp, vd_sp, yaw_rate_sp = _position_loop(
+        s, setpoint, p, yaw_rate_max_rad_s=p.mc_yawrate_max_rad_s
+    )
     c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
 
     # The velocity derivative the D term uses: the acceleration the airframe has now.
