@@ -45,6 +45,28 @@ class GuidanceConfig(BaseModel):
     cruise_speed_m_s: float = Field(
         1.0, gt=0, description="Cruise speed, m/s: r_c of eq 30 (forward distance per second)."
     )
+    frontal_slowdown: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Forward speed falls by this fraction of the cruise speed as the frontal "
+        "weight σ_eta rises to 1: speed = cruise·(1 - frontal_slowdown·σ_eta) (0 = the paper's "
+        "constant cruise).",
+    )
+    lead_cross_gain: float = Field(
+        0.0,
+        ge=0,
+        description="Setpoint lead across the decided heading: the re-projected setpoint "
+        "moves by this gain x the measured sideways velocity x lookahead the other way, so an "
+        "autopilot whose velocity lags a turn is asked for more (0 = none, the paper). Acts where "
+        "setpoints are re-projected (link.reproject_setpoint, sim.reproject_setpoints).",
+    )
+    lead_along_gain: float = Field(
+        0.0,
+        ge=0,
+        description="Setpoint lead along the decided heading: the re-projected setpoint moves "
+        "by this gain x (commanded speed - measured forward speed) x lookahead (0 = none).",
+    )
     setpoint_anchor: Literal["pose", "path"] = Field(
         "pose",
         description="Where eq 30 starts each new setpoint: 'pose' = the current position P_c "
@@ -113,6 +135,19 @@ class GuidanceConfig(BaseModel):
         ge=0,
         description="Frontal turn direction: |η_left - η_right| at or below this "
         "keeps the previous direction instead of flipping on noise, 1/s.",
+    )
+    frontal_latch: bool = Field(
+        False,
+        description="Switch: the frontal turn direction chosen when η_sum rises past "
+        "eta_eta0_1_s is kept while it stays there (off = re-chosen every tick, the paper).",
+    )
+    frontal_tie_fraction: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="When |η_left - η_right| is below this fraction of η_sum the EOF cannot "
+        "tell the sides apart (a wall square ahead): the frontal turn goes to the side of the "
+        "active waypoint instead (0 = off, the paper's sign of the difference).",
     )
     default_turn: Literal["right", "left"] = Field(
         "right",

@@ -105,6 +105,7 @@ class Guidance:
         self._d_h = FilteredDerivative(tau)
         self._last_tick_s: float | None = None
         self._direction: int | None = None
+        self._frontal_engaged = False
         self._last_setpoint: Setpoint | None = None
 
     @staticmethod
@@ -159,6 +160,7 @@ class Guidance:
             d.reset()
         self._last_tick_s = None
         self._direction = None
+        self._frontal_engaged = False
         self._last_setpoint = None
 
     def _hold(self, t_s: float, reason: HoldReason, terms: dict[str, float]) -> Hold:
@@ -182,6 +184,20 @@ class Guidance:
             # The errors jump to the new waypoint's: no derivative kick from the switch.
             self._d_psi.reset()
             self._d_h.reset()
+
+    def _waypoint_side(self, vehicle: VehicleState) -> int | None:
+        """+1 when the active waypoint lies to the right of the heading, -1 left; None
+        without one."""
+        wp = self.active_waypoint
+        if wp is None:
+            return None
+        bearing = bearing_rad(
+            from_north_m=vehicle.north_m,
+            from_east_m=vehicle.east_m,
+            to_north_m=wp.north_m,
+            to_east_m=wp.east_m,
+        )
+        return 1 if wrap_angle_rad(bearing - vehicle.yaw_rad) >= 0.0 else -1
 
     # --- the tick ------------------------------------------------------------------------------
 
@@ -282,7 +298,19 @@ class Guidance:
 
         # Frontal avoidance, eqs 19-20 with the eq 32 compensator.
         e_eta = flow.eta_left_1_s - flow.eta_right_1_s
-        self._direction = turn_direction(e_eta_1_s=e_eta, previous=self._direction, config=cfg)
+        engaged = flow.eta_sum_1_s >= cfg.eta_eta0_1_s
+        latched = cfg.frontal_latch and engaged and self._frontal_engaged
+        if not (latched and self._direction is not None):
+            # A tie (the EOF cannot tell the sides apart): the waypoint's side decides.
+            tie = abs(e_eta) < cfg.frontal_tie_fraction * abs(flow.eta_sum_1_s)
+            wp_side = self._waypoint_side(vehicle) if tie else None
+            if wp_side is not None:
+                self._direction = wp_side
+            else:
+                self._direction = turn_direction(
+                    e_eta_1_s=e_eta, previous=self._direction, config=cfg
+                )
+        self._frontal_engaged = engaged
         eta_sum_dot = self._d_eta.update(value=flow.eta_sum_1_s, dt_s=dt)
         frontal = frontal_avoidance(
             direction=self._direction,
@@ -337,13 +365,14 @@ class Guidance:
             if cfg.setpoint_anchor == "path"
             else None
         )
+        speed = cfg.cruise_speed_m_s * (1.0 - cfg.frontal_slowdown * weights.sigma_eta)
         setpoint = guidance_setpoint(
             vehicle=vehicle,
             yaw_rate_rad_s=yaw_cmd,
             climb_rate_m_s=climb_cmd,
             t_s=t_s,
             period_s=period,
-            cruise_speed_m_s=cfg.cruise_speed_m_s,
+            cruise_speed_m_s=speed,
             anchor=anchor,
         )
         if anchor is not None:
@@ -387,6 +416,9 @@ class Guidance:
             altitude_setpoint_m=self._origin_down_m - setpoint.down_m,
             heading_setpoint_rad=setpoint.yaw_rad,
             period_s=period,
+            speed_cmd_m_s=speed,
+            lead_cross_gain=cfg.lead_cross_gain,
+            lead_along_gain=cfg.lead_along_gain,
             anchored_on_path=1.0 if anchor is not None else 0.0,
         )
         outputs = (

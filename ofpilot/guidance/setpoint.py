@@ -54,6 +54,29 @@ def path_anchor(
     return previous if gap <= leash_m else None
 
 
+def velocity_lead_m(
+    *,
+    heading_cos: float,
+    heading_sin: float,
+    vn_m_s: float,
+    ve_m_s: float,
+    speed_m_s: float,
+    lookahead_s: float,
+    cross_gain: float,
+    along_gain: float,
+) -> tuple[float, float]:
+    """The setpoint lead (north, east), m: ``gain × (v_d − v) × lookahead`` across and along
+    the heading (cos, sin), v_d = ``speed_m_s`` along it, v = (vn, ve) measured, m/s."""
+    v_cross = -vn_m_s * heading_sin + ve_m_s * heading_cos
+    v_along = vn_m_s * heading_cos + ve_m_s * heading_sin
+    across = -cross_gain * v_cross * lookahead_s
+    along = along_gain * (speed_m_s - v_along) * lookahead_s
+    return (
+        along * heading_cos - across * heading_sin,
+        along * heading_sin + across * heading_cos,
+    )
+
+
 def project_setpoint(
     command: Command,
     vehicle: VehicleState,
@@ -73,7 +96,13 @@ def project_setpoint(
       along ψ_d, so the vehicle keeps a steady speed instead of stopping at the tick's point;
     * vertical: the current height plus ``command.climb_rate_m_s · lookahead_s``, but never
       past the tick's decided height (``command.setpoint.down_m``, already inside the altitude
-      band) in the direction of the climb; with a zero climb rate the decided height itself.
+      band) in the direction of the climb; with a zero climb rate the decided height itself;
+    * lead (``guidance.lead_cross_gain`` / ``lead_along_gain``, carried in the command's terms
+      ``lead_cross_gain`` / ``lead_along_gain``; 0 = none): the horizontal point moves by
+      gain × (v_d − v) × lookahead, split across and along ψ_d, with v the measured velocity
+      and v_d = cruise along ψ_d. An autopilot whose velocity lags its position setpoint (PX4:
+      the velocity integrator holds the drag in the old direction after a turn) is asked for
+      more where it lags; the lead vanishes when it flies what was decided.
 
     Parameters
     ----------
@@ -119,6 +148,17 @@ def project_setpoint(
             f"project_setpoint: cruise_speed_m_s must be >= 0, got {cruise_speed_m_s!r}"
         )
     step_m = cruise_speed_m_s * lookahead_s
+    c, s = math.cos(sp.yaw_rad), math.sin(sp.yaw_rad)
+    lead_n, lead_e = velocity_lead_m(
+        heading_cos=c,
+        heading_sin=s,
+        vn_m_s=vehicle.vn_m_s,
+        ve_m_s=vehicle.ve_m_s,
+        speed_m_s=cruise_speed_m_s,
+        lookahead_s=lookahead_s,
+        cross_gain=command.terms.get("lead_cross_gain", 0.0),
+        along_gain=command.terms.get("lead_along_gain", 0.0),
+    )
     climb = command.climb_rate_m_s
     projected_down = vehicle.down_m - climb * lookahead_s
     if climb > 0.0:
@@ -129,8 +169,8 @@ def project_setpoint(
         down = sp.down_m
     return Setpoint(
         time_s=t_s,
-        north_m=vehicle.north_m + step_m * math.cos(sp.yaw_rad),
-        east_m=vehicle.east_m + step_m * math.sin(sp.yaw_rad),
+        north_m=vehicle.north_m + step_m * c + lead_n,
+        east_m=vehicle.east_m + step_m * s + lead_e,
         down_m=down,
         yaw_rad=sp.yaw_rad,
         kind="guidance",

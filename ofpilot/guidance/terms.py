@@ -76,7 +76,10 @@ TERMS: dict[str, str] = {
     "altitude_m": "Vehicle altitude above the origin, m.",
     "altitude_setpoint_m": "Setpoint altitude above the origin, m.",
     "heading_setpoint_rad": "Eq 31 heading setpoint ψ_d, wrapped to (-pi, pi], rad.",
+    "lead_cross_gain": "guidance.lead_cross_gain, for the re-projection of this command.",
+    "lead_along_gain": "guidance.lead_along_gain, for the re-projection of this command.",
     "period_s": "The dt of eqs 30-31 (one guidance period), s.",
+    "speed_cmd_m_s": "Forward speed of the eq 30 step: cruise, less the frontal slow-down, m/s.",
     "anchored_on_path": "1 when eq 30 started from the previous setpoint "
     "(guidance.setpoint_anchor = 'path'), 0 when from the current position.",
 }

@@ -342,7 +342,11 @@ def run_flight(
                 )
             elif cfg.sim.reproject_setpoints and k % n_guid != 0:
                 setpoint = project_setpoint(
-                    command, vs, t_s=t, lookahead_s=lookahead, cruise_speed_m_s=cruise
+                    command,
+                    vs,
+                    t_s=t,
+                    lookahead_s=lookahead,
+                    cruise_speed_m_s=command.terms.get("speed_cmd_m_s", cruise),
                 )
             if recorder is not None:
                 recorder.telemetry(vs)
