@@ -51,7 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rc: int = args.func(args)
     except ConfigError as e:
-        print(f"ofpilot: invalid configuration:\n{e}", file=sys.stderr)
+        # One problem: one line; several: one line each under the heading.
+        sep = "\n" if "\n" in str(e) else " "
+        print(f"ofpilot: invalid configuration:{sep}{e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -6,6 +6,7 @@ override the file, nested with a double underscore: ``OFPILOT_FLOW__ALPHA=10``.
 
 from __future__ import annotations
 
+import codecs
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -84,14 +85,34 @@ def merge_tables(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[
 
 def read_toml(path: Path | str, *, error: type[Exception] = ConfigError) -> dict[str, Any]:
     """A TOML file as a dict; ``error`` (``ConfigError`` by default) names the file when it is
-    missing or not valid TOML."""
+    missing, a directory, unreadable, not UTF-8 text (binary, UTF-16) or not valid TOML."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
+        raw = p.read_bytes()
     except FileNotFoundError:
         raise error(f"{p}: config file not found") from None
+    except IsADirectoryError:
+        raise error(f"{p}: is a directory, not a config file") from None
+    except OSError as e:
+        raise error(f"{p}: cannot read config file: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{p}: {_not_utf8(raw, e)}") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise error(f"{p}: not valid TOML: {e}") from None
+
+
+def _not_utf8(raw: bytes, err: UnicodeDecodeError) -> str:
+    """Why bytes that are not UTF-8 cannot be a config file (TOML is UTF-8 only)."""
+    if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        return "UTF-16 text; a TOML file must be UTF-8 (save it again as UTF-8)"
+    return (
+        f"not UTF-8 text (byte 0x{raw[err.start]:02x} at offset {err.start}): a binary file? "
+        "a TOML file must be UTF-8 text"
+    )
 
 
 def load_config(path: Path | str | None = None, *, use_environment: bool = True) -> OfpilotConfig:
@@ -106,7 +127,35 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
         data = read_toml(path)
     try:
         if use_environment:
-            return OfpilotConfig.model_validate(_EnvOverlay(**data).model_dump())
-        return OfpilotConfig.model_validate(data)
+            config = OfpilotConfig.model_validate(_EnvOverlay(**data).model_dump())
+        else:
+            config = OfpilotConfig.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(e, origin=origin)) from None
+    problem = _sim_world_problem(config.camera.source)
+    if problem is not None:
+        raise ConfigError(f"{origin}: camera.source: {problem} (got {config.camera.source!r})")
+    return config
+
+
+def _sim_world_problem(source: str) -> str | None:
+    """Why a ``sim:WORLD`` camera source cannot render (None: it can, or it is no ``sim:``
+    source). Checked here so that a bad world fails validation, not the daemon after it has
+    connected to the vehicle."""
+    if not source.startswith("sim:"):
+        return None
+    # Imported here: the world module uses this one's error formatting.
+    from ofpilot.sim.world import builtin_world_names, load_world
+
+    name = source.removeprefix("sim:")
+    builtin = builtin_world_names()
+    if name not in builtin and not Path(name).is_file():
+        return (
+            f"unknown world {name!r}: neither a built-in world ({', '.join(builtin)}) "
+            "nor a world file"
+        )
+    try:
+        load_world(name)
+    except (OSError, ValueError) as e:  # WorldError is a ValueError, as a decoding error is
+        return str(e)
+    return None

@@ -7,11 +7,15 @@ import asyncio
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import structlog
 
 from ofpilot.config import OfpilotConfig, load_config
+from ofpilot.errors import ConfigError
+
+if TYPE_CHECKING:
+    from ofpilot.record import ThreadedRecorder
 
 log = structlog.get_logger("ofpilot.run")
 
@@ -31,23 +35,38 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-async def _serve(config: OfpilotConfig, *, record: bool) -> int:
-    from ofpilot.daemon.supervisor import run_daemon
+def _open_recorder(config: OfpilotConfig, *, origin: str) -> ThreadedRecorder:
+    """The MCAP log, opened (its first file created) before anything connects: a log
+    directory that cannot be created or written is bad configuration, not a crash."""
     from ofpilot.record import ThreadedRecorder
 
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    recorder = None
-    if record and config.record.enabled:
+    directory = config.record.directory
+    try:
         recorder = ThreadedRecorder.open(
-            config.record.directory,
+            directory,
             config=config.record,
             resolved_config=config.model_dump(mode="json"),
             clock=time.monotonic,
         )
-        log.info("recording", directory=config.record.directory)
+    except OSError as e:
+        raise ConfigError(
+            f"{origin}: record.directory: cannot write logs to {directory!r}: "
+            f"{e.strerror or e} (choose another directory, or run with --no-record)"
+        ) from None
+    log.info("recording", directory=directory)
+    return recorder
+
+
+async def _serve(config: OfpilotConfig, *, record: bool, origin: str) -> int:
+    from ofpilot.daemon.supervisor import run_daemon
+
+    recorder = None
+    if record and config.record.enabled:
+        recorder = _open_recorder(config, origin=origin)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
     # A task, not a bare coroutine: a link that fails before the daemon awaits it must not
     # leave a never-awaited coroutine behind.
     shutdown = asyncio.create_task(stop.wait(), name="shutdown-signal")
@@ -63,5 +82,7 @@ async def _serve(config: OfpilotConfig, *, record: bool) -> int:
 
 def run(args: argparse.Namespace) -> int:
     # Bad configuration fails here, before anything connects (ConfigError -> exit 2).
+    # So does a log directory that cannot be written (opened first thing in _serve).
     config = load_config(args.config)
-    return asyncio.run(_serve(config, record=not args.no_record))
+    origin = "defaults" if args.config is None else str(args.config)
+    return asyncio.run(_serve(config, record=not args.no_record, origin=origin))
