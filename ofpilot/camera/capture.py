@@ -6,19 +6,24 @@ at the moment the read returned (the capture time the flow and derotation use).
 
 Faults (docs/design.md §6), each a log event:
 
-* ``camera_frame_corrupt`` — a read returned an empty / wrongly shaped / non-uint8 image: the
-  frame is dropped and counted, the stream goes on.
+* ``camera_frame_corrupt`` — a read returned an empty / wrongly shaped / non-uint8 image, or
+  (a video file) a frame failed to decode: the frame is dropped and counted, the stream goes on.
 * ``camera_stall`` — no frame for ``stall_timeout_s``: logged once per stall; nothing is
   yielded, so guidance sees no fresh flow and holds.
 * ``camera_lost`` — the device stopped delivering (read failed): a live device is reopened with
-  a bounded backoff; after ``reopen_attempts`` failures ``CameraError`` is raised. A video file
-  that ends raises ``CameraEnded``.
+  a bounded backoff; after ``reopen_attempts`` failures ``CameraError`` is raised.
+* ``camera_ended`` — a video file has no more frames (``VIDEO_END_FAILED_READS`` reads in a row
+  failed): ``CameraEnded`` is raised, which ends the daemon as a camera gone for good does.
+
+A video file is delivered at its own frame rate, as a live camera delivers frames, not as fast
+as it decodes: the daemon's flow worker would drop nearly all of them.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -32,6 +37,13 @@ from ofpilot.errors import OfpilotError
 log = structlog.get_logger("ofpilot.camera")
 
 Clock = Callable[[], float]
+
+VIDEO_END_FAILED_READS = 5
+"""A video file has ended when this many reads in a row fail; fewer failed reads followed by a
+good frame were frames that did not decode (dropped and counted)."""
+
+MAX_VIDEO_RATE_HZ = 1000.0
+"""A video's own frame rate above this (or none, or not finite) is not believed."""
 
 
 class CameraError(OfpilotError):
@@ -65,6 +77,10 @@ def _is_file_like(source: str) -> bool:
     return not source.isdigit() and not source.startswith("/dev/")
 
 
+def _is_video_file(source: str) -> bool:
+    return _is_file_like(source) and "://" not in source
+
+
 def _open_capture(source: str, width_px: int, height_px: int, fps_hz: float) -> cv2.VideoCapture:
     cap = cv2.VideoCapture(int(source)) if source.isdigit() else cv2.VideoCapture(source)
     if not cap.isOpened():
@@ -95,9 +111,9 @@ class OpenCVCamera:
         Device index (``"0"``), device path, video file or stream URL.
     clock
         Monotonic clock in seconds (the daemon passes ``time.monotonic``).
-    pace_hz
-        For files: deliver frames at this rate (replaying at the camera's rate) instead of as
-        fast as they decode. ``None`` delivers as fast as possible.
+    paced
+        For a video file: deliver frames at the file's own frame rate (``fps_hz`` where the file
+        does not say), as a live camera delivers them. False: as fast as they decode.
     """
 
     def __init__(
@@ -111,7 +127,7 @@ class OpenCVCamera:
         stall_timeout_s: float = 1.0,
         reopen_attempts: int = 5,
         reopen_backoff_s: float = 0.5,
-        pace_hz: float | None = None,
+        paced: bool = True,
         release_timeout_s: float = 2.0,
     ) -> None:
         if stall_timeout_s <= 0:
@@ -124,7 +140,7 @@ class OpenCVCamera:
         self.stall_timeout_s = stall_timeout_s
         self.reopen_attempts = reopen_attempts
         self.reopen_backoff_s = reopen_backoff_s
-        self.pace_hz = pace_hz
+        self.paced = paced
         self.release_timeout_s = release_timeout_s
         self.frames_delivered = 0
         self.frames_corrupt = 0
@@ -151,19 +167,30 @@ class OpenCVCamera:
             f"{self.reopen_attempts} attempts"
         )
 
+    def _video_rate_hz(self, cap: cv2.VideoCapture) -> float:
+        """The video file's own frame rate, Hz; ``fps_hz`` where the file does not say."""
+        rate = float(cap.get(cv2.CAP_PROP_FPS))
+        if math.isfinite(rate) and 0.0 < rate <= MAX_VIDEO_RATE_HZ:
+            return rate
+        log.warning("video_rate_unknown", source=self.source, reported=rate, using_hz=self.fps_hz)
+        return self.fps_hz
+
     async def frames(self) -> AsyncIterator[Frame]:
         cap = await self._open()
-        log.info("camera_opened", source=self.source)
-        is_file = _is_file_like(self.source) and "://" not in self.source
+        is_file = _is_video_file(self.source)
+        pace_hz = self._video_rate_hz(cap) if is_file and self.paced else None
+        log.info("camera_opened", source=self.source, paced_hz=pace_hz)
         read: asyncio.Future[tuple[bool, np.ndarray]] | None = None
+        failed_reads = 0  # in a row (video files)
         try:
             next_due = self.clock()
             while True:
-                if self.pace_hz is not None:
+                if pace_hz is not None:
+                    # A frame that failed to decode keeps its slot, as on a live camera.
                     delay = next_due - self.clock()
                     if delay > 0:
                         await asyncio.sleep(delay)
-                    next_due = max(next_due + 1.0 / self.pace_hz, self.clock())
+                    next_due = max(next_due + 1.0 / pace_hz, self.clock())
                 read = asyncio.ensure_future(asyncio.to_thread(cap.read))
                 stalled = False
                 while True:
@@ -181,12 +208,34 @@ class OpenCVCamera:
                 if stalled:
                     log.info("camera_resumed", source=self.source)
                 if not ok:
-                    if is_file:
-                        log.info("camera_ended", source=self.source, frames=self.frames_delivered)
-                        raise CameraEnded(f"video {self.source!r} ended")
-                    log.warning("camera_lost", source=self.source)
-                    cap = await self._reopen(cap)
-                    continue
+                    if not is_file:
+                        log.warning("camera_lost", source=self.source)
+                        cap = await self._reopen(cap)
+                        continue
+                    failed_reads += 1
+                    if failed_reads < VIDEO_END_FAILED_READS:
+                        continue  # a frame that did not decode, or the end: the next read says
+                    log.info(
+                        "camera_ended",
+                        source=self.source,
+                        frames=self.frames_delivered,
+                        corrupt=self.frames_corrupt,
+                    )
+                    raise CameraEnded(
+                        f"video {self.source!r} ended after {self.frames_delivered} frames "
+                        f"({self.frames_corrupt} corrupt, dropped)"
+                    )
+                if failed_reads:
+                    # Frames came after the failed reads: those frames were corrupt.
+                    self.frames_corrupt += failed_reads
+                    log.warning(
+                        "camera_frame_corrupt",
+                        source=self.source,
+                        reason="did not decode",
+                        frames=failed_reads,
+                        dropped=self.frames_corrupt,
+                    )
+                    failed_reads = 0
                 if not valid_image(image):
                     self.frames_corrupt += 1
                     log.warning(

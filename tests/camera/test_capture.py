@@ -4,20 +4,24 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import re
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from structlog.testing import capture_logs
 
 from ofpilot.camera import capture
 from ofpilot.camera.capture import CameraEnded, CameraError, Frame, OpenCVCamera
 
 
-def write_video(path: Path, frames: int, size: tuple[int, int] = (64, 48)) -> list[np.ndarray]:
+def write_video(
+    path: Path, frames: int, size: tuple[int, int] = (64, 48), *, fps_hz: float = 8.0
+) -> list[np.ndarray]:
     rng = np.random.default_rng(7)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 8.0, size)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), fps_hz, size)
     assert writer.isOpened()
     images = []
     for i in range(frames):
@@ -32,6 +36,19 @@ def write_video(path: Path, frames: int, size: tuple[int, int] = (64, 48)) -> li
 def counter_clock() -> capture.Clock:
     ticks = itertools.count()
     return lambda: next(ticks) * 0.125
+
+
+async def read_to_end(cam: OpenCVCamera) -> tuple[list[Frame], CameraEnded]:
+    """Every frame ``cam`` delivers, and the ``CameraEnded`` it ends with."""
+    frames: list[Frame] = []
+
+    async def drain() -> None:
+        async for f in cam.frames():
+            frames.append(f)
+
+    with pytest.raises(CameraEnded) as ended:
+        await drain()
+    return frames, ended.value
 
 
 async def collect(cam: OpenCVCamera, limit: int = 1000) -> list[Frame]:
@@ -65,6 +82,81 @@ async def test_replayed_video_delivers_every_frame_then_ends(tmp_path: Path) -> 
     ]
     shifted = np.abs(frames[0].image.astype(int) - originals[5].astype(int)).mean()
     assert max(errors) < 10 < shifted
+
+
+def matches(image: np.ndarray, original: np.ndarray) -> bool:
+    """Whether a decoded MJPG frame is ``original`` (lossy: a small mean error)."""
+    return bool(np.abs(image.astype(int) - original.astype(int)).mean() < 10)
+
+
+@pytest.mark.parametrize(
+    ("file_hz", "camera_hz", "n_frames"),
+    [(8.0, 8.0, 17), (4.0, 30.0, 9)],
+    ids=["file-at-the-camera-rate", "file-slower-than-camera-rate"],
+)
+async def test_video_is_delivered_at_its_own_frame_rate(
+    tmp_path: Path, file_hz: float, camera_hz: float, n_frames: int
+) -> None:
+    video = tmp_path / "flight.avi"
+    write_video(video, n_frames, fps_hz=file_hz)
+    cam = OpenCVCamera(
+        str(video), width_px=64, height_px=48, fps_hz=camera_hz, clock=time.monotonic
+    )
+    t0 = time.monotonic()
+    frames, _ = await read_to_end(cam)
+    wall_s = time.monotonic() - t0
+    video_s = (n_frames - 1) / file_hz  # 2 s: first frame at 0, last at 2 s
+    assert len(frames) == n_frames
+    # Generous lower bounds only (a loaded machine is late, never early). Unpaced, the file
+    # took milliseconds; paced at the camera's rate, the slower file would take 0.27 s.
+    assert wall_s >= 0.75 * video_s
+    assert frames[-1].t_s - frames[0].t_s >= 0.75 * video_s
+
+
+async def test_unpaced_video_is_delivered_without_waiting(tmp_path: Path) -> None:
+    video = tmp_path / "flight.avi"
+    write_video(video, 17, fps_hz=2.0)  # 8 s of video
+    cam = OpenCVCamera(
+        str(video), width_px=64, height_px=48, fps_hz=8, clock=time.monotonic, paced=False
+    )
+    t0 = time.monotonic()
+    frames, _ = await read_to_end(cam)
+    assert len(frames) == 17
+    assert time.monotonic() - t0 < 6.0  # paced it would take 8 s
+
+
+def damage_frame(video: Path, index: int, n_frames: int) -> None:
+    """Overwrite frame ``index`` of an MJPG video (one JPEG image per frame, SOI to EOI)
+    with zeros, as a bad sector or a torn write would leave it."""
+    data = bytearray(video.read_bytes())
+    starts = [m.start() for m in re.finditer(rb"\xff\xd8\xff", data)]
+    assert len(starts) == n_frames, "one JPEG start of image per frame"
+    end = data.index(b"\xff\xd9", starts[index]) + 2
+    data[starts[index] : end] = bytes(end - starts[index])
+    video.write_bytes(bytes(data))
+
+
+async def test_a_corrupt_frame_in_a_video_is_dropped_counted_and_logged(tmp_path: Path) -> None:
+    video = tmp_path / "flight.avi"
+    originals = write_video(video, 16)
+    damage_frame(video, 5, 16)
+    cam = OpenCVCamera(
+        str(video), width_px=64, height_px=48, fps_hz=8, clock=counter_clock(), paced=False
+    )
+    with capture_logs() as logs:
+        frames, ended = await read_to_end(cam)
+    assert "15 frames (1 corrupt, dropped)" in str(ended)
+    # Every frame but the damaged one, in order, and the video read to its end.
+    assert len(frames) == 15
+    assert cam.frames_corrupt == 1
+    assert [f.index for f in frames] == list(range(15))
+    expected = originals[:5] + originals[6:]
+    assert all(matches(f.image, o) for f, o in zip(frames, expected, strict=True))
+    corrupt = [e for e in logs if e["event"] == "camera_frame_corrupt"]
+    assert [e["dropped"] for e in corrupt] == [1]
+    (end,) = [e for e in logs if e["event"] == "camera_ended"]
+    assert end["frames"] == 15
+    assert end["corrupt"] == 1
 
 
 def test_missing_source_is_a_clear_error(tmp_path: Path) -> None:
