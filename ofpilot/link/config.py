@@ -104,7 +104,10 @@ class LinkConfig(BaseModel):
     )
     command_retries: int = Field(3, ge=1, description="Attempts per command before failing.")
     arm_timeout_s: float = Field(
-        60.0, gt=0, description="How long the auto policy retries arming (pre-arm checks), s."
+        60.0,
+        gt=0,
+        description="How long the auto policy retries the mode switch and arming (pre-flight "
+        "checks), s; then it gives up, holding, and says why.",
     )
     start_altitude_m: float = Field(
         1.5, gt=0, description="Auto policy: climb this far above the start pose, m."

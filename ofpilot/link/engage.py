@@ -60,7 +60,8 @@ GuidanceInput = Command | Hold | Setpoint
 @dataclass(frozen=True, slots=True)
 class EngageEvent:
     """Something the log must show: ``engaged``, ``takeover``, ``disarmed``, ``fault``,
-    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed``.
+    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed`` (and from
+    the streamer's auto policy ``auto_engage_failed``).
     ``engage_refused`` carries ``reason`` (a short code) and ``message`` (plain words for the
     operator)."""
 

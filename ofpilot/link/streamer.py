@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 
 import structlog
 
@@ -22,6 +22,17 @@ from ofpilot.link.types import AutopilotLink, LinkError
 from ofpilot.messages import Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.streamer")
+
+_EVENT_LEVELS = {
+    "takeover": "warning",
+    "fault": "warning",
+    "disarmed": "warning",
+    "engage_refused": "warning",
+    "auto_engage_failed": "error",
+}
+
+AUTO_ENGAGE_WAIT_S = 5.0
+"""Auto policy: how long after arming the engage may take before the policy gives up, s."""
 
 
 def engage_settings(
@@ -88,6 +99,9 @@ class SetpointStreamer:
         self._unsent = 0
         self._unsent_logged_s = -math.inf
         self._stream_up = asyncio.Event()
+        self._refusal: str | None = None  # the last engage_refused message
+        self.auto_engage_failed: LinkError | None = None
+        """Why the auto policy gave up (None: it did not, or is not in use)."""
 
     # -- guidance side ---------------------------------------------------------------------
 
@@ -114,12 +128,10 @@ class SetpointStreamer:
 
     def _handle(self, events: list[EngageEvent]) -> None:
         for e in events:
-            level = (
-                "warning"
-                if e.name in ("takeover", "fault", "disarmed", "engage_refused")
-                else "info"
-            )
+            level = _EVENT_LEVELS.get(e.name, "info")
             getattr(log, level)(e.name, engage_state=self.machine.state, **e.detail)
+            if e.name == "engage_refused":
+                self._refusal = str(e.detail.get("message", e.detail.get("reason", "")))
             if e.name == "engaged":
                 self._engaged.set()
             elif e.name in ("takeover", "fault", "disarmed"):
@@ -222,7 +234,44 @@ class SetpointStreamer:
     # -- auto policy (simulation) ----------------------------------------------------------
 
     async def _auto_engage(self) -> None:
-        """Switch mode, arm (retrying through pre-arm checks), climb to the start altitude."""
+        """Switch mode, arm, climb to the start altitude; or, if a step fails for good, give
+        up: say why (``auto_engage_failed``, an engage event, logged as an error) and let the
+        stream go on holding. The daemon keeps running; only the operator's switch engages
+        after that. A vehicle armed, perhaps airborne, is not left to a failsafe because a
+        request was refused."""
+        try:
+            await self._auto_engage_steps()
+        except LinkError as e:
+            self.auto_engage_failed = e
+            self._handle(
+                [
+                    EngageEvent(
+                        self._clock(),
+                        "auto_engage_failed",
+                        {
+                            "step": e.origin,
+                            "result": e.result,
+                            "message": f"gave up: {e}; holding here (switch modes to fly "
+                            "by hand, or stop ofpilot)",
+                        },
+                    )
+                ]
+            )
+
+    async def _retry(self, request: Callable[[], Awaitable[None]], *, deadline_s: float) -> None:
+        """``request`` again each second while it fails (pre-flight checks not yet passed),
+        until ``deadline_s`` on the clock; then its ``LinkError``."""
+        while True:
+            try:
+                await request()
+                return
+            except LinkError as e:
+                if self._clock() > deadline_s:
+                    raise
+                log.warning("auto_engage_retry", step=e.origin, result=e.result)
+                await asyncio.sleep(1.0)
+
+    async def _auto_engage_steps(self) -> None:
         cfg = self.config
         m = self.machine
         # Pose, a mode report and a link-health sample: the first health sample after our
@@ -233,18 +282,19 @@ class SetpointStreamer:
         # Setpoints must already be flowing before PX4 accepts OFFBOARD and arming.
         await asyncio.sleep(cfg.engage_min_stream_s + 0.2)
         link = self.link
-        await self.set_mode(link.offboard_mode)
         deadline = self._clock() + cfg.arm_timeout_s
-        while True:
-            try:
-                await link.arm()
-                break
-            except LinkError as e:
-                if self._clock() > deadline:
-                    raise
-                log.warning("arm_retry", result=e.result)
-                await asyncio.sleep(1.0)
-        await asyncio.wait_for(self._engaged.wait(), 5.0)
+        self._refusal = None  # only a refusal of this engage explains a wait for it
+        await self._retry(lambda: self.set_mode(link.offboard_mode), deadline_s=deadline)
+        await self._retry(link.arm, deadline_s=deadline)
+        try:
+            await asyncio.wait_for(self._engaged.wait(), AUTO_ENGAGE_WAIT_S)
+        except TimeoutError:
+            raise LinkError(
+                "NOT_ENGAGED",
+                "engage",
+                f"not engaged {AUTO_ENGAGE_WAIT_S:g} s after arming: "
+                + (self._refusal or "no engage_refused reason given"),
+            ) from None
         if link.kind == "ardupilot":
             self.machine.set_quiet(True)  # ArduPilot flies its own takeoff
             try:
