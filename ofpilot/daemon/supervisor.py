@@ -84,6 +84,16 @@ class _ShutdownRequested(Exception):
     """Raised inside the task group when the shutdown trigger fires."""
 
 
+def _leaves(group: BaseExceptionGroup[Any]) -> list[BaseException]:
+    """The exceptions of ``group`` and of the groups nested in it: a stage with a task group
+    of its own (the streamer) fails with a group, and the log must name what failed in it,
+    not "unhandled errors in a TaskGroup"."""
+    out: list[BaseException] = []
+    for e in group.exceptions:
+        out.extend(_leaves(e) if isinstance(e, BaseExceptionGroup) else [e])
+    return out
+
+
 def mission_waypoints(config: OfpilotConfig) -> tuple[Waypoint, ...]:
     """The configured mission in the guidance frame (relative to the engage pose, NED)."""
     return tuple(
@@ -420,14 +430,14 @@ class Daemon:
             log.info("daemon_stopping", reason="shutdown requested")
         except* OfpilotError as failed:
             # CameraError, FlowWorkerError, LinkError...: a known fault that ends the flight.
-            for e in failed.exceptions:
+            for e in _leaves(failed):
                 log.error("daemon_failed", error=str(e), kind=type(e).__name__)
                 if self.recorder is not None:
                     self.recorder.event(self.clock(), "fault.daemon", error=str(e))
             rc = 1
         except* Exception as crashed:
             # A bug, not a fault we know: the tree still unwound (the streamer sent its hold).
-            for bug in crashed.exceptions:
+            for bug in _leaves(crashed):
                 log.exception("daemon_crashed", error=repr(bug), exc_info=bug)
             rc = 1
         log.info(
