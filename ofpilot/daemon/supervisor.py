@@ -26,6 +26,7 @@ from typing import Any, Protocol
 import structlog
 
 from ofpilot.camera.capture import FrameSource, OpenCVCamera
+from ofpilot.camera.lens import undistortion_for
 from ofpilot.config import OfpilotConfig
 from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
 from ofpilot.errors import OfpilotError
@@ -138,6 +139,7 @@ class Daemon:
         self._attitude_arrived = asyncio.Event()
         self.stopping = asyncio.Event()
         """Set when the shutdown trigger fires; the ordered shutdown has begun."""
+        self.undistortion = undistortion_for(config.camera, config.flow)
         self.flow = FlowWorker(
             config.flow,
             config.camera.intrinsics(),
@@ -247,7 +249,9 @@ class Daemon:
     async def _camera(self) -> None:
         async for frame in self.camera.frames():
             self.stats.frames += 1
-            prepared = prepare_frame(frame.image, config=self.config.flow)
+            prepared = prepare_frame(
+                frame.image, config=self.config.flow, undistortion=self.undistortion
+            )
             self.flow.submit(
                 prepared,
                 t_s=frame.t_s,

@@ -6,14 +6,19 @@ import cv2
 import numpy as np
 
 from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.undistort import UndistortMaps, undistort
 
 
-def prepare_frame(frame: np.ndarray, *, config: FlowConfig) -> np.ndarray:
+def prepare_frame(
+    frame: np.ndarray, *, config: FlowConfig, undistortion: UndistortMaps | None = None
+) -> np.ndarray:
     """Turn a camera frame into the frame the flow runs on.
 
     Gray conversion (``cv2.COLOR_BGR2GRAY`` / ``BGRA2GRAY``), resize to
     ``config.width_px`` x ``config.height_px`` with ``cv2.INTER_AREA`` (skipped at that size
-    already), then a Gaussian blur of sigma ``config.blur_px`` pixels when it is > 0. The result
+    already), lens undistortion with ``undistortion`` maps when given (built for the processing
+    size by ``undistortion_maps``: the remap then costs a processing-size frame, not a capture),
+    then a Gaussian blur of sigma ``config.blur_px`` pixels when it is > 0. The result
     stays uint8 so that a recorder can store exactly the frame the flow saw (lossless PNG) and a
     replay reproduces the flow bit for bit.
 
@@ -23,6 +28,8 @@ def prepare_frame(frame: np.ndarray, *, config: FlowConfig) -> np.ndarray:
         (H, W) gray, (H, W, 1) gray, (H, W, 3) BGR or (H, W, 4) BGRA, any size.
     config : FlowConfig
         Processing size and blur.
+    undistortion : UndistortMaps, optional
+        Remap tables at the processing size; None leaves the lens distortion in.
 
     Returns
     -------
@@ -31,7 +38,8 @@ def prepare_frame(frame: np.ndarray, *, config: FlowConfig) -> np.ndarray:
     Raises
     ------
     ValueError
-        Not a uint8 array, empty, or an unsupported channel count.
+        Not a uint8 array, empty, an unsupported channel count, or ``undistortion`` maps of
+        another size than the processing size.
     """
     if not isinstance(frame, np.ndarray):
         raise ValueError(f"frame must be a numpy array, got {type(frame).__name__}")
@@ -54,6 +62,8 @@ def prepare_frame(frame: np.ndarray, *, config: FlowConfig) -> np.ndarray:
     size = (config.width_px, config.height_px)
     if (gray.shape[1], gray.shape[0]) != size:
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    if undistortion is not None:
+        gray = undistort(gray, maps=undistortion)
     if config.blur_px > 0:
         gray = cv2.GaussianBlur(gray, (0, 0), sigmaX=config.blur_px, sigmaY=config.blur_px)
     return np.ascontiguousarray(gray, dtype=np.uint8)

@@ -1,0 +1,192 @@
+"""Chessboard views rendered through a known camera matrix and lens distortion.
+
+Each output pixel is traced back through the lens: its pixel centre is undistorted
+(``cv2.undistortPoints``, iterated to convergence) to a ray of the pinhole camera, the ray
+meets the board plane, and the board's pattern at that point is the pixel's value. Rendered
+at ``SUPERSAMPLE`` x the size and area-averaged down, so edges are anti-aliased as a real
+sensor integrates them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+SUPERSAMPLE = 3
+
+
+@dataclass(frozen=True)
+class Lens:
+    """A camera at ``width_px`` x ``height_px``: pinhole matrix and OpenCV distortion."""
+
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    distortion: tuple[float, ...]
+
+    def matrix(self, scale: float = 1.0) -> np.ndarray:
+        """The camera matrix after resizing the image by ``scale`` (pixel centres at
+        integers: c' = (c + 0.5) * scale - 0.5)."""
+        return np.array(
+            [
+                [self.fx_px * scale, 0.0, (self.cx_px + 0.5) * scale - 0.5],
+                [0.0, self.fy_px * scale, (self.cy_px + 0.5) * scale - 0.5],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+
+
+# A webcam-like lens: 64 degrees horizontal field, strong barrel, principal point off centre.
+WEBCAM = Lens(320, 240, 256.0, 254.0, 163.5, 117.0, (-0.32, 0.11, 0.0008, -0.0006, 0.0))
+
+
+def pixel_rays(lens: Lens, *, scale: float = 1.0) -> np.ndarray:
+    """(H', W', 2) normalised pinhole coordinates (x/z, y/z) seen by each pixel centre of the
+    image resized by ``scale`` x ``SUPERSAMPLE``."""
+    s = scale * SUPERSAMPLE
+    w, h = round(lens.width_px * s), round(lens.height_px * s)
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    rays = cv2.undistortPoints(pts, lens.matrix(s), np.array(lens.distortion), criteria=criteria)
+    return rays.reshape(h, w, 2)
+
+
+@dataclass(frozen=True)
+class Board:
+    """``columns`` x ``rows`` inner corners, squares of ``square_mm``, white margin around."""
+
+    columns: int = 9
+    rows: int = 6
+    square_mm: float = 25.0
+
+    def outline_mm(self, margin_squares: float = 1.8) -> np.ndarray:
+        """Points along the board's outline with its white margin, (N, 3) mm."""
+        s = self.square_mm
+        x0, y0 = -margin_squares * s, -margin_squares * s
+        x1, y1 = (self.columns - 1 + margin_squares) * s, (self.rows - 1 + margin_squares) * s
+        t = np.linspace(0.0, 1.0, 25)
+        edges = [
+            np.stack([x0 + (x1 - x0) * t, np.full_like(t, y0)], 1),
+            np.stack([np.full_like(t, x1), y0 + (y1 - y0) * t], 1),
+            np.stack([x1 - (x1 - x0) * t, np.full_like(t, y1)], 1),
+            np.stack([np.full_like(t, x0), y1 - (y1 - y0) * t], 1),
+        ]
+        xy = np.concatenate(edges)
+        return np.concatenate([xy, np.zeros((len(xy), 1))], 1)
+
+    @property
+    def centre_mm(self) -> np.ndarray:
+        return np.array(
+            [(self.columns - 1) * self.square_mm / 2, (self.rows - 1) * self.square_mm / 2, 0.0]
+        )
+
+
+def render(
+    rays: np.ndarray,
+    board: Board,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    *,
+    size: tuple[int, int],
+    noise: float = 1.5,
+    seed: int = 0,
+) -> np.ndarray:
+    """The board at pose (``rvec``, ``tvec``: board -> camera, mm) through ``rays``, as a
+    ``size`` (W, H) uint8 gray image."""
+    r, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    t = np.asarray(tvec, np.float64).reshape(3)
+    d = np.concatenate([rays, np.ones((*rays.shape[:2], 1))], axis=2)
+    n = r[:, 2]
+    along = d @ n
+    depth = np.where(np.abs(along) > 1e-9, float(n @ t) / np.where(along == 0, 1, along), -1.0)
+    p = d * depth[..., None] - t
+    uv = p @ r  # board coordinates: R^T (X - t)
+    u, v = uv[..., 0], uv[..., 1]
+    s = board.square_mm
+    on_board = (u >= -s) & (u < board.columns * s) & (v >= -s) & (v < board.rows * s)
+    on_margin = (u >= -1.8 * s) & (u < (board.columns + 0.8) * s)
+    on_margin &= (v >= -1.8 * s) & (v < (board.rows + 0.8) * s)
+    black = (np.floor(u / s) + np.floor(v / s)) % 2 == 0
+    img = np.full(u.shape, 110.0)
+    img[on_margin] = 225.0
+    img[on_board & black] = 25.0
+    img[depth <= 0] = 110.0
+    out = cv2.resize(img.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    out += np.random.default_rng(seed).normal(0.0, noise, out.shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def board_in_view(lens: Lens, board: Board, rvec: np.ndarray, tvec: np.ndarray) -> bool:
+    """The whole board with its margin projects into the image, 4 px inside its edges, and in
+    front of the camera within the lens's field (where the distortion model is monotonic)."""
+    r, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    cam = board.outline_mm() @ r.T + np.asarray(tvec, np.float64).reshape(3)
+    if (cam[:, 2] <= 0).any():
+        return False
+    ideal = cam[:, :2] / cam[:, 2:]
+    corner = np.array([[[0.0, 0.0]], [[lens.width_px - 1.0, lens.height_px - 1.0]]])
+    reach = cv2.undistortPoints(
+        corner,
+        lens.matrix(),
+        np.array(lens.distortion),
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
+    )
+    if (np.linalg.norm(ideal, axis=1) > np.abs(reach).reshape(-1, 2).max() * 1.05).any():
+        return False
+    px, _ = cv2.projectPoints(
+        board.outline_mm(), rvec, tvec, lens.matrix(), np.array(lens.distortion)
+    )
+    px = px.reshape(-1, 2)
+    return bool(
+        (px[:, 0] >= 4).all()
+        and (px[:, 0] <= lens.width_px - 5).all()
+        and (px[:, 1] >= 4).all()
+        and (px[:, 1] <= lens.height_px - 5).all()
+    )
+
+
+def varied_poses(
+    lens: Lens, board: Board, count: int, *, seed: int = 1
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` poses spread over the image, near and far, tilted up to ~40 degrees each way,
+    each with the whole board in view."""
+    rng = np.random.default_rng(seed)
+    poses: list[tuple[np.ndarray, np.ndarray]] = []
+    k_inv = np.linalg.inv(lens.matrix())
+    while len(poses) < count:
+        tilt_x, tilt_y = rng.uniform(-0.7, 0.7, 2)
+        roll = rng.uniform(-0.3, 0.3)
+        r = (
+            cv2.Rodrigues(np.array([tilt_x, 0.0, 0.0]))[0]
+            @ cv2.Rodrigues(np.array([0.0, tilt_y, 0.0]))[0]
+            @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
+        )
+        target = np.array(
+            [rng.uniform(0.1, 0.9) * lens.width_px, rng.uniform(0.1, 0.9) * lens.height_px, 1.0]
+        )
+        distance_mm = rng.uniform(250.0, 550.0)
+        centre_cam = k_inv @ target
+        centre_cam *= distance_mm / np.linalg.norm(centre_cam)
+        tvec = centre_cam - r @ board.centre_mm
+        rvec = cv2.Rodrigues(r)[0].ravel()
+        if board_in_view(lens, board, rvec, tvec):
+            poses.append((rvec, tvec))
+    return poses
+
+
+def write_video(path: Path, images: Sequence[np.ndarray], *, fps: float = 10.0) -> None:
+    """Gray ``images`` as an MJPG AVI (colour frames, as a camera delivers)."""
+    h, w = images[0].shape
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), fps, (w, h))
+    assert writer.isOpened()
+    for img in images:
+        writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    writer.release()
