@@ -14,6 +14,7 @@ from ofpilot.logs import configure_logging
 # Each module under ofpilot.commands adds its subcommand(s) with register(subparsers).
 COMMAND_MODULES: tuple[str, ...] = (
     "config",
+    "calibrate",
     "bench",
     "log",
     "sim",

@@ -65,7 +65,9 @@ def _is_file_like(source: str) -> bool:
     return not source.isdigit() and not source.startswith("/dev/")
 
 
-def _open_capture(source: str, width_px: int, height_px: int, fps_hz: float) -> cv2.VideoCapture:
+def open_capture(source: str, width_px: int, height_px: int, fps_hz: float) -> cv2.VideoCapture:
+    """An opened ``VideoCapture``; a device is asked for this size and rate (a file is not
+    touched). Raises ``CameraError`` when it does not open."""
     cap = cv2.VideoCapture(int(source)) if source.isdigit() else cv2.VideoCapture(source)
     if not cap.isOpened():
         cap.release()
@@ -132,7 +134,7 @@ class OpenCVCamera:
 
     async def _open(self) -> cv2.VideoCapture:
         return await asyncio.to_thread(
-            _open_capture, self.source, self.width_px, self.height_px, self.fps_hz
+            open_capture, self.source, self.width_px, self.height_px, self.fps_hz
         )
 
     async def _reopen(self, cap: cv2.VideoCapture) -> cv2.VideoCapture:

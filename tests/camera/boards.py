@@ -156,29 +156,37 @@ def board_in_view(lens: Lens, board: Board, rvec: np.ndarray, tvec: np.ndarray) 
 def varied_poses(
     lens: Lens, board: Board, count: int, *, seed: int = 1
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``count`` poses spread over the image, near and far, tilted up to ~40 degrees each way,
-    each with the whole board in view."""
+    """``count`` poses as a careful user holds the board: in turn over each of the 3 x 3
+    regions of the image (as far out as the whole board still fits: the distortion is largest
+    in the corners), tilted up to ~35 degrees each way, each as near as it fits in view."""
     rng = np.random.default_rng(seed)
     poses: list[tuple[np.ndarray, np.ndarray]] = []
     k_inv = np.linalg.inv(lens.matrix())
+    places = (0.2, 0.5, 0.8)
     while len(poses) < count:
-        tilt_x, tilt_y = rng.uniform(-0.7, 0.7, 2)
+        cell = len(poses) % 9
+        tilt_x, tilt_y = rng.uniform(-0.6, 0.6, 2)
         roll = rng.uniform(-0.3, 0.3)
         r = (
             cv2.Rodrigues(np.array([tilt_x, 0.0, 0.0]))[0]
             @ cv2.Rodrigues(np.array([0.0, tilt_y, 0.0]))[0]
             @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
         )
-        target = np.array(
-            [rng.uniform(0.1, 0.9) * lens.width_px, rng.uniform(0.1, 0.9) * lens.height_px, 1.0]
-        )
-        distance_mm = rng.uniform(250.0, 550.0)
-        centre_cam = k_inv @ target
-        centre_cam *= distance_mm / np.linalg.norm(centre_cam)
-        tvec = centre_cam - r @ board.centre_mm
         rvec = cv2.Rodrigues(r)[0].ravel()
-        if board_in_view(lens, board, rvec, tvec):
-            poses.append((rvec, tvec))
+        target = np.array(
+            [
+                (places[cell % 3] + rng.uniform(-0.05, 0.05)) * lens.width_px,
+                (places[cell // 3] + rng.uniform(-0.05, 0.05)) * lens.height_px,
+                1.0,
+            ]
+        )
+        ray = k_inv @ target
+        ray /= np.linalg.norm(ray)
+        for distance_mm in np.arange(rng.uniform(230.0, 400.0), 750.0, 15.0):
+            tvec = ray * distance_mm - r @ board.centre_mm
+            if board_in_view(lens, board, rvec, tvec):
+                poses.append((rvec, tvec))
+                break
     return poses
 
 

@@ -69,7 +69,7 @@ async def test_replayed_video_delivers_every_frame_then_ends(tmp_path: Path) -> 
 
 def test_missing_source_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(CameraError, match="could not be opened"):
-        capture._open_capture(str(tmp_path / "nope.avi"), 64, 48, 8)
+        capture.open_capture(str(tmp_path / "nope.avi"), 64, 48, 8)
 
 
 class FakeDevice:
@@ -107,7 +107,7 @@ def device_camera(monkeypatch: pytest.MonkeyPatch, devices: list[object]) -> Ope
             raise CameraError("camera source '/dev/video9' could not be opened")
         return dev
 
-    monkeypatch.setattr(capture, "_open_capture", fake_open)
+    monkeypatch.setattr(capture, "open_capture", fake_open)
     return OpenCVCamera(
         "/dev/video9",
         width_px=64,
