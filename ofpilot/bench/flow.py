@@ -38,11 +38,14 @@ from ofpilot.flow import (
     prepare_frame,
 )
 from ofpilot.flow.dis import create_dis, dis_flow
+from ofpilot.flow.undistort import undistort, undistortion_maps
 from ofpilot.messages import CameraIntrinsics
 
 BYTES_PER_PX_ITER = 28
 FLOPS_PER_PX_ITER = 26
 DEFAULT_SIZES = "160x120,320x240,640x480"
+WEBCAM_DISTORTION = (-0.32, 0.11, 0.0008, -0.0006, 0.0)
+"""A strong webcam barrel (k1 k2 p1 p2 k3): the remap costs the same for any coefficients."""
 
 
 def _sig(x: float, digits: int = 4) -> float:
@@ -183,7 +186,19 @@ def bench_step(
     step()  # the first frame only primes the estimator
     step_ms = _best_ms(step, repeats)
     prep_ms = _best_ms(lambda: prepare_frame(caps[0], config=cfg), repeats)
-    return {"step_ms": _sig(step_ms), "prepare_ms": _sig(prep_ms)}
+    # Undistortion as the daemon runs it: maps built once for the processing size, one remap
+    # of the resized frame inside prepare_frame.
+    maps = undistortion_maps(
+        intrinsics=k, distortion=WEBCAM_DISTORTION, width_px=cfg.width_px, height_px=cfg.height_px
+    )
+    resized = prepare_frame(caps[0], config=cfg)
+    undistort_ms = _best_ms(lambda: undistort(resized, maps=maps), repeats)
+    return {
+        "step_ms": _sig(step_ms),
+        "prepare_ms": _sig(prep_ms),
+        "undistort_ms": _sig(undistort_ms),
+        "undistort_vs_step": _sig(undistort_ms / step_ms),
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -234,6 +249,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "step_prepare_ms_320x240": step["prepare_ms"],
         "step_pyramid_levels": FlowConfig().pyramid_levels,
         "step_single_scale_ms_320x240": single["step_ms"],
+        "step_undistort_ms_320x240": step["undistort_ms"],
+        "undistort_vs_step_320x240": step["undistort_vs_step"],
     }
 
 
@@ -269,6 +286,11 @@ def _print_table(res: dict[str, Any]) -> None:
         f"{res['step_ms_320x240']} ms with the default {res['step_pyramid_levels']}-level "
         f"pyramid, {res['step_single_scale_ms_320x240']} ms single scale"
     )
+    print(
+        f"lens undistortion at 320x240 (cv2.remap, maps computed once): "
+        f"{res['step_undistort_ms_320x240']} ms per frame, "
+        f"{res['undistort_vs_step_320x240']:.2%} of that step"
+    )
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -286,7 +308,8 @@ def register(sub: Any) -> None:
         help="Horn-Schunck speed vs NumPy, pyoptflow, DIS and the roofline",
         description="Time the fast Horn-Schunck kernel, the NumPy reference, pyoptflow and "
         "OpenCV DIS (ultrafast) on one core, with the machine's memory bandwidth and flop rate "
-        "and the whole FlowSample step at 320x240. Figures, not a pass/fail test.",
+        "and the whole FlowSample step at 320x240 with the cost of lens undistortion beside it. "
+        "Figures, not a pass/fail test.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(

@@ -39,3 +39,7 @@ def test_bench_flow_json_has_every_figure(capsys: pytest.CaptureFixture[str]) ->
         assert row["fast_vs_numpy"] == pytest.approx(row["numpy_ms"] / row["fast_ms"], rel=0.02)
     assert res["step_ms_320x240"] > 0
     assert res["step_single_scale_ms_320x240"] > 0
+    assert res["step_undistort_ms_320x240"] > 0
+    assert res["undistort_vs_step_320x240"] == pytest.approx(
+        res["step_undistort_ms_320x240"] / res["step_ms_320x240"], rel=0.02
+    )
