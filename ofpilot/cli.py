@@ -5,26 +5,39 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from ofpilot import __version__
 from ofpilot.errors import ConfigError
-from ofpilot.logs import configure_logging
 
-# Each module under ofpilot.commands adds its subcommand(s) with register(subparsers).
-COMMAND_MODULES: tuple[str, ...] = (
-    "config",
-    "calibrate",
-    "bench",
-    "log",
-    "sim",
-    "sitl",
-    "run",
-    "fake_autopilot",
-)
+# Each module under ofpilot.commands adds its subcommand(s) with register(subparsers). Only the
+# module of the command being run is imported: several pull in numba, pymavlink and the
+# simulator, which cost seconds; the others are listed with their one-line help alone.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "config": ("config", "validate a config file and print the resolved configuration"),
+    "calibrate": (
+        "calibrate",
+        "calibrate the camera on a chessboard and write the result into the config",
+    ),
+    "bench": ("bench", "run a benchmark and print its figures"),
+    "log": ("log", "review an MCAP flight log: info, plot, export, replay"),
+    "sim": ("sim", "fly in the built-in simulator (textured worlds, the real flow and guidance)"),
+    "sitl": (
+        "sitl",
+        "real flights: the daemon against the fake autopilot, PX4 SIH or ArduCopter SITL",
+    ),
+    "run": ("run", "run the daemon: camera -> flow -> guidance -> autopilot, logged to MCAP"),
+    "fake-autopilot": (
+        "fake_autopilot",
+        "run a fake PX4 / ArduCopter autopilot on the SITL ports",
+    ),
+}
+"""command name -> (module under ofpilot.commands, the help its parser registers)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The command line; the subcommands in ``commands`` (all when None) with their full
+    parsers, the others only named with their help."""
     parser = argparse.ArgumentParser(
         prog="ofpilot",
         description="Optical-flow obstacle avoidance for small multirotors: Horn-Schunck flow, "
@@ -40,14 +53,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--log-json", action="store_true", help="log as JSON lines")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(f"ofpilot.commands.{name}").register(sub)
+    for name, (module, help_) in COMMANDS.items():
+        if commands is None or name in commands:
+            importlib.import_module(f"ofpilot.commands.{module}").register(sub)
+        else:
+            sub.add_parser(name, help=help_, add_help=False)
     return parser
 
 
+def command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is one (a ``--log-level`` value is
+    not), or None."""
+    previous = ""
+    for word in argv:
+        if word in COMMANDS and previous != "--log-level":
+            return word
+        previous = word
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = command_in(args_list)
+    parser = build_parser(() if command is None else (command,))
+    args = parser.parse_args(args_list)
+    from ofpilot.logs import configure_logging
+
     configure_logging(level=args.log_level, json=args.log_json)
     try:
         rc: int = args.func(args)
