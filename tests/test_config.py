@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -79,3 +81,32 @@ def test_cli_help_lists_commands(capsys: pytest.CaptureFixture[str]) -> None:
         main(["--help"])
     assert e.value.code == 0
     assert "config" in capsys.readouterr().out
+
+
+def test_cli_config_prints_toml_that_reads_back(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text(
+        "[camera]\nfx_px = 250.0\ndistortion = [-0.3, 0.1, 0.0, 0.0]\n"
+        "[flow]\nalpha = 12.5\n"
+        "[daemon]\nwaypoints = [{north_m = 4.0, east_m = 1.0, up_m = 0.5}]\n"
+    )
+    monkeypatch.setenv("OFPILOT_FLOW__ITERATIONS", "33")
+    assert main(["config", str(f)]) == 0
+    out = capsys.readouterr().out
+    printed = tmp_path / "printed.toml"
+    printed.write_text(out)
+    # what was printed is a config file: it loads to exactly the resolved configuration
+    assert load_config(printed, use_environment=False) == load_config(f)
+    data = tomllib.loads(out)
+    assert data["flow"]["iterations"] == 33
+    assert data["camera"]["distortion"] == [-0.3, 0.1, 0.0, 0.0]
+    assert "# Processing width, pixels." in out  # every key described
+    assert "# cx_px =" in out  # unset optional keys shown, commented out
+    assert "cx_px" not in data["camera"]
+
+
+def test_cli_config_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["flow"]["width_px"] == 80
