@@ -161,7 +161,7 @@ async def test_a_corrupt_frame_in_a_video_is_dropped_counted_and_logged(tmp_path
 
 def test_missing_source_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(CameraError, match="could not be opened"):
-        capture._open_capture(str(tmp_path / "nope.avi"), 64, 48, 8)
+        capture.open_capture(str(tmp_path / "nope.avi"), 64, 48, 8)
 
 
 class FakeDevice:
@@ -199,7 +199,7 @@ def device_camera(monkeypatch: pytest.MonkeyPatch, devices: list[object]) -> Ope
             raise CameraError("camera source '/dev/video9' could not be opened")
         return dev
 
-    monkeypatch.setattr(capture, "_open_capture", fake_open)
+    monkeypatch.setattr(capture, "open_capture", fake_open)
     return OpenCVCamera(
         "/dev/video9",
         width_px=64,
