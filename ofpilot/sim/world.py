@@ -33,9 +33,15 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from ofpilot.config import format_validation_error
 from ofpilot.errors import OfpilotError
 from ofpilot.flow.attitude import rotation_ned_from_body
 from ofpilot.messages import Waypoint
@@ -56,23 +62,41 @@ class TextureSpec(_Strict):
     """A procedural texture. ``scale_m`` is the brick length, the noise feature size or the
     checker square, metres."""
 
-    kind: Literal["brick", "noise", "checker"]
-    scale_m: float = Field(0.4, gt=0.005, le=20.0)
-    seed: int = Field(0, ge=0)
-    contrast: float = Field(1.0, gt=0, le=2.0, description="Contrast multiplier (1 = nominal).")
+    kind: Literal["brick", "noise", "checker"] = Field(
+        description="Pattern: brick (bricks and mortar), noise (band-limited random), checker."
+    )
+    scale_m: float = Field(
+        0.4,
+        gt=0.005,
+        le=20.0,
+        description="Brick length, noise feature size or checker square, m.",
+    )
+    seed: int = Field(0, ge=0, description="Seed of the pattern: same seed, same texture.")
+    contrast: float = Field(
+        1.0,
+        gt=0,
+        le=2.0,
+        description="Contrast multiplier (1 = nominal; 0.05 reads as a blank wall).",
+    )
     brightness: float = Field(0.5, ge=0.05, le=0.95, description="Mean intensity, 0..1.")
 
 
 class BoxSpec(_Strict):
-    name: str = ""
-    center_m: Vec3 | None = None
-    size_m: Vec3 | None = None
-    min_m: Vec3 | None = None
-    max_m: Vec3 | None = None
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
-    roll_deg: float = 0.0
-    texture: str
+    """A solid box: ``center_m`` + ``size_m`` or ``min_m`` + ``max_m``, optionally rotated."""
+
+    name: str = Field("", description="Label for plots and error messages.")
+    center_m: Vec3 | None = Field(None, description="Centre (north, east, up), m.")
+    size_m: Vec3 | None = Field(
+        None, description="Size along (north, east, up) before rotation, m."
+    )
+    min_m: Vec3 | None = Field(None, description="Corner with the smallest (north, east, up), m.")
+    max_m: Vec3 | None = Field(None, description="Corner with the largest (north, east, up), m.")
+    yaw_deg: float = Field(
+        0.0, description="Rotation about up, clockwise from north seen from above, deg."
+    )
+    pitch_deg: float = Field(0.0, description="Rotation about the box's east axis, nose-up, deg.")
+    roll_deg: float = Field(0.0, description="Rotation about the box's north axis, deg.")
+    texture: str = Field(description="Name of a [textures.NAME] table.")
     collide: bool = Field(True, description="Counts for collision and minimum distance.")
 
     @model_validator(mode="after")
@@ -102,15 +126,17 @@ class BoxSpec(_Strict):
 
 
 class RampSpec(_Strict):
-    name: str = ""
+    """A sloped slab whose top surface rises from ``start_up_m`` to ``end_up_m``."""
+
+    name: str = Field("", description="Label for plots and error messages.")
     start_m: Vec2 = Field(description="(north, east) where the slope starts, m.")
     end_m: Vec2 = Field(description="(north, east) where the slope ends, m.")
-    start_up_m: float = 0.0
-    end_up_m: float
-    width_m: float = Field(gt=0)
-    thickness_m: float = Field(0.3, gt=0)
-    texture: str
-    collide: bool = True
+    start_up_m: float = Field(0.0, description="Height of the top surface at start_m, m.")
+    end_up_m: float = Field(description="Height of the top surface at end_m, m.")
+    width_m: float = Field(gt=0, description="Width across the slope, m.")
+    thickness_m: float = Field(0.3, gt=0, description="Slab thickness under the surface, m.")
+    texture: str = Field(description="Name of a [textures.NAME] table.")
+    collide: bool = Field(True, description="Counts for collision and minimum distance.")
 
     @model_validator(mode="after")
     def _has_length(self) -> RampSpec:
@@ -120,53 +146,88 @@ class RampSpec(_Strict):
 
 
 class PlaneSpec(_Strict):
-    name: str = ""
-    kind: Literal["floor", "ceiling"]
-    up_m: float
-    texture: str
-    collide: bool = True
+    """An infinite horizontal floor (solid below) or ceiling (solid above)."""
+
+    name: str = Field("", description="Label for plots and error messages.")
+    kind: Literal["floor", "ceiling"] = Field(
+        description="floor (solid below up_m) or ceiling (solid above up_m)."
+    )
+    up_m: float = Field(description="Height of the plane, m.")
+    texture: str = Field(description="Name of a [textures.NAME] table.")
+    collide: bool = Field(True, description="Counts for collision and minimum distance.")
 
 
 class StartSpec(_Strict):
     """Start pose (mean) and its Gaussian spread in the start frame (x forward, y right, z up)."""
 
-    north_m: float = 0.0
-    east_m: float = 0.0
-    up_m: float = Field(1.5, gt=0)
-    yaw_deg: float = 0.0
-    sd_x_m: float = Field(0.0, ge=0)
-    sd_y_m: float = Field(0.0, ge=0)
-    sd_z_m: float = Field(0.0, ge=0)
-    sd_yaw_deg: float = Field(0.0, ge=0)
+    north_m: float = Field(0.0, description="Mean start position north, m.")
+    east_m: float = Field(0.0, description="Mean start position east, m.")
+    up_m: float = Field(1.5, gt=0, description="Mean start height, m.")
+    yaw_deg: float = Field(0.0, description="Start heading, clockwise from north, deg.")
+    sd_x_m: float = Field(0.0, ge=0, description="Spread along the start heading (SD), m.")
+    sd_y_m: float = Field(0.0, ge=0, description="Spread to the right of it (SD), m.")
+    sd_z_m: float = Field(0.0, ge=0, description="Spread in height (SD), m.")
+    sd_yaw_deg: float = Field(0.0, ge=0, description="Spread of the heading (SD), deg.")
 
 
 class WaypointSpec(_Strict):
-    north_m: float
-    east_m: float
-    up_m: float = Field(gt=0)
-    acceptance_radius_m: float = Field(0.75, gt=0)
+    """A goal; the flight succeeds on reaching the last one."""
+
+    north_m: float = Field(description="Goal north, m.")
+    east_m: float = Field(description="Goal east, m.")
+    up_m: float = Field(gt=0, description="Goal height, m.")
+    acceptance_radius_m: float = Field(
+        0.75, gt=0, description="Reached within this distance (3-D), m."
+    )
 
 
 class PaperSpec(_Strict):
     """The paper's Table 1 values for this map (reference only)."""
 
-    success_rate: float = Field(ge=0, le=1)
-    min_distance_mean_m: float = Field(ge=0)
-    min_distance_sd_m: float = Field(ge=0)
+    success_rate: float = Field(ge=0, le=1, description="The paper's success rate, 0..1.")
+    min_distance_mean_m: float = Field(ge=0, description="The paper's mean minimum distance, m.")
+    min_distance_sd_m: float = Field(ge=0, description="Its standard deviation, m.")
 
 
 class WorldSpec(_Strict):
-    name: str = Field(min_length=1)
-    description: str = ""
-    time_limit_s: float = Field(60.0, gt=0)
-    collision_radius_m: float = Field(0.499, gt=0)
-    textures: dict[str, TextureSpec] = Field(min_length=1)
-    boxes: list[BoxSpec] = Field(default_factory=list)
-    ramps: list[RampSpec] = Field(default_factory=list)
-    planes: list[PlaneSpec] = Field(default_factory=list)
-    start: StartSpec = Field(default_factory=StartSpec)
-    waypoints: list[WaypointSpec] = Field(min_length=1)
-    paper: PaperSpec | None = None
+    """A whole world file."""
+
+    name: str = Field(
+        description='The world\'s name, shown by "sim worlds", in tables and in logs '
+        '(one line, e.g. name = "my-room").'
+    )
+    description: str = Field("", description="One line on what the world tests.")
+    time_limit_s: float = Field(60.0, gt=0, description="A flight times out after this, s.")
+    collision_radius_m: float = Field(
+        0.499,
+        gt=0,
+        description="A collision when the vehicle centre comes this close to a surface, m.",
+    )
+    textures: dict[str, TextureSpec] = Field(
+        min_length=1, description="The textures, one [textures.NAME] table each."
+    )
+    boxes: list[BoxSpec] = Field(default_factory=list, description="Solid boxes ([[boxes]]).")
+    ramps: list[RampSpec] = Field(default_factory=list, description="Ramps ([[ramps]]).")
+    planes: list[PlaneSpec] = Field(
+        default_factory=list, description="Floors and ceilings ([[planes]])."
+    )
+    start: StartSpec = Field(
+        default_factory=StartSpec, description="Start pose and its spread ([start])."
+    )
+    waypoints: list[WaypointSpec] = Field(
+        min_length=1, description="The goal(s), in order ([[waypoints]], at least one)."
+    )
+    paper: PaperSpec | None = Field(None, description="The paper's Table 1 row ([paper]).")
+
+    @field_validator("name")
+    @classmethod
+    def _one_line_name(cls, v: str) -> str:
+        if not v or v != v.strip() or any(c in v for c in "\n\r\t") or len(v) > 40:
+            raise ValueError(
+                "a world name is one line of 1-40 characters, no leading or trailing space "
+                '(e.g. name = "my-room")'
+            )
+        return v
 
     @model_validator(mode="after")
     def _textures_exist(self) -> WorldSpec:
@@ -178,13 +239,79 @@ class WorldSpec(_Strict):
         for group, items in groups:
             for i, it in enumerate(items):
                 if it.texture not in self.textures:
-                    raise ValueError(
-                        f"{group}.{i}.texture: unknown texture {it.texture!r} "
-                        f"(defined: {sorted(self.textures)})"
+                    raise _FieldProblem(
+                        (group, i, "texture"),
+                        f"unknown texture {it.texture!r}: define it as [textures.{it.texture}] "
+                        f"(defined: {', '.join(sorted(self.textures))})",
                     )
         if not (self.boxes or self.ramps or self.planes):
-            raise ValueError("a world needs at least one box, ramp or plane")
+            raise ValueError("a world needs at least one [[boxes]], [[ramps]] or [[planes]] entry")
         return self
+
+
+class _FieldProblem(ValueError):
+    """A whole-file check that belongs to one field: ``loc`` names it in the error message."""
+
+    def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
+        super().__init__(message)
+        self.loc = loc
+
+
+_SECTION_MODELS: dict[str, tuple[type[BaseModel], bool]] = {
+    # top-level key -> (model of its entries, whether an index / table name comes first)
+    "textures": (TextureSpec, True),
+    "boxes": (BoxSpec, True),
+    "ramps": (RampSpec, True),
+    "planes": (PlaneSpec, True),
+    "waypoints": (WaypointSpec, True),
+    "start": (StartSpec, False),
+    "paper": (PaperSpec, False),
+}
+
+
+def _model_owning(loc: tuple[str | int, ...]) -> type[BaseModel]:
+    """The model whose key is ``loc[-1]`` (``("boxes", 3, "texture")`` -> ``BoxSpec``)."""
+    if len(loc) >= 2 and isinstance(loc[0], str) and loc[0] in _SECTION_MODELS:
+        model, keyed = _SECTION_MODELS[loc[0]]
+        if len(loc) == (3 if keyed else 2):
+            return model
+    return WorldSpec
+
+
+def _table_name(loc: tuple[str | int, ...]) -> str:
+    if len(loc) <= 1:
+        return "the top level"
+    if loc[0] == "textures":
+        return f"[textures.{loc[1]}]"
+    if isinstance(loc[1], int):
+        return f"[[{loc[0]}]]"
+    return f"[{loc[0]}]"
+
+
+def format_world_errors(err: ValidationError, *, origin: str) -> str:
+    """One line per problem, each naming its key: what is missing (and what it means), which
+    key is unknown (and which the table takes), or what is wrong with a value."""
+    lines = []
+    for e in err.errors():
+        loc: tuple[str | int, ...] = tuple(e["loc"])
+        problem = (e.get("ctx") or {}).get("error")
+        if isinstance(problem, _FieldProblem):
+            loc, text = problem.loc, str(problem)
+        elif e["type"] == "missing" and loc:
+            info = _model_owning(loc).model_fields.get(str(loc[-1]))
+            what = f": {info.description}" if info is not None and info.description else ""
+            text = f"required key missing{what}"
+        elif e["type"] == "extra_forbidden" and loc:
+            keys = ", ".join(_model_owning(loc).model_fields)
+            text = f"unknown key; {_table_name(loc)} takes {keys}"
+        else:
+            got = repr(e.get("input"))
+            if len(got) > 60:
+                got = got[:57] + "..."
+            text = f"{e['msg'].removeprefix('Value error, ')} (got {got})"
+        where = ".".join(str(p) for p in loc) or "(file)"
+        lines.append(f"{origin}: {where}: {text}")
+    return "\n".join(lines)
 
 
 @dataclass(frozen=True, slots=True)
@@ -350,6 +477,21 @@ class World:
             best = min(best, float((down_m - self._ceilings).min()))
         return best
 
+    def distances_m(self, points_ned: np.ndarray) -> np.ndarray:
+        """``distance_m`` of many points at once: (N, 3) NED metres in, (N,) metres out."""
+        p = np.asarray(points_ned, dtype=np.float64).reshape(-1, 3)
+        best = np.full(len(p), math.inf)
+        for centre, rot, half in zip(self._centres, self._rots, self._halves, strict=True):
+            local = np.abs((p - centre) @ rot) - half
+            outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
+            inside = np.minimum(local.max(axis=1), 0.0)
+            best = np.minimum(best, outside + inside)
+        for down_f in self._floors:
+            best = np.minimum(best, down_f - p[:, 2])
+        for down_c in self._ceilings:
+            best = np.minimum(best, p[:, 2] - down_c)
+        return best
+
     def sample_start(self, rng: np.random.Generator) -> StartPose:
         """Draw a start pose: x, y (start frame) and z (up) Gaussian around the mean."""
         s = self.spec.start
@@ -398,6 +540,98 @@ class World:
         return allc.min(axis=0), allc.max(axis=0)
 
 
+def world_problems(world: World, *, resolution_m: float = 0.2) -> list[str]:
+    """What makes a world unfit to fly, as sentences (empty: none found).
+
+    Free space is every point farther than the collision radius from every surface, sampled on
+    a ``resolution_m`` grid over the solids' bounds (plus 1 m). The checks: the mean start pose
+    and the start spread's 2-SD extremes (along and across the start heading, and in height)
+    lie in free space; every waypoint has free space within its acceptance radius; and the free
+    space connects the mean start to it. A passage narrower than about two grid steps of free
+    space can be missed.
+    """
+    r = world.collision_radius_m
+    problems: list[str] = []
+    s = world.spec.start
+    start = world.mean_start()
+    yaw = start.yaw_rad
+    origin = np.array([start.north_m, start.east_m, start.down_m])
+    named = [("start mean pose", origin)]
+    for sd, axis, label in (
+        (s.sd_x_m, np.array([math.cos(yaw), math.sin(yaw), 0.0]), "x"),
+        (s.sd_y_m, np.array([-math.sin(yaw), math.cos(yaw), 0.0]), "y"),
+        (s.sd_z_m, np.array([0.0, 0.0, -1.0]), "z"),
+    ):
+        if sd > 0:
+            named.append((f"start +2 SD in {label}", origin + 2 * sd * axis))
+            named.append((f"start -2 SD in {label}", origin - 2 * sd * axis))
+    for label, p in named:
+        d = world.distance_m(*p)
+        if d <= r:
+            problems.append(
+                f"{label} ({_where(p)}) is {d:.2f} m from a surface, inside the collision "
+                f"radius {r} m"
+            )
+    free, axes = _free_grid(world, resolution_m)
+    seed = tuple(int(np.abs(ax - c).argmin()) for ax, c in zip(axes, origin, strict=True))
+    reach = _reachable(free, seed) if not problems else np.zeros_like(free)
+    n, e, d = np.meshgrid(*axes, indexing="ij", sparse=True)
+    for i, w in enumerate(world.waypoints):
+        near = (n - w.north_m) ** 2 + (e - w.east_m) ** 2 + (d - w.down_m) ** 2
+        sphere = near <= w.acceptance_radius_m**2
+        p = np.array([w.north_m, w.east_m, w.down_m])
+        if not (free & sphere).any():
+            problems.append(
+                f"waypoint {i} ({_where(p)}): nothing within its acceptance radius "
+                f"{w.acceptance_radius_m} m is farther than the collision radius {r} m from "
+                "every surface"
+            )
+        elif not problems and not (reach & sphere).any():
+            problems.append(
+                f"waypoint {i} ({_where(p)}) is not reachable from the start through free space"
+            )
+    return problems
+
+
+def _where(p_ned: np.ndarray) -> str:
+    return f"north {p_ned[0]:.2f}, east {p_ned[1]:.2f}, up {-p_ned[2]:.2f} m"
+
+
+def _free_grid(world: World, step_m: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Free-space voxels, bool (N, E, D), over the solids' bounds, the start and the waypoints
+    plus 1 m; and the NED coordinates of the grid along each axis."""
+    lo, hi = world.bounds_ned()
+    start = world.mean_start()
+    for q in [(start.north_m, start.east_m, start.down_m)] + [
+        (w.north_m, w.east_m, w.down_m) for w in world.waypoints
+    ]:
+        lo, hi = np.minimum(lo, q), np.maximum(hi, q)
+    axes = [np.arange(a - 1.0, b + 1.0 + step_m / 2, step_m) for a, b in zip(lo, hi, strict=True)]
+    n, e, d = np.meshgrid(*axes, indexing="ij")
+    dist = world.distances_m(np.stack([n.ravel(), e.ravel(), d.ravel()], axis=1))
+    return (dist > world.collision_radius_m).reshape(n.shape), axes
+
+
+def _reachable(free: np.ndarray, seed: tuple[int, ...]) -> np.ndarray:
+    """Voxels of ``free`` face-connected to ``seed`` (flood fill by repeated dilation)."""
+    reach = np.zeros_like(free)
+    if not free[seed]:
+        return reach
+    reach[seed] = True
+    while True:
+        grown = reach.copy()
+        grown[1:] |= reach[:-1]
+        grown[:-1] |= reach[1:]
+        grown[:, 1:] |= reach[:, :-1]
+        grown[:, :-1] |= reach[:, 1:]
+        grown[:, :, 1:] |= reach[:, :, :-1]
+        grown[:, :, :-1] |= reach[:, :, 1:]
+        grown &= free
+        if np.array_equal(grown, reach):
+            return reach
+        reach = grown
+
+
 def parse_world_toml(text: str, *, origin: str = "<world>") -> World:
     """Parse and validate a world from TOML text; ``WorldError`` names every bad field."""
     try:
@@ -407,7 +641,7 @@ def parse_world_toml(text: str, *, origin: str = "<world>") -> World:
     try:
         spec = WorldSpec.model_validate(data)
     except ValidationError as e:
-        raise WorldError(format_validation_error(e, origin=origin)) from None
+        raise WorldError(format_world_errors(e, origin=origin)) from None
     return World(spec, source_text=text)
 
 
@@ -427,6 +661,7 @@ def load_world(name_or_path: str | Path) -> World:
     p = Path(s)
     if not p.is_file():
         raise WorldError(
-            f"{s}: no such world file or built-in world (built-in: {builtin_world_names()})"
+            f"{s}: not a built-in world and no such world file; built-in worlds: "
+            + ", ".join(builtin_world_names())
         )
     return parse_world_toml(p.read_text(encoding="utf-8"), origin=str(p))
