@@ -11,7 +11,10 @@ from typing import Any
 
 from ofpilot.errors import ConfigError
 from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config
-from ofpilot.sim.world import WorldError, builtin_world_names, load_world
+from ofpilot.sim.world import WorldError, builtin_world_names, load_world, world_problems
+
+PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
+"""What ``sim table`` flies by default: the paper's four maps, so that tables stay comparable."""
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -76,7 +79,7 @@ def register(sub: Any) -> None:
     r.add_argument(
         "--world",
         default="l-shape",
-        help=f"built-in world ({', '.join(builtin_world_names())}) or a world file",
+        help="a built-in world (ofpilot sim worlds lists them) or a world file (default: l-shape)",
     )
     r.add_argument("--seed", type=int, default=1, help="seed of the start pose and the noise")
     r.add_argument("--out", metavar="DIR", help="directory for flight.mcap and flight.png")
@@ -89,7 +92,12 @@ def register(sub: Any) -> None:
     t = s.add_parser("table", help="the paper's protocol: runs per map, beside its Table 1")
     t.add_argument("--runs", type=int, default=20, help="runs per map (default 20)")
     t.add_argument(
-        "--worlds", nargs="+", metavar="WORLD", default=["l-shape", "t-junction", "ramp", "complex"]
+        "--worlds",
+        nargs="+",
+        metavar="WORLD",
+        default=list(PAPER_WORLDS),
+        help="built-in worlds or world files; 'all' = every built-in world, the paper's four "
+        "first (default: " + " ".join(PAPER_WORLDS) + ")",
     )
     t.add_argument("--seed0", type=int, default=0, help="run i uses seed SEED0 + i")
     t.add_argument("--workers", type=int, help="processes (default: available cores)")
@@ -104,15 +112,50 @@ def register(sub: Any) -> None:
     _config_args(t)
     t.set_defaults(func=table_cmd)
 
-    w = s.add_parser("worlds", help="list the built-in worlds")
+    w = s.add_parser("worlds", help="list the built-in worlds; --check a world file")
+    w.add_argument(
+        "--check",
+        nargs="*",
+        metavar="WORLD",
+        help="check worlds (default: every built-in one): start pose and waypoints outside the "
+        "collision radius, goal reachable through free space; exit 1 on a problem",
+    )
     w.set_defaults(func=worlds_cmd)
 
 
+def resolve_worlds(names: list[str]) -> list[str]:
+    """``--worlds`` as flown: ``all`` becomes every built-in world (the paper's four first,
+    then the rest by name); duplicates are dropped, the order kept."""
+    out: list[str] = []
+    for name in names:
+        if name == "all":
+            builtins = builtin_world_names()
+            expanded = [w for w in PAPER_WORLDS if w in builtins]
+            expanded += [w for w in builtins if w not in PAPER_WORLDS]
+        else:
+            expanded = [name]
+        out += [w for w in expanded if w not in out]
+    return out
+
+
 def worlds_cmd(args: argparse.Namespace) -> int:
-    for name in builtin_world_names():
-        wd = load_world(name)
-        print(f"{name:12s} {wd.spec.description}")
-    return 0
+    if args.check is None:
+        names = resolve_worlds(["all"])
+        width = max(len(n) for n in names)
+        for name in names:
+            print(f"{name:{width}s}  {load_world(name).spec.description}")
+        return 0
+    failed = False
+    for name in resolve_worlds(args.check or ["all"]):
+        try:
+            problems = world_problems(load_world(name))
+        except WorldError as e:
+            problems = [str(e)]
+        failed = failed or bool(problems)
+        print(f"{name}: {'problems:' if problems else 'ok'}")
+        for problem in problems:
+            print(f"  {problem}")
+    return 1 if failed else 0
 
 
 def run_cmd(args: argparse.Namespace) -> int:
@@ -185,20 +228,22 @@ def table_cmd(args: argparse.Namespace) -> int:
     from ofpilot.sim.table import COMPENSATOR_VARIANTS, COMPENSATOR_WORLDS, format_table, run_table
 
     cfg = build_config(args)
-    for w in args.worlds:
+    worlds = resolve_worlds(args.worlds)
+    for w in worlds:
         try:
             load_world(w)
         except WorldError as e:
-            print(f"ofpilot sim: invalid world:\n{e}", file=sys.stderr)
+            hint = "" if Path(w).is_file() else "\n(--worlds all flies every built-in world)"
+            print(f"ofpilot sim: invalid world:\n{e}{hint}", file=sys.stderr)
             return 2
-    total = args.runs * len(args.worlds)
+    total = args.runs * len(worlds)
     if args.compensator:
         total += args.runs * len(COMPENSATOR_WORLDS) * len(COMPENSATOR_VARIANTS)
     with tqdm(total=total, unit="run", file=sys.stderr, desc="sim table") as bar:
         table = run_table(
             config=cfg,
             runs=args.runs,
-            worlds=args.worlds,
+            worlds=worlds,
             seed0=args.seed0,
             compensator=args.compensator,
             workers=args.workers,
@@ -210,6 +255,52 @@ def table_cmd(args: argparse.Namespace) -> int:
         (out / "table.json").write_text(json.dumps(table, indent=2))
     if args.json:
         print(json.dumps({k: v for k, v in table.items() if k != "flights"}))
+    elif not args.compensator and (
+        len(worlds) > len(PAPER_WORLDS) or max(len(w) for w in worlds) > 12
+    ):
+        print(format_by_world(table))  # one column per map would not fit a terminal
     else:
         print(format_table(table))
     return 0
+
+
+_BY_WORLD_COLUMNS: tuple[tuple[str, int], ...] = (
+    ("runs", 6),
+    ("success %", 11),
+    ("goal %", 8),
+    ("no coll. %", 12),
+    ("min d [m]", 11),
+    ("SD [m]", 8),
+    ("time [s]", 10),
+    ("U-turns", 9),
+    ("sign chg/min", 14),
+    ("paper", 14),
+)
+
+
+def format_by_world(table: dict[str, Any]) -> str:
+    """The maps of a table one row per world (for many worlds or long names), the paper's
+    success and minimum distance beside ours where it has them."""
+    maps: dict[str, Any] = table["maps"]
+    width = max(len("world"), *(len(w) for w in maps))
+    lines = ["world".ljust(width) + "".join(c.rjust(n) for c, n in _BY_WORLD_COLUMNS)]
+    for name, m in maps.items():
+        paper = m["paper"]
+        cells = (
+            str(m["runs"]),
+            f"{100 * m['success_rate']:.0f}",
+            f"{100 * m['goal_rate']:.0f}",
+            f"{100 * m['collision_free_rate']:.0f}",
+            f"{m['min_distance_mean_m']:.2f}",
+            f"{m['min_distance_sd_m']:.3f}",
+            f"{m['flight_time_mean_s']:.1f}",
+            f"{m['u_turns_mean']:.2f}",
+            f"{m['yaw_rate_sign_changes_per_min_mean']:.1f}",
+            f"{100 * paper['success_rate']:.0f} %, {paper['min_distance_mean_m']:.2f}"
+            if paper
+            else "-",
+        )
+        row = "".join(c.rjust(n) for c, (_, n) in zip(cells, _BY_WORLD_COLUMNS, strict=True))
+        lines.append(name.ljust(width) + row)
+    lines.append(f"({table['seconds']:.0f} s wall)")
+    return "\n".join(lines)
