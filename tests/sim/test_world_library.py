@@ -1,9 +1,12 @@
 """The built-in world library: every world parses, is well formed, shows texture from its start,
-and is what its description says."""
+and is what its description says; the README's world-file section is complete and its example
+flies."""
 
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +18,13 @@ from ofpilot.sim.config import load_sim_config
 from ofpilot.sim.render import Renderer
 from ofpilot.sim.world import (
     BoxSpec,
+    PlaneSpec,
+    RampSpec,
+    StartSpec,
+    TextureSpec,
+    WaypointSpec,
     World,
+    WorldSpec,
     builtin_world_names,
     load_world,
     world_problems,
@@ -24,6 +33,7 @@ from ofpilot.sim.world import (
 CFG = load_sim_config()
 WORLDS = builtin_world_names()
 LIBRARY = [w for w in WORLDS if w not in PAPER_WORLDS]
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 
 def _texture_fractions(
@@ -178,3 +188,43 @@ def test_the_2m_corridor_leaves_one_metre_of_free_space_across() -> None:
 
 
 # -- the README lets a user write a world -------------------------------------------------------
+
+
+def _readme_section(title: str) -> str:
+    """The text under ``### title`` up to the next heading (lines in code blocks are not
+    headings: TOML comments start with '#')."""
+    lines = README.read_text(encoding="utf-8").splitlines()
+    out: list[str] | None = None
+    fenced = False
+    for line in lines:
+        if line.startswith("```"):
+            fenced = not fenced
+        heading = not fenced and re.match(r"#{1,3} ", line) is not None
+        if out is not None and heading:
+            break
+        if out is not None:
+            out.append(line)
+        elif line == f"### {title}":
+            out = []
+    assert out is not None, f"README has no section '### {title}'"
+    return "\n".join(out) + "\n"
+
+
+def test_the_readme_names_every_key_of_a_world_file() -> None:
+    section = _readme_section("Writing a world")
+    for model in (WorldSpec, TextureSpec, BoxSpec, RampSpec, PlaneSpec, StartSpec, WaypointSpec):
+        for key in model.model_fields:
+            assert f"`{key}`" in section, f"README 'Writing a world' does not name `{key}`"
+    for word in ("north", "east", "up", "metres", "degrees"):
+        assert word in section
+
+
+def test_the_readme_example_world_loads_and_is_well_formed(tmp_path: Path) -> None:
+    section = _readme_section("Writing a world")
+    m = re.search(r"```toml\n(.*?)```", section, flags=re.S)
+    assert m, "README 'Writing a world' has no ```toml example"
+    f = tmp_path / "example.toml"
+    f.write_text(m.group(1))
+    w = load_world(f)
+    assert world_problems(w) == []
+    assert min(_from_start(w)) >= CFG.guidance.min_texture_fraction
