@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ofpilot.cli import main
+from ofpilot.sim.world import builtin_world_names
 from tests.link.conftest import free_udp_port
 
 
@@ -57,7 +58,7 @@ BAD_FILES: dict[str, tuple[Callable[[Path, int], Path], list[str]]] = {
     "missing": (a_missing_file, ["nope.toml: config file not found"]),
     "unknown world": (
         an_unknown_world,
-        ["camera.source", "unknown world 'nosuchworld'", "complex, l-shape, ramp, t-junction"],
+        ["camera.source", "unknown world 'nosuchworld'", ", ".join(builtin_world_names())],
     ),
 }
 
