@@ -58,7 +58,7 @@ class FlowConfig(BaseModel):
         "intensity units (0-255) per pixel.",
     )
     foe_split: bool = Field(
-        False,
+        True,
         description="Split the window halves at the focus of expansion predicted from the "
         "measured velocity, and measure the EOF r vectors from it (off = image centre and "
         "principal point, the paper).",

@@ -54,7 +54,7 @@ class GuidanceConfig(BaseModel):
         "constant cruise).",
     )
     lead_cross_gain: float = Field(
-        0.0,
+        3.0,
         ge=0,
         description="Setpoint lead across the decided heading: the re-projected setpoint "
         "moves by this gain x the measured sideways velocity x lookahead the other way, so an "
@@ -62,7 +62,7 @@ class GuidanceConfig(BaseModel):
         "setpoints are re-projected (link.reproject_setpoint, sim.reproject_setpoints).",
     )
     lead_along_gain: float = Field(
-        0.0,
+        2.0,
         ge=0,
         description="Setpoint lead along the decided heading: the re-projected setpoint moves "
         "by this gain x (commanded speed - measured forward speed) x lookahead (0 = none).",
@@ -83,7 +83,7 @@ class GuidanceConfig(BaseModel):
 
     # --- horizontal balance, eq 14 -----------------------------------------------------------
     k_p_rl: float = Field(
-        1.0,
+        2.0,
         ge=0,
         description="Eq 14 k_P,rl: yaw rate per e_rl = M_left - M_right, "
         "(rad/s)/(rad/s), dimensionless.",
@@ -137,12 +137,12 @@ class GuidanceConfig(BaseModel):
         "keeps the previous direction instead of flipping on noise, 1/s.",
     )
     frontal_latch: bool = Field(
-        False,
+        True,
         description="Switch: the frontal turn direction chosen when η_sum rises past "
         "eta_eta0_1_s is kept while it stays there (off = re-chosen every tick, the paper).",
     )
     frontal_tie_fraction: float = Field(
-        0.0,
+        0.2,
         ge=0,
         le=1,
         description="When |η_left - η_right| is below this fraction of η_sum the EOF cannot "
@@ -180,7 +180,7 @@ class GuidanceConfig(BaseModel):
         20.0, gt=0, description="Eqs 25-26 slope k_eta of σ_rl/σ_eta, per (1/s) of η_sum, i.e. s."
     )
     eta_eta0_1_s: float = Field(
-        0.4, ge=0, description="Eqs 25-26 threshold η_eta,0: η_sum where σ_rl = σ_eta = 1/2, 1/s."
+        0.35, ge=0, description="Eqs 25-26 threshold η_eta,0: η_sum where σ_rl = σ_eta = 1/2, 1/s."
     )
     k_wp: float = Field(
         20.0, gt=0, description="Eq 27 slope k_wp of σ_wp, per (1/s) of η_sum, i.e. s."

@@ -40,13 +40,12 @@ class LinkConfig(BaseModel):
         "setpoint by itself; there the last target is hold-here kept at the current position.",
     )
     reproject_setpoint: bool = Field(
-        False,
+        True,
         description="Between guidance ticks re-project the last command from the current pose "
         "(the decided heading and height, the point cruise x lookahead ahead of the current "
-        "position) instead of re-sending it unchanged. Off: against ArduCopter SITL it took "
-        "the T-junction from 5/10 to 0/10 (PX4 SIH and the fake: 0/10 either way), although "
-        "the lockstep simulator's kinematic vehicle needs it (sim.reproject_setpoints: off, "
-        "its L-shape falls from 10/10 to 1/10) -- docs/realloop.md.",
+        "position, with guidance's setpoint lead against the autopilot's velocity lag) instead "
+        "of re-sending it unchanged (a vehicle that slows down toward each tick's point). "
+        "The simulator flies the same way (sim.reproject_setpoints) -- docs/realloop.md.",
     )
     reproject_lookahead_s: float | None = Field(
         None,

@@ -77,7 +77,7 @@ class EngageSettings:
     offboard_mode: str
     hold_after_takeover: bool = True
     setpoint_frame: Literal["engage", "local"] = "engage"
-    reproject_setpoint: bool = False
+    reproject_setpoint: bool = True
     reproject_lookahead_s: float | None = None
     """Re-projection look-ahead, s; None: the guidance period of the command."""
     reproject_cruise_speed_m_s: float | None = None

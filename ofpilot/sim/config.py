@@ -102,7 +102,7 @@ class SimSettings(BaseModel):
         None, gt=0, description="Flight time limit, s (None = the world's)."
     )
     autopilot: Literal["kinematic", "px4-sih"] = Field(
-        "kinematic",
+        "px4-sih",
         description="The vehicle the simulator flies: 'kinematic' = the first-order sketch "
         "[sim.vehicle] describes; 'px4-sih' = PX4 v1.16's position/attitude cascade as recorded "
         "on PX4 SIH, with its hover wander (~0.3 m) and attitude jitter (the fake autopilot's "

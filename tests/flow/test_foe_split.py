@@ -66,7 +66,7 @@ def test_an_off_centre_zoom_reads_as_a_turn_with_the_centre_split_but_not_at_the
     prev, curr = off_centre_zoom
     truth = 0.02 * synth.FPS_HZ  # 1/s: the zoom rate, the same at every pixel
     velocity = towards(K160.cx_px + FOE_OFFSET_PX, K160.cy_px, K160)
-    centre = run(prev, curr, flow_config(iterations=100), velocity)
+    centre = run(prev, curr, flow_config(iterations=100, foe_split=False), velocity)
     foe = run(prev, curr, flow_config(iterations=100, foe_split=True), velocity)
     # r from the principal point: η = k (1 - d·r/|r|²) reads more expansion on the left
     assert centre.eta_left_1_s - centre.eta_right_1_s > 0.5 * truth
@@ -92,7 +92,15 @@ def test_an_exact_radial_field_about_the_foe_gives_its_rate_in_every_half() -> N
 
     def stats(sp: WindowSplit | None) -> tuple[float, float, float]:
         st = window_statistics(
-            u, v, g, g, dt_s=dt, config=flow_config(), intrinsics=k, omega_cam_rad_s=None, split=sp
+            u,
+            v,
+            g,
+            g,
+            dt_s=dt,
+            config=flow_config(foe_split=False),
+            intrinsics=k,
+            omega_cam_rad_s=None,
+            split=sp,
         )
         return st.eta_left_1_s, st.eta_right_1_s, st.eta_sum_1_s
 
@@ -109,7 +117,7 @@ def test_the_halves_split_at_the_given_column_and_row() -> None:
     u[48:72, :110] = 0.5  # in the horizontal window: flow only left of column 109.5
     v[:85, 64:96] = 0.5  # in the vertical window: only above row 84.5
     g = np.full_like(u, 10.0)
-    cfg = flow_config()
+    cfg = flow_config(foe_split=False)
     at = WindowSplit(109.5, 84.5, 109.5, 84.5)
     st = window_statistics(
         u, v, g, g, dt_s=0.125, config=cfg, intrinsics=k, omega_cam_rad_s=None, split=at
@@ -156,7 +164,7 @@ def test_slow_or_backward_motion_falls_back_to_the_centre(
     s = run(prev, curr, cfg, slow)
     assert math.isnan(s.foe_x_px)
     assert math.isnan(s.foe_y_px)
-    assert centre_key(s) == centre_key(run(prev, curr, flow_config(), None))
+    assert centre_key(s) == centre_key(run(prev, curr, flow_config(foe_split=False), None))
 
 
 def test_a_foe_far_off_the_image_is_clamped_and_both_halves_keep_pixels() -> None:
@@ -179,9 +187,11 @@ def test_without_the_switch_the_velocity_changes_nothing(
 ) -> None:
     prev, curr = off_centre_zoom
     velocity = towards(K160.cx_px + FOE_OFFSET_PX, K160.cy_px, K160)
-    with_velocity = run(prev, curr, flow_config(), velocity)
+    with_velocity = run(prev, curr, flow_config(foe_split=False), velocity)
     assert math.isnan(with_velocity.foe_x_px)
-    assert centre_key(with_velocity) == centre_key(run(prev, curr, flow_config(), None))
+    assert centre_key(with_velocity) == centre_key(
+        run(prev, curr, flow_config(foe_split=False), None)
+    )
 
 
 def test_non_finite_velocity_is_an_invalid_sample_with_the_switch_on() -> None:
@@ -200,7 +210,7 @@ def test_non_finite_velocity_is_an_invalid_sample_with_the_switch_on() -> None:
     assert s is not None
     assert s.valid
     assert s.foe_x_px == pytest.approx(k.cx_px)
-    off = FlowEstimator(flow_config(width_px=80, height_px=60), k)
+    off = FlowEstimator(flow_config(width_px=80, height_px=60, foe_split=False), k)
     off.update(frames[0], t_s=0.0, body_velocity=nan)
     s = off.update(frames[1], t_s=0.125, body_velocity=nan)
     assert s is not None
@@ -253,7 +263,7 @@ def test_symmetric_halves_reach_equally_far_from_the_foe(symmetric: bool) -> Non
         g,
         g,
         dt_s=0.125,
-        config=flow_config(),
+        config=flow_config(foe_split=False),
         intrinsics=k,
         omega_cam_rad_s=None,
         split=split,

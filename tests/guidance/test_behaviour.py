@@ -92,7 +92,7 @@ def test_eq15_climb_rate_damps_the_vertical_error() -> None:
 def test_strong_symmetric_expansion_turns_sharply_toward_less_eof(
     eta_left: float, eta_right: float, turn: int
 ) -> None:
-    cfg = avoidance_only()
+    cfg = avoidance_only(frontal_tie_fraction=0.0)  # the paper's sign of the EOF difference
     c = one_tick(
         cfg,
         [Waypoint(north_m=100.0, east_m=0.0, down_m=-1.5)],
@@ -114,7 +114,9 @@ def test_a_wall_dead_ahead_still_turns(default_turn: str, turn: int) -> None:
 
 
 def test_frontal_direction_holds_through_noise_inside_the_deadband() -> None:
-    cfg = avoidance_only(eta_direction_deadband_1_s=0.05)
+    cfg = avoidance_only(
+        eta_direction_deadband_1_s=0.05, frontal_latch=False, frontal_tie_fraction=0.0
+    )
     g = Guidance(cfg, [])
     first = command(
         g.step(t_s=1.0, samples=samples(1.0, eta_left=0.7, eta_right=0.9), vehicle=state(1.0))

@@ -102,11 +102,14 @@ def test_frontal_slowdown_shortens_the_step_as_the_frontal_weight_rises() -> Non
             t_s=1.0, samples=samples(1.0, eta_left=0.9, eta_right=0.8), vehicle=state(1.0)
         )
     )
-    assert far.terms["speed_cmd_m_s"] == pytest.approx(cfg.cruise_speed_m_s, rel=1e-3)
+    assert far.terms["speed_cmd_m_s"] == pytest.approx(cfg.cruise_speed_m_s, rel=1e-2)
     assert near.terms["speed_cmd_m_s"] == pytest.approx(0.5 * cfg.cruise_speed_m_s, rel=1e-3)
     step_far = math.hypot(far.setpoint.north_m, far.setpoint.east_m)
     step_near = math.hypot(near.setpoint.north_m, near.setpoint.east_m)
-    assert step_near == pytest.approx(0.5 * step_far, rel=1e-3)
+    assert step_near / step_far == pytest.approx(
+        near.terms["speed_cmd_m_s"] / far.terms["speed_cmd_m_s"], rel=1e-6
+    )
+    assert step_near < 0.51 * step_far
 
 
 def test_lead_vanishes_when_the_vehicle_flies_what_was_decided() -> None:

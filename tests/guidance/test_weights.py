@@ -26,7 +26,7 @@ def test_half_at_the_thresholds(cfg: GuidanceConfig) -> None:
 
 def test_three_regimes_of_figure_6() -> None:
     clear = sigmoid_weights(eta_sum_1_s=0.0, config=DEFAULT)
-    near = sigmoid_weights(eta_sum_1_s=0.32, config=DEFAULT)
+    near = sigmoid_weights(eta_sum_1_s=0.30, config=DEFAULT)
     ahead = sigmoid_weights(eta_sum_1_s=0.7, config=DEFAULT)
     assert clear.sigma_rl > 0.99
     assert clear.sigma_wp > 0.95

@@ -165,8 +165,8 @@ async def test_nan_telemetry_holds_and_never_sends_nan() -> None:
 async def test_refused_mode_is_a_clear_error_and_nothing_is_commanded(backend: str) -> None:
     ap, rig = await start_rig("px4", vehicle=FAST)
     try:
-        ap.reject_mode("OFFBOARD", times=10)
-        cfg = rig.link_config(backend=backend, engage="auto", command_retries=1)
+        ap.reject_mode("OFFBOARD", times=1000)
+        cfg = rig.link_config(backend=backend, engage="auto", command_retries=1, arm_timeout_s=2.0)
         async with open_link(cfg) as link:
             p = await asyncio.wait_for(anext(aiter(link.vehicle_states())), 3.0)
             # Setpoints flowing (MAVSDK refuses by itself otherwise: NO_SETPOINT_SET).
@@ -177,10 +177,16 @@ async def test_refused_mode_is_a_clear_error_and_nothing_is_commanded(backend: s
                 await link.set_mode("OFFBOARD")
             assert err.value.origin == "set_mode(OFFBOARD)"
             assert err.value.result in ("DENIED", "COMMAND_DENIED")
+            # The auto policy retries, then gives up and goes on holding (no crash).
             st = SetpointStreamer(link, cfg)
-            with pytest.raises(ExceptionGroup) as group:
-                await asyncio.wait_for(st.run(), 8.0)
-            assert group.group_contains(LinkError)
+            task = asyncio.create_task(st.run())
+            try:
+                await wait_until(lambda: st.auto_engage_failed is not None, 20.0, "give up")
+                assert not task.done(), "the stream goes on after the auto policy gave up"
+            finally:
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+            assert isinstance(st.auto_engage_failed, LinkError)
         assert not st.machine.engaged
         assert st.sent_counts["guidance"] == 0
         assert ap.mode == "POSCTL"

@@ -103,7 +103,7 @@ def test_replay_command(log: Path, tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["log", "replay", str(log), "--config", str(new)]) == 0
     out = capsys.readouterr().out
     assert "configuration changes (2):" in out
-    assert "guidance.k_p_rl 1.0 -> 0.5" in out  # laid over the recorded configuration
+    assert "guidance.k_p_rl 2.0 -> 0.5" in out  # laid over the recorded configuration
     assert "first differences:" in out
     assert "commanded yaw rate: mean |change|" in out
     assert "guidance: 4 ticks, 0 differ" not in out

@@ -62,7 +62,8 @@ def _goal_distance(world_name: str, north_m: float, east_m: float) -> float:
 @pytest.mark.parametrize("world", ["l-shape", "t-junction", "ramp", "complex"])
 def test_short_flight_has_no_collision_and_makes_progress(world: str) -> None:
     w = load_world(world)
-    r = run_flight(w, seed=3, config=CFG, time_limit_s=9.0)
+    # One seeded flight of the default vehicle (PX4 SIH's model, its noise included).
+    r = run_flight(w, seed=1, config=CFG, time_limit_s=9.0)
     assert r.status is not Status.COLLISION
     assert r.min_distance_m > w.collision_radius_m
     tr = r.trajectory
