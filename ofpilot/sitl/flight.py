@@ -307,12 +307,14 @@ class Flight:
         """DO_REPOSITION in Hold to a local position: the global reference from one
         GLOBAL_POSITION_INT beside the local position (flat earth over metres)."""
         ref = gcs.global_reference(timeout_s=10.0)
-        lat0, lon0, _ = ref
+        lat0, lon0, alt0 = ref
         lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        # Altitude NaN: stay at the takeoff height (MIS_TAKEOFF_ALT is the start height; an
-        # AMSL altitude from GLOBAL_POSITION_INT would carry its offset to the local z).
-        gcs.reposition(lat, lon, math.nan, yaw)
+        # The start height too: PX4 SIH ends its takeoff up to 0.5 m short of MIS_TAKEOFF_ALT.
+        # alt0 is the local origin's AMSL from one GLOBAL_POSITION_INT beside the local
+        # position, so the target is a change from the height now, whatever the offset between
+        # the global altitude and the local z.
+        gcs.reposition(lat, lon, alt0 - down, yaw)
 
     @staticmethod
     def settle(gcs: GroundStation, *, speed_m_s: float = 0.25, for_s: float = 1.0) -> None:
