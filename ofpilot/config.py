@@ -7,12 +7,13 @@ override the file, nested with a double underscore: ``OFPILOT_FLOW__ALPHA=10``.
 from __future__ import annotations
 
 import codecs
+import importlib.util
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from ofpilot.camera.config import CameraConfig
@@ -21,6 +22,7 @@ from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance.config import GuidanceConfig
 from ofpilot.link.config import LinkConfig
+from ofpilot.pose.config import PoseConfig
 from ofpilot.record.config import RecordConfig
 
 ENV_PREFIX = "OFPILOT_"
@@ -37,6 +39,28 @@ class OfpilotConfig(BaseModel):
     link: LinkConfig = Field(default_factory=LinkConfig)
     record: RecordConfig = Field(default_factory=RecordConfig)
     daemon: DaemonConfig = Field(default_factory=DaemonConfig)
+    pose: PoseConfig = Field(default_factory=PoseConfig)
+
+    @model_validator(mode="after")
+    def _pose_fits_autopilot(self) -> OfpilotConfig:
+        """What the pose relay needs of the autopilot, checked before anything connects
+        (with ``autopilot = "auto"`` it may turn out to be ArduPilot)."""
+        pose, kind = self.pose, self.link.autopilot
+        if not pose.enabled:
+            return self
+        if kind == "ardupilot" and pose.message == "odometry":
+            raise ValueError(
+                "pose.message: ArduPilot fuses ODOMETRY's velocity as well and the relay sends "
+                "none: use 'vision_position_estimate' (or 'auto')"
+            )
+        if kind != "px4" and pose.origin is None:
+            raise ValueError(
+                "pose.origin_latitude_deg: ArduPilot flies on external pose only with an EKF "
+                "origin: set [pose] origin_latitude_deg and origin_longitude_deg (any point "
+                "works indoors; your site gives the right magnetic declination), or set "
+                "link.autopilot = 'px4'"
+            )
+        return self
 
 
 class _EnvOverlay(BaseSettings, OfpilotConfig):
@@ -135,6 +159,11 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
     problem = _sim_world_problem(config.camera.source)
     if problem is not None:
         raise ConfigError(f"{origin}: camera.source: {problem} (got {config.camera.source!r})")
+    if config.pose.source == "motioncapture" and importlib.util.find_spec("motioncapture") is None:
+        raise ConfigError(
+            f"{origin}: pose.source: 'motioncapture' needs the motioncapture package, which is "
+            "not installed (pip install 'ofpilot[mocap]')"
+        )
     return config
 
 

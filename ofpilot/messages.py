@@ -269,3 +269,83 @@ class Hold:
 
 
 GuidanceOutput = Command | Hold
+
+
+PoseMessage = Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"]
+"""The MAVLink message an external pose is relayed as."""
+
+
+@dataclass(frozen=True, slots=True)
+class ExternalPose:
+    """A pose from an external positioning system (motion capture), in the frame the autopilot
+    is fed: earth-fixed, z down, right-handed (NED axes; x is the positioning system's own
+    horizontal axis, the "north" of an autopilot that takes its heading from this pose), body
+    FRD. The quaternion (Hamilton, scalar first) rotates body vectors into that frame.
+
+    ``time_s`` is when the pose was captured and ``received_s`` when the daemon had it, both
+    on the daemon's clock (``time_s <= received_s``); ``source_time_s`` is the sender's own
+    stamp on its own clock, s (NaN: it sent none).
+    """
+
+    time_s: float
+    received_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    q_w: float
+    q_x: float
+    q_y: float
+    q_z: float
+    source_time_s: float = math.nan
+
+    def euler_rad(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) ZYX Euler angles of the quaternion, rad, yaw in (-pi, pi]."""
+        w, x, y, z = self.q_w, self.q_x, self.q_y, self.q_z
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return roll, pitch, yaw
+
+    def is_finite(self) -> bool:
+        return all(
+            math.isfinite(v)
+            for v in (
+                self.time_s,
+                self.received_s,
+                self.north_m,
+                self.east_m,
+                self.down_m,
+                self.q_w,
+                self.q_x,
+                self.q_y,
+                self.q_z,
+            )
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class RelayedPose:
+    """An external pose as it went to the autopilot (the log's record of it).
+
+    ``time_s`` / ``received_s`` as in ``ExternalPose``; ``sent_s`` when it was handed to the
+    link (daemon clock). ``stamp_us`` is the time field the message carried (ODOMETRY
+    ``time_usec``, VISION_POSITION_ESTIMATE ``usec``): the capture time on the autopilot's
+    clock, microseconds since its boot (MAVSDK backend: on the companion's monotonic clock,
+    which MAVSDK maps onto the autopilot's itself).
+    """
+
+    time_s: float
+    received_s: float
+    sent_s: float
+    message: PoseMessage
+    stamp_us: int
+    north_m: float
+    east_m: float
+    down_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    q_w: float
+    q_x: float
+    q_y: float
+    q_z: float
