@@ -41,7 +41,7 @@ from ofpilot.link.types import (
     ModeReports,
 )
 from ofpilot.link.url import parse_url
-from ofpilot.messages import Attitude, Setpoint, VehicleState
+from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavlink")
 
@@ -76,6 +76,14 @@ _NOT_AUTOPILOT_TYPES = {
 }
 # PX4 streams CURRENT_MODE at 0.5 Hz by default; the engage rule wants it sooner.
 CURRENT_MODE_RATE_HZ = 5.0
+# ArduPilot streams nothing unasked: GLOBAL_POSITION_INT shows when an origin sent took effect.
+GLOBAL_POSITION_RATE_HZ = 2.0
+# ODOMETRY of an external pose: an earth-fixed frame whose heading is the positioning system's
+# own (MAV_FRAME_LOCAL_FRD: PX4 takes it as such, ArduPilot takes no other), body FRD.
+ODOMETRY_FRAME = mavlink.MAV_FRAME_LOCAL_FRD
+ODOMETRY_CHILD_FRAME = mavlink.MAV_FRAME_BODY_FRD
+# Unknown covariance: NaN first (the autopilot then uses its own noise parameters).
+UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20
 _MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
 _SPOOF_LOG_PERIOD_S = 5.0
 
@@ -122,6 +130,9 @@ class MavlinkLink(TelemetryTopics):
         self.bad_frames = 0
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
+        self._want_global_position = False  # asked for GLOBAL_POSITION_INT (origin checks)
+        self._global_known = False
+        self.timesync_answered = 0
 
     def _new_mav(self) -> Any:
         mav = mavlink.MAVLink(
@@ -236,6 +247,8 @@ class MavlinkLink(TelemetryTopics):
             if self.kind == "ardupilot"
             else ((mavlink.MAVLINK_MSG_ID_CURRENT_MODE, CURRENT_MODE_RATE_HZ),)
         )
+        if self._want_global_position and self.kind == "ardupilot":
+            streams += ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, GLOBAL_POSITION_RATE_HZ),)
         for msg_id, hz in streams:
             try:
                 await self._command_long(
@@ -377,6 +390,13 @@ class MavlinkLink(TelemetryTopics):
                     yaw_rate_rad_s=float(att.yawspeed),
                 )
             )
+        elif mtype == "GLOBAL_POSITION_INT":
+            if msg.lat != 0 or msg.lon != 0:
+                self._note_global_position()
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            self._note_global_position()
+        elif mtype == "TIMESYNC":
+            self._answer_timesync(msg, now)
         elif mtype == "EXTENDED_SYS_STATE":
             self._landed.publish(LandedStatus(now, _LANDED.get(msg.landed_state, "undefined")))
         elif mtype == "COMMAND_ACK":
@@ -385,6 +405,26 @@ class MavlinkLink(TelemetryTopics):
                 fut.set_result((msg.result, msg.result_param2))
             # A second ACK of the same command (PX4 acknowledges DO_SET_MODE twice) finds no
             # pending future and is dropped here.
+
+    def _note_global_position(self) -> None:
+        if not self._global_known:
+            self._global_known = True
+            log.info("global_position_known", autopilot=self._kind)
+
+    def _answer_timesync(self, msg: Any, now: float) -> None:
+        """Answer the autopilot's TIMESYNC request (``tc1`` 0) with the time now on *its*
+        clock, as the link maps it (``RemoteClock``). PX4 asks at 10 Hz and, once its filter
+        has converged, adds the offset it measures to every external-pose stamp; answered in
+        its own time base that offset is about the one-way delay, so the capture times that
+        ``send_external_pose`` maps onto its clock stay where they belong. Unanswered, PX4
+        stamps the poses when they arrive."""
+        if msg.tc1 != 0:
+            return
+        offset = self._remote_clock.offset_s
+        if not math.isfinite(offset):
+            return  # no sample from the autopilot yet: nothing to map with
+        self.timesync_answered += 1
+        self._send(self._mav.timesync_encode(round((now - offset) * 1e9), int(msg.ts1)))
 
     # -- periodic --------------------------------------------------------------------------
 
@@ -420,6 +460,8 @@ class MavlinkLink(TelemetryTopics):
         while True:
             h = self._health_now()
             came_up = self._publish_health(h) and h.connected
+            if came_up:
+                self._global_known = False  # a rebooted autopilot has lost its origin
             if came_up and self._streams_requested and self._rerequest is None:
                 # A rebooted ArduPilot (or a new SITL) streams nothing until asked again.
                 self._rerequest = asyncio.create_task(self._rerequest_streams())
@@ -452,6 +494,99 @@ class MavlinkLink(TelemetryTopics):
                 0.0,
             )
         )
+
+    @property
+    def global_position_known(self) -> bool:
+        return self._global_known
+
+    def autopilot_time_us(self, t_s: float) -> int:
+        """``t_s`` on the local clock as the autopilot's time since boot, us (``LinkError``
+        before any sample from the autopilot has given the offset)."""
+        offset = self._remote_clock.offset_s
+        if not math.isfinite(offset):
+            raise LinkError(
+                "NOT_READY", "autopilot_time_us", "no timed sample from the autopilot yet"
+            )
+        return max(0, round((t_s - offset) * 1e6))
+
+    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+        if not pose.is_finite():
+            raise ValueError(f"external pose must be finite, got {pose!r}")
+        if self._target is None:
+            raise LinkError("NOT_CONNECTED", "send_external_pose")
+        stamp_us = self.autopilot_time_us(pose.time_s)
+        if message == "ODOMETRY":
+            nan = math.nan
+            msg = self._mav.odometry_encode(
+                stamp_us,
+                ODOMETRY_FRAME,
+                ODOMETRY_CHILD_FRAME,
+                pose.north_m,
+                pose.east_m,
+                pose.down_m,
+                (pose.q_w, pose.q_x, pose.q_y, pose.q_z),
+                nan,  # velocity and body rates: not measured (NaN: not fused)
+                nan,
+                nan,
+                nan,
+                nan,
+                nan,
+                UNKNOWN_COVARIANCE,
+                UNKNOWN_COVARIANCE,
+                0,
+                mavlink.MAV_ESTIMATOR_TYPE_MOCAP,
+                0,
+            )
+        elif message == "VISION_POSITION_ESTIMATE":
+            roll, pitch, yaw = pose.euler_rad()
+            msg = self._mav.vision_position_estimate_encode(
+                stamp_us,
+                pose.north_m,
+                pose.east_m,
+                pose.down_m,
+                roll,
+                pitch,
+                yaw,
+                UNKNOWN_COVARIANCE,
+                0,
+            )
+        else:
+            raise ValueError(f"unknown pose message {message!r}")
+        self._send(msg)
+        return stamp_us
+
+    async def send_global_origin(
+        self, *, latitude_deg: float, longitude_deg: float, altitude_m: float
+    ) -> None:
+        if not all(math.isfinite(v) for v in (latitude_deg, longitude_deg, altitude_m)):
+            raise ValueError("origin must be finite")
+        if self._target is None:
+            raise LinkError("NOT_CONNECTED", "send_global_origin")
+        self._send(
+            self._mav.set_gps_global_origin_encode(
+                self._target[0],
+                round(latitude_deg * 1e7),
+                round(longitude_deg * 1e7),
+                round(altitude_m * 1000.0),
+                0,
+            )
+        )
+        if not self._want_global_position:
+            # From now on GLOBAL_POSITION_INT is asked for with the other streams (again after
+            # an autopilot reboot): it shows whether the origin took effect.
+            self._want_global_position = True
+            if self.kind == "ardupilot":
+                try:
+                    await self._command_long(
+                        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        (
+                            float(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+                            1e6 / GLOBAL_POSITION_RATE_HZ,
+                        ),
+                        origin="set_message_interval(GLOBAL_POSITION_INT)",
+                    )
+                except LinkError as e:
+                    log.warning("stream_request_failed", msg_id=33, result=e.result)
 
     async def _command_long(self, command: int, params: tuple[float, ...], *, origin: str) -> None:
         if self._target is None:

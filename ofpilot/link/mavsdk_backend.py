@@ -33,7 +33,7 @@ from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeReports, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
-from ofpilot.messages import Attitude, Setpoint, VehicleState
+from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavsdk")
 
@@ -102,6 +102,7 @@ class MavsdkLink(TelemetryTopics):
         self._offboard: Any = None
         self._action: Any = None
         self._direct: Any = None  # MavlinkDirect, where available
+        self._mocap: Any = None  # the Mocap plugin, made on the first external pose
         self._reports = ModeReports("px4")
         self._subs: list[tuple[Callable[[Any], None], Any]] = []
         self._tasks: list[asyncio.Task[None]] = []
@@ -313,7 +314,7 @@ class MavsdkLink(TelemetryTopics):
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._mavsdk = self._system = self._telemetry = self._offboard = self._action = None
-        self._direct = None
+        self._direct = self._mocap = None
 
     # -- telemetry callbacks (on the loop) -------------------------------------------------
 
@@ -464,6 +465,74 @@ class MavsdkLink(TelemetryTopics):
             )
         except OffboardError as e:
             raise LinkError(e.result.name, "send_setpoint") from e
+
+    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+        """Through MAVSDK's Mocap plugin, which stamps the message on the autopilot's clock
+        itself (its TIMESYNC estimate) from a time on the companion's monotonic clock (its
+        steady clock): the capture time is handed over as that, whatever clock this link
+        was given. Returns that monotonic time, us."""
+        from mavsdk.plugins.mocap import (
+            AngleBody,
+            AngularVelocityBody,
+            Covariance,
+            Mocap,
+            MocapError,
+            Odometry,
+            PositionBody,
+            Quaternion,
+            SpeedBody,
+            VisionPositionEstimate,
+        )
+
+        if not pose.is_finite():
+            raise ValueError(f"external pose must be finite, got {pose!r}")
+        if self._system is None:
+            raise LinkError("NOT_CONNECTED", "send_external_pose")
+        if self._mocap is None:
+            self._mocap = Mocap(self._system)
+        age_s = max(0.0, self._clock() - pose.time_s)
+        stamp_us = max(1, round((time.monotonic() - age_s) * 1e6))  # 0 means "now"
+        position = PositionBody(pose.north_m, pose.east_m, pose.down_m)
+        unknown = Covariance([math.nan])
+        try:
+            if message == "ODOMETRY":
+                nan = math.nan
+                self._mocap.set_odometry(
+                    Odometry(
+                        stamp_us,
+                        Odometry.MavFrame.LOCAL_FRD,
+                        position,
+                        Quaternion(pose.q_w, pose.q_x, pose.q_y, pose.q_z),
+                        SpeedBody(nan, nan, nan),
+                        AngularVelocityBody(nan, nan, nan),
+                        unknown,
+                        unknown,
+                        0,
+                        Odometry.MavEstimatorType.MOCAP,
+                        0,
+                    )
+                )
+            else:
+                roll, pitch, yaw = pose.euler_rad()
+                self._mocap.set_vision_position_estimate(
+                    VisionPositionEstimate(
+                        stamp_us, position, AngleBody(roll, pitch, yaw), unknown, 0
+                    )
+                )
+        except MocapError as e:
+            raise LinkError(e.result.name, "send_external_pose") from e
+        return stamp_us
+
+    async def send_global_origin(
+        self, *, latitude_deg: float, longitude_deg: float, altitude_m: float
+    ) -> None:
+        raise LinkError(
+            "UNSUPPORTED", "send_global_origin", "PX4 flies on external pose without an origin"
+        )
+
+    @property
+    def global_position_known(self) -> bool:
+        return False  # not tracked: only ArduPilot (never on this backend) needs an origin
 
     async def _blocking(self, origin: str, fn: Callable[[], Any]) -> None:
         from mavsdk import MavsdkError

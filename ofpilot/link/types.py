@@ -12,7 +12,7 @@ from typing import Literal, Protocol
 
 from ofpilot.errors import OfpilotError
 from ofpilot.link.modes import AutopilotKind, mode_name
-from ofpilot.messages import Attitude, Setpoint, VehicleState
+from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 LandedKind = Literal["undefined", "on_ground", "in_air", "takeoff", "landing"]
 
@@ -186,6 +186,26 @@ class AutopilotLink(Protocol):
 
     async def send_setpoint(self, setpoint: Setpoint) -> None:
         """Send one position + yaw target in local NED (``ValueError`` if not finite)."""
+        ...
+
+    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+        """Relay one external pose to the autopilot's estimator as ``message`` (ODOMETRY or
+        VISION_POSITION_ESTIMATE), stamped with its capture time on the autopilot's clock;
+        returns that stamp, us (``ValueError`` if the pose is not finite, ``LinkError`` if it
+        cannot go out yet)."""
+        ...
+
+    async def send_global_origin(
+        self, *, latitude_deg: float, longitude_deg: float, altitude_m: float
+    ) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: the EKF origin of an autopilot without GPS (ArduPilot)."""
+        ...
+
+    @property
+    def global_position_known(self) -> bool:
+        """Whether the autopilot reports a global position: a GLOBAL_POSITION_INT with a
+        latitude or longitude, or its EKF origin (GPS_GLOBAL_ORIGIN), since the link last came
+        up (an autopilot that rebooted has lost an origin it was sent)."""
         ...
 
     async def set_mode(self, mode: str) -> None: ...
