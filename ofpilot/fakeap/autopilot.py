@@ -31,6 +31,14 @@ position targets are ignored outside GUIDED, never acknowledged and never expire
 type_mask stops the vehicle and holds; when the yaw bit is ignored the vehicle faces its
 direction of travel; takeoff (MAV_CMD_NAV_TAKEOFF) in GUIDED climbs to param7 m above home.
 
+External pose (motion capture), both personalities: ODOMETRY and VISION_POSITION_ESTIMATE
+are taken as the real ones take them -- counted and kept (``external_poses``), never
+acknowledged; the vehicle keeps flying on its own truth. ArduCopter's EKF origin: a
+SET_GPS_GLOBAL_ORIGIN before ``ekf_starts_after_s`` is lost (EKF3 not yet started), the first
+one after it sets the origin for good (answered with GPS_GLOBAL_ORIGIN) and GLOBAL_POSITION_INT
+(streamed when asked) shows latitude and longitude 0 until then. PX4 sends TIMESYNC requests
+at 10 Hz, as on its onboard link, and keeps the answers (``timesync_answers``).
+
 The vehicle is ``ofpilot.sim.vehicle.step``; this module adds what an autopilot adds around it:
 arming, modes, ground contact, land detection and the estimate's z drift.
 
@@ -110,6 +118,7 @@ _PX4_STREAM_INTERVALS_S = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.2,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: 2.0,  # PX4's 0.5 Hz default
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: 0.1,  # requests, 10 Hz on PX4's onboard link
 }
 _PX4_STATUS_PERIOD_S = 0.5
 """PX4 publishes vehicle_status at 2 Hz (and on every change); CURRENT_MODE follows it."""
@@ -155,6 +164,9 @@ class FakeAutopilotConfig:
     z_wander_period_s: float = 40.0
     arm_refused_for_s: float = 0.0
     """ArduPilot pre-arm checks: arming is refused (FAILED) for this long after start, s."""
+    ekf_starts_after_s: float = 0.0
+    """ArduPilot: SET_GPS_GLOBAL_ORIGIN before this long after start is lost (EKF3 has not
+    started), s."""
     vehicle: VehicleParams | None = None
     """None: the personality's own -- PX4: ``PX4_SIH_VEHICLE`` (PX4's cascade, as recorded);
     ArduPilot: the kinematic ``VehicleParams()``."""
@@ -198,6 +210,27 @@ class ReceivedSetpoint:
     vehicle_down_m: float = math.nan
 
 
+@dataclass(frozen=True, slots=True)
+class ReceivedPose:
+    """An ODOMETRY or VISION_POSITION_ESTIMATE as the fake took it (the fields as sent;
+    ODOMETRY's quaternion also as Euler angles)."""
+
+    time_s: float
+    """When it arrived, on the fake's clock (s since its start: its boot time)."""
+    message: str
+    stamp_us: int
+    """``time_usec`` (ODOMETRY) or ``usec`` (VISION_POSITION_ESTIMATE)."""
+    x_m: float
+    y_m: float
+    z_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    q: tuple[float, float, float, float] | None = None
+    frame_id: int | None = None
+    child_frame_id: int | None = None
+
+
 class FakeAutopilot:
     """Run with ``async with FakeAutopilot(cfg) as ap:``; faults are methods."""
 
@@ -237,6 +270,13 @@ class FakeAutopilot:
         changes ``mode`` and leaves this."""
         self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
         self.setpoints: list[ReceivedSetpoint] = []
+        self.external_poses: list[ReceivedPose] = []
+        self.origin: tuple[float, float, float] | None = None
+        """ArduPilot's EKF origin (latitude_deg, longitude_deg, altitude_m) once set."""
+        self.origin_messages = 0
+        """SET_GPS_GLOBAL_ORIGIN received (lost ones too)."""
+        self.timesync_answers: list[tuple[float, float]] = []
+        """(fake's time when the answer arrived, the answer's tc1 as s): PX4 personality."""
         self.heartbeats_from_companion = 0
         self.arm_refusals = 0
         self.heartbeat_log: list[tuple[float, str, bool]] = []
@@ -697,8 +737,91 @@ class FakeAutopilot:
             self._on_param_set(msg, ep)
         elif mtype == "TIMESYNC" and msg.tc1 == 0:
             self._reply(ep, self._sender.timesync_encode(int(self.now_s * 1e9), msg.ts1))
+        elif mtype == "TIMESYNC":
+            if self.personality == "px4":
+                self.timesync_answers.append((self.now_s, msg.tc1 / 1e9))
+        elif mtype in ("ODOMETRY", "VISION_POSITION_ESTIMATE"):
+            self._on_external_pose(msg)
+        elif mtype == "SET_GPS_GLOBAL_ORIGIN":
+            self._on_origin(msg, ep)
         elif mtype == "PING" and msg.target_system == 0:
             self._reply(ep, self._sender.ping_encode(msg.time_usec, msg.seq, src[0], src[1]))
+
+    def _on_external_pose(self, msg: Any) -> None:
+        if msg.get_type() == "ODOMETRY":
+            w, x, y, z = (float(v) for v in msg.q)
+            roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+            pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            pose = ReceivedPose(
+                self.now_s,
+                "ODOMETRY",
+                int(msg.time_usec),
+                msg.x,
+                msg.y,
+                msg.z,
+                roll,
+                pitch,
+                yaw,
+                (w, x, y, z),
+                int(msg.frame_id),
+                int(msg.child_frame_id),
+            )
+        else:
+            pose = ReceivedPose(
+                self.now_s,
+                "VISION_POSITION_ESTIMATE",
+                int(msg.usec),
+                msg.x,
+                msg.y,
+                msg.z,
+                msg.roll,
+                msg.pitch,
+                msg.yaw,
+            )
+        self.external_poses.append(pose)
+
+    def _on_origin(self, msg: Any, ep: Endpoint) -> None:
+        self.origin_messages += 1
+        if self.personality != "ardupilot" or self.origin is not None:
+            return  # ArduPilot keeps the first origin it could set
+        if self.now_s < self.config.ekf_starts_after_s:
+            log.info("origin_lost", reason="EKF not started")
+            return
+        self.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        log.info("origin_set", origin=self.origin)
+        self._reply(
+            ep,
+            self._sender.gps_global_origin_encode(
+                msg.latitude, msg.longitude, msg.altitude, int(self.now_s * 1e6)
+            ),
+        )
+
+    def _global_position(self, ms: int) -> Any:
+        """GLOBAL_POSITION_INT: 0, 0 until ArduPilot has an origin (as ArduCopter SITL)."""
+        tr = self.truth
+        lat = lon = 0
+        alt_mm = 0
+        if self.origin is not None:
+            lat0, lon0, alt0 = self.origin
+            lat_deg = lat0 + math.degrees(tr.north_m / 6_378_137.0)
+            lon_deg = lon0 + math.degrees(
+                tr.east_m / (6_378_137.0 * max(math.cos(math.radians(lat0)), 1e-6))
+            )
+            lat, lon = round(lat_deg * 1e7), round(lon_deg * 1e7)
+            alt_mm = round((alt0 - tr.down_m) * 1000.0)
+        rel_mm = round(-(tr.down_m - self.ground_down_m) * 1000.0)
+        return self._sender.global_position_int_encode(
+            ms,
+            lat,
+            lon,
+            alt_mm,
+            rel_mm,
+            round(tr.vn_m_s * 100),
+            round(tr.ve_m_s * 100),
+            round(tr.vd_m_s * 100),
+            round(math.degrees(wrap_pi(tr.yaw_rad)) % 360 * 100),
+        )
 
     def _on_position_target(self, msg: Any) -> None:
         if msg.target_system not in (0, 1) or msg.target_component not in (0, 1):
@@ -978,6 +1101,10 @@ class FakeAutopilot:
                 0,
                 mavlink.MAV_ESTIMATOR_TYPE_VISION,
             )
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return self._global_position(ms)
+        if msg_id == mavlink.MAVLINK_MSG_ID_TIMESYNC and self.personality == "px4":
+            return s.timesync_encode(0, int(now * 1e9))
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return s.sys_status_encode(0, 0, 0, 200, 12600, 500, 80, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
