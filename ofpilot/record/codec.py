@@ -24,6 +24,7 @@ from ofpilot.messages import (
     FlowSample,
     GuidanceOutput,
     Hold,
+    RelayedPose,
     Setpoint,
     VehicleState,
     Waypoint,
@@ -43,6 +44,8 @@ TOPIC_POSE = "/vehicle/pose"
 TOPIC_TF = "/tf"
 TOPIC_SETPOINT = "/setpoint"
 TOPIC_EVENT = "/events"
+TOPIC_RELAYED_POSE = "/pose/relayed"
+TOPIC_EXTERNAL_POSE = "/pose/external"
 
 # Reference frames (Foxglove 3D panel): the autopilot's local NED frame hangs under an ENU
 # "world" (z up, as the panel's grid expects); the body frame is FRD.
@@ -276,5 +279,9 @@ JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     TOPIC_SETPOINT: ("ofpilot.Setpoint", dataclass_schema(Setpoint, title="ofpilot.Setpoint")),
     TOPIC_EVENT: ("ofpilot.Event", EVENT_SCHEMA),
+    TOPIC_RELAYED_POSE: (
+        "ofpilot.RelayedPose",
+        dataclass_schema(RelayedPose, title="ofpilot.RelayedPose"),
+    ),
 }
 """Topic -> (schema name, JSON Schema) of every JSON channel."""

@@ -62,6 +62,6 @@ class RecordConfig(BaseModel):
         512,
         ge=1,
         description="Threaded recorder: high-rate records (frames, flow samples, telemetry, "
-        "setpoints) that may wait for the writer thread; beyond this new ones are dropped and "
-        "counted. Events, guidance ticks and metadata are never dropped.",
+        "setpoints, relayed poses) that may wait for the writer thread; beyond this new ones "
+        "are dropped and counted. Events, guidance ticks and metadata are never dropped.",
     )

@@ -30,6 +30,7 @@ from ofpilot.messages import (
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
+    RelayedPose,
     Setpoint,
     VehicleState,
     Waypoint,
@@ -132,6 +133,8 @@ def _decode_json(topic: str, data: bytes) -> Any:
             ),
             raw=d,
         )
+    if topic == codec.TOPIC_RELAYED_POSE:
+        return codec.from_dict(RelayedPose, d)
     if topic == codec.TOPIC_EVENT:
         return Event(float(d["time_s"]), str(d["name"]), dict(d.get("fields") or {}))
     if topic == codec.TOPIC_BODY_RATES:

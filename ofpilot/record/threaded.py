@@ -3,7 +3,8 @@
 Same writing methods as ``Recorder``; each call only stamps the record, copies any image and
 hands it to a queue without waiting, so it never blocks the caller. A writer thread encodes
 (JPEG/PNG/JSON) and writes. At most ``queue_size`` high-rate records (frames, prepared frames,
-flow samples, telemetry, setpoints) may wait; beyond that a new one is dropped and counted.
+flow samples, telemetry, setpoints, relayed poses) may wait; beyond that a new one is dropped
+and counted.
 The rare records (events, guidance ticks, metadata, waypoints, intrinsics) are never dropped.
 The writer reports drops as ``recorder.dropped`` events in the log, stamped with the time of
 the last dropped record (at most once per second of log time), and as a structlog warning.
@@ -29,6 +30,7 @@ from ofpilot.messages import (
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
+    RelayedPose,
     Setpoint,
     VehicleState,
     Waypoint,
@@ -39,9 +41,20 @@ from ofpilot.record.writer import Recorder
 log = structlog.get_logger("ofpilot.record")
 
 _STOP = object()
-_DROPPABLE = frozenset(("frame", "prepared_frame", "flow_sample", "telemetry", "setpoint"))
+_DROPPABLE = frozenset(
+    ("frame", "prepared_frame", "flow_sample", "telemetry", "setpoint", "relayed_pose")
+)
 _STAMPED = frozenset(
-    ("frame", "prepared_frame", "flow_sample", "guidance", "telemetry", "setpoint", "event")
+    (
+        "frame",
+        "prepared_frame",
+        "flow_sample",
+        "guidance",
+        "telemetry",
+        "setpoint",
+        "relayed_pose",
+        "event",
+    )
 )
 DROP_REPORT_INTERVAL_S = 1.0
 
@@ -282,6 +295,9 @@ class ThreadedRecorder:
 
     def setpoint(self, sp: Setpoint) -> None:
         self._submit("setpoint", (sp,), {})
+
+    def relayed_pose(self, pose: RelayedPose) -> None:
+        self._submit("relayed_pose", (pose,), {})
 
     def event(self, t_s: float, name: str, **fields: Any) -> None:
         self._submit("event", (t_s, name), dict(fields))

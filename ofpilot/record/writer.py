@@ -48,6 +48,7 @@ from ofpilot.messages import (
     CameraIntrinsics,
     FlowSample,
     GuidanceOutput,
+    RelayedPose,
     Setpoint,
     VehicleState,
     Waypoint,
@@ -70,6 +71,7 @@ _FOXGLOVE_TYPES: dict[str, Any] = {
     codec.TOPIC_OVERLAY: ImageAnnotations,
     codec.TOPIC_POSE: PoseInFrame,
     codec.TOPIC_TF: FrameTransform,
+    codec.TOPIC_EXTERNAL_POSE: PoseInFrame,
 }
 
 # NED (child) expressed in ENU "world" (parent): 180 deg about (1, 1, 0)/sqrt(2).
@@ -580,6 +582,25 @@ class Recorder:
             publish_ns=ns,
             log_ns=self._log_ns(ns, log_time_s),
         )
+
+    def relayed_pose(self, pose: RelayedPose, *, log_time_s: float | None = None) -> None:
+        """An external pose as relayed to the autopilot, on ``/pose/relayed`` (JSON, stamped
+        with its capture time) and as ``foxglove.PoseInFrame`` on ``/pose/external`` in the
+        local NED frame, beside the autopilot's own estimate on ``/vehicle/pose``."""
+        if not isinstance(pose, RelayedPose):
+            raise TypeError(f"relayed_pose expects a RelayedPose, got {type(pose).__name__}")
+        ns = codec.time_ns(pose.time_s)
+        log_ns = self._log_ns(ns, log_time_s)
+        self._write(codec.TOPIC_RELAYED_POSE, codec.dumps(pose), publish_ns=ns, log_ns=log_ns)
+        msg = PoseInFrame(
+            timestamp=_stamp(ns),
+            frame_id=codec.FRAME_NED,
+            pose=Pose(
+                position=Vector3(x=pose.north_m, y=pose.east_m, z=pose.down_m),
+                orientation=Quaternion(x=pose.q_x, y=pose.q_y, z=pose.q_z, w=pose.q_w),
+            ),
+        )
+        self._write(codec.TOPIC_EXTERNAL_POSE, msg.encode(), publish_ns=ns, log_ns=log_ns)
 
     def event(
         self, t_s: float, name: str, *, log_time_s: float | None = None, **fields: Any
