@@ -3,7 +3,9 @@
 camera -> prepare -> flow worker (own process) -> samples since the last tick -> guidance (1 Hz)
 -> latest-setpoint cell -> setpoint streamer (>= 10 Hz) -> autopilot, with telemetry from the
 autopilot into guidance, the flow's derotation (body rates) and its focus-of-expansion split
-(body velocity), and every stage written to the recorder.
+(body velocity), and every stage written to the recorder. With a ``[pose]`` source, external
+poses (motion capture) are relayed to the autopilot's estimator beside all this; when they
+stop the daemon holds (``ofpilot.pose.relay``).
 
 Shutdown: the trigger is an injected awaitable (``main`` wires SIGTERM/SIGINT to it; tests pass
 their own). When it fires, or any task fails, the tree is cancelled downwards: guidance stops,
@@ -43,9 +45,11 @@ from ofpilot.messages import (
     FlowSample,
     GuidanceOutput,
     Hold,
+    RelayedPose,
     VehicleState,
     Waypoint,
 )
+from ofpilot.pose.relay import PoseRelay
 
 log = structlog.get_logger("ofpilot.daemon")
 
@@ -73,6 +77,7 @@ class RecorderLike(Protocol):
     def telemetry(self, state: VehicleState) -> None: ...
     def setpoint(self, sp: Any) -> None: ...
     def event(self, t_s: float, name: str, **fields: Any) -> None: ...
+    def relayed_pose(self, pose: RelayedPose) -> None: ...
     def intrinsics(self, intrinsics: CameraIntrinsics) -> None: ...
     def metadata(self, name: str, data: Any) -> None: ...
     def waypoints(
@@ -145,6 +150,15 @@ class Daemon:
         self._climb_done = config.link.engage != "auto"
         self._engage_origin: VehicleState | None = None
         self.attitudes = AttitudeHistory()
+        self.pose_relay: PoseRelay | None = None
+        if config.pose.enabled:
+            self.pose_relay = PoseRelay(
+                config.pose,
+                link=link,
+                clock=clock,
+                recorder=recorder,
+                on_fault=self._on_pose_fault,
+            )
         self._sample_arrived = asyncio.Event()
         self._attitude_arrived = asyncio.Event()
         self.stopping = asyncio.Event()
@@ -181,6 +195,11 @@ class Daemon:
                 body_velocity=job.body_velocity,
                 attitude=job.attitude,
             )
+
+    def _on_pose_fault(self, active: bool, t_s: float, detail: dict[str, Any]) -> None:
+        """The external pose went stale (or came back): the engage machine holds, and stays
+        holding after poses return until the operator engages again."""
+        self.streamer.fault("pose_stale", active=active)
 
     def _on_flow_restart(self, t_s: float) -> None:
         if self.recorder is not None:
@@ -430,6 +449,8 @@ class Daemon:
                 tg.create_task(self._guidance(), name="guidance")
                 tg.create_task(self._events(), name="events")
                 tg.create_task(self._sent(), name="setpoints-log")
+                if self.pose_relay is not None:
+                    tg.create_task(self.pose_relay.run(), name="pose-relay")
         except* _ShutdownRequested:
             log.info("daemon_stopping", reason="shutdown requested")
         except* OfpilotError as failed:
@@ -454,6 +475,7 @@ class Daemon:
             holds=self.stats.holds,
             dropped_frames=self.flow.frames_dropped,
             setpoints=dict(self.streamer.sent_counts),
+            poses_relayed=self.pose_relay.sent if self.pose_relay is not None else None,
         )
         return rc
 

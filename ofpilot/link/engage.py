@@ -36,7 +36,8 @@ Rules (docs/design.md §4, SPEC §4 "what the engage rule must use"):
 * **Takeover**: the instant the mode leaves the offboard mode (or the vehicle disarms) no more
   guidance setpoints; then hold-here (the vehicle's current position, ``kind == "hold"``) if
   ``hold_after_takeover``, else silence.
-* **Faults** (telemetry stale or not finite, link lost) disengage and latch: hold until a fresh
+* **Faults** (telemetry stale or not finite, link lost, and those the daemon reports with
+  ``on_fault``, e.g. the external pose going stale) disengage and latch: hold until a fresh
   engage, i.e. an operator's switch whose both sides were seen after the fault.
 * While engaged: the guidance cell's command (relative to the pose at engage, unless
   ``setpoint_frame == "local"``), optionally re-projected from the current pose; a stale cell or
@@ -406,6 +407,12 @@ class EngageMachine:
         r = self._requested
         window = self.settings.failsafe_engage_block_s
         return r is not None and r[0] == mode and now - r[1] <= window
+
+    def on_fault(self, reason: str, *, active: bool, time_s: float) -> list[EngageEvent]:
+        """A fault of the daemon's that telemetry does not show (e.g. ``pose_stale``: the
+        external pose the autopilot flies on stopped). Active: disengage and hold, as for the
+        machine's own faults; cleared: the hold stays until a fresh engage."""
+        return self._fault(time_s, reason) if active else self._clear(time_s, reason)
 
     def on_link(
         self, *, time_s: float, connected: bool, since_s: float | None = None

@@ -109,6 +109,10 @@ class SetpointStreamer:
         """Guidance's latest decision (Command, Hold or Setpoint, in the guidance frame)."""
         self.machine.on_guidance(value, time_s=self._clock())
 
+    def fault(self, reason: str, *, active: bool) -> None:
+        """A fault the daemon found (``EngageMachine.on_fault``): holds from the next send."""
+        self._handle(self.machine.on_fault(reason, active=active, time_s=self._clock()))
+
     def guidance_pose(self, state: VehicleState) -> VehicleState:
         """``state`` (local frame) as guidance must see it: relative to the pose at engage."""
         return self.machine.to_guidance_frame(state)
