@@ -254,12 +254,26 @@ class ArduPilotProcess(AutopilotProcess):
 
     boot_speedup = 10
     """Times real time until the ground station sets SIM_SPEEDUP to 1 (``sitl start``: 1)."""
+    HOME = "-35.363262,149.165237,584,0"
+    """SITL's home: latitude, longitude (deg), altitude (m AMSL), heading (deg)."""
+
+    def __init__(
+        self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
+    ) -> None:
+        super().__init__(name, instance, workdir, world=world)
+        self.params: dict[str, float] = {}
+        """Parameters on top of copter.parm, as a second defaults file (set before ``start``;
+        they hold from boot, so ones that need a reboot, like VISO_TYPE, work)."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         root = ardupilot_dir()
         n = self.instance
-        defaults = root / "Tools" / "autotest" / "default_params" / "copter.parm"
-        home = "-35.363262,149.165237,584,0"
+        defaults = str(root / "Tools" / "autotest" / "default_params" / "copter.parm")
+        if self.params:
+            extra = self.workdir / "ofpilot.parm"
+            extra.write_text("".join(f"{k} {v:g}\n" for k, v in self.params.items()))
+            defaults += f",{extra}"
+        home = self.HOME
         self._spawn(
             [
                 str(root / "build" / "sitl" / "bin" / "arducopter"),
@@ -270,7 +284,7 @@ class ArduPilotProcess(AutopilotProcess):
                 "--serial0",
                 "tcp:0",
                 "--defaults",
-                str(defaults),
+                defaults,
                 "-I",
                 str(n),
                 "--home",
