@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==25.3"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[mocap]" \
+		|| echo "motioncapture did not install: pose.source = 'motioncapture' is unavailable"
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -33,7 +33,7 @@ _LOG_EVERY = 50
 def import_motioncapture() -> Any:
     """The ``motioncapture`` module, or a ``PoseError`` saying how to install it."""
     try:
-        import motioncapture  # type: ignore[import-not-found]  # optional extra
+        import motioncapture  # the optional extra
     except ImportError as e:
         raise PoseError(
             "pose source motioncapture: the motioncapture package is not installed "
