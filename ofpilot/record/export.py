@@ -16,6 +16,7 @@ CSV_NAMES = {
     codec.TOPIC_TELEMETRY: "vehicle_state.csv",
     codec.TOPIC_SETPOINT: "setpoint.csv",
     codec.TOPIC_EVENT: "events.csv",
+    codec.TOPIC_RELAYED_POSE: "relayed_pose.csv",
 }
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from ofpilot.messages import ExternalPose
 from ofpilot.pose.relay import relayed
 from ofpilot.record import LogReader, Recorder, ThreadedRecorder
+from ofpilot.record.export import export_csv
 from ofpilot.record.config import RecordConfig
 
 
@@ -35,3 +36,7 @@ def test_relayed_poses_round_trip(tmp_path: Path) -> None:
     assert (msg.pose.position.x, msg.pose.position.z) == (2.0, -1.5)
     events = [e.value for e in reader.entries(["/events"])]
     assert [e.name for e in events] == ["pose.stale"]
+    counts = export_csv(reader, tmp_path / "csv")
+    assert counts["relayed_pose.csv"] == 50
+    header = (tmp_path / "csv" / "relayed_pose.csv").read_text().splitlines()[0].split(",")
+    assert {"time_s", "sent_s", "stamp_us", "north_m", "yaw_rad"} <= set(header)
