@@ -330,8 +330,7 @@ class RelayedPose:
     ``time_s`` / ``received_s`` as in ``ExternalPose``; ``sent_s`` when it was handed to the
     link (daemon clock). ``stamp_us`` is the time field the message carried (ODOMETRY
     ``time_usec``, VISION_POSITION_ESTIMATE ``usec``): the capture time on the autopilot's
-    clock, microseconds since its boot (MAVSDK backend: on the companion's monotonic clock,
-    which MAVSDK maps onto the autopilot's itself).
+    clock, microseconds since its boot.
     """
 
     time_s: float

@@ -229,6 +229,13 @@ class ReceivedPose:
     q: tuple[float, float, float, float] | None = None
     frame_id: int | None = None
     child_frame_id: int | None = None
+    estimator_type: int | None = None
+    """ODOMETRY: PX4's EKF2 fuses VISION / VIO (and UNKNOWN, NAIVE) ones only; MOCAP ones go
+    to another topic that EKF2 does not read."""
+    velocity_m_s: tuple[float, float, float] | None = None
+    """ODOMETRY's vx, vy, vz (NaN: not measured, not fused)."""
+    covariance0: float = math.nan
+    """The first pose covariance entry (NaN: unknown, the autopilot uses its parameters)."""
 
 
 class FakeAutopilot:
@@ -766,6 +773,9 @@ class FakeAutopilot:
                 (w, x, y, z),
                 int(msg.frame_id),
                 int(msg.child_frame_id),
+                int(msg.estimator_type),
+                (float(msg.vx), float(msg.vy), float(msg.vz)),
+                float(msg.pose_covariance[0]),
             )
         else:
             pose = ReceivedPose(
@@ -778,6 +788,7 @@ class FakeAutopilot:
                 msg.roll,
                 msg.pitch,
                 msg.yaw,
+                covariance0=float(msg.covariance[0]),
             )
         self.external_poses.append(pose)
 

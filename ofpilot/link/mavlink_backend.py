@@ -84,6 +84,9 @@ ODOMETRY_FRAME = mavlink.MAV_FRAME_LOCAL_FRD
 ODOMETRY_CHILD_FRAME = mavlink.MAV_FRAME_BODY_FRD
 # Unknown covariance: NaN first (the autopilot then uses its own noise parameters).
 UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20
+# PX4 hands ODOMETRY to EKF2 only as VISION (or VIO): as MOCAP it goes to a topic EKF2 does
+# not read (mavlink_receiver.cpp, v1.16). ArduPilot does not look at the field.
+ODOMETRY_ESTIMATOR = mavlink.MAV_ESTIMATOR_TYPE_VISION
 _MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
 _SPOOF_LOG_PERIOD_S = 5.0
 
@@ -534,7 +537,7 @@ class MavlinkLink(TelemetryTopics):
                 UNKNOWN_COVARIANCE,
                 UNKNOWN_COVARIANCE,
                 0,
-                mavlink.MAV_ESTIMATOR_TYPE_MOCAP,
+                ODOMETRY_ESTIMATOR,
                 0,
             )
         elif message == "VISION_POSITION_ESTIMATE":

@@ -64,6 +64,9 @@ MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAVLINK_MSG_ID_CURRENT_MODE = 436
+MAV_FRAME_LOCAL_FRD = 20
+MAV_FRAME_BODY_FRD = 12
+MAV_ESTIMATOR_TYPE_VISION = 2  # PX4 hands ODOMETRY to EKF2 only as VISION / VIO
 CURRENT_MODE_RATE_HZ = 5.0
 
 
@@ -102,7 +105,6 @@ class MavsdkLink(TelemetryTopics):
         self._offboard: Any = None
         self._action: Any = None
         self._direct: Any = None  # MavlinkDirect, where available
-        self._mocap: Any = None  # the Mocap plugin, made on the first external pose
         self._reports = ModeReports("px4")
         self._subs: list[tuple[Callable[[Any], None], Any]] = []
         self._tasks: list[asyncio.Task[None]] = []
@@ -314,7 +316,7 @@ class MavsdkLink(TelemetryTopics):
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._mavsdk = self._system = self._telemetry = self._offboard = self._action = None
-        self._direct = self._mocap = None
+        self._direct = None
 
     # -- telemetry callbacks (on the loop) -------------------------------------------------
 
@@ -467,59 +469,74 @@ class MavsdkLink(TelemetryTopics):
             raise LinkError(e.result.name, "send_setpoint") from e
 
     async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
-        """Through MAVSDK's Mocap plugin, which stamps the message on the autopilot's clock
-        itself (its TIMESYNC estimate) from a time on the companion's monotonic clock (its
-        steady clock): the capture time is handed over as that, whatever clock this link
-        was given. Returns that monotonic time, us."""
-        from mavsdk.plugins.mocap import (
-            AngleBody,
-            AngularVelocityBody,
-            Covariance,
-            Mocap,
-            MocapError,
-            Odometry,
-            PositionBody,
-            Quaternion,
-            SpeedBody,
-            VisionPositionEstimate,
-        )
+        """Through MavlinkDirect (libmav encodes it), stamped with the capture time on PX4's
+        clock as this link maps it from the attitude stamps. Not MAVSDK's Mocap plugin: it
+        sends ODOMETRY as estimator type MOCAP, which PX4 does not hand to EKF2. MAVSDK
+        answers PX4's TIMESYNC in PX4's own time base once it has synchronised, so PX4 keeps
+        these stamps (before that it stamps the poses on arrival)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 
         if not pose.is_finite():
             raise ValueError(f"external pose must be finite, got {pose!r}")
         if self._system is None:
             raise LinkError("NOT_CONNECTED", "send_external_pose")
-        if self._mocap is None:
-            self._mocap = Mocap(self._system)
-        age_s = max(0.0, self._clock() - pose.time_s)
-        stamp_us = max(1, round((time.monotonic() - age_s) * 1e6))  # 0 means "now"
-        position = PositionBody(pose.north_m, pose.east_m, pose.down_m)
-        unknown = Covariance([math.nan])
+        if self._direct is None:
+            raise LinkError(
+                "UNSUPPORTED",
+                "send_external_pose",
+                "this MAVSDK has no MavlinkDirect plugin: use link.backend = 'pymavlink'",
+            )
+        offset = self._remote_clock.offset_s
+        if not math.isfinite(offset):
+            raise LinkError("NOT_READY", "send_external_pose", "no attitude from PX4 yet")
+        stamp_us = max(0, round((pose.time_s - offset) * 1e6))
+        unknown = [None] + [0.0] * 20  # null: NaN, unknown (PX4 uses its noise parameters)
+        fields: dict[str, object]
+        if message == "ODOMETRY":
+            fields = {
+                "time_usec": stamp_us,
+                "frame_id": MAV_FRAME_LOCAL_FRD,
+                "child_frame_id": MAV_FRAME_BODY_FRD,
+                "x": pose.north_m,
+                "y": pose.east_m,
+                "z": pose.down_m,
+                "q": [pose.q_w, pose.q_x, pose.q_y, pose.q_z],
+                # velocity and body rates: not measured (null: NaN, not fused)
+                **dict.fromkeys(("vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")),
+                "pose_covariance": unknown,
+                "velocity_covariance": unknown,
+                "reset_counter": 0,
+                "estimator_type": MAV_ESTIMATOR_TYPE_VISION,
+                "quality": 0,
+            }
+        elif message == "VISION_POSITION_ESTIMATE":
+            roll, pitch, yaw = pose.euler_rad()
+            fields = {
+                "usec": stamp_us,
+                "x": pose.north_m,
+                "y": pose.east_m,
+                "z": pose.down_m,
+                "roll": roll,
+                "pitch": pitch,
+                "yaw": yaw,
+                "covariance": unknown,
+                "reset_counter": 0,
+            }
+        else:
+            raise ValueError(f"unknown pose message {message!r}")
+        sysid = int(self._system.get_system_id())
         try:
-            if message == "ODOMETRY":
-                nan = math.nan
-                self._mocap.set_odometry(
-                    Odometry(
-                        stamp_us,
-                        Odometry.MavFrame.LOCAL_FRD,
-                        position,
-                        Quaternion(pose.q_w, pose.q_x, pose.q_y, pose.q_z),
-                        SpeedBody(nan, nan, nan),
-                        AngularVelocityBody(nan, nan, nan),
-                        unknown,
-                        unknown,
-                        0,
-                        Odometry.MavEstimatorType.MOCAP,
-                        0,
-                    )
+            self._direct.send_message(
+                MavlinkMessage(
+                    message,
+                    self.config.system_id,
+                    self.config.component_id,
+                    sysid,
+                    MAV_COMP_ID_AUTOPILOT1,
+                    json.dumps(fields),
                 )
-            else:
-                roll, pitch, yaw = pose.euler_rad()
-                self._mocap.set_vision_position_estimate(
-                    VisionPositionEstimate(
-                        stamp_us, position, AngleBody(roll, pitch, yaw), unknown, 0
-                    )
-                )
-        except MocapError as e:
+            )
+        except MavlinkDirectError as e:
             raise LinkError(e.result.name, "send_external_pose") from e
         return stamp_us
 

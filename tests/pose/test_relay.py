@@ -80,6 +80,10 @@ async def test_px4_gets_odometry_in_its_frame_at_the_rate_stamped_on_its_clock(
     assert rate <= source_rate * 1.05
     assert {p.message for p in got} == {"ODOMETRY"}
     assert {(p.frame_id, p.child_frame_id) for p in got} == {(20, 12)}  # LOCAL_FRD, BODY_FRD
+    # VISION: PX4 hands MOCAP odometry to a topic EKF2 does not read. Velocity not measured.
+    assert {p.estimator_type for p in got} == {2}
+    assert all(p.velocity_m_s is not None and all(map(math.isnan, p.velocity_m_s)) for p in got)
+    assert all(math.isnan(p.covariance0) for p in got)
     # ENU (x 0.5..1.5, y 2, z 1.5 up, facing +x = east) as NED: north = y, east = x, down = -z.
     for p in got:
         assert p.x_m == pytest.approx(2.0)
@@ -206,12 +210,12 @@ async def test_no_pose_at_all_is_stale_from_the_start(
     assert ap.external_poses == []
 
 
-async def test_through_mavsdk_px4_gets_odometry_stamped_by_mavsdk(
+async def test_through_mavsdk_px4_gets_the_same_odometry(
     px4: tuple[FakeAutopilot, LinkConfig],
 ) -> None:
     ap, link_cfg = px4
     cfg = link_cfg.model_copy(update={"backend": "mavsdk"})
-    async with relaying(cfg, {"rate_hz": 50.0}) as (_link, relay, _s, _rec, faults):
+    async with relaying(cfg, {"rate_hz": 50.0}) as (_link, relay, _s, rec, faults):
         await wait_until(lambda: len(ap.external_poses) >= 30, 8.0, "poses through MAVSDK")
     got = ap.external_poses
     assert {p.message for p in got} == {"ODOMETRY"}
@@ -219,6 +223,12 @@ async def test_through_mavsdk_px4_gets_odometry_stamped_by_mavsdk(
         assert (p.x_m, p.z_m) == pytest.approx((2.0, -1.5))
         assert p.yaw_rad == pytest.approx(math.pi / 2, abs=1e-6)
     assert {(p.frame_id, p.child_frame_id) for p in got} == {(20, 12)}  # LOCAL_FRD, BODY_FRD
-    assert all(p.stamp_us > 0 for p in got)
+    assert {p.estimator_type for p in got} == {2}  # VISION, which EKF2 reads
+    assert all(p.velocity_m_s is not None and all(map(math.isnan, p.velocity_m_s)) for p in got)
+    # Stamped on PX4's clock (from the attitude stamps), a little before arrival.
+    ages = [p.time_s - p.stamp_us / 1e6 for p in got]
+    assert min(ages) >= -0.005, min(ages)
+    assert statistics.median(ages) <= 0.05, statistics.median(ages)
+    assert {p.stamp_us for p in got} <= {p.stamp_us for p in rec.poses}
     assert faults == []
     assert relay.sent >= len(got)
