@@ -185,6 +185,14 @@ class Px4Process(AutopilotProcess):
     18600+N -> 14650+N.
     """
 
+    def __init__(
+        self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
+    ) -> None:
+        super().__init__(name, instance, workdir, world=world)
+        self.params: dict[str, float] = {}
+        """Parameters set at startup (``PX4_PARAM_<NAME>``, applied before the modules start,
+        so ones that need a reboot work); set before ``start``."""
+
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         root = px4_dir()
         build = root / "build" / "px4_sitl_default"
@@ -198,6 +206,7 @@ class Px4Process(AutopilotProcess):
             PX4_SIM_MODEL="sihsim_quadx",
             PX4_PARAM_COM_OBL_RC_ACT="5",  # offboard loss: Hold (the default descends)
         )
+        env.update({f"PX4_PARAM_{k}": f"{v:g}" for k, v in self.params.items()})
         self._spawn(
             [str(build / "bin" / "px4"), "-d", str(build / "etc"), "-i", str(n), "-w", str(rootfs)],
             cwd=rootfs,
@@ -241,6 +250,18 @@ class Px4Process(AutopilotProcess):
                 )
             time.sleep(0.5)
         return Ports(f"udp://:{14540 + n}", f"udpin:127.0.0.1:{gcs_remote}", system_id=n + 1)
+
+    def shell(self, module: str, *args: str) -> subprocess.CompletedProcess[str]:
+        """Run ``px4-<module> --instance N args...`` against this running instance (PX4's own
+        shell commands: ``listener``, ``param``, ``mavlink stream`` ...)."""
+        build = px4_dir() / "build" / "px4_sitl_default"
+        return subprocess.run(
+            [str(build / "bin" / f"px4-{module}"), "--instance", str(self.instance), *args],
+            cwd=self.workdir / "px4-rootfs",
+            capture_output=True,
+            text=True,
+            check=False,
+        )
 
 
 class ArduPilotProcess(AutopilotProcess):
