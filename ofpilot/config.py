@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import codecs
 import importlib.util
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,6 +27,7 @@ from ofpilot.pose.config import PoseConfig
 from ofpilot.record.config import RecordConfig
 
 ENV_PREFIX = "OFPILOT_"
+_NAMES_ITS_FIELD = re.compile(r"^[a-z_]+(\.[a-z_]+)+: ")
 
 
 class OfpilotConfig(BaseModel):
@@ -89,6 +91,10 @@ def format_validation_error(err: ValidationError, *, origin: str, prefix: str = 
     for e in err.errors():
         loc = ".".join([*([prefix] if prefix else []), *(str(p) for p in e["loc"])]) or "(root)"
         msg = e["msg"].removeprefix("Value error, ")
+        if loc == "(root)" and _NAMES_ITS_FIELD.match(msg):
+            # A check across sections names its own field; the input is the whole file.
+            lines.append(f"{origin}: {msg}")
+            continue
         got = repr(e.get("input"))
         if len(got) > 60:
             got = got[:57] + "..."

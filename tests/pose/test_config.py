@@ -122,3 +122,12 @@ def test_environment_reaches_the_pose_section(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setenv("OFPILOT_POSE__UDP__PORT", "15123")
     c = load_config()
     assert c.pose.udp.port == 15123
+
+
+def test_a_check_across_sections_names_its_field_in_one_line(tmp_path: Path) -> None:
+    f = write(tmp_path, '[pose]\nsource = "udp-json"\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(f, use_environment=False)
+    [line] = str(err.value).splitlines()
+    assert line.startswith(f"{f}: pose.origin_latitude_deg: ArduPilot")
+    assert "(root)" not in line
