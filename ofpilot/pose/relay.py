@@ -1,9 +1,9 @@
 """The pose relay: external poses from the source to the autopilot's estimator.
 
 One task in the daemon's tree (its own small task group: receive, send, and for ArduPilot
-the EKF origin). Each pose goes out once, as soon as it arrives unless that is sooner than
-one period (``rate_hz``) after the last one sent, stamped with its capture time on the
-autopilot's clock (the link maps it), and is logged as sent (``/pose/relayed``).
+the EKF origin). Each pose goes out once, as it arrives, at most ``rate_hz`` a second on
+average (``PoseGate``: a faster source is thinned, never delayed), stamped with its capture
+time on the autopilot's clock (the link maps it), and is logged as sent (``/pose/relayed``).
 
 Faults: no fresh pose for ``stale_s`` -> ``pose.stale`` (logged, an MCAP event) and the
 ``on_fault`` callback, which the daemon wires to the engage machine: it disengages and holds
@@ -187,7 +187,7 @@ class PoseRelay:
                 sent=self.sent,
                 not_sent=self.not_sent,
                 rejected=dict(self.rejected()),
-                superseded=self.gate.superseded,
+                skipped=self.gate.skipped,
                 faults=self.faults,
             )
 

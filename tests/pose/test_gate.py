@@ -3,39 +3,49 @@
 from __future__ import annotations
 
 import itertools
+import random
 
 import pytest
 
 from ofpilot.messages import ExternalPose
-from ofpilot.pose.gate import PoseGate
+from ofpilot.pose.gate import BURST, PoseGate
 
 
 def pose(t: float) -> ExternalPose:
     return ExternalPose(t, t + 0.002, t, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0)
 
 
-def test_a_faster_source_is_capped_at_the_rate_and_the_newest_pose_goes_out() -> None:
+def test_a_faster_source_is_thinned_to_the_rate_each_pose_sent_as_it_arrives() -> None:
     g = PoseGate(rate_hz=50.0, stale_s=0.5, start_s=0.0)
-    sent: list[ExternalPose] = []
-    t = 0.0
-    for i in range(200):  # 200 Hz for 1 s, the sender checking on every arrival
+    sent: list[tuple[float, ExternalPose]] = []
+    for i in range(200):  # 200 Hz for 1 s, the sender looking on every arrival
         t = i * 0.005
         g.offer(pose(t))
-        p = g.take(t + 0.002)
+        p = g.take(t + 0.001)
         if p is not None:
-            sent.append(p)
-        # and when the gate says the held pose's turn comes, before the next arrival
-        nxt = g.next_check_s(t + 0.002)
-        if nxt < t + 0.005:
-            p = g.take(nxt)
-            if p is not None:
-                sent.append(p)
-    assert 48 <= len(sent) <= 51
-    times = [p.time_s for p in sent]
+            sent.append((t + 0.001, p))
+        assert g.take(t + 0.004) is None  # looked at: never sent later
+    assert 49 <= len(sent) <= 52
+    times = [p.time_s for _, p in sent]
     assert len(set(times)) == len(times)  # never a pose twice
-    gaps = [b - a for a, b in itertools.pairwise(times)]
-    assert min(gaps) >= 0.02 - 1e-9
-    assert g.superseded > 100
+    assert all(at - p.time_s <= 0.0011 for at, p in sent)  # sent on arrival, never held
+    # No more than the rate in any stretch: n poses take at least (n - BURST) periods.
+    for i, j in itertools.combinations(range(len(times)), 2):
+        assert times[j] - times[i] >= (j - i - BURST) * 0.02 - 0.006
+    assert g.skipped == 200 - len(sent)
+
+
+def test_a_source_at_the_rate_with_jitter_is_relayed_whole_and_at_once() -> None:
+    g = PoseGate(rate_hz=100.0, stale_s=0.5, start_s=0.0)
+    rng = random.Random(3)
+    sent = 0
+    for i in range(1, 501):  # 100 Hz, +-3 ms of jitter
+        t = i * 0.01 + rng.uniform(-0.003, 0.003)
+        g.offer(pose(t))
+        if g.take(t) is not None:
+            sent += 1
+    assert sent == 500
+    assert g.skipped == 0
 
 
 def test_a_slower_source_is_relayed_pose_by_pose_never_twice() -> None:

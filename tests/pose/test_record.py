@@ -8,8 +8,8 @@ from pathlib import Path
 from ofpilot.messages import ExternalPose
 from ofpilot.pose.relay import relayed
 from ofpilot.record import LogReader, Recorder, ThreadedRecorder
-from ofpilot.record.export import export_csv
 from ofpilot.record.config import RecordConfig
+from ofpilot.record.export import export_csv
 
 
 def test_relayed_poses_round_trip(tmp_path: Path) -> None:
