@@ -23,7 +23,14 @@ SIH by tests/fakeap/test_px4_recordings.py, numbers in docs/design.md):
 * the vehicle is ``PX4_SIH_VEHICLE`` (PX4's cascade as recorded: lag, overshoot, tilt) with
   ``PX4_SIH_NOISE`` (the hold wanders ~0.3 m, the attitude jitters) unless the config names
   another; AUTO.TAKEOFF climbs at MPC_TKO_SPEED and AUTO.LAND descends at MPC_LAND_SPEED;
-* the local z estimate wanders +-0.3 m (a slow seeded drift), so "z at rest" is not 0.
+* the local z estimate wanders +-0.3 m (a slow seeded drift), so "z at rest" is not 0;
+* its ground truth: HIL_STATE_QUATERNION as PX4 SIH builds it (the true attitude quaternion
+  and body rates, latitude / longitude 1e-7 deg, altitude mm, NED velocity cm/s, ``time_usec``
+  0), only while SET_MESSAGE_INTERVAL asks for it (PX4 does not stream it on the offboard
+  link); the local frame's origin as GPS_GLOBAL_ORIGIN once at start and on
+  MAV_CMD_REQUEST_MESSAGE. The reported pose differs from it by the z wander, the attitude
+  jitter and, when configured, a fixed offset and white noise (``estimate_offset_m``,
+  ``estimate_noise_m``).
 
 ArduCopter personality (observed on ArduCopter 4.7-dev SITL): TCP server on 5760; nothing but
 HEARTBEAT is streamed until SET_MESSAGE_INTERVAL asks; modes STABILIZE 0, GUIDED 4, LAND 9;
@@ -70,6 +77,7 @@ from ofpilot.link.modes import (
     px4_mode_name,
     px4_mode_of,
 )
+from ofpilot.link.truth import GlobalOrigin, global_from_local
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import (
     PX4_SIH_NOISE,
@@ -178,6 +186,16 @@ class FakeAutopilotConfig:
     hover_noise: HoverNoiseParams | None = None
     """None: ``PX4_SIH_NOISE`` when the vehicle is the PX4 personality's own, else none (a
     named vehicle flies clean unless noise is named too)."""
+    estimate_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """A fixed error of the reported position (north, east, down), m, on top of the z wander:
+    the estimate is the truth plus this. The vehicle flies its setpoints in the reported
+    frame, as an autopilot flies its estimate."""
+    estimate_noise_m: float = 0.0
+    """SD of white noise on each reported position coordinate (LOCAL_POSITION_NED, ODOMETRY),
+    drawn per message, m."""
+    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    """The local frame's origin (latitude deg, longitude deg, altitude AMSL m): PX4 SIH's
+    default SIH_LOC_LAT0 / SIH_LOC_LON0 and a field's altitude."""
 
     def vehicle_params(self) -> VehicleParams:
         """The vehicle this config flies."""
@@ -253,6 +271,9 @@ class FakeAutopilot:
         self.personality = cfg.personality
         self._clock = clock or time.monotonic
         self._rng = random.Random(cfg.seed)
+        self._estimate_rng = random.Random(cfg.seed + 2)
+        self._origin = GlobalOrigin(*cfg.origin)
+        self._origin_sent = False
         self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
         self.vehicle = cfg.vehicle_params()
         noise = cfg.hover_noise_params()
@@ -313,6 +334,7 @@ class FakeAutopilot:
         # injected faults
         self._drop_until = -math.inf
         self._stall_until = -math.inf
+        self._truth_stall_until = -math.inf
         self._drop_setpoints_until = -math.inf
         self._nan_until = -math.inf
         self._reject_modes: dict[str, int] = {}
@@ -410,6 +432,11 @@ class FakeAutopilot:
         self._stall_until = self.now_s + duration_s
         log.warning("fault_telemetry_stall", duration_s=duration_s)
 
+    def stall_ground_truth(self, duration_s: float) -> None:
+        """Stop HIL_STATE_QUATERNION for ``duration_s``; all else flows."""
+        self._truth_stall_until = self.now_s + duration_s
+        log.warning("fault_ground_truth_stall", duration_s=duration_s)
+
     def inject_nan(self, duration_s: float) -> None:
         """Report NaN position and attitude for ``duration_s``."""
         self._nan_until = self.now_s + duration_s
@@ -471,6 +498,12 @@ class FakeAutopilot:
         return cfg.z_wander_m * math.sin(
             2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase
         )
+
+    def _estimate_error_m(self, t: float) -> tuple[float, float, float]:
+        """Reported minus true position (north, east, down) at ``t``, m, without the white
+        noise: the configured offset and the z wander."""
+        n, e, d = self.config.estimate_offset_m
+        return n, e, d + self._z_bias_m(t)
 
     def _judge(self, now: float) -> None:
         """The referee: the true pose against the judged world (docs: ``judge_world``)."""
@@ -550,7 +583,7 @@ class FakeAutopilot:
 
     def _fly(self, dt: float, now: float) -> None:
         tr = self.truth
-        bias = self._z_bias_m(now)
+        err_n, err_e, bias = self._estimate_error_m(now)
         sp: Setpoint | None
         if not self.armed:
             self.truth = _at_rest(tr, now)
@@ -564,7 +597,7 @@ class FakeAutopilot:
             if self._face_travel:
                 dn, de = t.north_m - tr.north_m, t.east_m - tr.east_m
                 yaw = math.atan2(de, dn) if math.hypot(dn, de) > 0.2 else tr.yaw_rad
-            sp = Setpoint(now, t.north_m, t.east_m, t.down_m - bias, yaw)
+            sp = Setpoint(now, t.north_m - err_n, t.east_m - err_e, t.down_m - bias, yaw)
         elif mode in ("AUTO.LAND", "LAND"):
             h = self._hold_here(tr)
             down = self.ground_down_m + 1.0
@@ -585,7 +618,11 @@ class FakeAutopilot:
                     self._set_mode("AUTO.LOITER", by="takeoff_done")
                 else:  # ArduCopter GUIDED takeoff done: hold there as the guided target
                     self._target = Setpoint(
-                        now, h.north_m, h.east_m, self._takeoff_down_m + bias, h.yaw_rad
+                        now,
+                        h.north_m + err_n,
+                        h.east_m + err_e,
+                        self._takeoff_down_m + bias,
+                        h.yaw_rad,
                     )
                 self._takeoff_down_m = None
                 # The landed state leaves TAKEOFF now: report it on this tick (one phase of
@@ -886,8 +923,9 @@ class FakeAutopilot:
             return
         n, e, d = msg.x, msg.y, msg.z
         if msg.coordinate_frame in (7, 9):  # offsets from the current position
-            bias = self._z_bias_m(now)
-            n, e, d = self.truth.north_m + n, self.truth.east_m + e, self.truth.down_m + bias + d
+            err_n, err_e, err_d = self._estimate_error_m(now)
+            tr = self.truth
+            n, e, d = tr.north_m + err_n + n, tr.east_m + err_e + e, tr.down_m + err_d + d
         self._face_travel = bool(msg.type_mask & _IGNORE_YAW)
         self._target = Setpoint(now, n, e, d, msg.yaw if math.isfinite(msg.yaw) else 0.0)
         self._takeoff_down_m = None
@@ -1057,7 +1095,15 @@ class FakeAutopilot:
         tr = self.truth
         ms = int(now * 1000) & 0xFFFFFFFF
         nan = now < self._nan_until
-        z = tr.down_m + self._z_bias_m(now)
+        if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.personality == "px4":
+            return self._ground_truth_message(tr)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.personality == "px4":
+            o = self._origin
+            return s.gps_global_origin_encode(
+                round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1e3), 0
+            )
+        if msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY):
+            x, y, z = self._reported_position(tr, now)
         if msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ODOMETRY):
             tr = self._attitude_reported(tr)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
@@ -1075,9 +1121,7 @@ class FakeAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if nan:
                 return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
-            return s.local_position_ned_encode(
-                ms, tr.north_m, tr.east_m, z, tr.vn_m_s, tr.ve_m_s, tr.vd_m_s
-            )
+            return s.local_position_ned_encode(ms, x, y, z, tr.vn_m_s, tr.ve_m_s, tr.vd_m_s)
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
             cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
@@ -1092,13 +1136,12 @@ class FakeAutopilot:
             c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
             vx, vy = c * tr.vn_m_s + sn * tr.ve_m_s, -sn * tr.vn_m_s + c * tr.ve_m_s
             cov = [math.nan] + [0.0] * 20
-            x = math.nan if nan else tr.north_m
             return s.odometry_encode(
                 int(now * 1e6),
                 mavlink.MAV_FRAME_LOCAL_NED,
                 mavlink.MAV_FRAME_BODY_FRD,
-                x,
-                tr.east_m,
+                math.nan if nan else x,
+                y,
                 z,
                 q,
                 vx,
@@ -1143,6 +1186,54 @@ class FakeAutopilot:
             )
         return None
 
+    def _reported_position(self, tr: TruthState, now: float) -> tuple[float, float, float]:
+        """The position LOCAL_POSITION_NED / ODOMETRY report: the truth plus the estimate's
+        error and, when configured, a fresh draw of its white noise."""
+        err_n, err_e, err_d = self._estimate_error_m(now)
+        sd = self.config.estimate_noise_m
+        if sd > 0.0:
+            g = self._estimate_rng.gauss
+            err_n, err_e, err_d = err_n + g(0.0, sd), err_e + g(0.0, sd), err_d + g(0.0, sd)
+        return tr.north_m + err_n, tr.east_m + err_e, tr.down_m + err_d
+
+    def _ground_truth_message(self, tr: TruthState) -> Any:
+        """HIL_STATE_QUATERNION from the true state, with PX4's scalings and its empty
+        ``time_usec``."""
+        lat, lon, alt = global_from_local(
+            self._origin, north_m=tr.north_m, east_m=tr.east_m, down_m=tr.down_m
+        )
+        cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
+        cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
+        cr, sr = math.cos(tr.roll_rad / 2), math.sin(tr.roll_rad / 2)
+        q = [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+
+        def cm_s(v: float) -> int:
+            return max(-32768, min(32767, round(v * 100.0)))
+
+        return self._sender.hil_state_quaternion_encode(
+            0,
+            q,
+            tr.roll_rate_rad_s,
+            tr.pitch_rate_rad_s,
+            tr.yaw_rate_rad_s,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1e3),
+            cm_s(tr.vn_m_s),
+            cm_s(tr.ve_m_s),
+            cm_s(tr.vd_m_s),
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+
     def _send_once(self, ep: Endpoint, msg_id: int) -> bool:
         msg = self._message(msg_id, self.now_s)
         if msg is None:
@@ -1156,9 +1247,16 @@ class FakeAutopilot:
             self._broadcast(self._heartbeat())
             if self._endpoints and self._endpoints[0].enabled:
                 self.heartbeat_log.append((now, self.mode, self.armed))
+        if not self._origin_sent and self.personality == "px4":
+            # PX4 sends the origin once it has one, and again only when it moves.
+            self._origin_sent = True
+            self._broadcast(self._message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, now))
         stalled = now < self._stall_until
+        truth_stalled = now < self._truth_stall_until
         for msg_id, interval in list(self._intervals.items()):
             if stalled and msg_id in _TELEMETRY_IDS:
+                continue
+            if truth_stalled and msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 continue
             if now >= self._next_send.get(msg_id, 0.0):
                 if msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
@@ -1179,9 +1277,11 @@ class FakeAutopilot:
     # -- observation helpers (tests) -------------------------------------------------------
 
     def reported_pose(self) -> tuple[float, float, float, float]:
-        """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them."""
+        """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them
+        (without the white noise of ``estimate_noise_m``, and the attitude jitter)."""
         tr = self.truth
-        return tr.north_m, tr.east_m, tr.down_m + self._z_bias_m(self.now_s), wrap_pi(tr.yaw_rad)
+        err_n, err_e, err_d = self._estimate_error_m(self.now_s)
+        return tr.north_m + err_n, tr.east_m + err_e, tr.down_m + err_d, wrap_pi(tr.yaw_rad)
 
 
 def _at_rest(tr: TruthState, now: float, **kw: float) -> TruthState:

@@ -39,12 +39,17 @@ __all__ = [
 
 @asynccontextmanager
 async def open_link(
-    config: LinkConfig, *, clock: Callable[[], float] = time.monotonic
+    config: LinkConfig,
+    *,
+    clock: Callable[[], float] = time.monotonic,
+    ground_truth: bool = False,
 ) -> AsyncIterator[AutopilotLink]:
     """Connect to the autopilot ``config`` describes and yield the link.
 
     With ``backend = "auto"`` PX4 is driven through MAVSDK and ArduPilot through pymavlink;
-    with ``autopilot = "auto"`` the kind is read from the first heartbeat first.
+    with ``autopilot = "auto"`` the kind is read from the first heartbeat first. With
+    ``ground_truth`` the link asks a simulating autopilot for its ground truth and publishes
+    it (``AutopilotLink.ground_truths``).
     """
     backend = config.backend
     kind = config.autopilot
@@ -58,8 +63,8 @@ async def open_link(
     if backend == "mavsdk":
         from ofpilot.link.mavsdk_backend import MavsdkLink
 
-        link = MavsdkLink(resolved, clock=clock)
+        link = MavsdkLink(resolved, clock=clock, ground_truth=ground_truth)
     else:
-        link = MavlinkLink(resolved, clock=clock)
+        link = MavlinkLink(resolved, clock=clock, ground_truth=ground_truth)
     async with link:
         yield link

@@ -5,6 +5,10 @@ request/acknowledge bookkeeping. Nothing from pymavlink leaves it.
 
 The dialect is pymavlink's ``all`` (ardupilotmega plus development): pymavlink 2.4 has
 CURRENT_MODE (436) only there, and ``ardupilotmega`` would drop it as an unknown message.
+With ``ground_truth=True`` the link asks for the simulator's ground truth (HIL_STATE_QUATERNION
+at ``GROUND_TRUTH_RATE_HZ``, and the local frame's origin, GPS_GLOBAL_ORIGIN) and publishes it on
+``ground_truths`` in the local frame (``ofpilot.link.truth``).
+
 Each sender address gets its own parser, and only frames from the address the autopilot's
 first heartbeat came from count (``SourceLatch``): a second sender claiming its system id is
 dropped, counted (``spoofed_frames``) and never answered.
@@ -33,6 +37,7 @@ from ofpilot.link.modes import (
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.transport import SourceLatch, Transport, make_transport
+from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
 from ofpilot.link.types import (
     LandedKind,
     LandedStatus,
@@ -87,6 +92,8 @@ UNKNOWN_COVARIANCE = (math.nan,) + (0.0,) * 20
 # PX4 hands ODOMETRY to EKF2 only as VISION (or VIO): as MOCAP it goes to a topic EKF2 does
 # not read (mavlink_receiver.cpp, v1.16). ArduPilot does not look at the field.
 ODOMETRY_ESTIMATOR = mavlink.MAV_ESTIMATOR_TYPE_VISION
+ORIGIN_REQUEST_PERIOD_S = 2.0
+"""Ground truth without a known origin: ask for GPS_GLOBAL_ORIGIN again at most this often, s."""
 _MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
 _SPOOF_LOG_PERIOD_S = 5.0
 
@@ -108,9 +115,17 @@ class MavlinkLink(TelemetryTopics):
         The ``[link]`` section.
     clock
         Monotonic clock, s; stamps every telemetry item.
+    ground_truth
+        Ask for the simulator's ground truth and publish it (module docstring).
     """
 
-    def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: LinkConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        ground_truth: bool = False,
+    ) -> None:
         super().__init__()
         self.config = config
         self._clock = clock
@@ -136,6 +151,10 @@ class MavlinkLink(TelemetryTopics):
         self._want_global_position = False  # asked for GLOBAL_POSITION_INT (origin checks)
         self._global_known = False
         self.timesync_answered = 0
+        self.ground_truth = ground_truth
+        self.truth_track = GroundTruthTrack()
+        self._origin_asked_s = -math.inf
+        self._origin_task: asyncio.Task[None] | None = None
 
     def _new_mav(self) -> Any:
         mav = mavlink.MAVLink(
@@ -215,10 +234,11 @@ class MavlinkLink(TelemetryTopics):
         await self._shutdown()
 
     async def _shutdown(self) -> None:
-        if self._rerequest is not None:
-            self._rerequest.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._rerequest
+        for task in (self._rerequest, self._origin_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -238,7 +258,8 @@ class MavlinkLink(TelemetryTopics):
 
     async def _request_streams(self) -> None:
         """ArduPilot streams nothing until asked (SET_MESSAGE_INTERVAL, acknowledged); PX4
-        is asked for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ``."""
+        is asked for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ``; with ``ground_truth`` both
+        for HIL_STATE_QUATERNION and the local frame's origin."""
         rate = self.config.telemetry_rate_hz
         streams: tuple[tuple[int, float], ...] = (
             (
@@ -252,6 +273,9 @@ class MavlinkLink(TelemetryTopics):
         )
         if self._want_global_position and self.kind == "ardupilot":
             streams += ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, GLOBAL_POSITION_RATE_HZ),)
+        if self.ground_truth:
+            streams += ((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, GROUND_TRUTH_RATE_HZ),)
+            await self._request_origin()
         for msg_id, hz in streams:
             try:
                 await self._command_long(
@@ -261,6 +285,46 @@ class MavlinkLink(TelemetryTopics):
                 )
             except LinkError as e:
                 log.warning("stream_request_failed", msg_id=msg_id, result=e.result)
+
+    async def _request_origin(self) -> None:
+        """MAV_CMD_REQUEST_MESSAGE(GPS_GLOBAL_ORIGIN): PX4 sends it by itself only when the
+        origin is set or moves, so a link that came up later has to ask."""
+        self._origin_asked_s = self._clock()
+        try:
+            await self._command_long(
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                (float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),),
+                origin="request_message(GPS_GLOBAL_ORIGIN)",
+            )
+        except LinkError as e:  # no origin yet (no position fix): asked again later
+            log.debug("origin_request_failed", result=e.result)
+
+    def _on_ground_truth(self, msg: Any, now: float) -> None:
+        track = self.truth_track
+        if track.origin is None:
+            busy = self._origin_task is not None and not self._origin_task.done()
+            if not busy and now - self._origin_asked_s >= ORIGIN_REQUEST_PERIOD_S:
+                self._origin_asked_s = now
+                self._origin_task = asyncio.create_task(
+                    self._request_origin(), name="link-origin-request"
+                )
+            return
+        q = msg.attitude_quaternion
+        state = track.update(
+            received_s=now,
+            attitude_quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            rollspeed=float(msg.rollspeed),
+            pitchspeed=float(msg.pitchspeed),
+            yawspeed=float(msg.yawspeed),
+            lat=int(msg.lat),
+            lon=int(msg.lon),
+            alt=int(msg.alt),
+            vx=int(msg.vx),
+            vy=int(msg.vy),
+            vz=int(msg.vz),
+        )
+        if state is not None:
+            self._truths.publish(state)
 
     # -- receive ---------------------------------------------------------------------------
 
@@ -398,8 +462,23 @@ class MavlinkLink(TelemetryTopics):
                 self._note_global_position()
         elif mtype == "GPS_GLOBAL_ORIGIN":
             self._note_global_position()
+            origin = GlobalOrigin.from_mavlink(
+                latitude_e7=int(msg.latitude),
+                longitude_e7=int(msg.longitude),
+                altitude_mm=int(msg.altitude),
+            )
+            if self.truth_track.set_origin(origin):
+                log.info(
+                    "local_origin",
+                    lat_deg=origin.lat_deg,
+                    lon_deg=origin.lon_deg,
+                    alt_m=origin.alt_m,
+                )
         elif mtype == "TIMESYNC":
             self._answer_timesync(msg, now)
+        elif mtype == "HIL_STATE_QUATERNION":
+            if self.ground_truth:
+                self._on_ground_truth(msg, now)
         elif mtype == "EXTENDED_SYS_STATE":
             self._landed.publish(LandedStatus(now, _LANDED.get(msg.landed_state, "undefined")))
         elif mtype == "COMMAND_ACK":

@@ -12,6 +12,10 @@ Telemetry ``flight_mode`` / ``armed`` carry neither, and are the fallback where 
 is missing. MavlinkDirect hands over no sender address: which UDP peer a frame came from, and
 so a second sender claiming system id 1, is MAVSDK's own business on this backend (the
 pymavlink backend latches the autopilot's address and drops such frames).
+
+With ``ground_truth=True`` HIL_STATE_QUATERNION and GPS_GLOBAL_ORIGIN come through MavlinkDirect
+too (asked for as the pymavlink backend asks; MAVSDK's Telemetry ``ground_truth`` carries the
+position only), each stamped on MAVSDK's receiving thread, before the hand-over to the loop.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from ofpilot.link.config import LinkConfig
 from ofpilot.link.modes import AutopilotKind
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
+from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeReports, ModeStatus
 from ofpilot.link.url import mavsdk_url, parse_url
 from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
@@ -63,11 +68,16 @@ _mavsdk_log_routed = False
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
 MAVLINK_MSG_ID_CURRENT_MODE = 436
 MAV_FRAME_LOCAL_FRD = 20
 MAV_FRAME_BODY_FRD = 12
 MAV_ESTIMATOR_TYPE_VISION = 2  # PX4 hands ODOMETRY to EKF2 only as VISION / VIO
+MAVLINK_MSG_ID_HIL_STATE_QUATERNION = 115
+MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN = 49
 CURRENT_MODE_RATE_HZ = 5.0
+ORIGIN_REQUEST_PERIOD_S = 2.0
+"""Ground truth without a known origin: ask for GPS_GLOBAL_ORIGIN again at most this often, s."""
 
 
 def _route_mavsdk_log() -> None:
@@ -93,10 +103,19 @@ def _route_mavsdk_log() -> None:
 class MavsdkLink(TelemetryTopics):
     """An ``AutopilotLink`` to PX4 through MAVSDK."""
 
-    def __init__(self, config: LinkConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: LinkConfig,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        ground_truth: bool = False,
+    ) -> None:
         super().__init__()
         self.config = config
         self._clock = clock
+        self.ground_truth = ground_truth
+        self.truth_track = GroundTruthTrack()
+        self._origin_asked_s = -math.inf
         self._url = mavsdk_url(parse_url(config.url))
         self._loop: asyncio.AbstractEventLoop | None = None
         self._mavsdk: Any = None
@@ -181,8 +200,8 @@ class MavsdkLink(TelemetryTopics):
         self._action = Action(system)
         self._direct = self._open_direct(system)
         self._subscribe()
-        # The health loop also asks for CURRENT_MODE, each time the link comes up (a rebooted
-        # PX4 is back at its 0.5 Hz default).
+        # The health loop also asks for CURRENT_MODE (and the ground truth), each time the
+        # link comes up (a rebooted PX4 is back at its defaults).
         self._tasks.append(asyncio.create_task(self._health_loop(), name="mavsdk-health"))
         log.info(
             "link_connected",
@@ -207,8 +226,40 @@ class MavsdkLink(TelemetryTopics):
             )
             return None
 
-    async def _request_current_mode(self) -> None:
-        """Ask PX4 for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ`` (0.5 Hz by default)."""
+    async def _request_streams(self) -> None:
+        """Ask PX4 for CURRENT_MODE at ``CURRENT_MODE_RATE_HZ`` (0.5 Hz by default) and, with
+        ``ground_truth``, for HIL_STATE_QUATERNION and the local frame's origin."""
+        await self._direct_command(
+            MAV_CMD_SET_MESSAGE_INTERVAL,
+            float(MAVLINK_MSG_ID_CURRENT_MODE),
+            1e6 / CURRENT_MODE_RATE_HZ,
+            what=MAVLINK_MSG_ID_CURRENT_MODE,
+        )
+        if self.ground_truth:
+            await self._direct_command(
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                float(MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+                1e6 / GROUND_TRUTH_RATE_HZ,
+                what=MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+            )
+            await self._request_origin()
+
+    async def _request_origin(self) -> None:
+        """GPS_GLOBAL_ORIGIN: PX4 sends it by itself only when the origin is set or moves."""
+        self._origin_asked_s = self._clock()
+        await self._direct_command(
+            MAV_CMD_REQUEST_MESSAGE,
+            float(MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
+            0.0,
+            what=MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+            quiet=True,  # refused while there is no origin yet: asked again later
+        )
+
+    async def _direct_command(
+        self, command: int, param1: float, param2: float, *, what: int, quiet: bool = False
+    ) -> None:
+        """One COMMAND_LONG to the autopilot through MavlinkDirect; a refusal or no answer is
+        logged (``stream_request_failed``, naming the message id ``what``), never raised."""
         from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
 
         system, direct = self._system, self._direct
@@ -218,17 +269,17 @@ class MavsdkLink(TelemetryTopics):
         fields = {
             "target_system": sysid,
             "target_component": MAV_COMP_ID_AUTOPILOT1,
-            "command": MAV_CMD_SET_MESSAGE_INTERVAL,
+            "command": command,
             "confirmation": 0,
-            "param1": float(MAVLINK_MSG_ID_CURRENT_MODE),
-            "param2": 1e6 / CURRENT_MODE_RATE_HZ,
+            "param1": param1,
+            "param2": param2,
             "param3": 0.0,
             "param4": 0.0,
             "param5": 0.0,
             "param6": 0.0,
             "param7": 0.0,
         }
-        command = MavlinkMessage(
+        message = MavlinkMessage(
             "COMMAND_LONG",
             self.config.system_id,
             self.config.component_id,
@@ -246,19 +297,20 @@ class MavsdkLink(TelemetryTopics):
         def on_ack(result: Any, ack: Any, _user: Any) -> None:  # on MAVSDK's thread
             loop.call_soon_threadsafe(resolve, (result, ack))
 
+        warn = log.debug if quiet else log.warning
         # Asynchronous, so that closing the link never waits for (or races) a blocked call.
-        direct.send_command_async(command, on_ack)
+        direct.send_command_async(message, on_ack)
         try:
             result, ack = await asyncio.wait_for(done, 10.0)
             ok = result == MavlinkDirectResult.SUCCESS  # a final COMMAND_ACK came
             mav_result = json.loads(ack.fields_json).get("result") if ok else None
         except (TimeoutError, ValueError, TypeError, AttributeError) as e:
-            log.warning("stream_request_failed", msg_id=MAVLINK_MSG_ID_CURRENT_MODE, error=str(e))
+            warn("stream_request_failed", msg_id=what, error=str(e))
             return
         if mav_result != 0:
-            log.warning(
+            warn(
                 "stream_request_failed",
-                msg_id=MAVLINK_MSG_ID_CURRENT_MODE,
+                msg_id=what,
                 result=getattr(result, "name", result),
                 mav_result=mav_result,
             )
@@ -280,18 +332,33 @@ class MavsdkLink(TelemetryTopics):
             ("attitude_angular_velocity_body", self._on_rates),
             ("landed_state", self._on_landed),
         ]
+
+        def stamped(fn: Callable[[Any, float], None]) -> Callable[[Any, Any], None]:
+            def cb(data: Any, _user: Any) -> None:  # on MAVSDK's thread: stamp the arrival
+                loop.call_soon_threadsafe(fn, data, self._clock())
+
+            return cb
+
         direct = self._direct
         if direct is None:
             pairs += [("flight_mode", self._on_flight_mode), ("armed", self._on_armed)]
+            if self.ground_truth:
+                log.warning("ground_truth_unavailable", reason="no MavlinkDirect in this MAVSDK")
         for name, fn in pairs:
             handle = getattr(tel, f"subscribe_{name}")(threadsafe(fn))
             self._subs.append((getattr(tel, f"unsubscribe_{name}"), handle))
         if direct is not None:
-            for message, fn in (
-                ("HEARTBEAT", self._on_raw_heartbeat),
-                ("CURRENT_MODE", self._on_raw_current_mode),
-            ):
-                handle = direct.subscribe_message(message, threadsafe(fn))
+            raw: list[tuple[str, Callable[[Any, Any], None]]] = [
+                ("HEARTBEAT", threadsafe(self._on_raw_heartbeat)),
+                ("CURRENT_MODE", threadsafe(self._on_raw_current_mode)),
+            ]
+            if self.ground_truth:
+                raw += [
+                    ("HIL_STATE_QUATERNION", stamped(self._on_raw_ground_truth)),
+                    ("GPS_GLOBAL_ORIGIN", threadsafe(self._on_raw_origin)),
+                ]
+            for message, cb in raw:
+                handle = direct.subscribe_message(message, cb)
                 self._subs.append((direct.unsubscribe_message, handle))
 
     async def __aexit__(
@@ -427,6 +494,58 @@ class MavsdkLink(TelemetryTopics):
         if item is not None:
             self._modes.publish(item)
 
+    def _on_raw_origin(self, msg: Any) -> None:
+        f = self._raw_fields(msg)
+        if f is None:
+            return
+        try:
+            origin = GlobalOrigin.from_mavlink(
+                latitude_e7=int(f["latitude"]),
+                longitude_e7=int(f["longitude"]),
+                altitude_mm=int(f["altitude"]),
+            )
+        except (KeyError, TypeError, ValueError):
+            self.bad_frames += 1
+            return
+        if self.truth_track.set_origin(origin):
+            log.info(
+                "local_origin", lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=origin.alt_m
+            )
+
+    def _on_raw_ground_truth(self, msg: Any, received_s: float) -> None:
+        f = self._raw_fields(msg)
+        if f is None:
+            return
+        track = self.truth_track
+        if track.origin is None:
+            if received_s - self._origin_asked_s >= ORIGIN_REQUEST_PERIOD_S:
+                self._origin_asked_s = received_s
+                self._tasks = [t for t in self._tasks if not t.done()]
+                self._tasks.append(
+                    asyncio.create_task(self._request_origin(), name="mavsdk-origin-request")
+                )
+            return
+        try:
+            q = [float(v) for v in f["attitude_quaternion"]]
+            state = track.update(
+                received_s=received_s,
+                attitude_quaternion=(q[0], q[1], q[2], q[3]),
+                rollspeed=float(f["rollspeed"]),
+                pitchspeed=float(f["pitchspeed"]),
+                yawspeed=float(f["yawspeed"]),
+                lat=int(f["lat"]),
+                lon=int(f["lon"]),
+                alt=int(f["alt"]),
+                vx=int(f["vx"]),
+                vy=int(f["vy"]),
+                vz=int(f["vz"]),
+            )
+        except (KeyError, TypeError, ValueError, IndexError):
+            self.bad_frames += 1
+            return
+        if state is not None:
+            self._truths.publish(state)
+
     def _on_landed(self, state: Any) -> None:
         self._landed.publish(LandedStatus(self._clock(), _LANDED.get(state.name, "undefined")))
 
@@ -444,7 +563,7 @@ class MavsdkLink(TelemetryTopics):
             if came_up and self._direct is not None:
                 self._tasks = [t for t in self._tasks if not t.done()]
                 self._tasks.append(
-                    asyncio.create_task(self._request_current_mode(), name="mavsdk-current-mode")
+                    asyncio.create_task(self._request_streams(), name="mavsdk-streams")
                 )
             await asyncio.sleep(0.1)
 

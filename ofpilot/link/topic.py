@@ -65,7 +65,7 @@ class Topic(Generic[T]):
 
 
 class TelemetryTopics:
-    """The five telemetry streams every backend publishes, and the subscriptions the
+    """The telemetry streams every backend publishes, and the subscriptions the
     ``AutopilotLink`` protocol promises on them (a base class of both backends)."""
 
     def __init__(self) -> None:
@@ -77,12 +77,16 @@ class TelemetryTopics:
         self._landed: Topic[LandedStatus] = Topic("landed")
         self._health: Topic[LinkHealth] = Topic("link_health")
         self._attitudes: Topic[Attitude] = Topic("attitude", depth=256)
+        self._truths: Topic[VehicleState] = Topic("ground_truth", depth=128)
 
     def vehicle_states(self) -> AsyncIterator[VehicleState]:
         return self._states.subscribe()
 
     def attitudes(self) -> AsyncIterator[Attitude]:
         return self._attitudes.subscribe()
+
+    def ground_truths(self) -> AsyncIterator[VehicleState]:
+        return self._truths.subscribe()
 
     def mode_statuses(self) -> AsyncIterator[ModeStatus]:
         return self._modes.subscribe()
@@ -118,7 +122,8 @@ class TelemetryTopics:
 
     def _close_topics(self) -> None:
         """End every subscription (the backend is closing)."""
-        for topic in (self._states, self._attitudes, self._modes, self._landed, self._health):
+        topics = (self._states, self._attitudes, self._truths, self._modes, self._landed)
+        for topic in (*topics, self._health):
             topic.close()
 
 

@@ -174,6 +174,12 @@ class AutopilotLink(Protocol):
         autopilot's sample time on the local clock, ``ofpilot.link.timesync``)."""
         ...
 
+    def ground_truths(self) -> AsyncIterator[VehicleState]:
+        """The simulator's ground truth in the local frame (``ofpilot.link.truth``), stamped
+        with its arrival time, when the link was opened with ``ground_truth=True`` and the
+        autopilot sends it (PX4 SIH); nothing otherwise."""
+        ...
+
     def mode_statuses(self) -> AsyncIterator[ModeStatus]:
         """One item per autopilot heartbeat and (PX4) per CURRENT_MODE (``ModeReports``)."""
         ...
