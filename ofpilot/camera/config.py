@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -78,6 +79,16 @@ class CameraConfig(BaseModel):
     mount_pitch_deg: float = Field(
         0.0, ge=-90, le=90, description="Camera mount pitch, degrees, positive nose-up."
     )
+    sim_pose: Literal["estimate", "truth"] = Field(
+        "estimate",
+        description="A 'sim:WORLD' source renders the world from: 'estimate', the pose the "
+        "autopilot reports (LOCAL_POSITION_NED + ATTITUDE, its estimator's); 'truth', the "
+        "simulator's ground truth (PX4 SIH: HIL_STATE_QUATERNION, asked for by the link), as "
+        "a real camera sees the real world while guidance flies the estimate. PX4 SIH's "
+        "estimate jitters 0.7-1.6 cm rms per 8 Hz frame against its motion, which a camera "
+        "rendered from it sees as flow. With 'truth' no frame is rendered while the truth is "
+        "missing.",
+    )
 
     @field_validator("distortion")
     @classmethod
@@ -92,6 +103,15 @@ class CameraConfig(BaseModel):
         if not all(math.isfinite(c) for c in v):
             raise ValueError("distortion coefficients must be finite")
         return v
+
+    @model_validator(mode="after")
+    def _sim_pose_needs_a_rendered_source(self) -> CameraConfig:
+        if self.sim_pose != "estimate" and not self.source.startswith("sim:"):
+            raise ValueError(
+                f"sim_pose = {self.sim_pose!r} is for a rendered camera (source 'sim:WORLD'); "
+                f"a real camera ({self.source!r}) sees what it sees"
+            )
+        return self
 
     @model_validator(mode="after")
     def _calibration_consistent(self) -> CameraConfig:

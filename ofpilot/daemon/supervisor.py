@@ -5,7 +5,9 @@ camera -> prepare -> flow worker (own process) -> samples since the last tick ->
 autopilot into guidance, the flow's derotation (body rates) and its focus-of-expansion split
 (body velocity), and every stage written to the recorder. With a ``[pose]`` source, external
 poses (motion capture) are relayed to the autopilot's estimator beside all this; when they
-stop the daemon holds (``ofpilot.pose.relay``).
+stop the daemon holds (``ofpilot.pose.relay``). With a rendered camera that renders from the
+simulator's ground truth (``camera.sim_pose = "truth"``) the link is asked for it and the truth
+is recorded too (``/vehicle/truth``); guidance and derotation keep the reported pose.
 
 Shutdown: the trigger is an injected awaitable (``main`` wires SIGTERM/SIGINT to it; tests pass
 their own). When it fires, or any task fails, the tree is cancelled downwards: guidance stops,
@@ -75,6 +77,7 @@ class RecorderLike(Protocol):
     def flow_sample(self, sample: FlowSample) -> None: ...
     def guidance(self, output: Any, *, samples: Any = None, vehicle: Any = None) -> None: ...
     def telemetry(self, state: VehicleState) -> None: ...
+    def truth(self, state: VehicleState) -> None: ...
     def setpoint(self, sp: Any) -> None: ...
     def event(self, t_s: float, name: str, **fields: Any) -> None: ...
     def relayed_pose(self, pose: RelayedPose) -> None: ...
@@ -297,6 +300,13 @@ class Daemon:
             if self.recorder is not None:
                 self.recorder.telemetry(state)
 
+    async def _truth(self) -> None:
+        """The simulator's ground truth, when the link brings it, into the log: a flight can
+        be judged from it afterwards."""
+        async for state in self.link.ground_truths():
+            if self.recorder is not None:
+                self.recorder.truth(state)
+
     async def _events(self) -> None:
         async for e in self.streamer.subscribe_events():
             if self.recorder is not None:
@@ -444,6 +454,7 @@ class Daemon:
                 tg.create_task(self.streamer.run(), name="streamer")
                 tg.create_task(self.flow.run(), name="flow-worker")
                 tg.create_task(self._telemetry(), name="telemetry")
+                tg.create_task(self._truth(), name="ground-truth")
                 tg.create_task(self._attitude_stream(), name="attitude")
                 tg.create_task(self._camera(), name="camera")
                 tg.create_task(self._guidance(), name="guidance")
@@ -503,8 +514,15 @@ async def _bounded(daemon: Daemon, shutdown: Awaitable[object], *, timeout_s: fl
         await asyncio.gather(task, stopping, return_exceptions=True)
 
 
+def wants_ground_truth(config: OfpilotConfig) -> bool:
+    """Whether the camera renders from the simulator's ground truth (the link must ask)."""
+    cam = config.camera
+    return cam.source.startswith("sim:") and cam.sim_pose == "truth"
+
+
 def default_camera(config: OfpilotConfig, link: AutopilotLink, clock: Clock) -> FrameSource:
-    """The configured camera: ``sim:WORLD`` renders the world from the reported pose."""
+    """The configured camera: ``sim:WORLD`` renders the world from the reported pose or the
+    simulator's ground truth (``camera.sim_pose``)."""
     cam = config.camera
     if cam.source.startswith("sim:"):
         from ofpilot.camera.rendered import RenderedCamera
@@ -531,7 +549,9 @@ async def run_daemon(
     recorder: RecorderLike | None = None,
 ) -> int:
     """Connect, fly until ``shutdown``, hold, close the log. Returns the exit code."""
-    factory = link_factory or (lambda: open_link(config.link, clock=clock))
+    factory = link_factory or (
+        lambda: open_link(config.link, clock=clock, ground_truth=wants_ground_truth(config))
+    )
     try:
         async with factory() as link:
             cam = camera if camera is not None else default_camera(config, link, clock)

@@ -40,6 +40,7 @@ TOPIC_OVERLAY = "/flow/overlay"
 TOPIC_GUIDANCE = "/guidance/output"
 TOPIC_WAYPOINTS = "/guidance/waypoints"
 TOPIC_TELEMETRY = "/vehicle/state"
+TOPIC_TRUTH = "/vehicle/truth"
 TOPIC_POSE = "/vehicle/pose"
 TOPIC_TF = "/tf"
 TOPIC_SETPOINT = "/setpoint"
@@ -274,6 +275,10 @@ JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     TOPIC_GUIDANCE: ("ofpilot.GuidanceOutput", GUIDANCE_SCHEMA),
     TOPIC_WAYPOINTS: ("ofpilot.Waypoints", WAYPOINTS_SCHEMA),
     TOPIC_TELEMETRY: (
+        "ofpilot.VehicleState",
+        dataclass_schema(VehicleState, title="ofpilot.VehicleState"),
+    ),
+    TOPIC_TRUTH: (
         "ofpilot.VehicleState",
         dataclass_schema(VehicleState, title="ofpilot.VehicleState"),
     ),

@@ -14,6 +14,7 @@ CSV_NAMES = {
     codec.TOPIC_FLOW: "flow_sample.csv",
     codec.TOPIC_GUIDANCE: "guidance.csv",
     codec.TOPIC_TELEMETRY: "vehicle_state.csv",
+    codec.TOPIC_TRUTH: "vehicle_truth.csv",
     codec.TOPIC_SETPOINT: "setpoint.csv",
     codec.TOPIC_EVENT: "events.csv",
     codec.TOPIC_RELAYED_POSE: "relayed_pose.csv",

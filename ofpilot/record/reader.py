@@ -116,7 +116,7 @@ def _decode_json(topic: str, data: bytes) -> Any:
     d = codec.loads(data)
     if topic == codec.TOPIC_FLOW:
         return codec.from_dict(FlowSample, d)
-    if topic == codec.TOPIC_TELEMETRY:
+    if topic in (codec.TOPIC_TELEMETRY, codec.TOPIC_TRUTH):
         return codec.from_dict(VehicleState, d)
     if topic == codec.TOPIC_SETPOINT:
         return codec.from_dict(Setpoint, d)

@@ -42,7 +42,7 @@ log = structlog.get_logger("ofpilot.record")
 
 _STOP = object()
 _DROPPABLE = frozenset(
-    ("frame", "prepared_frame", "flow_sample", "telemetry", "setpoint", "relayed_pose")
+    ("frame", "prepared_frame", "flow_sample", "telemetry", "truth", "setpoint", "relayed_pose")
 )
 _STAMPED = frozenset(
     (
@@ -51,6 +51,7 @@ _STAMPED = frozenset(
         "flow_sample",
         "guidance",
         "telemetry",
+        "truth",
         "setpoint",
         "relayed_pose",
         "event",
@@ -292,6 +293,9 @@ class ThreadedRecorder:
 
     def telemetry(self, state: VehicleState) -> None:
         self._submit("telemetry", (state,), {})
+
+    def truth(self, state: VehicleState) -> None:
+        self._submit("truth", (state,), {})
 
     def setpoint(self, sp: Setpoint) -> None:
         self._submit("setpoint", (sp,), {})

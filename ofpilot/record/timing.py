@@ -9,7 +9,8 @@ Each figure is measured where the daemon used the input, on its own clock:
 * setpoints: the stream's period jitter (|period - median|) and the delay from a tick to the
   first setpoint that carries its decision;
 * attitude: for each frame handed to the flow, the attitude's time against the exposure time
-  (0 for a rendered camera; the interpolation distance for a real one).
+  (0 for a camera rendered from the estimate; the interpolation distance for a real one or
+  one rendered from the ground truth).
 
 Percentiles p50 / p99 / max, in milliseconds.
 """

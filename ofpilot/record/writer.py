@@ -570,6 +570,19 @@ class Recorder:
         )
         self._write(codec.TOPIC_TF, tf.encode(), publish_ns=ns, log_ns=log_ns)
 
+    def truth(self, state: VehicleState, *, log_time_s: float | None = None) -> None:
+        """A simulator's ground truth in the local frame (``AutopilotLink.ground_truths``) on
+        ``/vehicle/truth`` (JSON): what a flight is judged from afterwards."""
+        if not isinstance(state, VehicleState):
+            raise TypeError(f"truth expects a VehicleState, got {type(state).__name__}")
+        ns = codec.time_ns(state.time_s)
+        self._write(
+            codec.TOPIC_TRUTH,
+            codec.dumps(state),
+            publish_ns=ns,
+            log_ns=self._log_ns(ns, log_time_s),
+        )
+
     def setpoint(self, sp: Setpoint, *, log_time_s: float | None = None) -> None:
         """A setpoint as sent to the autopilot, on ``/setpoint`` (``kind`` says guidance or
         hold-here)."""

@@ -60,6 +60,8 @@ def test_every_record_type_round_trips_through_bytesio(tmp_path: Path) -> None:
     rec.prepared_frame(10.0, prepared, body_rates=BodyRates(0.1, 0.2, 0.3))
     rec.flow_sample(s, (np.ones((120, 160)), np.zeros((120, 160))))
     rec.telemetry(vs)
+    truth = vehicle_state(10.02)
+    rec.truth(truth)
     rec.setpoint(Setpoint(10.5, 1.0, 2.0, -1.5, 0.3, "hold"))
     rec.guidance(cmd, samples=[s], vehicle=vs)
     rec.guidance(hold)
@@ -97,6 +99,8 @@ def test_every_record_type_round_trips_through_bytesio(tmp_path: Path) -> None:
     assert flow == sample(10.0, eta_sum_1_s=flow.eta_sum_1_s)
     (tel,) = by_topic[codec.TOPIC_TELEMETRY]
     assert tel == vs
+    (tru,) = by_topic[codec.TOPIC_TRUTH]
+    assert tru == truth
     (sp,) = by_topic[codec.TOPIC_SETPOINT]
     assert sp == Setpoint(10.5, 1.0, 2.0, -1.5, 0.3, "hold")
     g_cmd, g_hold = by_topic[codec.TOPIC_GUIDANCE]

@@ -26,9 +26,11 @@ class _Guidance:
 
 
 def _flight(rec: Any) -> None:
-    from tests.record._flight import fly
+    from tests.record._flight import fly, vehicle_state
 
     fly(rec, estimator=FakeEstimator(), guidance=_Guidance(), seconds=2.0)
+    for k in range(5):
+        rec.truth(vehicle_state(2.0 + 0.02 * k))
 
 
 def test_threaded_and_direct_recorders_write_the_same_messages(tmp_path: Path) -> None:
@@ -46,6 +48,7 @@ def test_threaded_and_direct_recorders_write_the_same_messages(tmp_path: Path) -
     a, b = content(direct), content(threaded)
     assert len(a) > 50
     assert a == b
+    assert sum(topic == codec.TOPIC_TRUTH for topic, _, _ in b) == 5
 
 
 class _BlockingRecorder:
