@@ -23,11 +23,14 @@ def register(sub: Any) -> None:
         "sitl",
         help="real flights: the daemon against the fake autopilot, PX4 SIH or ArduCopter SITL",
         description="Fly the simulator's worlds through the real daemon (ofpilot run: camera "
-        "rendered from the pose the autopilot reports, flow worker process, guidance, setpoint "
-        "streamer) against a fresh autopilot per flight. A scripted ground station takes off, "
-        "flies to the seeded start pose and switches into OFFBOARD / GUIDED (the operator "
-        "engage); collisions and the goal are judged from the autopilot's reported pose "
-        "against the world, with sim table's boundary and start poses.",
+        "rendered from the autopilot's ground truth where it sends one -- PX4 SIH -- else from "
+        "the pose it reports, flow worker process, guidance, setpoint streamer) against a "
+        "fresh autopilot per flight. A scripted ground station takes off, flies to the seeded "
+        "start pose and switches into OFFBOARD / GUIDED (the operator engage); collisions and "
+        "the goal are judged against the world from the ground truth where there is one, else "
+        "from the reported pose, with sim table's boundary and start poses. --set "
+        "camera.sim_pose='\"estimate\"' renders PX4 from its estimate (still judged from the "
+        "truth).",
     )
     ss = s.add_subparsers(dest="sitl_command", metavar="SUBCOMMAND", required=True)
 

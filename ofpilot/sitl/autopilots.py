@@ -96,6 +96,10 @@ class AutopilotProcess:
     """One running autopilot instance; ``stop`` ends it (SIGTERM, then SIGKILL)."""
 
     kind: Literal["px4", "ardupilot"]
+    ground_truth = False
+    """Whether it sends its simulator's ground truth over MAVLink (PX4 SIH's
+    HIL_STATE_QUATERNION). The fake's reported pose is its truth but for a slow z wander and
+    the attitude jitter; ArduCopter SITL's SIMSTATE carries no velocity and is not used."""
 
     def __init__(
         self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
@@ -183,7 +187,12 @@ class Px4Process(AutopilotProcess):
     ground-station link to 14550 from every instance, so the ground station here gets a
     MAVLink instance of its own, started in the running PX4 (``px4-mavlink start``):
     18600+N -> 14650+N.
+
+    SIH sends its ground truth (HIL_STATE_QUATERNION) once asked for it on a link: the daemon
+    renders from it and the ground station judges from it.
     """
+
+    ground_truth = True
 
     def __init__(
         self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"

@@ -5,14 +5,15 @@ The sequence, as an operator flies it:
 
 1. the autopilot starts (the fake at the flight's start pose; a SITL at its origin);
 2. the daemon starts with ``camera.source = "sim:WORLD"`` (the world at the autopilot's local
-   origin, rendered from the pose it reports), the world's goal as its mission in the local
-   frame, ``engage = "operator"``;
+   origin, rendered from its ground truth where it sends one -- PX4 SIH -- else from the pose
+   it reports), the world's goal as its mission in the local frame, ``engage = "operator"``;
 3. the ground station sets the safety parameters, arms, takes off to the start height and (a
    SITL) flies to the start pose -- PX4 with DO_REPOSITION in Hold, ArduCopter with a GUIDED
    position target, then BRAKE (it holds with no stick input);
 4. the operator engages: OFFBOARD (PX4) / GUIDED (ArduCopter);
-5. the referee judges every reported pose (``Judge``) until the goal, a collision or the
-   world's time limit; then the daemon gets SIGTERM (its final hold), and everything stops.
+5. the referee judges every pose (``Judge``) -- the autopilot's ground truth where it sends
+   one, else the pose it reports -- until the goal, a collision or the world's time limit;
+   then the daemon gets SIGTERM (its final hold), and everything stops.
 
 The start pose is drawn as ``sim table`` draws it for the same seed (``World.sample_start``
 with ``default_rng([seed, 0])``), so the two tables fly the same starts.
@@ -81,6 +82,11 @@ class FlightResult:
     """Set when the flight could not be flown as scripted (the status is then ``error``)."""
     log_path: str | None = None
     setup_s: float = 0.0
+    judged_pose: str = "estimate"
+    """What the referee judged: ``truth`` (the autopilot's ground truth) or ``estimate`` (the
+    pose it reports)."""
+    camera_pose: str = "estimate"
+    """What the daemon's camera rendered from (its ``camera.sim_pose``)."""
 
 
 def start_pose(world: World, seed: int) -> tuple[float, float, float, float]:
@@ -102,16 +108,25 @@ def _toml_value(v: Any) -> str:
 
 
 def daemon_config(
-    spec: FlightSpec, world: World, *, daemon_url: str, kind: str, record_dir: Path
+    spec: FlightSpec,
+    world: World,
+    *,
+    daemon_url: str,
+    kind: str,
+    record_dir: Path,
+    ground_truth: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """The daemon's configuration for this flight: the simulator's camera, flow and guidance
-    (so the two tables fly the same law), the world's goal in the local frame."""
+    (so the two tables fly the same law), the world's goal in the local frame; the camera
+    renders from the autopilot's ground truth when it sends one (``ground_truth``), as a real
+    camera sees the real world (``spec.daemon_overrides`` may say otherwise)."""
     sim = SimConfig()
     cam = sim.camera.model_dump(exclude_none=True)
     cam.update(
         source=f"sim:{spec.world}",
         width_px=sim.sim.render_width_px,
         height_px=sim.sim.render_height_px,
+        sim_pose="truth" if ground_truth else "estimate",
     )
     cam.pop("fx_px", None)
     goal = world.waypoints[-1]
@@ -171,6 +186,8 @@ class Flight:
         self.result_error: str | None = None
         self.engage_altitude_m = math.nan
         self.ports: Ports | None = None
+        self.judged_pose = "truth" if self.autopilot.ground_truth else "estimate"
+        self.camera_pose = "estimate"
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -183,7 +200,9 @@ class Flight:
             daemon_url=daemon_url,
             kind=self.autopilot.kind,
             record_dir=record_dir,
+            ground_truth=self.autopilot.ground_truth,
         )
+        self.camera_pose = str(cfg["camera"]["sim_pose"])
         path = self.workdir / "ofpilot.toml"
         write_toml(cfg, path)
         out = (self.workdir / "daemon.log").open("wb")
@@ -237,6 +256,8 @@ class Flight:
             # LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT
             with contextlib.suppress(GroundStationError):
                 gcs.request_interval(msg_id, hz)
+        if self.judged_pose == "truth":
+            gcs.request_ground_truth()
         return gcs
 
     def take_off(self, gcs: GroundStation, altitude_m: float) -> None:
@@ -373,6 +394,9 @@ class Flight:
         self.wait_daemon_ready()
         gcs.poll(1.0)  # let the daemon's stream run before the switch
         self.settle(gcs)
+        if self.judged_pose == "truth":
+            # The referee needs it from the first instant of the flight.
+            gcs.wait("the autopilot's ground truth", gcs.truth_fresh, 10.0)
         self.engage(gcs)
         return gcs
 
@@ -395,11 +419,18 @@ class Flight:
                 p.time_s, north_m=p.north_m, east_m=p.east_m, down_m=p.down_m, yaw_rad=p.yaw_rad
             )
 
-        gcs.on_pose = judge
+        by_truth = self.judged_pose == "truth"
+        if by_truth:
+            gcs.on_truth = judge
+        else:
+            gcs.on_pose = judge
         while self.judge.status == "flying":
             gcs.poll(0.1)
             now = time.monotonic()
             if now - self.engaged_s > limit:
+                self.judge.time_out(now)
+            elif by_truth and not gcs.truth_fresh():
+                self.result_error = "the autopilot's ground truth stopped arriving"
                 self.judge.time_out(now)
             elif gcs.mode != offboard and gcs.mode != "UNKNOWN":
                 self.result_error = f"left {offboard} for {gcs.mode} during the flight"
@@ -407,7 +438,7 @@ class Flight:
             elif self.daemon is not None and self.daemon.poll() is not None:
                 self.result_error = f"the daemon exited with {self.daemon.returncode}"
                 self.judge.time_out(now)
-        gcs.on_pose = None
+        gcs.on_pose = gcs.on_truth = None
 
     def stop_daemon(self) -> int | None:
         d = self.daemon
@@ -505,6 +536,8 @@ def fly(spec: FlightSpec) -> FlightResult:
         error=error,
         log_path=log_path if spec.out_dir is not None else None,
         setup_s=setup_s,
+        judged_pose=f.judged_pose,
+        camera_pose=f.camera_pose,
     )
     if spec.out_dir is None:
         remove(workdir)

@@ -2,8 +2,10 @@
 
 It talks to the autopilot's ground-station link (not the daemon's), as QGroundControl or
 MAVProxy would: sets parameters, arms, takes off, switches into the offboard mode (the operator
-engage) and out of it, and watches the reported pose. Blocking pymavlink, one per flight, run
-in its own thread by the real-flight table.
+engage) and out of it, and watches the reported pose -- and, for the referee, the simulator's
+ground truth where the autopilot sends one (``request_ground_truth``: PX4 SIH's
+HIL_STATE_QUATERNION, mapped onto the local frame by ``ofpilot.link.truth``). Blocking
+pymavlink, one per flight, run in its own thread by the real-flight table.
 """
 
 from __future__ import annotations
@@ -19,10 +21,15 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from ofpilot.link.modes import copter_mode_name, px4_custom_mode, px4_mode_name
+from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
+from ofpilot.messages import VehicleState
 
 log = structlog.get_logger("ofpilot.sitl")
 
 Kind = Literal["px4", "ardupilot"]
+
+TRUTH_TIMEOUT_S = 1.0
+"""A ground truth older than this is not fresh (it comes at ``GROUND_TRUTH_RATE_HZ``), s."""
 
 
 class GroundStationError(RuntimeError):
@@ -82,6 +89,13 @@ class GroundStation:
         flies to (ArduCopter echoes what it accepted)."""
         self.on_pose: Any = None
         """Called with the new ``Pose`` on every LOCAL_POSITION_NED."""
+        self.truth_track = GroundTruthTrack(smoothing_s=0.0)  # the referee takes it as sent
+        self.truth: VehicleState | None = None
+        """The latest ground truth in the local frame (``request_ground_truth``)."""
+        self.truths = 0
+        self.on_truth: Any = None
+        """Called with the new truth (a ``VehicleState``) on every HIL_STATE_QUATERNION."""
+        self._origin_asked_s = -math.inf
 
     # -- receiving ---------------------------------------------------------------------------
 
@@ -127,6 +141,16 @@ class GroundStation:
                 self.on_pose(p)
         elif mtype == "ATTITUDE":
             self.pose.yaw_rad = float(msg.yaw)
+        elif mtype == "HIL_STATE_QUATERNION":
+            self._on_truth(msg, now)
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            self.truth_track.set_origin(
+                GlobalOrigin.from_mavlink(
+                    latitude_e7=int(msg.latitude),
+                    longitude_e7=int(msg.longitude),
+                    altitude_mm=int(msg.altitude),
+                )
+            )
         elif mtype == "GLOBAL_POSITION_INT":
             self._global = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
         elif mtype == "EXTENDED_SYS_STATE":
@@ -139,6 +163,50 @@ class GroundStation:
             self.position_target = (float(msg.x), float(msg.y), float(msg.z))
         elif mtype == "STATUSTEXT":
             self.statustexts.append(str(msg.text))
+
+    def _on_truth(self, msg: Any, now: float) -> None:
+        if self.truth_track.origin is None:
+            if now - self._origin_asked_s > 2.0:  # PX4 sends it by itself only on a change
+                self._origin_asked_s = now
+                self.conn.mav.command_long_send(
+                    self.target_system,
+                    1,
+                    mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            return
+        q = msg.attitude_quaternion
+        state = self.truth_track.update(
+            received_s=now,
+            attitude_quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            rollspeed=float(msg.rollspeed),
+            pitchspeed=float(msg.pitchspeed),
+            yawspeed=float(msg.yawspeed),
+            lat=int(msg.lat),
+            lon=int(msg.lon),
+            alt=int(msg.alt),
+            vx=int(msg.vx),
+            vy=int(msg.vy),
+            vz=int(msg.vz),
+        )
+        if state is None:
+            return
+        self.truth = state
+        self.truths += 1
+        if self.on_truth is not None:
+            self.on_truth(state)
+
+    def truth_fresh(self) -> bool:
+        """Whether a ground truth came within ``TRUTH_TIMEOUT_S``."""
+        t = self.truth
+        return t is not None and self.clock() - t.time_s <= TRUTH_TIMEOUT_S
 
     def wait(self, what: str, cond: Any, timeout_s: float) -> None:
         """Poll until ``cond()``; ``GroundStationError`` naming ``what`` after ``timeout_s``."""
@@ -286,6 +354,18 @@ class GroundStation:
     def request_interval(self, msg_id: int, hz: float) -> None:
         """SET_MESSAGE_INTERVAL (ArduPilot streams nothing until asked)."""
         self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
+
+    def request_ground_truth(self) -> None:
+        """Ask for HIL_STATE_QUATERNION (PX4 streams it on no link of ours by itself) and for
+        the local frame's origin it is mapped with; ``GroundStationError`` if refused."""
+        self.request_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, GROUND_TRUTH_RATE_HZ)
+        self._origin_asked_s = self.clock()
+        result = self.command(
+            mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        )
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            # No origin yet (no position fix): HIL_STATE_QUATERNION asks again later.
+            log.info("origin_not_yet", result=result)
 
     def close(self) -> None:
         self.conn.close()

@@ -4,7 +4,8 @@ only the real loop has (holds by reason, setpoint-stream jitter, flights that co
 flown as scripted).
 
 Flights run side by side on ``parallel`` autopilot instances (instance N shifts the ports);
-each flight gets a fresh autopilot process.
+each flight gets a fresh autopilot process. The table says which pose the referee judged (the
+autopilot's ground truth, or the pose it reports) and which the camera rendered from.
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ def run_real_table(
         maps[w] = m
     return {
         "autopilot": autopilot,
+        "judged_pose": _one_of(r.judged_pose for r in done),
+        "camera_pose": _one_of(r.camera_pose for r in done),
         "maps": maps,
         "flights": [
             {**asdict(r.summary), **{k: v for k, v in asdict(r).items() if k != "summary"}}
@@ -123,12 +126,27 @@ def run_real_table(
     }
 
 
+def _one_of(values: Any) -> str:
+    """The value all flights share, or the values joined (a mixed table)."""
+    seen = sorted(set(values))
+    return "/".join(seen) if seen else "-"
+
+
+POSE_NAMES = {
+    "truth": "the autopilot's ground truth (HIL_STATE_QUATERNION)",
+    "estimate": "the pose the autopilot reports (LOCAL_POSITION_NED, ATTITUDE)",
+}
+
+
 def format_real_table(table: dict[str, Any]) -> str:
     """``sim table``'s text, headed by the autopilot, with the real-loop rows under it."""
     maps: dict[str, Any] = table["maps"]
     names = list(maps)
     w = 13
     lines = [f"real flights through the daemon against: {table['autopilot']}"]
+    for key, what in (("judged_pose", "judged from"), ("camera_pose", "camera rendered from")):
+        pose = str(table.get(key, "-"))
+        lines.append(f"{what}: {POSE_NAMES.get(pose, pose)}")
     lines.append(format_table(table))
     extra = []
 
@@ -147,8 +165,8 @@ def format_real_table(table: dict[str, Any]) -> str:
 
         row(f"holds: {reason}"[:34], count)
     # The wall-time line stays last.
-    body = lines[1].splitlines()
-    lines[1] = "\n".join(body[:-1] + extra + body[-1:])
+    body = lines[-1].splitlines()
+    lines[-1] = "\n".join(body[:-1] + extra + body[-1:])
     errors = [e for m in maps.values() for e in m["errors"]]
     if errors:
         lines.append("flights not flown as scripted:")

@@ -6,11 +6,14 @@ each check is one flight of the T-junction world.
 What they check is the safety behaviour, not the success rate (the real-flight table's
 business): an engage by the operator's switch, guidance until the operator takes over and
 none after, an operator re-engage, no guidance after an offboard-loss failsafe and PX4's own
-return to OFFBOARD, none from a restarted daemon, and a final hold that takes effect.
+return to OFFBOARD, none from a restarted daemon, and a final hold that takes effect -- and,
+against PX4 SIH, that its ground truth arrives and is what the camera renders and the referee
+judges, while guidance flies the estimate.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import signal
@@ -19,8 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from ofpilot.messages import Setpoint
-from ofpilot.record.reader import Event, LogReader
+from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.record.reader import Event, GuidanceRecord, LogReader
 from ofpilot.sitl.autopilots import available
 from ofpilot.sitl.flight import Flight, FlightSpec
 from ofpilot.sitl.ground import GroundStation
@@ -236,3 +239,88 @@ def test_a_restarted_daemon_never_guides_before_a_fresh_engage(
     assert not any(sp.kind == "guidance" for sp in setpoints)
     assert not _named(events, "engage.engaged")
     assert _named(events, "engage.engage_refused"), "the operator is told why it does not fly"
+
+
+def test_px4_sends_its_ground_truth_and_the_camera_and_the_referee_use_it(
+    tmp_path: Path,
+) -> None:
+    _need("px4")
+    f = Flight(_spec("px4", tmp_path), tmp_path)
+    try:
+        gcs = f.begin()
+        assert f.judged_pose == "truth"
+        n0 = gcs.truths
+        judged0 = f.judge.poses
+        gcs.on_truth = lambda p: f.judge.update(
+            p.time_s, north_m=p.north_m, east_m=p.east_m, down_m=p.down_m, yaw_rad=p.yaw_rad
+        )
+        t0 = time.monotonic()
+        gcs.poll(3.0)  # guidance flies
+        rate_hz = (gcs.truths - n0) / (time.monotonic() - t0)
+        assert gcs.truth is not None
+        est_vs_truth = math.dist(
+            (gcs.pose.north_m, gcs.pose.east_m, gcs.pose.down_m),
+            (gcs.truth.north_m, gcs.truth.east_m, gcs.truth.down_m),
+        )
+    finally:
+        rc = f.end()
+    assert rc == 0
+    assert rate_hz > 30.0, "HIL_STATE_QUATERNION at the 50 Hz asked for"
+    assert f.judge.poses - judged0 > 90, "the referee judged the truth"
+    assert est_vs_truth < 2.0, "the truth maps onto the estimate's local frame"
+    assert 'sim_pose = "truth"' in (tmp_path / "ofpilot.toml").read_text()
+
+    logs = sorted((tmp_path / "log").glob("*.mcap"))
+    reader = LogReader(logs[-1], recover=True)
+    truths: list[VehicleState] = []
+    frames: list[float] = []
+    guided: list[VehicleState] = []
+    for e in reader.entries(["/vehicle/truth", "/camera/image", "/guidance/output"]):
+        if e.topic == "/vehicle/truth":
+            truths.append(e.value)
+        elif e.topic == "/camera/image":
+            frames.append(e.publish_time_s)
+        elif isinstance(e.value, GuidanceRecord) and e.value.vehicle is not None:
+            guided.append(e.value.vehicle)
+    assert len(truths) > 200, "the daemon got the truth and logged it"
+    span = truths[-1].time_s - truths[0].time_s
+    assert len(truths) / span > 30.0
+    # Every frame is stamped with the truth sample it was rendered from (none without one).
+    stamps = sorted(t.time_s for t in truths)
+    assert len(frames) > 20
+    assert max(_to_nearest(t, stamps) for t in frames) < 1e-6
+    # Guidance flew the estimate: its pose is not the truth it was handed beside.
+    assert guided
+    offsets = [
+        math.dist(
+            (v.north_m, v.east_m, v.down_m),
+            _nearest(truths, v.time_s),
+        )
+        for v in guided
+    ]
+    assert max(offsets) > 0.01, "guidance's pose is the estimate, not the truth"
+
+
+def _to_nearest(t: float, stamps: list[float]) -> float:
+    """Distance from ``t`` to the nearest of the sorted ``stamps``, s."""
+    i = bisect.bisect_left(stamps, t)
+    return min(abs(t - s) for s in stamps[max(0, i - 1) : i + 1])
+
+
+def _nearest(states: list[VehicleState], t_s: float) -> tuple[float, float, float]:
+    s = min(states, key=lambda x: abs(x.time_s - t_s))
+    return s.north_m, s.east_m, s.down_m
+
+
+def test_the_fake_is_judged_from_the_pose_it_reports(tmp_path: Path) -> None:
+    f = Flight(_spec("fake", tmp_path), tmp_path)
+    try:
+        gcs = f.begin()
+        gcs.poll(1.0)
+    finally:
+        rc = f.end()
+    assert rc == 0
+    assert f.judged_pose == "estimate"
+    assert f.camera_pose == "estimate"
+    assert gcs.truths == 0
+    assert 'sim_pose = "estimate"' in (tmp_path / "ofpilot.toml").read_text()

@@ -1,0 +1,155 @@
+"""The real-flight rig's choices, without an autopilot: which pose the daemon's camera renders
+from, how the ground station takes PX4's ground truth, and what the table says it judged."""
+
+from __future__ import annotations
+
+import math
+import socket
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from ofpilot.config import load_config
+from ofpilot.link.truth import GlobalOrigin, global_from_local
+from ofpilot.sim.table import RunSummary, paper_row
+from ofpilot.sim.world import load_world
+from ofpilot.sitl.autopilots import make
+from ofpilot.sitl.flight import FlightResult, FlightSpec, daemon_config, write_toml
+from ofpilot.sitl.ground import GroundStation
+from ofpilot.sitl.table import format_real_table, real_map_stats
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "pose"), [("px4", "truth"), ("fake", "estimate"), ("ardupilot", "estimate")]
+)
+def test_the_camera_renders_from_the_truth_where_the_autopilot_sends_one(
+    autopilot: str, pose: str, tmp_path: Path
+) -> None:
+    spec = FlightSpec(world="l-shape", seed=0, autopilot=autopilot)  # type: ignore[arg-type]
+    process = make(spec.autopilot, 0, tmp_path)
+    sections = daemon_config(
+        spec,
+        load_world("l-shape"),
+        daemon_url="udp://:14540",
+        kind=process.kind,
+        record_dir=tmp_path,
+        ground_truth=process.ground_truth,
+    )
+    path = tmp_path / "ofpilot.toml"
+    write_toml(sections, path)
+    assert load_config(path, use_environment=False).camera.sim_pose == pose
+
+
+def test_an_override_says_what_the_camera_renders_from(tmp_path: Path) -> None:
+    spec = FlightSpec(
+        world="l-shape",
+        seed=0,
+        autopilot="px4",
+        daemon_overrides={"camera": {"sim_pose": "estimate"}},
+    )
+    sections = daemon_config(
+        spec,
+        load_world("l-shape"),
+        daemon_url="udp://:14540",
+        kind="px4",
+        record_dir=tmp_path,
+        ground_truth=True,
+    )
+    assert sections["camera"]["sim_pose"] == "estimate"
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _decoded(msg: Any) -> Any:
+    """``msg`` as the ground station receives it: packed by system 1 and parsed again."""
+    sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    (out,) = parser.parse_buffer(msg.pack(sender))
+    return out
+
+
+def test_the_ground_station_maps_px4_ground_truth_onto_the_local_frame() -> None:
+    clock = _Clock()
+    gcs = GroundStation(f"udpin:127.0.0.1:{_free_port()}", kind="px4", clock=clock)
+    judged: list[Any] = []
+    gcs.on_truth = judged.append
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    origin = GlobalOrigin(47.397745, 8.5455936, 488.989)
+    lat, lon, alt = global_from_local(origin, north_m=3.0, east_m=-4.0, down_m=-1.5)
+    hil = enc.hil_state_quaternion_encode(
+        0,
+        [math.cos(0.25), 0.0, 0.0, math.sin(0.25)],  # yaw 0.5 rad
+        0.0,
+        0.0,
+        0.1,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1e3),
+        50,
+        -20,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    try:
+        gcs._handle(_decoded(hil))
+        assert gcs.truth is None, "no truth before the origin is known"
+        gcs._handle(_decoded(enc.gps_global_origin_encode(473977450, 85455936, 488989, 0)))
+        gcs._handle(_decoded(hil))
+    finally:
+        gcs.close()
+    t = gcs.truth
+    assert t is not None
+    assert judged == [t]
+    assert (t.north_m, t.east_m, t.down_m) == (
+        pytest.approx(3.0, abs=0.006),
+        pytest.approx(-4.0, abs=0.006),
+        pytest.approx(-1.5, abs=0.001),
+    )
+    assert (t.vn_m_s, t.ve_m_s, t.yaw_rad) == pytest.approx((0.5, -0.2, 0.5))
+    assert gcs.truth_fresh()
+    clock.t += 1.5
+    assert not gcs.truth_fresh(), "a truth that stopped arriving is not fresh"
+
+
+def test_the_table_says_what_was_judged_and_rendered() -> None:
+    runs = [
+        FlightResult(
+            RunSummary("l-shape", seed, "collision", 0.2, 5.0, 0, 0.0, 60.0),
+            "px4",
+            judged_pose="truth",
+            camera_pose="truth",
+        )
+        for seed in range(2)
+    ]
+    stats = real_map_stats(runs)
+    stats["paper"] = paper_row("l-shape")
+    table = {
+        "autopilot": "px4",
+        "judged_pose": "truth",
+        "camera_pose": "truth",
+        "maps": {"l-shape": stats},
+        "flights": [],
+        "seconds": 120.0,
+    }
+    text = format_real_table(table)
+    assert "judged from: the autopilot's ground truth (HIL_STATE_QUATERNION)" in text
+    assert "camera rendered from: the autopilot's ground truth" in text
+    assert text.splitlines()[-1] == "(120 s wall)", "the wall-time line stays last"
