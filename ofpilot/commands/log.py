@@ -1,4 +1,4 @@
-"""``ofpilot log info|plot|export|replay FILE``: review a recorded flight."""
+"""``ofpilot log info|timing|truth|plot|export|replay FILE``: review a recorded flight."""
 
 from __future__ import annotations
 
@@ -45,6 +45,20 @@ def register(sub: Any) -> None:
         "the attitude's time against each frame's exposure (p50 / p99 / max, ms).",
     )
     q.set_defaults(func=run_timing)
+
+    q = add(
+        "truth",
+        "the reported pose against the simulator's ground truth (offset, frame jitter)",
+        'From a daemon log with the ground truth in it (camera.sim_pose = "truth"): the '
+        "reported position minus the truth (mean, SD, largest; and the yaw), and the frame "
+        "jitter a camera rendered from the estimate would see: the error of each frame-to-"
+        "frame position increment against the truth's (rms, p99).",
+    )
+    q.add_argument(
+        "--fps", type=float, default=8.0, help="frame rate of the jitter figure, Hz (default 8)"
+    )
+    q.add_argument("--from-engage", action="store_true", help="only from the operator's engage on")
+    q.set_defaults(func=run_truth)
 
     q = add(
         "plot",
@@ -159,6 +173,29 @@ def run_replay(args: argparse.Namespace) -> int:
     print(report.summary())
     if overrides is None and not report.identical:
         return 1
+    return 0
+
+
+def run_truth(args: argparse.Namespace) -> int:
+    from ofpilot.record.pose_error import format_pose_errors, log_pose_errors
+    from ofpilot.record.reader import LogReader
+
+    if not args.fps > 0:
+        print("ofpilot log truth: --fps must be positive", file=sys.stderr)
+        return 2
+    try:
+        p = log_pose_errors(
+            LogReader(args.file, recover=args.recover),
+            fps_hz=args.fps,
+            from_engage=args.from_engage,
+        )
+    except (OfpilotError, OSError) as e:
+        print(f"ofpilot log truth: {e}", file=sys.stderr)
+        return 2
+    if p["truth_samples"] == 0:
+        print(f"ofpilot log truth: {args.file}: no /vehicle/truth in this log", file=sys.stderr)
+        return 1
+    print(format_pose_errors(p))
     return 0
 
 
