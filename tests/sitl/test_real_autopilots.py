@@ -250,10 +250,15 @@ def test_px4_sends_its_ground_truth_and_the_camera_and_the_referee_use_it(
         gcs = f.begin()
         assert f.judged_pose == "truth"
         n0 = gcs.truths
-        judged0 = f.judge.poses
-        gcs.on_truth = lambda p: f.judge.update(
-            p.time_s, north_m=p.north_m, east_m=p.east_m, down_m=p.down_m, yaw_rad=p.yaw_rad
-        )
+        fed: list[VehicleState] = []
+
+        def judge(p: VehicleState) -> None:  # as Flight.watch feeds its referee
+            fed.append(p)
+            f.judge.update(
+                p.time_s, north_m=p.north_m, east_m=p.east_m, down_m=p.down_m, yaw_rad=p.yaw_rad
+            )
+
+        gcs.on_truth = judge
         t0 = time.monotonic()
         gcs.poll(3.0)  # guidance flies
         rate_hz = (gcs.truths - n0) / (time.monotonic() - t0)
@@ -266,7 +271,12 @@ def test_px4_sends_its_ground_truth_and_the_camera_and_the_referee_use_it(
         rc = f.end()
     assert rc == 0
     assert rate_hz > 30.0, "HIL_STATE_QUATERNION at the 50 Hz asked for"
-    assert f.judge.poses - judged0 > 90, "the referee judged the truth"
+    assert len(fed) > 90, "the referee is fed every truth"
+    # What the referee judged is the truth as the ground station mapped it (it stops at the
+    # first verdict: a collision may come within a second).
+    assert f.judge.poses > 0
+    _, north, east, down, _ = f.judge.trajectory[0]
+    assert (north, east, down) == (fed[0].north_m, fed[0].east_m, fed[0].down_m)
     assert est_vs_truth < 2.0, "the truth maps onto the estimate's local frame"
     assert 'sim_pose = "truth"' in (tmp_path / "ofpilot.toml").read_text()
 
