@@ -193,9 +193,10 @@ class FakeAutopilotConfig:
     estimate_noise_m: float = 0.0
     """SD of white noise on each reported position coordinate (LOCAL_POSITION_NED, ODOMETRY),
     drawn per message, m."""
-    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
-    """The local frame's origin (latitude deg, longitude deg, altitude AMSL m): PX4 SIH's
-    default SIH_LOC_LAT0 / SIH_LOC_LON0 and a field's altitude."""
+    local_origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    """PX4: the local frame's origin its GPS_GLOBAL_ORIGIN reports and its ground truth is
+    placed by (latitude deg, longitude deg, altitude AMSL m): PX4 SIH's default SIH_LOC_LAT0 /
+    SIH_LOC_LON0 and a field's altitude."""
 
     def vehicle_params(self) -> VehicleParams:
         """The vehicle this config flies."""
@@ -272,7 +273,7 @@ class FakeAutopilot:
         self._clock = clock or time.monotonic
         self._rng = random.Random(cfg.seed)
         self._estimate_rng = random.Random(cfg.seed + 2)
-        self._origin = GlobalOrigin(*cfg.origin)
+        self._local_origin = GlobalOrigin(*cfg.local_origin)
         self._origin_sent = False
         self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
         self.vehicle = cfg.vehicle_params()
@@ -1098,7 +1099,7 @@ class FakeAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.personality == "px4":
             return self._ground_truth_message(tr)
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.personality == "px4":
-            o = self._origin
+            o = self._local_origin
             return s.gps_global_origin_encode(
                 round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1e3), 0
             )
@@ -1200,7 +1201,7 @@ class FakeAutopilot:
         """HIL_STATE_QUATERNION from the true state, with PX4's scalings and its empty
         ``time_usec``."""
         lat, lon, alt = global_from_local(
-            self._origin, north_m=tr.north_m, east_m=tr.east_m, down_m=tr.down_m
+            self._local_origin, north_m=tr.north_m, east_m=tr.east_m, down_m=tr.down_m
         )
         cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
         cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
