@@ -55,6 +55,11 @@ class OfpilotConfig(BaseModel):
                 "pose.message: ArduPilot fuses ODOMETRY's velocity as well and the relay sends "
                 "none: use 'vision_position_estimate' (or 'auto')"
             )
+        if pose.source == "autopilot-truth" and self.link.backend != "pymavlink":
+            raise ValueError(
+                "link.backend: pose.source 'autopilot-truth' sends the autopilot its origin, "
+                "which only the 'pymavlink' backend does: set link.backend = 'pymavlink'"
+            )
         if kind != "px4" and pose.origin is None:
             raise ValueError(
                 "pose.origin_latitude_deg: ArduPilot flies on external pose only with an EKF "

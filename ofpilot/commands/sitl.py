@@ -55,6 +55,14 @@ def register(sub: Any) -> None:
             help="override one daemon setting, value in TOML syntax (repeatable), e.g. "
             "--set link.reproject_setpoint=true",
         )
+        p.add_argument(
+            "--pose",
+            choices=["gps", "truth"],
+            default="gps",
+            help="what PX4 estimates its pose from: gps (default), SIH's simulated sensors; "
+            "truth, SIH's ground truth relayed by the daemon as external vision, as on "
+            "motion capture (pose.source = 'autopilot-truth', EV parameters, Takeoff mode)",
+        )
         p.add_argument("--json", action="store_true", help="print the result as JSON")
 
     f = ss.add_parser("fly", help="one flight; keeps every log in --out")
@@ -107,6 +115,8 @@ def _check(args: argparse.Namespace, worlds: list[str]) -> str | None:
             load_world(w)
         except WorldError as e:
             return f"invalid world:\n{e}"
+    if args.pose == "truth" and args.autopilot != "px4":
+        return "--pose truth flies PX4 SIH only (its ground truth): add --autopilot px4"
     return available(args.autopilot)
 
 
@@ -136,6 +146,7 @@ def fly_cmd(args: argparse.Namespace) -> int:
             out_dir=Path(args.out),
             time_limit_s=args.time_limit,
             daemon_overrides=_overrides(args),
+            pose=args.pose,
         )
     )
     if args.json:
@@ -175,6 +186,7 @@ def table_cmd(args: argparse.Namespace) -> int:
             instance0=args.instance0,
             time_limit_s=args.time_limit,
             daemon_overrides=_overrides(args),
+            pose=args.pose,
             on_done=lambda r: bar.update(1),
         )
     if out is not None:

@@ -515,8 +515,11 @@ async def _bounded(daemon: Daemon, shutdown: Awaitable[object], *, timeout_s: fl
 
 
 def wants_ground_truth(config: OfpilotConfig) -> bool:
-    """Whether the camera renders from the simulator's ground truth (the link must ask)."""
+    """Whether the camera renders from the simulator's ground truth or it is the relayed pose
+    (``pose.source = "autopilot-truth"``): the link must ask for it."""
     cam = config.camera
+    if config.pose.source == "autopilot-truth":
+        return True
     return cam.source.startswith("sim:") and cam.sim_pose == "truth"
 
 

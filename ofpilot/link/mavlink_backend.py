@@ -591,7 +591,9 @@ class MavlinkLink(TelemetryTopics):
             )
         return max(0, round((t_s - offset) * 1e6))
 
-    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+    async def send_external_pose(
+        self, pose: ExternalPose, *, message: PoseMessage, north_aligned: bool = False
+    ) -> int:
         if not pose.is_finite():
             raise ValueError(f"external pose must be finite, got {pose!r}")
         if self._target is None:
@@ -601,7 +603,7 @@ class MavlinkLink(TelemetryTopics):
             nan = math.nan
             msg = self._mav.odometry_encode(
                 stamp_us,
-                ODOMETRY_FRAME,
+                mavlink.MAV_FRAME_LOCAL_NED if north_aligned else ODOMETRY_FRAME,
                 ODOMETRY_CHILD_FRAME,
                 pose.north_m,
                 pose.east_m,

@@ -71,6 +71,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAVLINK_MSG_ID_CURRENT_MODE = 436
 MAV_FRAME_LOCAL_FRD = 20
+MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12
 MAV_ESTIMATOR_TYPE_VISION = 2  # PX4 hands ODOMETRY to EKF2 only as VISION / VIO
 MAVLINK_MSG_ID_HIL_STATE_QUATERNION = 115
@@ -587,7 +588,9 @@ class MavsdkLink(TelemetryTopics):
         except OffboardError as e:
             raise LinkError(e.result.name, "send_setpoint") from e
 
-    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+    async def send_external_pose(
+        self, pose: ExternalPose, *, message: PoseMessage, north_aligned: bool = False
+    ) -> int:
         """Through MavlinkDirect (libmav encodes it), stamped with the capture time on PX4's
         clock as this link maps it from the attitude stamps. Not MAVSDK's Mocap plugin: it
         sends ODOMETRY as estimator type MOCAP, which PX4 does not hand to EKF2. MAVSDK
@@ -614,7 +617,7 @@ class MavsdkLink(TelemetryTopics):
         if message == "ODOMETRY":
             fields = {
                 "time_usec": stamp_us,
-                "frame_id": MAV_FRAME_LOCAL_FRD,
+                "frame_id": MAV_FRAME_LOCAL_NED if north_aligned else MAV_FRAME_LOCAL_FRD,
                 "child_frame_id": MAV_FRAME_BODY_FRD,
                 "x": pose.north_m,
                 "y": pose.east_m,

@@ -194,11 +194,16 @@ class AutopilotLink(Protocol):
         """Send one position + yaw target in local NED (``ValueError`` if not finite)."""
         ...
 
-    async def send_external_pose(self, pose: ExternalPose, *, message: PoseMessage) -> int:
+    async def send_external_pose(
+        self, pose: ExternalPose, *, message: PoseMessage, north_aligned: bool = False
+    ) -> int:
         """Relay one external pose to the autopilot's estimator as ``message`` (ODOMETRY or
         VISION_POSITION_ESTIMATE), stamped with its capture time on the autopilot's clock;
         returns that stamp, us (``ValueError`` if the pose is not finite, ``LinkError`` if it
-        cannot go out yet)."""
+        cannot go out yet). ``north_aligned``: the pose's frame is true north-east-down (a
+        simulator's ground truth), sent as such (ODOMETRY in MAV_FRAME_LOCAL_NED: PX4 then
+        takes its heading as aligned and, with an origin, has a global position); else its
+        heading is the positioning system's own (MAV_FRAME_LOCAL_FRD)."""
         ...
 
     async def send_global_origin(

@@ -87,11 +87,13 @@ class PoseConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    source: Literal["none", "udp-json", "motioncapture"] = Field(
+    source: Literal["none", "udp-json", "motioncapture", "autopilot-truth"] = Field(
         "none",
         description="'none': the autopilot estimates its pose itself (GPS, flow...); "
         "'udp-json': JSON datagrams ([pose.udp]); 'motioncapture': the motioncapture library "
-        "([pose.motioncapture], pip install 'ofpilot[mocap]').",
+        "([pose.motioncapture], pip install 'ofpilot[mocap]'); 'autopilot-truth' (simulation "
+        "only): a simulator's ground truth (PX4 SIH's HIL_STATE_QUATERNION) as motion capture, "
+        "frame 'ned', with the simulator's origin in origin_* (backend pymavlink).",
     )
     frame: PoseFrame = Field(
         "enu",
@@ -157,6 +159,12 @@ class PoseConfig(BaseModel):
                 "rigid_body)"
             )
         lat, lon = self.origin_latitude_deg, self.origin_longitude_deg
+        if self.source == "autopilot-truth" and (self.frame != "ned" or lat is None):
+            raise ValueError(
+                "source 'autopilot-truth' takes frame 'ned' and the simulator's origin "
+                "(origin_latitude_deg, origin_longitude_deg, origin_altitude_m): the truth maps "
+                "onto the local frame of the origin the autopilot is sent"
+            )
         if (lat is None) != (lon is None):
             raise ValueError("set both origin_latitude_deg and origin_longitude_deg, or neither")
         if lat == 0.0 and lon == 0.0:

@@ -13,7 +13,9 @@ here; ``pose.fresh`` when poses are back, the hold staying until the operator en
 
 ArduPilot without GPS needs an EKF origin: SET_GPS_GLOBAL_ORIGIN every ``origin_resend_s``
 until GLOBAL_POSITION_INT shows a position (one sent before EKF3 has started is lost), and
-again if the autopilot comes back without one (a reboot).
+again if the autopilot comes back without one (a reboot). PX4 is sent the origin too when one
+is set (``source = "autopilot-truth"`` needs it: the truth maps onto the local frame of the
+autopilot's origin, which PX4 without GPS has only when given one).
 """
 
 from __future__ import annotations
@@ -123,7 +125,7 @@ class PoseRelay:
         self._clock = clock
         self.recorder = recorder
         self.on_fault = on_fault
-        self.source = source if source is not None else make_source(config, clock=clock)
+        self.source = source if source is not None else make_source(config, clock=clock, link=link)
         self._misfit: PoseError | None = None
         self.message: PoseMessage = "ODOMETRY"
         try:
@@ -134,6 +136,9 @@ class PoseRelay:
         self.sent = 0
         self.not_sent = 0
         self.origin_sends = 0
+        self.north_aligned = config.source == "autopilot-truth"
+        """The poses' frame is true NED (a simulator's ground truth), not the positioning
+        system's own heading."""
         self.send_times_s: deque[float] = deque(maxlen=10_000)
         self.latencies_s: deque[float] = deque(maxlen=10_000)
         """Capture to hand-over to the link, s, of the recent poses sent."""
@@ -179,7 +184,7 @@ class PoseRelay:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive(), name="pose-receive")
                 tg.create_task(self._send_loop(), name="pose-send")
-                if self.link.kind == "ardupilot":
+                if self.link.kind == "ardupilot" or self.config.origin is not None:
                     tg.create_task(self._origin(), name="pose-origin")
         finally:
             log.info(
@@ -220,7 +225,9 @@ class PoseRelay:
 
     async def _send(self, pose: ExternalPose, now: float) -> None:
         try:
-            stamp_us = await self.link.send_external_pose(pose, message=self.message)
+            stamp_us = await self.link.send_external_pose(
+                pose, message=self.message, north_aligned=self.north_aligned
+            )
         except (LinkError, ValueError) as e:
             self.not_sent += 1
             if now - self._not_sent_logged_s >= REPORT_PERIOD_S:  # can flood: rate-limited
@@ -236,8 +243,9 @@ class PoseRelay:
             )
 
     async def _origin(self) -> None:
-        """ArduPilot: SET_GPS_GLOBAL_ORIGIN until GLOBAL_POSITION_INT shows a position, and
-        again whenever the autopilot has none (a reboot loses it)."""
+        """ArduPilot, and PX4 when an origin is set: SET_GPS_GLOBAL_ORIGIN until
+        GLOBAL_POSITION_INT (or GPS_GLOBAL_ORIGIN) shows a position, and again whenever the
+        autopilot has none (a reboot loses it)."""
         origin = self.config.origin
         if origin is None:
             raise PoseError(

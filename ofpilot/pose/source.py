@@ -6,13 +6,16 @@ import asyncio
 import math
 from collections import Counter, deque
 from collections.abc import AsyncIterator, Callable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from ofpilot.errors import OfpilotError
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.messages import ExternalPose
 from ofpilot.pose.config import PoseConfig, PoseFrame
 from ofpilot.pose.frames import Quat, to_ned
+
+if TYPE_CHECKING:
+    from ofpilot.pose.autopilot_truth import TruthLink
 
 Clock = Callable[[], float]
 
@@ -85,8 +88,17 @@ class Stamper:
         return ExternalPose(t, received_s, n, e, d, w, qx, qy, qz, source_time_s)
 
 
-def make_source(config: PoseConfig, *, clock: Clock) -> PoseSource:
-    """The source ``config`` names (``ValueError`` for ``none``)."""
+def make_source(
+    config: PoseConfig, *, clock: Clock, link: TruthLink | None = None
+) -> PoseSource:
+    """The source ``config`` names (``ValueError`` for ``none``); ``autopilot-truth`` reads
+    the ground truth that ``link`` publishes."""
+    if config.source == "autopilot-truth":
+        from ofpilot.pose.autopilot_truth import AutopilotTruthSource
+
+        if link is None:
+            raise ValueError("pose.source 'autopilot-truth' needs the link")
+        return AutopilotTruthSource(link)
     if config.source == "udp-json":
         from ofpilot.pose.udp_json import UdpJsonSource
 

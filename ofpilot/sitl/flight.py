@@ -32,7 +32,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import structlog
@@ -41,13 +41,43 @@ from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
 from ofpilot.sim.table import RunSummary
 from ofpilot.sim.world import World, load_world
-from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, Ports, make
+from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, Ports, Px4Process, make
 from ofpilot.sitl.ground import GroundStation, GroundStationError
 from ofpilot.sitl.judge import Judge
 
 log = structlog.get_logger("ofpilot.sitl")
 
 EARTH_RADIUS_M = 6_378_137.0
+
+PoseSourceName = Literal["gps", "truth"]
+"""What PX4 estimates its pose from in a flight: ``gps``, SIH's simulated GPS (and IMU,
+magnetometer, barometer), as it starts; ``truth``, SIH's ground truth relayed back as
+external vision by the daemon (``pose.source = "autopilot-truth"``), as a vehicle flies on
+motion capture indoors."""
+
+EV_PARAMS: dict[str, float] = {
+    "EKF2_EV_CTRL": 11,  # horizontal and vertical position, yaw
+    "EKF2_HGT_REF": 3,  # height from vision
+    "EKF2_GPS_CTRL": 0,
+    "EKF2_MAG_TYPE": 5,  # no magnetometer: the heading comes from the pose
+    "EKF2_EV_DELAY": 0,  # the poses carry their time
+    "EKF2_BARO_CTRL": 0,  # the height from vision only
+    # The ground at 0 m above sea level: EKF2 (v1.16) with an origin takes the vision height
+    # as the altitude itself, so its local height is off by the origin's altitude otherwise.
+    "SIH_LOC_H0": 0,
+}
+"""PX4 parameters of a flight on external vision (README "Motion-capture pose")."""
+
+
+def _f32(v: float) -> float:
+    return float(np.float32(v))
+
+
+SIH_ORIGIN = (_f32(47.397742), _f32(8.545594), 0.0)
+"""Where PX4 SIH starts the vehicle (SIH_LOC_LAT0, SIH_LOC_LON0 in deg: float parameters, so
+their single-precision values; SIH_LOC_H0 set to 0 m, ``EV_PARAMS``): the origin the daemon
+sends PX4 when it flies on the truth, so that the world sits where the vehicle starts, as on
+GPS."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +96,8 @@ class FlightSpec:
     daemon_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     """TOML sections merged into the daemon's configuration (e.g. ``{"link": {...}}``)."""
     boot_timeout_s: float = 90.0
+    pose: PoseSourceName = "gps"
+    """What the autopilot estimates its pose from (``PoseSourceName``; ``truth``: PX4 only)."""
 
 
 @dataclass
@@ -87,6 +119,8 @@ class FlightResult:
     pose it reports)."""
     camera_pose: str = "estimate"
     """What the daemon's camera rendered from (its ``camera.sim_pose``)."""
+    autopilot_pose: str = "gps"
+    """What the autopilot estimated its pose from (``FlightSpec.pose``)."""
 
 
 def start_pose(world: World, seed: int) -> tuple[float, float, float, float]:
@@ -152,6 +186,16 @@ def daemon_config(
             "fence_radius_m": 10.0 + math.hypot(goal.north_m, goal.east_m),
         },
     }
+    if spec.pose == "truth":
+        lat, lon, alt = SIH_ORIGIN
+        sections["link"]["backend"] = "pymavlink"  # it sends PX4 the origin
+        sections["pose"] = {
+            "source": "autopilot-truth",
+            "frame": "ned",
+            "origin_latitude_deg": lat,
+            "origin_longitude_deg": lon,
+            "origin_altitude_m": alt,
+        }
     for name, table in spec.daemon_overrides.items():
         sections.setdefault(name, {}).update(table)
     return sections
@@ -188,6 +232,10 @@ class Flight:
         self.ports: Ports | None = None
         self.judged_pose = "truth" if self.autopilot.ground_truth else "estimate"
         self.camera_pose = "estimate"
+        if spec.pose == "truth":
+            if not isinstance(self.autopilot, Px4Process):
+                raise ValueError(f"pose 'truth' flies PX4 SIH only, not {spec.autopilot}")
+            self.autopilot.params.update(EV_PARAMS)
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -271,8 +319,15 @@ class Flight:
             ):
                 gcs.set_param(name, value, integer=integer)
             gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 60.0)
-            gcs.arm(timeout_s=60.0)
-            gcs.takeoff(altitude_m)
+            if self.spec.pose == "truth":
+                # Without GPS PX4 arms in Takeoff mode (POSCTL needs RC), once the poses
+                # have aligned EKF2 and the origin gives it a global position.
+                gcs.wait("a global position", gcs.global_known, 60.0)
+                gcs.takeoff(altitude_m)
+                gcs.arm(timeout_s=60.0)
+            else:
+                gcs.arm(timeout_s=60.0)
+                gcs.takeoff(altitude_m)
             # PX4 SIH's height estimate wanders (SD ~0.2 m): near the height, and holding.
             gcs.wait(
                 f"the takeoff to {altitude_m:.2f} m",
@@ -538,6 +593,7 @@ def fly(spec: FlightSpec) -> FlightResult:
         setup_s=setup_s,
         judged_pose=f.judged_pose,
         camera_pose=f.camera_pose,
+        autopilot_pose=spec.pose,
     )
     if spec.out_dir is None:
         remove(workdir)

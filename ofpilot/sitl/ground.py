@@ -203,6 +203,11 @@ class GroundStation:
         if self.on_truth is not None:
             self.on_truth(state)
 
+    def global_known(self) -> bool:
+        """Whether a GLOBAL_POSITION_INT with a position has come (the autopilot has an
+        origin: PX4 without GPS only once it was sent one)."""
+        return self._global is not None and (self._global[0] != 0.0 or self._global[1] != 0.0)
+
     def truth_fresh(self) -> bool:
         """Whether a ground truth came within ``TRUTH_TIMEOUT_S``."""
         t = self.truth

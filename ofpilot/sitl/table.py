@@ -22,7 +22,7 @@ from typing import Any
 
 from ofpilot.sim.table import TABLE_WORLDS, format_table, map_stats, paper_row
 from ofpilot.sitl.autopilots import AutopilotName
-from ofpilot.sitl.flight import FlightResult, FlightSpec, fly
+from ofpilot.sitl.flight import FlightResult, FlightSpec, PoseSourceName, fly
 
 
 def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
@@ -71,6 +71,7 @@ def run_real_table(
     instance0: int = 0,
     time_limit_s: float | None = None,
     daemon_overrides: dict[str, dict[str, Any]] | None = None,
+    pose: PoseSourceName = "gps",
     on_done: Callable[[FlightResult], None] | None = None,
 ) -> dict[str, Any]:
     """Fly ``runs`` seeded flights per world; the table as a dict shaped like ``run_table``'s
@@ -87,6 +88,7 @@ def run_real_table(
             out_dir=None if out_dir is None else out_dir / f"{w}-{seed0 + i}",
             time_limit_s=time_limit_s,
             daemon_overrides=daemon_overrides or {},
+            pose=pose,
         )
         for w in worlds
         for i in range(runs)
@@ -117,6 +119,7 @@ def run_real_table(
         "autopilot": autopilot,
         "judged_pose": _one_of(r.judged_pose for r in done),
         "camera_pose": _one_of(r.camera_pose for r in done),
+        "autopilot_pose": _one_of(r.autopilot_pose for r in done),
         "maps": maps,
         "flights": [
             {**asdict(r.summary), **{k: v for k, v in asdict(r).items() if k != "summary"}}
@@ -131,6 +134,11 @@ def _one_of(values: Any) -> str:
     seen = sorted(set(values))
     return "/".join(seen) if seen else "-"
 
+
+AUTOPILOT_POSE_NAMES = {
+    "gps": "its own sensors (SIH's simulated GPS, IMU, magnetometer, barometer)",
+    "truth": "the simulator's ground truth relayed as external vision (motion capture)",
+}
 
 POSE_NAMES = {
     "truth": "the autopilot's ground truth (HIL_STATE_QUATERNION)",
@@ -147,6 +155,9 @@ def format_real_table(table: dict[str, Any]) -> str:
     for key, what in (("judged_pose", "judged from"), ("camera_pose", "camera rendered from")):
         pose = str(table.get(key, "-"))
         lines.append(f"{what}: {POSE_NAMES.get(pose, pose)}")
+    ap_pose = str(table.get("autopilot_pose", "gps"))
+    if table["autopilot"] == "px4" or ap_pose != "gps":
+        lines.append(f"PX4 estimated from: {AUTOPILOT_POSE_NAMES.get(ap_pose, ap_pose)}")
     lines.append(format_table(table))
     extra = []
 
