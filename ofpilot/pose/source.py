@@ -88,9 +88,7 @@ class Stamper:
         return ExternalPose(t, received_s, n, e, d, w, qx, qy, qz, source_time_s)
 
 
-def make_source(
-    config: PoseConfig, *, clock: Clock, link: TruthLink | None = None
-) -> PoseSource:
+def make_source(config: PoseConfig, *, clock: Clock, link: TruthLink | None = None) -> PoseSource:
     """The source ``config`` names (``ValueError`` for ``none``); ``autopilot-truth`` reads
     the ground truth that ``link`` publishes."""
     if config.source == "autopilot-truth":

@@ -97,7 +97,7 @@ def test_the_truth_source_takes_ned_and_the_simulators_origin(
 
 def test_the_truth_source_needs_the_pymavlink_backend() -> None:
     pose = {"source": "autopilot-truth", "frame": "ned", **ORIGIN}
-    with pytest.raises(ValidationError, match="link.backend"):
+    with pytest.raises(ValidationError, match=r"link\.backend"):
         OfpilotConfig.model_validate({"pose": pose, "link": {"autopilot": "px4"}})
     ok = OfpilotConfig.model_validate(
         {"pose": pose, "link": {"autopilot": "px4", "backend": "pymavlink"}}

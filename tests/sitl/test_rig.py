@@ -153,3 +153,83 @@ def test_the_table_says_what_was_judged_and_rendered() -> None:
     assert "judged from: the autopilot's ground truth (HIL_STATE_QUATERNION)" in text
     assert "camera rendered from: the autopilot's ground truth" in text
     assert text.splitlines()[-1] == "(120 s wall)", "the wall-time line stays last"
+
+
+def test_a_flight_on_the_truth_relays_it_and_sends_px4_the_simulators_origin(
+    tmp_path: Path,
+) -> None:
+    from ofpilot.sitl.flight import EV_PARAMS, SIH_ORIGIN, Flight
+
+    spec = FlightSpec(world="l-shape", seed=0, autopilot="px4", pose="truth")
+    sections = daemon_config(
+        spec,
+        load_world("l-shape"),
+        daemon_url="udp://:14540",
+        kind="px4",
+        record_dir=tmp_path,
+        ground_truth=True,
+    )
+    path = tmp_path / "ofpilot.toml"
+    write_toml(sections, path)
+    cfg = load_config(path, use_environment=False)
+    assert cfg.pose.source == "autopilot-truth"
+    assert cfg.pose.frame == "ned"
+    assert cfg.pose.origin == pytest.approx(SIH_ORIGIN, abs=1e-9)
+    assert cfg.link.backend == "pymavlink"
+    assert cfg.camera.sim_pose == "truth"
+    flight = Flight(spec, tmp_path)
+    assert flight.autopilot.params == EV_PARAMS  # type: ignore[attr-defined]
+    assert EV_PARAMS["EKF2_GPS_CTRL"] == 0
+    assert EV_PARAMS["SIH_LOC_H0"] == 0  # the origin's altitude: 0 m
+
+
+def test_a_flight_on_gps_relays_nothing(tmp_path: Path) -> None:
+    from ofpilot.sitl.flight import Flight
+
+    spec = FlightSpec(world="l-shape", seed=0, autopilot="px4")
+    sections = daemon_config(
+        spec,
+        load_world("l-shape"),
+        daemon_url="udp://:14540",
+        kind="px4",
+        record_dir=tmp_path,
+        ground_truth=True,
+    )
+    assert "pose" not in sections
+    assert Flight(spec, tmp_path).autopilot.params == {}  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("autopilot", ["fake", "ardupilot"])
+def test_only_px4_flies_on_the_truth(autopilot: str, tmp_path: Path) -> None:
+    from ofpilot.sitl.flight import Flight
+
+    spec = FlightSpec(world="l-shape", seed=0, autopilot=autopilot, pose="truth")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="PX4 SIH only"):
+        Flight(spec, tmp_path)
+
+
+def test_the_table_says_what_px4_estimated_from() -> None:
+    runs = [
+        FlightResult(
+            RunSummary("l-shape", 0, "goal", 0.8, 9.0, 0, 0.0, 60.0),
+            "px4",
+            judged_pose="truth",
+            camera_pose="truth",
+            autopilot_pose="truth",
+        )
+    ]
+    stats = real_map_stats(runs)
+    stats["paper"] = paper_row("l-shape")
+    table = {
+        "autopilot": "px4",
+        "judged_pose": "truth",
+        "camera_pose": "truth",
+        "autopilot_pose": "truth",
+        "maps": {"l-shape": stats},
+        "flights": [],
+        "seconds": 60.0,
+    }
+    text = format_real_table(table)
+    assert "PX4 estimated from: the simulator's ground truth relayed as external vision" in text
+    table["autopilot_pose"] = "gps"
+    assert "PX4 estimated from: its own sensors" in format_real_table(table)
