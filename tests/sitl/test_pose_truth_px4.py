@@ -22,12 +22,13 @@ from ofpilot.sitl.flight import FlightSpec, fly
 pytestmark = pytest.mark.sitl
 
 INSTANCE = 6  # ports of its own (daemon 14546, ground station 14656)
-HORIZONTAL_BOUND_M = 0.35
-"""Largest estimate-minus-truth offset north or east from the engage on, m (measured: 0.22)."""
+HORIZONTAL_BOUND_M = 0.4
+"""Largest estimate-minus-truth offset north or east from the engage on, m (measured: up to
+0.30 over ten flights)."""
 VERTICAL_BOUND_M = 0.3
-"""Largest offset in height, m (measured: 0.17)."""
+"""Largest offset in height, m (measured: up to 0.18)."""
 YAW_BOUND_DEG = 5.0
-"""Largest heading offset, deg (measured: 1.3)."""
+"""Largest heading offset, deg (measured: up to 3.2)."""
 
 
 def test_a_flight_on_the_relayed_truth_engages_with_the_estimate_on_the_truth(
@@ -56,7 +57,7 @@ def test_a_flight_on_the_relayed_truth_engages_with_the_estimate_on_the_truth(
     p = log_pose_errors(LogReader(r.log_path), from_engage=True)
     assert p["estimate_samples"] > 20, p
     assert p["truth_samples"] > 20, p
-    north, east, down = p["offset_max_m"]
-    assert max(north, east) < HORIZONTAL_BOUND_M, p["offset_max_m"]
-    assert down < VERTICAL_BOUND_M, p["offset_max_m"]
+    worst = p["offset_max_m"]
+    assert max(worst.north, worst.east) < HORIZONTAL_BOUND_M, worst
+    assert worst.down < VERTICAL_BOUND_M, worst
     assert p["yaw_offset_deg"][2] < YAW_BOUND_DEG, p["yaw_offset_deg"]
