@@ -103,3 +103,40 @@ def test_the_truth_source_needs_the_pymavlink_backend() -> None:
         {"pose": pose, "link": {"autopilot": "px4", "backend": "pymavlink"}}
     )
     assert ok.pose.source == "autopilot-truth"
+
+
+async def test_the_fake_px4s_truth_goes_back_to_it_north_aligned() -> None:
+    import time
+
+    from ofpilot.link import open_link
+    from ofpilot.pose.relay import PoseRelay
+    from tests.link.conftest import start_rig, wait_until
+
+    ap, rig = await start_rig("px4")
+    try:
+        cfg = PoseConfig.model_validate({"source": "autopilot-truth", "frame": "ned", **ORIGIN})
+        link_cfg = rig.link_config(backend="pymavlink")
+        async with open_link(link_cfg, clock=time.monotonic, ground_truth=True) as link:
+            relay = PoseRelay(cfg, link=link, clock=time.monotonic)
+            task = asyncio.create_task(relay.run())
+            try:
+                await wait_until(lambda: len(ap.external_poses) >= 20, 8.0, "relayed truth")
+            finally:
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+        got = ap.external_poses
+        assert {p.message for p in got} == {"ODOMETRY"}
+        assert {(p.frame_id, p.child_frame_id) for p in got} == {(1, 12)}  # LOCAL_NED, BODY_FRD
+        tr = ap.truth
+        last = got[-1]
+        assert math.dist((last.x_m, last.y_m, last.z_m), (tr.north_m, tr.east_m, tr.down_m)) < 0.1
+        assert math.remainder(last.yaw_rad - tr.yaw_rad, 2 * math.pi) == pytest.approx(
+            0.0, abs=0.02
+        )
+        # The fake has an origin from the start (GPS_GLOBAL_ORIGIN): it is sent none (PX4
+        # without GPS has none and is sent one: tests/sitl/test_pose_truth_px4.py).
+        assert link.global_position_known
+        assert relay.origin_sends == 0
+        assert ap.origin_messages == 0
+    finally:
+        await ap.__aexit__(None, None, None)
