@@ -233,3 +233,13 @@ def test_the_table_says_what_px4_estimated_from() -> None:
     assert "PX4 estimated from: the simulator's ground truth relayed as external vision" in text
     table["autopilot_pose"] = "gps"
     assert "PX4 estimated from: its own sensors" in format_real_table(table)
+
+
+def test_the_cli_refuses_the_truth_pose_for_other_autopilots(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ofpilot.cli import main
+
+    rc = main(["sitl", "fly", "--autopilot", "fake", "--pose", "truth", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--pose truth flies PX4 SIH only" in capsys.readouterr().err
