@@ -13,9 +13,11 @@ here; ``pose.fresh`` when poses are back, the hold staying until the operator en
 
 ArduPilot without GPS needs an EKF origin: SET_GPS_GLOBAL_ORIGIN every ``origin_resend_s``
 until GLOBAL_POSITION_INT shows a position (one sent before EKF3 has started is lost), and
-again if the autopilot comes back without one (a reboot). PX4 is sent the origin too when one
-is set (``source = "autopilot-truth"`` needs it: the truth maps onto the local frame of the
-autopilot's origin, which PX4 without GPS has only when given one).
+again if the autopilot comes back without one (a reboot). PX4 is sent it only with
+``source = "autopilot-truth"``, which needs it: the truth maps onto the local frame of the
+autopilot's origin, which PX4 without GPS has only when given one (PX4 v1.16 then takes the
+vision height as the altitude: the origin's altitude must be the ground's, README
+"Motion-capture pose").
 """
 
 from __future__ import annotations
@@ -184,7 +186,7 @@ class PoseRelay:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive(), name="pose-receive")
                 tg.create_task(self._send_loop(), name="pose-send")
-                if self.link.kind == "ardupilot" or self.config.origin is not None:
+                if self.link.kind == "ardupilot" or self.north_aligned:
                     tg.create_task(self._origin(), name="pose-origin")
         finally:
             log.info(
@@ -243,7 +245,7 @@ class PoseRelay:
             )
 
     async def _origin(self) -> None:
-        """ArduPilot, and PX4 when an origin is set: SET_GPS_GLOBAL_ORIGIN until
+        """ArduPilot, and PX4 on a simulator's truth: SET_GPS_GLOBAL_ORIGIN until
         GLOBAL_POSITION_INT (or GPS_GLOBAL_ORIGIN) shows a position, and again whenever the
         autopilot has none (a reboot loses it)."""
         origin = self.config.origin

@@ -9,7 +9,9 @@ The sequence, as an operator flies it:
    it reports), the world's goal as its mission in the local frame, ``engage = "operator"``;
 3. the ground station sets the safety parameters, arms, takes off to the start height and (a
    SITL) flies to the start pose -- PX4 with DO_REPOSITION in Hold, ArduCopter with a GUIDED
-   position target, then BRAKE (it holds with no stick input);
+   position target, then BRAKE (it holds with no stick input); PX4 flying on the relayed
+   truth (``FlightSpec.pose = "truth"``: GPS off, the daemon relays SIH's ground truth as
+   external vision) arms in Takeoff mode once it has a global position;
 4. the operator engages: OFFBOARD (PX4) / GUIDED (ArduCopter);
 5. the referee judges every pose (``Judge``) -- the autopilot's ground truth where it sends
    one, else the pose it reports -- until the goal, a collision or the world's time limit;
