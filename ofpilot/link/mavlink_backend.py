@@ -309,20 +309,7 @@ class MavlinkLink(TelemetryTopics):
                     self._request_origin(), name="link-origin-request"
                 )
             return
-        q = msg.attitude_quaternion
-        state = track.update(
-            received_s=now,
-            attitude_quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            rollspeed=float(msg.rollspeed),
-            pitchspeed=float(msg.pitchspeed),
-            yawspeed=float(msg.yawspeed),
-            lat=int(msg.lat),
-            lon=int(msg.lon),
-            alt=int(msg.alt),
-            vx=int(msg.vx),
-            vy=int(msg.vy),
-            vz=int(msg.vz),
-        )
+        state = track.update_from_fields(msg.to_dict(), received_s=now)
         if state is not None:
             self._truths.publish(state)
 

@@ -527,20 +527,7 @@ class MavsdkLink(TelemetryTopics):
                 )
             return
         try:
-            q = [float(v) for v in f["attitude_quaternion"]]
-            state = track.update(
-                received_s=received_s,
-                attitude_quaternion=(q[0], q[1], q[2], q[3]),
-                rollspeed=float(f["rollspeed"]),
-                pitchspeed=float(f["pitchspeed"]),
-                yawspeed=float(f["yawspeed"]),
-                lat=int(f["lat"]),
-                lon=int(f["lon"]),
-                alt=int(f["alt"]),
-                vx=int(f["vx"]),
-                vy=int(f["vy"]),
-                vz=int(f["vz"]),
-            )
+            state = track.update_from_fields(f, received_s=received_s)
         except (KeyError, TypeError, ValueError, IndexError):
             self.bad_frames += 1
             return

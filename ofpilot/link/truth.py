@@ -23,7 +23,9 @@ arrival time.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from ofpilot.messages import VehicleState
 
@@ -140,6 +142,27 @@ class GroundTruthTrack:
         self.origin = origin
         self._last = None
         return True
+
+    def update_from_fields(
+        self, fields: Mapping[str, Any], *, received_s: float
+    ) -> VehicleState | None:
+        """:meth:`update` from a HIL_STATE_QUATERNION's fields by name (pymavlink's
+        ``msg.to_dict()``, MAVSDK's decoded fields). ``KeyError``/``TypeError``/``ValueError``/
+        ``IndexError`` on a malformed message."""
+        q = [float(v) for v in fields["attitude_quaternion"]]
+        return self.update(
+            received_s=received_s,
+            attitude_quaternion=(q[0], q[1], q[2], q[3]),
+            rollspeed=float(fields["rollspeed"]),
+            pitchspeed=float(fields["pitchspeed"]),
+            yawspeed=float(fields["yawspeed"]),
+            lat=int(fields["lat"]),
+            lon=int(fields["lon"]),
+            alt=int(fields["alt"]),
+            vx=int(fields["vx"]),
+            vy=int(fields["vy"]),
+            vz=int(fields["vz"]),
+        )
 
     def update(
         self,

@@ -182,20 +182,7 @@ class GroundStation:
                     0,
                 )
             return
-        q = msg.attitude_quaternion
-        state = self.truth_track.update(
-            received_s=now,
-            attitude_quaternion=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            rollspeed=float(msg.rollspeed),
-            pitchspeed=float(msg.pitchspeed),
-            yawspeed=float(msg.yawspeed),
-            lat=int(msg.lat),
-            lon=int(msg.lon),
-            alt=int(msg.alt),
-            vx=int(msg.vx),
-            vy=int(msg.vy),
-            vz=int(msg.vz),
-        )
+        state = self.truth_track.update_from_fields(msg.to_dict(), received_s=now)
         if state is None:
             return
         self.truth = state
