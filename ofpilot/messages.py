@@ -61,6 +61,22 @@ class BodyRates:
     yaw_rate_rad_s: float
 
 
+def quaternion_wxyz_from_euler(
+    *, roll_rad: float, pitch_rad: float, yaw_rad: float
+) -> tuple[float, float, float, float]:
+    """Body (FRD) orientation in NED from ZYX Euler angles, as (w, x, y, z) -- MAVLink's
+    order (ATTITUDE_QUATERNION, ODOMETRY, HIL_STATE_QUATERNION)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Attitude:
     """The vehicle's attitude at one instant: ZYX Euler angles of the FRD body in local NED,

@@ -78,7 +78,7 @@ from ofpilot.link.modes import (
     px4_mode_of,
 )
 from ofpilot.link.truth import GlobalOrigin, global_from_local
-from ofpilot.messages import Setpoint
+from ofpilot.messages import Setpoint, quaternion_wxyz_from_euler
 from ofpilot.sim.vehicle import (
     PX4_SIH_NOISE,
     PX4_SIH_VEHICLE,
@@ -1124,15 +1124,11 @@ class FakeAutopilot:
                 return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
             return s.local_position_ned_encode(ms, x, y, z, tr.vn_m_s, tr.ve_m_s, tr.vd_m_s)
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-            cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
-            cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
-            cr, sr = math.cos(tr.roll_rad / 2), math.sin(tr.roll_rad / 2)
-            q = [
-                cr * cp * cy + sr * sp * sy,
-                sr * cp * cy - cr * sp * sy,
-                cr * sp * cy + sr * cp * sy,
-                cr * cp * sy - sr * sp * cy,
-            ]
+            q = list(
+                quaternion_wxyz_from_euler(
+                    roll_rad=tr.roll_rad, pitch_rad=tr.pitch_rad, yaw_rad=tr.yaw_rad
+                )
+            )
             # PX4 reports the velocity in the body (FRD) frame: rotate NED by yaw (small tilt).
             c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
             vx, vy = c * tr.vn_m_s + sn * tr.ve_m_s, -sn * tr.vn_m_s + c * tr.ve_m_s
@@ -1203,15 +1199,11 @@ class FakeAutopilot:
         lat, lon, alt = global_from_local(
             self._local_origin, north_m=tr.north_m, east_m=tr.east_m, down_m=tr.down_m
         )
-        cy, sy = math.cos(tr.yaw_rad / 2), math.sin(tr.yaw_rad / 2)
-        cp, sp = math.cos(tr.pitch_rad / 2), math.sin(tr.pitch_rad / 2)
-        cr, sr = math.cos(tr.roll_rad / 2), math.sin(tr.roll_rad / 2)
-        q = [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
+        q = list(
+            quaternion_wxyz_from_euler(
+                roll_rad=tr.roll_rad, pitch_rad=tr.pitch_rad, yaw_rad=tr.yaw_rad
+            )
+        )
 
         def cm_s(v: float) -> int:
             return max(-32768, min(32767, round(v * 100.0)))

@@ -52,6 +52,7 @@ from ofpilot.messages import (
     Setpoint,
     VehicleState,
     Waypoint,
+    quaternion_wxyz_from_euler,
 )
 from ofpilot.record import codec
 from ofpilot.record.config import RecordConfig
@@ -85,15 +86,8 @@ def _stamp(t_ns: int) -> Timestamp:
 
 def quaternion_from_euler(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quaternion:
     """Body (FRD) orientation in NED from ZYX Euler angles, as a Foxglove quaternion."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return Quaternion(
-        x=sr * cp * cy - cr * sp * sy,
-        y=cr * sp * cy + sr * cp * sy,
-        z=cr * cp * sy - sr * sp * cy,
-        w=cr * cp * cy + sr * sp * sy,
-    )
+    w, x, y, z = quaternion_wxyz_from_euler(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def _check_image(image: np.ndarray, *, name: str, gray_only: bool = False) -> np.ndarray:
