@@ -185,20 +185,6 @@ class Guidance:
             self._d_psi.reset()
             self._d_h.reset()
 
-    def _waypoint_side(self, vehicle: VehicleState) -> int | None:
-        """+1 when the active waypoint lies to the right of the heading, -1 left; None
-        without one."""
-        wp = self.active_waypoint
-        if wp is None:
-            return None
-        bearing = bearing_rad(
-            from_north_m=vehicle.north_m,
-            from_east_m=vehicle.east_m,
-            to_north_m=wp.north_m,
-            to_east_m=wp.east_m,
-        )
-        return 1 if wrap_angle_rad(bearing - vehicle.yaw_rad) >= 0.0 else -1
-
     # --- the tick ------------------------------------------------------------------------------
 
     def step(
@@ -296,30 +282,6 @@ class Guidance:
             e_m_ud_dot = 0.0
             climb_balance = 0.0
 
-        # Frontal avoidance, eqs 19-20 with the eq 32 compensator.
-        e_eta = flow.eta_left_1_s - flow.eta_right_1_s
-        engaged = flow.eta_sum_1_s >= cfg.eta_eta0_1_s
-        latched = cfg.frontal_latch and engaged and self._frontal_engaged
-        if not (latched and self._direction is not None):
-            # A tie (the EOF cannot tell the sides apart): the waypoint's side decides.
-            tie = abs(e_eta) < cfg.frontal_tie_fraction * abs(flow.eta_sum_1_s)
-            wp_side = self._waypoint_side(vehicle) if tie else None
-            if wp_side is not None:
-                self._direction = wp_side
-            else:
-                self._direction = turn_direction(
-                    e_eta_1_s=e_eta, previous=self._direction, config=cfg
-                )
-        self._frontal_engaged = engaged
-        eta_sum_dot = self._d_eta.update(value=flow.eta_sum_1_s, dt_s=dt)
-        frontal = frontal_avoidance(
-            direction=self._direction,
-            eta_sum_1_s=flow.eta_sum_1_s,
-            eta_sum_dot_1_s2=eta_sum_dot,
-            measured_yaw_rate_rad_s=vehicle.yaw_rate_rad_s,
-            config=cfg,
-        )
-
         # Waypoint guidance, eqs 21-24.
         wp = self.active_waypoint
         if wp is not None:
@@ -344,6 +306,29 @@ class Guidance:
         else:
             bearing = distance = e_psi = e_h = e_psi_dot = e_h_dot = 0.0
             yaw_waypoint = climb_waypoint = 0.0
+
+        # Frontal avoidance, eqs 19-20 with the eq 32 compensator.
+        e_eta = flow.eta_left_1_s - flow.eta_right_1_s
+        engaged = flow.eta_sum_1_s >= cfg.eta_eta0_1_s
+        latched = cfg.frontal_latch and engaged and self._frontal_engaged
+        if not (latched and self._direction is not None):
+            # A tie (the EOF cannot tell the sides apart): the waypoint's side decides.
+            tie = abs(e_eta) < cfg.frontal_tie_fraction * abs(flow.eta_sum_1_s)
+            if tie and wp is not None:
+                self._direction = 1 if e_psi >= 0.0 else -1  # the waypoint's side
+            else:
+                self._direction = turn_direction(
+                    e_eta_1_s=e_eta, previous=self._direction, config=cfg
+                )
+        self._frontal_engaged = engaged
+        eta_sum_dot = self._d_eta.update(value=flow.eta_sum_1_s, dt_s=dt)
+        frontal = frontal_avoidance(
+            direction=self._direction,
+            eta_sum_1_s=flow.eta_sum_1_s,
+            eta_sum_dot_1_s2=eta_sum_dot,
+            measured_yaw_rate_rad_s=vehicle.yaw_rate_rad_s,
+            config=cfg,
+        )
 
         # Blend (eqs 25-29) and limit.
         weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
