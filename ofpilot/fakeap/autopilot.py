@@ -645,13 +645,19 @@ class FakeAutopilot:
             if self._noise is not None and not on_ground:
                 # Where a real vehicle holds wanders (PX4 SIH: ~0.3 m from its target).
                 w = self._noise_now
+                pn, pe = w.position_error_ned(tr.yaw_rad)
                 sp = replace(
                     sp,
-                    north_m=sp.north_m + w.north_m,
-                    east_m=sp.east_m + w.east_m,
+                    north_m=sp.north_m + w.north_m + pn,
+                    east_m=sp.east_m + w.east_m + pe,
                     down_m=sp.down_m + (w.down_m if z_noise else 0.0),
                 )
-            nxt = step(tr, sp, dt, self.vehicle)
+            v_err = (
+                self._noise_now.velocity_error_ned(tr.yaw_rad)
+                if self._noise is not None and not on_ground
+                else (0.0, 0.0)
+            )
+            nxt = step(tr, sp, dt, self.vehicle, velocity_error=v_err)
             if nxt.down_m > self.ground_down_m:  # ground contact
                 nxt = replace(nxt, down_m=self.ground_down_m, vd_m_s=0.0)
             self.truth = replace(nxt, time_s=now)
@@ -1122,7 +1128,10 @@ class FakeAutopilot:
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if nan:
                 return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
-            return s.local_position_ned_encode(ms, x, y, z, tr.vn_m_s, tr.ve_m_s, tr.vd_m_s)
+            est = self._estimated(tr)
+            x += est.north_m - tr.north_m
+            y += est.east_m - tr.east_m
+            return s.local_position_ned_encode(ms, x, y, z, est.vn_m_s, est.ve_m_s, est.vd_m_s)
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             q = list(
                 quaternion_wxyz_from_euler(
@@ -1130,8 +1139,11 @@ class FakeAutopilot:
                 )
             )
             # PX4 reports the velocity in the body (FRD) frame: rotate NED by yaw (small tilt).
+            est = self._estimated(tr)
+            x += est.north_m - tr.north_m
+            y += est.east_m - tr.east_m
             c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
-            vx, vy = c * tr.vn_m_s + sn * tr.ve_m_s, -sn * tr.vn_m_s + c * tr.ve_m_s
+            vx, vy = c * est.vn_m_s + sn * est.ve_m_s, -sn * est.vn_m_s + c * est.ve_m_s
             cov = [math.nan] + [0.0] * 20
             return s.odometry_encode(
                 int(now * 1e6),
@@ -1260,6 +1272,13 @@ class FakeAutopilot:
                 msg = self._message(msg_id, now)
                 if msg is not None:
                     self._broadcast(msg)
+
+    def _estimated(self, tr: TruthState) -> TruthState:
+        """Position and velocity as the estimate has them in the air (``NoiseSample.estimated``:
+        the velocity estimate's error and what it leaves in the position)."""
+        if self._noise is None or not self.armed or self._on_ground():
+            return tr
+        return self._noise_now.estimated(tr)
 
     def _attitude_reported(self, tr: TruthState) -> TruthState:
         """The attitude as ATTITUDE / ODOMETRY report it: with the hover jitter in the air."""

@@ -230,9 +230,17 @@ def _position_loop(
 
 
 def step(
-    state: TruthState, setpoint: Setpoint | None, dt_s: float, params: VehicleParams
+    state: TruthState,
+    setpoint: Setpoint | None,
+    dt_s: float,
+    params: VehicleParams,
+    *,
+    velocity_error: tuple[float, float] = (0.0, 0.0),
 ) -> TruthState:
     """Advance the vehicle by ``dt_s`` seconds tracking ``setpoint``.
+
+    ``velocity_error`` (north, east, m/s; ``px4`` response only): the error of the velocity
+    estimate the controller holds (true − estimated), so the vehicle moves by it.
 
     With no setpoint the vehicle brakes to a stop and keeps its yaw (as a position controller
     with no new target holds).
@@ -241,7 +249,7 @@ def step(
         raise ValueError(f"dt_s must be positive, got {dt_s!r}")
     p = params
     if p.response == "px4":
-        return _step_px4(state, setpoint, dt_s, p)
+        return _step_px4(state, setpoint, dt_s, p, velocity_error)
     vn_des, ve_des, vd_des, yaw_rate_des = _position_loop(
         state, setpoint, p, yaw_rate_max_rad_s=p.mpc_yawrauto_max_rad_s
     )
@@ -293,7 +301,11 @@ def step(
 
 
 def _step_px4(
-    state: TruthState, setpoint: Setpoint | None, dt: float, p: VehicleParams
+    state: TruthState,
+    setpoint: Setpoint | None,
+    dt: float,
+    p: VehicleParams,
+    velocity_error: tuple[float, float] = (0.0, 0.0),
 ) -> TruthState:
     """The ``px4`` response: PX4 v1.16 ``PositionControl`` + attitude loop on an SIH-like
     airframe (semi-implicit Euler; fitted at dt = 0.01 s)."""
@@ -311,7 +323,10 @@ def _step_px4(
     dve = a_fwd * sn + a_right * c - p.drag_per_s * s.ve_m_s
 
     # Velocity PID -> acceleration setpoint (PositionControl::_velocityControl).
-    en, ee, ed = vn_sp - s.vn_m_s, ve_sp - s.ve_m_s, vd_sp - s.vd_m_s
+    # It holds its velocity estimate, which errs by ``velocity_error``.
+    en = vn_sp - (s.vn_m_s - velocity_error[0])
+    ee = ve_sp - (s.ve_m_s - velocity_error[1])
+    ed = vd_sp - s.vd_m_s
     an = p.mpc_xy_vel_p_acc * en + s.vel_int_n_m_s2 - p.mpc_xy_vel_d_acc * dvn
     ae = p.mpc_xy_vel_p_acc * ee + s.vel_int_e_m_s2 - p.mpc_xy_vel_d_acc * dve
     ad = _clamp(p.mpc_z_vel_p_acc * ed + s.vel_int_d_m_s2, -g, 0.75 * g)
@@ -408,6 +423,18 @@ class HoverNoiseParams:
     pitch_rate_hf_sd_rad_s: float = 0.0
     yaw_rate_lf_sd_rad_s: float = 0.0
     yaw_rate_hf_sd_rad_s: float = 0.0
+    velocity_error_fwd_sd_m_s: float = 0.0
+    """SD of the error of the autopilot's velocity estimate along the body's x axis, m/s: its
+    velocity loop holds the estimate, so the vehicle truly moves by the error, and it reports
+    the estimate (a Gauss-Markov process of ``velocity_error_tau_s``)."""
+    velocity_error_right_sd_m_s: float = 0.0
+    """The same along the body's y axis, m/s (PX4 SIH: its accelerometer is noisiest there)."""
+    velocity_error_tau_s: float = 1.3
+    """Correlation time of the velocity-estimate error, s."""
+    position_error_tau_s: float = 0.7
+    """How fast the estimator takes out of its position what the velocity error put in, s:
+    the position estimate errs by the velocity error through a first-order lag of this time
+    constant (PX4 SIH on relayed truth: 0.04 / 0.10 m SD forward / right)."""
     jitter_freq_hz: float = 1.5
     """Centre of the low-frequency jitter, Hz."""
     jitter_damping: float = 0.5
@@ -416,6 +443,9 @@ class HoverNoiseParams:
 
 PX4_SIH_NOISE = HoverNoiseParams(
     wander_xy_sd_m=0.25,
+    velocity_error_fwd_sd_m_s=0.08,
+    velocity_error_right_sd_m_s=0.17,
+    velocity_error_tau_s=1.3,
     wander_z_sd_m=0.08,
     roll_rate_lf_sd_rad_s=0.086,
     roll_rate_hf_sd_rad_s=0.070,
@@ -426,7 +456,9 @@ PX4_SIH_NOISE = HoverNoiseParams(
 )
 """PX4 v1.16 SIH hovering at a fixed OFFBOARD target (recorded): horizontal hold error
 0.32 m mean / 0.6 m max, roll-rate SD 0.11 rad/s (half its power above 4 Hz), pitch-rate SD
-0.05 rad/s (~65 % above 4 Hz), yaw-rate SD 0.02-0.03 rad/s."""
+0.05 rad/s (~65 % above 4 Hz), yaw-rate SD 0.02-0.03 rad/s. Its velocity estimate (EKF2 on
+SIH's IMU, flown on relayed ground truth) errs by 0.08 / 0.17 m/s SD forward / right (the
+medians of 66 daemon flights; correlation time 1.2-1.5 s) -- docs/realloop.md."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -443,6 +475,34 @@ class NoiseSample:
     roll_rate_rad_s: float = 0.0
     pitch_rate_rad_s: float = 0.0
     yaw_rate_rad_s: float = 0.0
+    v_err_fwd_m_s: float = 0.0
+    v_err_right_m_s: float = 0.0
+    p_err_fwd_m: float = 0.0
+    p_err_right_m: float = 0.0
+
+    def velocity_error_ned(self, yaw_rad: float) -> tuple[float, float]:
+        """The velocity estimate's error (true − estimated), north and east, m/s."""
+        return _ned(self.v_err_fwd_m_s, self.v_err_right_m_s, yaw_rad)
+
+    def position_error_ned(self, yaw_rad: float) -> tuple[float, float]:
+        """The position estimate's error (true − estimated) that the velocity error leaves,
+        north and east, m."""
+        return _ned(self.p_err_fwd_m, self.p_err_right_m, yaw_rad)
+
+    def estimated(self, tr: TruthState) -> TruthState:
+        """``tr`` (as the camera sees it) as the autopilot reports it: its position and
+        velocity estimates' errors taken off."""
+        pn, pe = self.position_error_ned(tr.yaw_rad)
+        vn, ve = self.velocity_error_ned(tr.yaw_rad)
+        if pn == pe == vn == ve == 0.0:
+            return tr
+        return replace(
+            tr,
+            north_m=tr.north_m - pn,
+            east_m=tr.east_m - pe,
+            vn_m_s=tr.vn_m_s - vn,
+            ve_m_s=tr.ve_m_s - ve,
+        )
 
     def on_attitude(self, tr: TruthState) -> TruthState:
         """``tr`` with the attitude jitter added: the attitude and body rates as the
@@ -458,6 +518,11 @@ class NoiseSample:
         )
 
 
+def _ned(fwd: float, right: float, yaw_rad: float) -> tuple[float, float]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return fwd * c - right * s, fwd * s + right * c
+
+
 class _Wander:
     """A second-order Gauss-Markov process with SD ``sd`` (stationary from the start)."""
 
@@ -468,7 +533,11 @@ class _Wander:
         k = tau_s / (tau_s + smooth_s)
         self._sd1 = sd / math.sqrt(k) if sd > 0 else 0.0
         self.x1 = rng.gauss(0.0, self._sd1) if sd > 0 else 0.0
-        self.x2 = k * self.x1 + rng.gauss(0.0, math.sqrt(max(sd * sd - k * k * self._sd1**2, 0.0)))
+        if smooth_s > 0.0:
+            spread = math.sqrt(max(sd * sd - k * k * self._sd1**2, 0.0))
+            self.x2 = k * self.x1 + rng.gauss(0.0, spread)
+        else:
+            self.x2 = self.x1  # no low-pass: first order
 
     def step(self, dt: float) -> float:
         if self._sd1 == 0.0:
@@ -476,7 +545,10 @@ class _Wander:
         self.x1 += -self.x1 / self._tau * dt + self._sd1 * math.sqrt(
             2.0 * dt / self._tau
         ) * self._rng.gauss(0.0, 1.0)
-        self.x2 += (self.x1 - self.x2) * min(1.0, dt / self._smooth)
+        if self._smooth > 0.0:
+            self.x2 += (self.x1 - self.x2) * min(1.0, dt / self._smooth)
+        else:
+            self.x2 = self.x1
         return self.x2
 
 
@@ -519,6 +591,10 @@ class HoverNoise:
         self._roll = _Jitter(rng, p.roll_rate_lf_sd_rad_s, p.roll_rate_hf_sd_rad_s, f, z)
         self._pitch = _Jitter(rng, p.pitch_rate_lf_sd_rad_s, p.pitch_rate_hf_sd_rad_s, f, z)
         self._yaw = _Jitter(rng, p.yaw_rate_lf_sd_rad_s, p.yaw_rate_hf_sd_rad_s, f, z)
+        self._v_fwd = _Wander(rng, p.velocity_error_fwd_sd_m_s, p.velocity_error_tau_s, 0.0)
+        self._v_right = _Wander(rng, p.velocity_error_right_sd_m_s, p.velocity_error_tau_s, 0.0)
+        self._p_fwd = 0.0
+        self._p_right = 0.0
 
     def step(self, dt_s: float) -> NoiseSample:
         if not dt_s > 0.0:
@@ -526,6 +602,22 @@ class HoverNoise:
         r, rr = self._roll.step(dt_s)
         pt, pr = self._pitch.step(dt_s)
         y, yr = self._yaw.step(dt_s)
+        vf, vr = self._v_fwd.step(dt_s), self._v_right.step(dt_s)
+        lag = min(1.0, dt_s / self.params.position_error_tau_s)
+        self._p_fwd += vf * dt_s - self._p_fwd * lag
+        self._p_right += vr * dt_s - self._p_right * lag
         return NoiseSample(
-            self._n.step(dt_s), self._e.step(dt_s), self._d.step(dt_s), r, pt, y, rr, pr, yr
+            self._n.step(dt_s),
+            self._e.step(dt_s),
+            self._d.step(dt_s),
+            r,
+            pt,
+            y,
+            rr,
+            pr,
+            yr,
+            vf,
+            vr,
+            self._p_fwd,
+            self._p_right,
         )

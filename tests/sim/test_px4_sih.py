@@ -53,3 +53,46 @@ def test_px4_sih_flights_are_seeded_and_repeatable() -> None:
     c, _ = _fly("px4-sih", seed=6)
     assert np.array_equal(a.trajectory, b.trajectory)  # type: ignore[attr-defined]
     assert not np.array_equal(a.trajectory, c.trajectory)  # type: ignore[attr-defined]
+
+
+def _hover(seconds: float, seed: int = 2) -> dict[str, np.ndarray]:
+    """PX4's cascade holding a fixed target with SIH's noise, as the loop flies it: the
+    controller holds its estimate, the truth moves by the estimate's error."""
+    from dataclasses import replace
+
+    from ofpilot.sim.vehicle import (
+        PX4_SIH_NOISE,
+        PX4_SIH_VEHICLE,
+        HoverNoise,
+        TruthState,
+        step,
+    )
+
+    dt = 0.01
+    hover = HoverNoise(PX4_SIH_NOISE, seed=seed)
+    tr = TruthState(0.0, 0.0, 0.0, -1.5)
+    target = tr.hold_setpoint()
+    out: dict[str, list[float]] = {k: [] for k in ("true_e", "est_e", "true_ve", "est_ve")}
+    for _ in range(int(seconds / dt)):
+        w = hover.step(dt)
+        pn, pe = w.position_error_ned(tr.yaw_rad)
+        sp = replace(target, north_m=target.north_m + pn, east_m=target.east_m + pe)
+        tr = step(tr, sp, dt, PX4_SIH_VEHICLE, velocity_error=w.velocity_error_ned(tr.yaw_rad))
+        est = w.estimated(tr)
+        out["true_e"].append(tr.east_m)
+        out["est_e"].append(est.east_m)
+        out["true_ve"].append(tr.ve_m_s)
+        out["est_ve"].append(est.ve_m_s)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def test_px4_sih_velocity_estimate_errs_as_recorded_and_the_vehicle_moves_by_it() -> None:
+    h = _hover(120.0)
+    v_err = h["true_ve"] - h["est_ve"]
+    p_err = h["true_e"] - h["est_e"]
+    # Recorded on PX4 SIH (66 daemon flights on relayed truth): 0.17 m/s and 0.10 m SD to
+    # the right (east at yaw 0).
+    assert 0.12 < float(np.std(v_err)) < 0.22
+    assert 0.06 < float(np.std(p_err)) < 0.14
+    # The truth wanders more than the estimate the controller holds: by the error it cannot see.
+    assert float(np.std(h["true_e"])) > 1.2 * float(np.std(h["est_e"]))
