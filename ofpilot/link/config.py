@@ -39,6 +39,16 @@ class LinkConfig(BaseModel):
         "silence after a takeover -- except with the MAVSDK backend, which re-sends its last "
         "setpoint by itself; there the last target is hold-here kept at the current position.",
     )
+    velocity_source: Literal["autopilot", "position"] = Field(
+        "position",
+        description="The vehicle velocity the daemon uses (focus-of-expansion split, setpoint "
+        "lead): 'autopilot' = the one it reports; 'position' = the slope of its reported "
+        "positions over velocity_window_s (for an autopilot whose velocity estimate disagrees "
+        "with its position estimate, as PX4 SIH's does).",
+    )
+    velocity_window_s: float = Field(
+        0.3, gt=0, description="With velocity_source = 'position': the fit window, s."
+    )
     reproject_setpoint: bool = Field(
         True,
         description="Between guidance ticks re-project the last command from the current pose "

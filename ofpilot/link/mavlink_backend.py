@@ -128,6 +128,7 @@ class MavlinkLink(TelemetryTopics):
     ) -> None:
         super().__init__()
         self.config = config
+        self._use_position_velocity(config.velocity_source, config.velocity_window_s)
         self._clock = clock
         self._endpoint = parse_url(config.url)
         self._mav = self._new_mav()  # for sending; each sender has a parser of its own
@@ -427,7 +428,7 @@ class MavlinkLink(TelemetryTopics):
             att = self._attitude
             if att is None:
                 return  # no pose without attitude: a VehicleState is all or nothing
-            self._states.publish(
+            self._publish_state(
                 VehicleState(
                     time_s=self._remote_clock.to_local(msg.time_boot_ms / 1000.0, received_s=now),
                     north_m=float(msg.x),

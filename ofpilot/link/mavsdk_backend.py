@@ -113,6 +113,7 @@ class MavsdkLink(TelemetryTopics):
     ) -> None:
         super().__init__()
         self.config = config
+        self._use_position_velocity(config.velocity_source, config.velocity_window_s)
         self._clock = clock
         self.ground_truth = ground_truth
         self.truth_track = GroundTruthTrack()
@@ -415,7 +416,7 @@ class MavsdkLink(TelemetryTopics):
             # arrived. Zero rates in their place would derotate the flow wrongly and silently.
             return
         p, v = pv.position, pv.velocity
-        self._states.publish(
+        self._publish_state(
             VehicleState(
                 time_s=self._clock(),
                 north_m=float(p.north_m),

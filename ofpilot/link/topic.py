@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Generic, TypeVar
 
 import structlog
 
+from ofpilot.velocity import PositionVelocity
+
 if TYPE_CHECKING:
     from ofpilot.link.types import LandedStatus, LinkHealth, ModeStatus
     from ofpilot.messages import Attitude, Setpoint, VehicleState
@@ -78,6 +80,15 @@ class TelemetryTopics:
         self._health: Topic[LinkHealth] = Topic("link_health")
         self._attitudes: Topic[Attitude] = Topic("attitude", depth=256)
         self._truths: Topic[VehicleState] = Topic("ground_truth", depth=128)
+        self._velocity: PositionVelocity | None = None
+
+    def _use_position_velocity(self, source: str, window_s: float) -> None:
+        """With ``source == "position"`` publish states whose velocity is their positions'
+        slope (``link.velocity_source``)."""
+        self._velocity = PositionVelocity(window_s) if source == "position" else None
+
+    def _publish_state(self, state: VehicleState) -> None:
+        self._states.publish(state if self._velocity is None else self._velocity.update(state))
 
     def vehicle_states(self) -> AsyncIterator[VehicleState]:
         return self._states.subscribe()

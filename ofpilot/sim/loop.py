@@ -55,6 +55,7 @@ from ofpilot.sim.vehicle import (
     step,
 )
 from ofpilot.sim.world import StartPose, World
+from ofpilot.velocity import PositionVelocity
 
 
 class Status(StrEnum):
@@ -209,6 +210,7 @@ def run_flight(
     # attitude the camera sees and reports.
     hover = HoverNoise(PX4_SIH_NOISE, seed=seed + 1) if cfg.sim.autopilot == "px4-sih" else None
     noise = NoiseSample()
+    position_velocity = PositionVelocity(0.3) if cfg.sim.velocity_source == "position" else None
 
     intrinsics = cfg.intrinsics()
     mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
@@ -257,7 +259,9 @@ def run_flight(
     for k in range(n_steps + 1):
         t = k * dt
         seen = _observed(state, noise)
-        vs = seen.to_vehicle_state()
+        vs = noise.estimated(seen).to_vehicle_state()
+        if position_velocity is not None:
+            vs = position_velocity.update(vs)
         if distance < world.collision_radius_m:
             status = Status.COLLISION
             break
@@ -365,15 +369,18 @@ def run_flight(
 
         if hover is not None:
             noise = hover.step(dt)
+            # It holds its estimate at the target: the truth sits off by the estimate's error.
+            pn, pe = noise.position_error_ned(state.yaw_rad)
             target = replace(
                 setpoint,
-                north_m=setpoint.north_m + noise.north_m,
-                east_m=setpoint.east_m + noise.east_m,
+                north_m=setpoint.north_m + noise.north_m + pn,
+                east_m=setpoint.east_m + noise.east_m + pe,
                 down_m=setpoint.down_m + noise.down_m,
             )
         else:
             target = setpoint
-        state = step(state, target, dt, vparams)
+        v_err = noise.velocity_error_ned(state.yaw_rad) if hover is not None else (0.0, 0.0)
+        state = step(state, target, dt, vparams, velocity_error=v_err)
         distance = world.distance_m(state.north_m, state.east_m, state.down_m)
         min_distance = min(min_distance, distance)
 

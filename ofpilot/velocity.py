@@ -1,0 +1,49 @@
+"""The vehicle's velocity from its reported positions (``link``/``sim.velocity_source``).
+
+An autopilot's velocity estimate may disagree with its position estimate: PX4 SIH's EKF2
+reports 0.2-0.5 m/s less sideways speed than its reported position shows for seconds at a time
+(docs/realloop.md). Whatever uses the velocity to place the focus of expansion or lead the
+setpoint then works on a motion the vehicle is not making. ``PositionVelocity`` replaces the
+reported velocity by the least-squares slope of the reported positions over a short window.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import replace
+
+from ofpilot.messages import VehicleState
+
+
+class PositionVelocity:
+    """The velocity of a stream of ``VehicleState`` from their positions: the slope of a
+    straight-line fit over the last ``window_s`` seconds. Until the window holds ``min_samples``
+    positions spanning half of it (at the start, after a gap of more than ``max_gap_s`` or a
+    time step backwards) the reported velocity passes through unchanged."""
+
+    def __init__(self, window_s: float, *, min_samples: int = 4, max_gap_s: float = 0.5) -> None:
+        if not window_s > 0.0:
+            raise ValueError(f"window_s must be > 0, got {window_s!r}")
+        self._window_s = window_s
+        self._min_samples = max(2, min_samples)
+        self._max_gap_s = max_gap_s
+        self._points: deque[tuple[float, float, float, float]] = deque()
+
+    def update(self, state: VehicleState) -> VehicleState:
+        """``state`` with its velocity replaced by the positions' slope (when known)."""
+        if not state.is_finite():
+            return state
+        pts = self._points
+        t = state.time_s
+        if pts and not (0.0 < t - pts[-1][0] <= self._max_gap_s):
+            pts.clear()
+        pts.append((t, state.north_m, state.east_m, state.down_m))
+        while t - pts[0][0] > self._window_s:
+            pts.popleft()
+        if len(pts) < self._min_samples or t - pts[0][0] < 0.5 * self._window_s:
+            return state
+        n = len(pts)
+        tm = sum(p[0] for p in pts) / n
+        stt = sum((p[0] - tm) ** 2 for p in pts)
+        slopes = [sum((p[0] - tm) * p[axis] for p in pts) / stt for axis in (1, 2, 3)]
+        return replace(state, vn_m_s=slopes[0], ve_m_s=slopes[1], vd_m_s=slopes[2])
