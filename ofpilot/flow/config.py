@@ -42,6 +42,14 @@ class FlowConfig(BaseModel):
     derotate: bool = Field(
         True, description="Subtract the rotational flow predicted from body rates (off = paper)."
     )
+    max_pair_rotation_rad: float = Field(
+        0.2,
+        ge=0,
+        description="A frame pair that turned more than this between its exposures (the body "
+        "rates x dt used to derotate it), rad, gives an invalid sample: the flow cannot follow "
+        "such a jump (an engage's or a gust's tilt kick) and what is left after derotation is "
+        "noise, not structure (0 = no limit, the paper).",
+    )
     horizontal_bands: int = Field(
         5, ge=1, description="Horizontal bands; the window is one of them."
     )
@@ -62,6 +70,13 @@ class FlowConfig(BaseModel):
         description="Split the window halves at the focus of expansion predicted from the "
         "measured velocity, and measure the EOF r vectors from it (off = image centre and "
         "principal point, the paper).",
+    )
+    foe_source: Literal["velocity", "flow"] = Field(
+        "flow",
+        description="With foe_split, where the FOE comes from: 'velocity' = predicted from the "
+        "measured velocity; 'flow' = found in the derotated flow itself (least squares over "
+        "its vectors' lines), the velocity's where the flow pins none down. The velocity still "
+        "decides whether the vehicle moves forward enough to split at all.",
     )
     foe_min_forward_speed_m_s: float = Field(
         0.2,

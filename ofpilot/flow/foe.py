@@ -13,6 +13,14 @@ about a point right of the centre reads, with r from the centre, as more expansi
 (η = k (1 - (p_foe - c)·r / |r|²) instead of k), i.e. a spurious turn. Measured from the FOE,
 η of a frontal plane is the same everywhere again.
 
+With ``flow.foe_source = "flow"`` the FOE is found in the flow itself instead
+(``focus_of_expansion_from_flow_px``): after derotation every flow vector lies on a line
+through the FOE, and the point nearest all those lines (least squares) is where the camera is
+going -- whatever the autopilot's velocity estimate says. PX4 SIH's estimate misses 0.2-0.5 m/s
+of sideways motion for seconds; a split at the FOE it predicts then puts the halves off by
+~10 px, and the flow the vehicle's own drift adds on the far side reads as a wall there, so the
+balance steers into the drift.
+
 Where the FOE is not trusted it falls back to the paper's split: at or below
 ``foe_min_forward_speed_m_s`` along the optical axis (hover, backing up: v_z -> 0 sends the FOE
 to infinity). The FOE is clamped to the image, and the split column (row) further to
@@ -27,7 +35,7 @@ import math
 import numpy as np
 
 from ofpilot.flow.config import FlowConfig
-from ofpilot.flow.derotation import body_to_camera
+from ofpilot.flow.derotation import body_to_camera, rotational_flow_px_s
 from ofpilot.flow.windows import WindowSplit
 from ofpilot.messages import BodyVelocity, CameraIntrinsics
 
@@ -52,6 +60,46 @@ def focus_of_expansion_px(
         return None
     k = intrinsics
     return k.cx_px + k.fx_px * vx / vz, k.cy_px + k.fy_px * vy / vz
+
+
+def focus_of_expansion_from_flow_px(
+    u: np.ndarray,
+    v: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    *,
+    dt_s: float,
+    intrinsics: CameraIntrinsics,
+    omega_cam_rad_s: np.ndarray | None,
+    texture_threshold: float,
+    min_flow_px_s: float = 1.0,
+) -> tuple[float, float] | None:
+    """The FOE pixel (x, y) of a flow field (u, v, px/frame over ``dt_s``): the least-squares
+    point nearest the lines of the derotated flow vectors of textured pixels, each weighted by
+    its flow (a vector of F px/s at p says F x (p - p_foe) = 0). None when too few vectors
+    (under 5 % of the pixels move ``min_flow_px_s`` or more), when they are nearly parallel (no
+    point is pinned down), or when the field contracts toward the point (moving backwards)."""
+    fu = u.astype(np.float64) / dt_s
+    fv = v.astype(np.float64) / dt_s
+    if omega_cam_rad_s is not None:
+        ru, rv = rotational_flow_px_s(omega_cam_rad_s, intrinsics=intrinsics)
+        fu, fv = fu - ru, fv - rv
+    h, w = fu.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    mask = (ix * ix + iy * iy >= texture_threshold**2) & (fu * fu + fv * fv >= min_flow_px_s**2)
+    if mask.sum() < 0.05 * h * w:
+        return None
+    a, b = fv[mask], -fu[mask]  # (F_y, -F_x) . p_foe = F_y x - F_x y
+    c = a * xs[mask] + b * ys[mask]
+    m = np.array([[a @ a, a @ b], [a @ b, b @ b]])
+    eig = np.linalg.eigvalsh(m)
+    if not eig[0] > 1e-3 * eig[1]:
+        return None
+    x0, y0 = np.linalg.solve(m, np.array([a @ c, b @ c]))
+    outward = fu[mask] * (xs[mask] - x0) + fv[mask] * (ys[mask] - y0)
+    if not float(outward.sum()) > 0.0 or not (math.isfinite(x0) and math.isfinite(y0)):
+        return None
+    return float(x0), float(y0)
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -90,12 +138,15 @@ def window_split_for(
     config: FlowConfig,
     intrinsics: CameraIntrinsics,
     mount_pitch_rad: float,
+    flow_foe_px: tuple[float, float] | None = None,
 ) -> tuple[WindowSplit, tuple[float, float] | None]:
     """The split the flow step uses, and the (clamped) FOE it split at (None: centre split).
 
     The centre split (``WindowSplit.centred``) unless ``config.foe_split`` is on, a finite
-    velocity is given and it moves forward along the optical axis fast enough. With
-    ``config.foe_eof_origin`` off the r vectors still start from the principal point.
+    velocity is given and it moves forward along the optical axis fast enough. The FOE is the
+    velocity's, or with ``config.foe_source = "flow"`` ``flow_foe_px`` (the flow's own, when it
+    has one). With ``config.foe_eof_origin`` off the r vectors still start from the principal
+    point.
     """
     centred = WindowSplit.centred(intrinsics)
     if not config.foe_split or velocity is None or not velocity.is_finite():
@@ -105,6 +156,8 @@ def window_split_for(
         intrinsics=intrinsics,
         min_forward_speed_m_s=config.foe_min_forward_speed_m_s,
     )
+    if foe is not None and config.foe_source == "flow" and flow_foe_px is not None:
+        foe = flow_foe_px  # moving forward, and the flow says where to
     if foe is None:
         return centred, None
     split = foe_window_split(

@@ -18,7 +18,7 @@ from ofpilot.flow.attitude import mean_body_rates
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.derotation import camera_rates_rad_s
 from ofpilot.flow.dis import create_dis, dis_flow
-from ofpilot.flow.foe import window_split_for
+from ofpilot.flow.foe import focus_of_expansion_from_flow_px, window_split_for
 from ofpilot.flow.hs import solve
 from ofpilot.flow.validation import check_field, check_gray
 from ofpilot.flow.windows import window_statistics
@@ -101,8 +101,26 @@ def _compute(
         if derotate and body_rates is not None
         else None
     )
+    flow_foe = (
+        focus_of_expansion_from_flow_px(
+            u,
+            v,
+            ix,
+            iy,
+            dt_s=t_curr_s - t_prev_s,
+            intrinsics=intrinsics,
+            omega_cam_rad_s=omega,
+            texture_threshold=config.texture_threshold,
+        )
+        if config.foe_split and config.foe_source == "flow"
+        else None
+    )
     split, foe = window_split_for(
-        body_velocity, config=config, intrinsics=intrinsics, mount_pitch_rad=mount_pitch_rad
+        body_velocity,
+        config=config,
+        intrinsics=intrinsics,
+        mount_pitch_rad=mount_pitch_rad,
+        flow_foe_px=flow_foe,
     )
     st = window_statistics(
         u,
@@ -252,6 +270,9 @@ class FlowEstimator:
       advances, but the sample is not derotated and is marked invalid;
     - non-finite velocity while ``config.foe_split``: the same, the sample is marked invalid
       (the balance and EOF halves cannot be placed);
+    - a pair that turned more than ``config.max_pair_rotation_rad`` between its frames (the
+      derotation rates x dt; ``config.derotate`` on): the flow is computed and the state
+      advances, but the sample is marked invalid;
     - with ``attitude`` given (the attitude at each frame's exposure), the derotation rate of a
       pair is the rotation between the two frames' attitudes over their dt
       (``ofpilot.flow.attitude.mean_body_rates``), not one rate sample; a non-finite attitude
@@ -353,6 +374,15 @@ class FlowEstimator:
             else:
                 body_rates = BodyRates(math.nan, math.nan, math.nan)
         bad_rates = body_rates is not None and not _rates_finite(body_rates)
+        limit = self._config.max_pair_rotation_rad
+        turned = (
+            math.hypot(
+                body_rates.roll_rate_rad_s, body_rates.pitch_rate_rad_s, body_rates.yaw_rate_rad_s
+            )
+            * (float(t_s) - self._t_prev_s)
+            if body_rates is not None and not bad_rates
+            else 0.0
+        )
         bad_velocity = body_velocity is not None and not body_velocity.is_finite()
         h, w = frame.shape
         sample, u, v = _compute(
@@ -381,6 +411,15 @@ class FlowEstimator:
                     else "body rates not finite: cannot derotate"
                 ),
                 method=method,
+            )
+        if limit > 0.0 and turned > limit and self._config.derotate:
+            return invalid_sample(
+                t_prev_s=sample.t_prev_s,
+                t_curr_s=sample.t_curr_s,
+                reason=f"turned {turned:.3f} rad between the frames, over "
+                f"flow.max_pair_rotation_rad {limit:g}",
+                method=method,
+                derotated=sample.derotated,
             )
         if bad_velocity and self._config.foe_split:
             return invalid_sample(

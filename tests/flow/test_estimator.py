@@ -187,3 +187,33 @@ def test_prepare_frame_blur_smooths_and_stays_uint8() -> None:
 def test_prepare_frame_bad_input(frame: object, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         prepare_frame(frame, config=flow_config())  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("yaw_rate", "valid"), [(0.5, True), (3.0, False)])
+def test_a_pair_that_turned_too_far_gives_an_invalid_sample(yaw_rate: float, valid: bool) -> None:
+    # 0.5 rad/s x 0.125 s = 0.0625 rad, within the default 0.2; 3 rad/s turns 0.375 rad.
+    est = FlowEstimator(flow_config(iterations=20, derotate=True), CAPTURE)
+    fs = frames(3)
+    rates = BodyRates(0.0, 0.0, yaw_rate)
+    est.update(fs[0], t_s=0.0, body_rates=rates)
+    s = est.update(fs[1], t_s=0.125, body_rates=rates)
+    assert s is not None
+    assert s.valid is valid
+    if not valid:
+        assert s.reason is not None
+        assert "max_pair_rotation_rad" in s.reason
+    # The stream goes on: the next pair is computed against this frame.
+    calm = est.update(fs[2], t_s=0.25, body_rates=BodyRates(0.0, 0.0, 0.0))
+    assert calm is not None
+    assert calm.valid
+
+
+def test_the_rotation_limit_is_off_at_zero() -> None:
+    est = FlowEstimator(
+        flow_config(iterations=20, derotate=True, max_pair_rotation_rad=0.0), CAPTURE
+    )
+    fs = frames(2)
+    est.update(fs[0], t_s=0.0, body_rates=BodyRates(0.0, 0.0, 3.0))
+    s = est.update(fs[1], t_s=0.125, body_rates=BodyRates(0.0, 0.0, 3.0))
+    assert s is not None
+    assert s.valid

@@ -14,6 +14,7 @@ from ofpilot.flow import FlowEstimator, flow_sample
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.foe import (
     camera_velocity_m_s,
+    focus_of_expansion_from_flow_px,
     focus_of_expansion_px,
     foe_window_split,
     window_split_for,
@@ -60,21 +61,31 @@ def off_centre_zoom() -> tuple[np.ndarray, np.ndarray]:
     return synth.pair_zoom(160, 120, 1.02, cx_px=K160.cx_px + FOE_OFFSET_PX, cy_px=K160.cy_px)
 
 
+@pytest.mark.parametrize(
+    ("source", "tol_px", "tie"),
+    # the flow's own FOE is a few px off the zoom centre: a smaller tie, not an exact one
+    [("velocity", 1e-6, 0.1), ("flow", 3.0, 0.25)],
+)
 def test_an_off_centre_zoom_reads_as_a_turn_with_the_centre_split_but_not_at_the_foe(
-    off_centre_zoom: tuple[np.ndarray, np.ndarray],
+    off_centre_zoom: tuple[np.ndarray, np.ndarray], source: str, tol_px: float, tie: float
 ) -> None:
     prev, curr = off_centre_zoom
     truth = 0.02 * synth.FPS_HZ  # 1/s: the zoom rate, the same at every pixel
-    velocity = towards(K160.cx_px + FOE_OFFSET_PX, K160.cy_px, K160)
+    # The velocity of "flow" points at the centre: the FOE must come from the flow.
+    velocity = (
+        towards(K160.cx_px + FOE_OFFSET_PX, K160.cy_px, K160)
+        if source == "velocity"
+        else towards(K160.cx_px, K160.cy_px, K160)
+    )
     centre = run(prev, curr, flow_config(iterations=100, foe_split=False), velocity)
-    foe = run(prev, curr, flow_config(iterations=100, foe_split=True), velocity)
+    foe = run(prev, curr, flow_config(iterations=100, foe_split=True, foe_source=source), velocity)
     # r from the principal point: η = k (1 - d·r/|r|²) reads more expansion on the left
     assert centre.eta_left_1_s - centre.eta_right_1_s > 0.5 * truth
     assert math.isnan(centre.foe_x_px)
     # r from the FOE: the same expansion on both sides, as a frontal plane should give
-    assert foe.foe_x_px == pytest.approx(K160.cx_px + FOE_OFFSET_PX)
-    assert foe.foe_y_px == pytest.approx(K160.cy_px)
-    assert abs(foe.eta_left_1_s - foe.eta_right_1_s) < 0.1 * truth
+    assert foe.foe_x_px == pytest.approx(K160.cx_px + FOE_OFFSET_PX, abs=tol_px)
+    assert foe.foe_y_px == pytest.approx(K160.cy_px, abs=tol_px)
+    assert abs(foe.eta_left_1_s - foe.eta_right_1_s) < tie * truth
     assert foe.eta_left_1_s == pytest.approx(truth, rel=0.15)
     assert foe.eta_right_1_s == pytest.approx(truth, rel=0.15)
     assert foe.valid
@@ -290,3 +301,77 @@ def test_eof_origin_off_moves_only_the_halves(
     s = run(prev, curr, cfg, velocity)
     # r from the principal point: the halves at the FOE still read the spurious imbalance
     assert s.eta_left_1_s - s.eta_right_1_s > 0.25 * 0.02 * synth.FPS_HZ
+
+
+def _radial(x0: float, y0: float, *, scale: float = 0.05, w: int = 80, h: int = 60):  # type: ignore[no-untyped-def]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    u, v = scale * (xs - x0), scale * (ys - y0)
+    grad = np.full((h, w), 10.0)
+    return u.astype(np.float32), v.astype(np.float32), grad, grad
+
+
+def test_the_focus_of_expansion_is_found_in_the_flow_itself() -> None:
+    k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
+    u, v, ix, iy = _radial(52.0, 27.0)
+    foe = focus_of_expansion_from_flow_px(
+        u, v, ix, iy, dt_s=0.125, intrinsics=k, omega_cam_rad_s=None, texture_threshold=4.0
+    )
+    assert foe == pytest.approx((52.0, 27.0), abs=1e-6)
+
+
+def test_the_flows_focus_ignores_the_rotation_it_is_told_of() -> None:
+    from ofpilot.flow.derotation import rotational_flow_px_s
+
+    k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
+    u, v, ix, iy = _radial(30.0, 33.0)
+    omega = np.array([0.0, 0.2, 0.1])
+    ru, rv = rotational_flow_px_s(omega, intrinsics=k)
+    dt = 0.125
+    turned_u = (u + ru * dt).astype(np.float32)
+    turned_v = (v + rv * dt).astype(np.float32)
+    foe = focus_of_expansion_from_flow_px(
+        turned_u, turned_v, ix, iy, dt_s=dt, intrinsics=k, omega_cam_rad_s=omega,
+        texture_threshold=4.0,
+    )  # fmt: skip
+    assert foe == pytest.approx((30.0, 33.0), abs=0.05)
+
+
+@pytest.mark.parametrize("case", ["parallel", "contracting", "still", "untextured"])
+def test_no_focus_where_the_flow_pins_none_down(case: str) -> None:
+    k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
+    u, v, ix, iy = _radial(40.0, 30.0)
+    if case == "parallel":
+        u, v = np.full_like(u, 0.5), np.zeros_like(v)
+    elif case == "contracting":
+        u, v = -u, -v
+    elif case == "still":
+        u, v = u * 0.0, v * 0.0
+    else:
+        ix, iy = ix * 0.0, iy * 0.0
+    assert (
+        focus_of_expansion_from_flow_px(
+            u, v, ix, iy, dt_s=0.125, intrinsics=k, omega_cam_rad_s=None, texture_threshold=4.0
+        )
+        is None
+    )
+
+
+def test_the_split_takes_the_flows_focus_only_when_told_to_and_moving_forward() -> None:
+    k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
+    forward = BodyVelocity(1.0, 0.0, 0.0)
+    flow_foe = (55.0, 30.0)
+    _by_velocity, at_v = window_split_for(
+        forward, config=FlowConfig(foe_source="velocity"), intrinsics=k, mount_pitch_rad=0.0,
+        flow_foe_px=flow_foe,
+    )  # fmt: skip
+    _by_flow, at_f = window_split_for(
+        forward, config=FlowConfig(foe_source="flow"), intrinsics=k, mount_pitch_rad=0.0,
+        flow_foe_px=flow_foe,
+    )  # fmt: skip
+    _hovering, at_h = window_split_for(
+        BodyVelocity(0.0, 0.0, 0.0), config=FlowConfig(foe_source="flow"), intrinsics=k,
+        mount_pitch_rad=0.0, flow_foe_px=flow_foe,
+    )  # fmt: skip
+    assert at_v == pytest.approx((k.cx_px, k.cy_px))
+    assert at_f == pytest.approx(flow_foe)
+    assert at_h is None
