@@ -45,6 +45,13 @@ class GuidanceConfig(BaseModel):
     cruise_speed_m_s: float = Field(
         1.0, gt=0, description="Cruise speed, m/s: r_c of eq 30 (forward distance per second)."
     )
+    start_ramp_s: float = Field(
+        2.0,
+        ge=0,
+        description="From rest (the first tick after an engage or a hold) the cruise speed "
+        "rises linearly to r_c over this time, s; the first tick asks for period/start_ramp_s "
+        "of it (0 = at once, the paper).",
+    )
     frontal_slowdown: float = Field(
         0.0,
         ge=0,
@@ -66,6 +73,20 @@ class GuidanceConfig(BaseModel):
         ge=0,
         description="Setpoint lead along the decided heading: the re-projected setpoint moves "
         "by this gain x (commanded speed - measured forward speed) x lookahead (0 = none).",
+    )
+    lead_max_m: float = Field(
+        0.5,
+        ge=0,
+        description="Largest setpoint lead (across and along together), m: the lead "
+        "compensates a lag, it must not become a step the autopilot answers with a hard tilt.",
+    )
+    track_hold: bool = Field(
+        True,
+        description="Re-projected setpoints stay on the tick's track (the line through its "
+        "setpoint along the decided heading) instead of starting from the current position: "
+        "a sideways drift becomes a position error the autopilot's position loop corrects. "
+        "Acts where setpoints are re-projected (link.reproject_setpoint, "
+        "sim.reproject_setpoints).",
     )
     setpoint_anchor: Literal["pose", "path"] = Field(
         "pose",
@@ -157,7 +178,7 @@ class GuidanceConfig(BaseModel):
 
     # --- waypoint guidance, eqs 21-24 ---------------------------------------------------------
     k_p_wp_psi: float = Field(
-        0.15, ge=0, description="Eq 21 k_P,wp,psi: yaw rate per heading error, (rad/s)/rad = 1/s."
+        0.1, ge=0, description="Eq 21 k_P,wp,psi: yaw rate per heading error, (rad/s)/rad = 1/s."
     )
     k_d_wp_psi: float = Field(
         0.045,

@@ -107,6 +107,7 @@ class Guidance:
         self._direction: int | None = None
         self._frontal_engaged = False
         self._last_setpoint: Setpoint | None = None
+        self._ramp_start_s = -math.inf
 
     @staticmethod
     def _checked_origin(origin_down_m: float) -> float:
@@ -254,6 +255,8 @@ class Guidance:
         if self._last_tick_s is not None and t_s - self._last_tick_s <= cfg.max_tick_gap_s:
             dt = t_s - self._last_tick_s
         terms["dt_s"] = dt if dt is not None else 0.0
+        if dt is None:
+            self._ramp_start_s = t_s  # a fresh start: the speed ramps up again
         terms["derivative_active"] = 1.0 if dt is not None else 0.0
 
         # Horizontal balance, eq 14.
@@ -351,6 +354,10 @@ class Guidance:
             else None
         )
         speed = cfg.cruise_speed_m_s * (1.0 - cfg.frontal_slowdown * weights.sigma_eta)
+        if cfg.start_ramp_s > 0.0:
+            # From rest (engage, after a hold) the speed rises over start_ramp_s: a full step
+            # at once tilts the vehicle hard enough to blur the flow it steers by.
+            speed *= min(1.0, (t_s - self._ramp_start_s + period) / cfg.start_ramp_s)
         setpoint = guidance_setpoint(
             vehicle=vehicle,
             yaw_rate_rad_s=yaw_cmd,
@@ -404,6 +411,8 @@ class Guidance:
             speed_cmd_m_s=speed,
             lead_cross_gain=cfg.lead_cross_gain,
             lead_along_gain=cfg.lead_along_gain,
+            track_hold=1.0 if cfg.track_hold else 0.0,
+            lead_max_m=cfg.lead_max_m,
             anchored_on_path=1.0 if anchor is not None else 0.0,
         )
         outputs = (

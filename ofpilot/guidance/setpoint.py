@@ -64,13 +64,18 @@ def velocity_lead_m(
     lookahead_s: float,
     cross_gain: float,
     along_gain: float,
+    max_m: float = math.inf,
 ) -> tuple[float, float]:
     """The setpoint lead (north, east), m: ``gain × (v_d − v) × lookahead`` across and along
-    the heading (cos, sin), v_d = ``speed_m_s`` along it, v = (vn, ve) measured, m/s."""
+    the heading (cos, sin), v_d = ``speed_m_s`` along it, v = (vn, ve) measured, m/s; its
+    length at most ``max_m``."""
     v_cross = -vn_m_s * heading_sin + ve_m_s * heading_cos
     v_along = vn_m_s * heading_cos + ve_m_s * heading_sin
     across = -cross_gain * v_cross * lookahead_s
     along = along_gain * (speed_m_s - v_along) * lookahead_s
+    length = math.hypot(across, along)
+    if length > max_m:
+        across, along = across * max_m / length, along * max_m / length
     return (
         along * heading_cos - across * heading_sin,
         along * heading_sin + across * heading_cos,
@@ -97,12 +102,19 @@ def project_setpoint(
     * vertical: the current height plus ``command.climb_rate_m_s · lookahead_s``, but never
       past the tick's decided height (``command.setpoint.down_m``, already inside the altitude
       band) in the direction of the climb; with a zero climb rate the decided height itself;
+    * track (``guidance.track_hold``, carried in the command's term ``track_hold``; 0 = off):
+      the point stays on the tick's track -- the line through the tick's setpoint along ψ_d --
+      at the vehicle's place along it plus the step, so a sideways drift is a position error
+      the autopilot's own position loop takes out; re-anchored at the pose (off), a drift the
+      autopilot's velocity estimate does not show (PX4 SIH: 0.2-0.3 m/s for seconds) is never
+      corrected;
     * lead (``guidance.lead_cross_gain`` / ``lead_along_gain``, carried in the command's terms
       ``lead_cross_gain`` / ``lead_along_gain``; 0 = none): the horizontal point moves by
       gain × (v_d − v) × lookahead, split across and along ψ_d, with v the measured velocity
       and v_d = cruise along ψ_d. An autopilot whose velocity lags its position setpoint (PX4:
       the velocity integrator holds the drag in the old direction after a turn) is asked for
-      more where it lags; the lead vanishes when it flies what was decided.
+      more where it lags; the lead vanishes when it flies what was decided. Its length is at
+      most ``lead_max_m`` (term; none without it).
 
     Parameters
     ----------
@@ -158,6 +170,7 @@ def project_setpoint(
         lookahead_s=lookahead_s,
         cross_gain=command.terms.get("lead_cross_gain", 0.0),
         along_gain=command.terms.get("lead_along_gain", 0.0),
+        max_m=command.terms.get("lead_max_m", math.inf),
     )
     climb = command.climb_rate_m_s
     projected_down = vehicle.down_m - climb * lookahead_s
@@ -167,10 +180,15 @@ def project_setpoint(
         down = min(projected_down, sp.down_m)  # not below the decided height
     else:
         down = sp.down_m
+    north_m, east_m = vehicle.north_m, vehicle.east_m
+    if command.terms.get("track_hold", 0.0) > 0.0:
+        # Onto the track: keep the along-track place, drop the cross-track offset.
+        along_m = (north_m - sp.north_m) * c + (east_m - sp.east_m) * s
+        north_m, east_m = sp.north_m + along_m * c, sp.east_m + along_m * s
     return Setpoint(
         time_s=t_s,
-        north_m=vehicle.north_m + step_m * c + lead_n,
-        east_m=vehicle.east_m + step_m * s + lead_e,
+        north_m=north_m + step_m * c + lead_n,
+        east_m=east_m + step_m * s + lead_e,
         down_m=down,
         yaw_rad=sp.yaw_rad,
         kind="guidance",

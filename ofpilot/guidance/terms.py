@@ -78,6 +78,9 @@ TERMS: dict[str, str] = {
     "heading_setpoint_rad": "Eq 31 heading setpoint ψ_d, wrapped to (-pi, pi], rad.",
     "lead_cross_gain": "guidance.lead_cross_gain, for the re-projection of this command.",
     "lead_along_gain": "guidance.lead_along_gain, for the re-projection of this command.",
+    "lead_max_m": "guidance.lead_max_m, for the re-projection of this command.",
+    "track_hold": "1 when re-projections of this command stay on its track "
+    "(guidance.track_hold), 0 when they start from the current position.",
     "period_s": "The dt of eqs 30-31 (one guidance period), s.",
     "speed_cmd_m_s": "Forward speed of the eq 30 step: cruise, less the frontal slow-down, m/s.",
     "anchored_on_path": "1 when eq 30 started from the previous setpoint "

@@ -143,7 +143,9 @@ def test_lead_pushes_against_a_velocity_that_lags_a_turn() -> None:
 
 
 def test_projection_applies_the_commands_lead_gains() -> None:
-    cfg = avoidance_only(**{**PAPER_FRONTAL, "lead_cross_gain": 2.0, "lead_along_gain": 0.0})
+    cfg = avoidance_only(
+        **{**PAPER_FRONTAL, "lead_cross_gain": 2.0, "lead_along_gain": 0.0, "lead_max_m": 10.0}
+    )
     c = command(Guidance(cfg, []).step(t_s=1.0, samples=samples(1.0), vehicle=state(1.0)))
     assert c.terms["lead_cross_gain"] == 2.0
     drifting = replace(state(1.2, yaw=c.setpoint.yaw_rad, speed=0.0), ve_m_s=0.3)

@@ -127,7 +127,9 @@ def check_command(c: Command, cfg: GuidanceConfig, vehicle: VehicleState, origin
     assert -cfg.max_descent_rate_m_s - eps <= c.climb_rate_m_s <= cfg.max_climb_rate_m_s + eps
     assert -math.pi < c.setpoint.yaw_rad <= math.pi
     step = math.hypot(c.setpoint.north_m - vehicle.north_m, c.setpoint.east_m - vehicle.east_m)
-    assert math.isclose(step, cfg.cruise_speed_m_s * cfg.period_s, rel_tol=1e-6, abs_tol=1e-6)
+    speed = c.terms["speed_cmd_m_s"]  # the cruise speed, lower while it ramps up from rest
+    assert 0.0 < speed <= cfg.cruise_speed_m_s * (1.0 + 1e-9)
+    assert math.isclose(step, speed * cfg.period_s, rel_tol=1e-6, abs_tol=1e-6)
     for name in ("sigma_rl", "sigma_eta", "sigma_wp"):
         assert 0.0 <= c.terms[name] <= 1.0
     # The setpoint altitude is inside the band, or the vehicle is outside it and the climb rate

@@ -1,0 +1,104 @@
+"""What keeps an autopilot with a drifting velocity estimate on the decided path: the track
+hold of re-projected setpoints, the limited lead, and the speed ramp from rest."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from ofpilot.guidance import Guidance, project_setpoint
+from ofpilot.guidance.setpoint import velocity_lead_m
+from ofpilot.messages import Command, Hold
+from tests.guidance.helpers import avoidance_only, samples, state
+
+
+def command(result: Command | Hold) -> Command:
+    assert isinstance(result, Command), f"expected a Command, got {result!r}"
+    return result
+
+
+def tick(**overrides: object) -> Command:
+    cfg = avoidance_only(**{"lead_cross_gain": 0.0, "lead_along_gain": 0.0, **overrides})
+    return command(Guidance(cfg, []).step(t_s=1.0, samples=samples(1.0), vehicle=state(1.0)))
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_track_hold_keeps_the_point_on_the_ticks_line_whatever_the_drift(hold: bool) -> None:
+    c = tick(track_hold=hold, start_ramp_s=0.0)
+    assert c.terms["track_hold"] == (1.0 if hold else 0.0)
+    yaw = c.setpoint.yaw_rad
+    # 0.5 s on, the vehicle has drifted 0.4 m to the right of the track.
+    drifted = replace(
+        state(1.5, north=0.5 * math.cos(yaw), east=0.5 * math.sin(yaw), yaw=yaw),
+        north_m=0.5 * math.cos(yaw) - 0.4 * math.sin(yaw),
+        east_m=0.5 * math.sin(yaw) + 0.4 * math.cos(yaw),
+    )
+    sp = project_setpoint(c, drifted, t_s=1.5, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    # Across the heading, from the tick's point: 0 on the track, the drift without the hold.
+    cross = -(sp.north_m - c.setpoint.north_m) * math.sin(yaw) + (
+        sp.east_m - c.setpoint.east_m
+    ) * math.cos(yaw)
+    along = (sp.north_m - drifted.north_m) * math.cos(yaw) + (
+        sp.east_m - drifted.east_m
+    ) * math.sin(yaw)
+    assert cross == pytest.approx(0.0 if hold else 0.4, abs=1e-9)
+    assert along == pytest.approx(1.0, abs=1e-9)  # the step ahead of the vehicle either way
+
+
+def test_lead_is_limited_in_length_and_keeps_its_direction() -> None:
+    free = velocity_lead_m(
+        heading_cos=1.0,
+        heading_sin=0.0,
+        vn_m_s=0.0,
+        ve_m_s=0.3,
+        speed_m_s=1.0,
+        lookahead_s=1.0,
+        cross_gain=3.0,
+        along_gain=2.0,
+    )
+    limited = velocity_lead_m(
+        heading_cos=1.0,
+        heading_sin=0.0,
+        vn_m_s=0.0,
+        ve_m_s=0.3,
+        speed_m_s=1.0,
+        lookahead_s=1.0,
+        cross_gain=3.0,
+        along_gain=2.0,
+        max_m=0.5,
+    )
+    assert free == pytest.approx((2.0, -0.9))  # from rest: 2 m ahead, 0.9 m against the drift
+    assert math.hypot(*limited) == pytest.approx(0.5)
+    assert limited[0] / limited[1] == pytest.approx(free[0] / free[1])
+
+
+def test_projection_applies_the_commands_lead_limit() -> None:
+    c = tick(lead_along_gain=2.0, lead_max_m=0.5, start_ramp_s=0.0)
+    at_rest = state(1.0, yaw=c.setpoint.yaw_rad, speed=0.0)
+    sp = project_setpoint(c, at_rest, t_s=1.0, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    # The step (1 m) plus the lead, at most 0.5 m, not the 2 m the gain asks for from rest.
+    assert math.hypot(sp.north_m, sp.east_m) == pytest.approx(1.5, abs=1e-9)
+
+
+def test_speed_ramps_up_from_rest_and_again_after_a_hold() -> None:
+    cfg = avoidance_only(lead_cross_gain=0.0, lead_along_gain=0.0, start_ramp_s=2.0)
+    g = Guidance(cfg, [])
+    speeds = []
+    for t in (1.0, 2.0, 3.0):
+        speeds.append(
+            command(g.step(t_s=t, samples=samples(t), vehicle=state(t))).terms["speed_cmd_m_s"]
+        )
+    assert isinstance(g.step(t_s=4.0, samples=[], vehicle=state(4.0)), Hold)
+    after = command(g.step(t_s=5.0, samples=samples(5.0), vehicle=state(5.0)))
+    r = cfg.cruise_speed_m_s
+    assert speeds == pytest.approx([0.5 * r, r, r])
+    assert after.terms["speed_cmd_m_s"] == pytest.approx(0.5 * r)
+    step = math.hypot(after.setpoint.north_m, after.setpoint.east_m)
+    assert step == pytest.approx(0.5 * r * cfg.period_s, rel=1e-6)
+
+
+def test_without_a_ramp_the_first_tick_asks_for_the_full_speed() -> None:
+    c = tick(start_ramp_s=0.0)
+    assert c.terms["speed_cmd_m_s"] == pytest.approx(avoidance_only().cruise_speed_m_s)
