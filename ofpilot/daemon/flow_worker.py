@@ -1,7 +1,9 @@
 """The flow worker: Horn-Schunck in its own process behind a latest-value mailbox.
 
 ``on_job`` sees each frame once the estimator has consumed it, just before its sample (the
-recorder logs exactly those, so a replay feeds the estimator what it consumed);
+recorder logs exactly those, so a replay feeds the estimator what it consumed); ``on_arrows``
+gets the sample's flow field sampled on a grid (``arrows_step_px``), for the recorder's
+overlay: a few dozen arrows cross the process boundary, not the whole field;
 ``on_restart`` is told when a crashed worker was replaced by a fresh estimator.
 
 At most one frame pair is in flight. A frame that arrives while the worker is busy replaces the
@@ -17,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +32,7 @@ import structlog
 
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import FlowEstimator
+from ofpilot.flow.arrows import FlowArrows, flow_arrows
 from ofpilot.flow.config import FlowConfig
 from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
@@ -42,6 +46,7 @@ class FlowWorkerError(OfpilotError):
 
 
 _estimator: FlowEstimator | None = None
+_arrows_step_px: int | None = None
 
 
 def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
@@ -56,12 +61,21 @@ def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def _init_worker(config_json: str, intrinsics: CameraIntrinsics, mount_pitch_rad: float) -> None:
-    global _estimator
+def _init_worker(
+    config_json: str,
+    intrinsics: CameraIntrinsics,
+    mount_pitch_rad: float,
+    arrows_step_px: int | None = None,
+) -> None:
+    global _estimator, _arrows_step_px
+    # Ctrl-C reaches the terminal's whole process group: the daemon stops this worker in its
+    # ordered shutdown; a KeyboardInterrupt here would only print a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent(os.getppid())
     _estimator = FlowEstimator(
         FlowConfig.model_validate_json(config_json), intrinsics, mount_pitch_rad=mount_pitch_rad
     )
+    _arrows_step_px = arrows_step_px
 
 
 def _update(
@@ -70,11 +84,15 @@ def _update(
     body_rates: BodyRates | None,
     body_velocity: BodyVelocity | None,
     attitude: Attitude | None = None,
-) -> FlowSample | None:
+) -> tuple[FlowSample | None, FlowArrows | None]:
     assert _estimator is not None, "worker not initialised"
-    return _estimator.update(
+    sample = _estimator.update(
         prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity, attitude=attitude
     )
+    field = _estimator.last_field
+    if sample is None or field is None or _arrows_step_px is None:
+        return sample, None
+    return sample, flow_arrows(*field, step_px=_arrows_step_px)
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +125,8 @@ class FlowWorker:
         on_sample: Callable[[FlowSample], None],
         on_job: JobCallback | None = None,
         on_restart: Callable[[float], None] | None = None,
+        on_arrows: Callable[[FlowSample, FlowArrows], None] | None = None,
+        arrows_step_px: int | None = None,
         max_restarts: int = 3,
         restart_window_s: float = 60.0,
     ) -> None:
@@ -117,6 +137,8 @@ class FlowWorker:
         self._on_sample = on_sample
         self._on_job = on_job
         self._on_restart = on_restart
+        self._on_arrows = on_arrows
+        self._arrows_step_px = arrows_step_px if on_arrows is not None else None
         self._max_restarts = max_restarts
         self._restart_window_s = restart_window_s
         self._pending: FlowJob | None = None
@@ -155,7 +177,12 @@ class FlowWorker:
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(self._config.model_dump_json(), self._intrinsics, self._mount_pitch_rad),
+            initargs=(
+                self._config.model_dump_json(),
+                self._intrinsics,
+                self._mount_pitch_rad,
+                self._arrows_step_px,
+            ),
         )
 
     def _crashed(self, err: BaseException) -> None:
@@ -184,7 +211,7 @@ class FlowWorker:
                     continue
                 started = self._clock()
                 try:
-                    sample = await loop.run_in_executor(
+                    sample, arrows = await loop.run_in_executor(
                         self._pool,
                         _update,
                         job.prepared,
@@ -208,7 +235,10 @@ class FlowWorker:
                 if sample is None:
                     continue
                 self.samples += 1
-                self._on_sample(replace(sample, compute_time_s=self._clock() - started))
+                sample = replace(sample, compute_time_s=self._clock() - started)
+                self._on_sample(sample)
+                if arrows is not None and self._on_arrows is not None:
+                    self._on_arrows(sample, arrows)
         finally:
             self._running.clear()
             pool, self._pool = self._pool, None

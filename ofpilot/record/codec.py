@@ -265,6 +265,16 @@ WAYPOINTS_SCHEMA: dict[str, Any] = {
         "time_s": {"type": "number"},
         "origin_down_m": {"type": "number"},
         "waypoints": {"type": "array", "items": dataclass_schema(Waypoint)},
+        "frame_origin": {
+            "type": "object",
+            "description": "The local-frame point (the pose at engage) the waypoints are "
+            "relative to; absent: they are in the local frame.",
+            "properties": {
+                "north_m": {"type": "number"},
+                "east_m": {"type": "number"},
+                "down_m": {"type": "number"},
+            },
+        },
     },
 }
 

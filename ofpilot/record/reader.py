@@ -100,6 +100,9 @@ class Waypoints:
     time_s: float
     waypoints: tuple[Waypoint, ...]
     origin_down_m: float = 0.0
+    frame_origin_ned_m: tuple[float, float, float] | None = None
+    """The local-frame point (north, east, down, m) the waypoints are relative to (the pose
+    at engage); None: in the local frame, or not recorded (logs before it was)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,7 +152,13 @@ def _decode_json(topic: str, data: bytes) -> Any:
         )
     if topic == codec.TOPIC_WAYPOINTS:
         wps = tuple(codec.from_dict(Waypoint, w) for w in d["waypoints"])
-        return Waypoints(float(d["time_s"]), wps, float(d.get("origin_down_m", 0.0)))
+        fo = d.get("frame_origin")
+        frame_origin = (
+            (float(fo["north_m"]), float(fo["east_m"]), float(fo["down_m"]))
+            if isinstance(fo, dict)
+            else None
+        )
+        return Waypoints(float(d["time_s"]), wps, float(d.get("origin_down_m", 0.0)), frame_origin)
     return d
 
 

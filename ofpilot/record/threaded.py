@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import structlog
 
+from ofpilot.flow.arrows import FlowArrows
 from ofpilot.messages import (
     Attitude,
     BodyRates,
@@ -42,13 +43,23 @@ log = structlog.get_logger("ofpilot.record")
 
 _STOP = object()
 _DROPPABLE = frozenset(
-    ("frame", "prepared_frame", "flow_sample", "telemetry", "truth", "setpoint", "relayed_pose")
+    (
+        "frame",
+        "prepared_frame",
+        "flow_sample",
+        "overlay",
+        "telemetry",
+        "truth",
+        "setpoint",
+        "relayed_pose",
+    )
 )
 _STAMPED = frozenset(
     (
         "frame",
         "prepared_frame",
         "flow_sample",
+        "overlay",
         "guidance",
         "telemetry",
         "truth",
@@ -245,9 +256,18 @@ class ThreadedRecorder:
         self._submit("intrinsics", (intrinsics,), {})
 
     def waypoints(
-        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+        self,
+        t_s: float,
+        waypoints: Sequence[Waypoint],
+        *,
+        origin_down_m: float = 0.0,
+        frame_origin_ned_m: tuple[float, float, float] | None = None,
     ) -> None:
-        self._submit("waypoints", (t_s, tuple(waypoints)), {"origin_down_m": origin_down_m})
+        self._submit(
+            "waypoints",
+            (t_s, tuple(waypoints)),
+            {"origin_down_m": origin_down_m, "frame_origin_ned_m": frame_origin_ned_m},
+        )
 
     def frame(self, t_s: float, image: np.ndarray) -> bool:
         """Decimated here, so skipped frames are neither copied nor queued; returns whether
@@ -280,6 +300,9 @@ class ThreadedRecorder:
         if field is not None:
             field = (np.array(field[0], copy=True), np.array(field[1], copy=True))
         self._submit("flow_sample", (sample, field), {})
+
+    def overlay(self, t_s: float, arrows: FlowArrows) -> None:
+        self._submit("overlay", (t_s, arrows), {})
 
     def guidance(
         self,

@@ -41,6 +41,7 @@ from foxglove.messages import (
 from mcap.writer import CompressionType, Writer
 
 from ofpilot import __version__
+from ofpilot.flow.arrows import FlowArrows, flow_arrows
 from ofpilot.messages import (
     Attitude,
     BodyRates,
@@ -109,13 +110,13 @@ def flow_overlay(
 
     Drawn in the processing image's pixel coordinates: view it over ``/flow/prepared``.
     """
-    u, v = field
-    if u.shape != v.shape or u.ndim != 2:
-        raise ValueError(f"flow field must be two (H, W) arrays, got {u.shape} and {v.shape}")
-    h, w = u.shape
-    ys, xs = np.mgrid[step_px // 2 : h : step_px, step_px // 2 : w : step_px]
-    du = np.nan_to_num(u[ys, xs]) * scale
-    dv = np.nan_to_num(v[ys, xs]) * scale
+    return arrows_overlay(flow_arrows(*field, step_px=step_px), t_ns=t_ns, scale=scale)
+
+
+def arrows_overlay(arrows: FlowArrows, *, t_ns: int, scale: float) -> ImageAnnotations:
+    """``FlowArrows`` as line segments, each ``scale`` times its flow long."""
+    xs, ys = arrows.x_px, arrows.y_px
+    du, dv = arrows.u_px * scale, arrows.v_px * scale
     seg = np.stack([xs, ys, xs + du, ys + dv], axis=-1).reshape(-1, 4).astype(float)
     points = []
     for x0, y0, x1, y1 in seg.tolist():
@@ -393,18 +394,27 @@ class Recorder:
         self.metadata("ofpilot.camera", {k: repr(v) for k, v in codec.to_dict(intrinsics).items()})
 
     def waypoints(
-        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+        self,
+        t_s: float,
+        waypoints: Sequence[Waypoint],
+        *,
+        origin_down_m: float = 0.0,
+        frame_origin_ned_m: tuple[float, float, float] | None = None,
     ) -> None:
         """The route a ``Guidance`` was constructed with, and its ``origin_down_m`` (m);
         record it whenever a new ``Guidance`` is made (replay does the same). Repeated at the
-        start of every rotated file."""
-        data = codec.dumps(
-            {
-                "time_s": t_s,
-                "origin_down_m": origin_down_m,
-                "waypoints": [codec.to_dict(w) for w in waypoints],
-            }
-        )
+        start of every rotated file. ``frame_origin_ned_m``: the point of the autopilot's
+        local frame (north, east, down, m) the waypoints are relative to -- the pose at
+        engage; None: they are in the local frame."""
+        record: dict[str, Any] = {
+            "time_s": t_s,
+            "origin_down_m": origin_down_m,
+            "waypoints": [codec.to_dict(w) for w in waypoints],
+        }
+        if frame_origin_ned_m is not None:
+            n, e, d = frame_origin_ned_m
+            record["frame_origin"] = {"north_m": n, "east_m": e, "down_m": d}
+        data = codec.dumps(record)
         self._waypoints = data
         if self._closed:
             raise RuntimeError("recorder is closed")
@@ -502,6 +512,20 @@ class Recorder:
                 scale=self._cfg.flow_overlay_scale,
             )
             self._write(codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=log_ns)
+
+    def overlay(
+        self, t_s: float, arrows: FlowArrows, *, log_time_s: float | None = None
+    ) -> None:
+        """The flow field of the sample at ``t_s`` as arrows on ``/flow/overlay`` (with
+        ``flow_overlay`` on): what ``flow_sample`` draws from a whole field, from arrows
+        already sampled (the daemon's flow worker sends only those)."""
+        if not self._cfg.flow_overlay:
+            return
+        ns = codec.time_ns(t_s)
+        ann = arrows_overlay(arrows, t_ns=ns, scale=self._cfg.flow_overlay_scale)
+        self._write(
+            codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
+        )
 
     def guidance(
         self,

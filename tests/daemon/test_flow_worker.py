@@ -6,6 +6,7 @@ import asyncio
 import os
 import signal
 import time
+from typing import Any
 
 import cv2
 import numpy as np
@@ -59,6 +60,45 @@ async def test_samples_flow_and_a_crashed_worker_is_restarted() -> None:
         await wait_for(lambda: len(samples) >= n + 2, 60)
         assert await worker.worker_pid() != pid
     finally:
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+
+async def test_ctrl_c_is_left_to_the_daemon_and_arrows_come_with_each_sample() -> None:
+    """Ctrl-C signals the terminal's whole process group: the worker must not die of it (with
+    a traceback) before the daemon's ordered shutdown stops it. With ``on_arrows`` each sample
+    comes with its field sampled on the overlay grid."""
+    samples: list[FlowSample] = []
+    arrows: list[Any] = []
+    worker = FlowWorker(
+        CONFIG,
+        INTRINSICS,
+        clock=time.monotonic,
+        on_sample=samples.append,
+        on_arrows=lambda s, a: arrows.append((s.t_curr_s, a)),
+        arrows_step_px=16,
+    )
+    # A shell's background job inherits SIGINT ignored, and so would the worker: start it
+    # as a terminal's foreground process is started, SIGINT not ignored.
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    task = asyncio.create_task(worker.run())
+    try:
+        pid = await worker.worker_pid()
+        signal.signal(signal.SIGINT, before)
+        os.kill(pid, signal.SIGINT)
+        imgs = frames(4)
+        for i in range(4):
+            worker.submit(imgs[i], t_s=i * 0.125, body_rates=None)
+            await wait_for(lambda i=i: worker._pending is None, 60)
+        await wait_for(lambda: len(samples) >= 3, 60)
+        assert worker.crashes == 0
+        assert [t for t, _ in arrows] == [s.t_curr_s for s in samples]
+        a = arrows[-1][1]
+        assert len(a.x_px) == len(a.u_px) == 3 * 4  # 48 x 64 px every 16 px from 8
+        assert a.x_px[:4].tolist() == [8.0, 24.0, 40.0, 56.0]
+    finally:
+        signal.signal(signal.SIGINT, before)
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
             await task
