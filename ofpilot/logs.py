@@ -2,14 +2,37 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 
 import structlog
 
+LineGuard = Callable[[], AbstractContextManager[None]]
+_line_guard: LineGuard | None = None
+
+
+def set_line_guard(guard: LineGuard | None) -> None:
+    """Wrap every log line written from now on in ``guard()`` (None: no wrapping): a status
+    line on the same terminal clears itself for it and is drawn again under it."""
+    global _line_guard
+    _line_guard = guard
+
+
+class _GuardedPrintLogger(structlog.PrintLogger):
+    def msg(self, message: str) -> None:
+        guard = _line_guard
+        with guard() if guard is not None else contextlib.nullcontext():
+            super().msg(message)
+
+    log = debug = info = warn = warning = msg
+    fatal = failure = err = error = critical = exception = msg
+
 
 def _stderr_logger(*_args: object) -> structlog.PrintLogger:
-    return structlog.PrintLogger(file=sys.stderr)
+    return _GuardedPrintLogger(file=sys.stderr)
 
 
 def configure_logging(*, level: str = "info", json: bool = False) -> None:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -15,6 +17,7 @@ from ofpilot.config import OfpilotConfig, load_config
 from ofpilot.errors import ConfigError
 
 if TYPE_CHECKING:
+    from ofpilot.daemon.status import TerminalStatus
     from ofpilot.record import ThreadedRecorder
 
 log = structlog.get_logger("ofpilot.run")
@@ -32,6 +35,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--config", type=Path, help="TOML configuration file")
     p.add_argument("--no-record", action="store_true", help="do not write an MCAP log")
+    p.add_argument(
+        "--no-status",
+        action="store_true",
+        help="no status line on the terminal (it is shown only when stdout is a terminal "
+        "and never under systemd; daemon.status_line = false turns it off too)",
+    )
     p.set_defaults(func=run)
 
 
@@ -57,12 +66,36 @@ def _open_recorder(config: OfpilotConfig, *, origin: str) -> ThreadedRecorder:
     return recorder
 
 
-async def _serve(config: OfpilotConfig, *, record: bool, origin: str) -> int:
+def _open_status(config: OfpilotConfig, *, wanted: bool) -> TerminalStatus | None:
+    """The status line on stdout, when there is a person's terminal there; log lines (on
+    stderr, often the same terminal) clear it and have it drawn again under them."""
+    from ofpilot.daemon.status import TerminalStatus, status_wanted
+    from ofpilot.logs import set_line_guard
+
+    if not status_wanted(sys.stdout, os.environ, enabled=wanted and config.daemon.status_line):
+        return None
+    status = TerminalStatus(sys.stdout)
+    set_line_guard(status.around_log_line)
+    return status
+
+
+def _close_status(status: TerminalStatus | None) -> None:
+    from ofpilot.logs import set_line_guard
+
+    if status is not None:
+        set_line_guard(None)
+        status.close()
+
+
+async def _serve(
+    config: OfpilotConfig, *, record: bool, origin: str, status_line: bool = True
+) -> int:
     from ofpilot.daemon.supervisor import run_daemon
 
     recorder = None
     if record and config.record.enabled:
         recorder = _open_recorder(config, origin=origin)
+    status = _open_status(config, wanted=status_line)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -72,9 +105,10 @@ async def _serve(config: OfpilotConfig, *, record: bool, origin: str) -> int:
     shutdown = asyncio.create_task(stop.wait(), name="shutdown-signal")
     try:
         return await run_daemon(
-            config, shutdown=shutdown, clock=time.monotonic, recorder=recorder
+            config, shutdown=shutdown, clock=time.monotonic, recorder=recorder, status=status
         )
     finally:
+        _close_status(status)
         shutdown.cancel()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
@@ -85,4 +119,8 @@ def run(args: argparse.Namespace) -> int:
     # So does a log directory that cannot be written (opened first thing in _serve).
     config = load_config(args.config)
     origin = "defaults" if args.config is None else str(args.config)
-    return asyncio.run(_serve(config, record=not args.no_record, origin=origin))
+    return asyncio.run(
+        _serve(
+            config, record=not args.no_record, origin=origin, status_line=not args.no_status
+        )
+    )

@@ -48,6 +48,12 @@ class DaemonConfig(BaseModel):
     shutdown_timeout_s: float = Field(
         3.0, gt=0, description="Bound on the ordered shutdown (hold, flush log), seconds."
     )
+    status_line: bool = Field(
+        True,
+        description="Show a one-line status (engaged or holding and why, waypoint, flow "
+        "rate, link, altitude), redrawn each second, when stdout is a terminal; never under "
+        "systemd. `ofpilot run --no-status` turns it off too.",
+    )
 
     @model_validator(mode="after")
     def _band(self) -> DaemonConfig:

@@ -33,11 +33,14 @@ from ofpilot.camera.capture import FrameSource, OpenCVCamera
 from ofpilot.camera.lens import undistortion_for
 from ofpilot.config import OfpilotConfig
 from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
+from ofpilot.daemon.status import Status, format_status
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import prepare_frame
+from ofpilot.flow.arrows import FlowArrows
 from ofpilot.flow.attitude import AttitudeHistory
 from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
+from ofpilot.link.types import LinkHealth
 from ofpilot.messages import (
     Attitude,
     BodyRates,
@@ -60,6 +63,13 @@ Clock = Callable[[], float]
 ATTITUDE_WAIT_S = 0.1
 """How long a frame may wait for the attitude stream to reach its exposure time, s."""
 
+STATUS_PERIOD_S = 1.0
+"""How often the status line is redrawn, s."""
+
+HOLD_LOG_REPEAT_S = 10.0
+"""A hold for the same reason within this long, s, of the last one logged is counted, not
+logged again (a gate that flickers at the tick rate must not flood the log)."""
+
 
 class RecorderLike(Protocol):
     """The recorder methods the daemon writes (``ThreadedRecorder`` in production)."""
@@ -75,6 +85,7 @@ class RecorderLike(Protocol):
         attitude: Any = None,
     ) -> Any: ...
     def flow_sample(self, sample: FlowSample) -> None: ...
+    def overlay(self, t_s: float, arrows: FlowArrows) -> None: ...
     def guidance(self, output: Any, *, samples: Any = None, vehicle: Any = None) -> None: ...
     def telemetry(self, state: VehicleState) -> None: ...
     def truth(self, state: VehicleState) -> None: ...
@@ -84,9 +95,20 @@ class RecorderLike(Protocol):
     def intrinsics(self, intrinsics: CameraIntrinsics) -> None: ...
     def metadata(self, name: str, data: Any) -> None: ...
     def waypoints(
-        self, t_s: float, waypoints: Sequence[Waypoint], *, origin_down_m: float = 0.0
+        self,
+        t_s: float,
+        waypoints: Sequence[Waypoint],
+        *,
+        origin_down_m: float = 0.0,
+        frame_origin_ned_m: tuple[float, float, float] | None = None,
     ) -> None: ...
     def close(self) -> None: ...
+
+
+class StatusDisplay(Protocol):
+    """Where the status line goes (``TerminalStatus``); ``show`` must never block."""
+
+    def show(self, text: str) -> None: ...
 
 
 class _ShutdownRequested(Exception):
@@ -138,6 +160,7 @@ class Daemon:
         link: AutopilotLink,
         recorder: RecorderLike | None,
         clock: Clock,
+        status: StatusDisplay | None = None,
     ) -> None:
         self.config = config
         self.camera = camera
@@ -153,6 +176,13 @@ class Daemon:
         self._climb_done = config.link.engage != "auto"
         self._engage_origin: VehicleState | None = None
         self.attitudes = AttitudeHistory()
+        self.status_display = status
+        self.health: LinkHealth | None = None
+        """The link's latest health report."""
+        self.last_output: GuidanceOutput | None = None
+        """Guidance's last decision (a veto's hold included) since the last engage."""
+        self._hold_logged: dict[str, float] = {}  # hold reason -> when last logged
+        self._hold_repeats: dict[str, int] = {}  # hold reason -> holds not logged since
         self.pose_relay: PoseRelay | None = None
         if config.pose.enabled:
             self.pose_relay = PoseRelay(
@@ -175,6 +205,10 @@ class Daemon:
             on_sample=self._on_sample,
             on_job=self._on_flow_job,
             on_restart=self._on_flow_restart,
+            on_arrows=self._on_arrows if recorder is not None else None,
+            arrows_step_px=(
+                config.record.flow_overlay_step_px if config.record.flow_overlay else None
+            ),
             max_restarts=config.daemon.flow_worker_max_restarts,
         )
 
@@ -188,6 +222,10 @@ class Daemon:
             del self._samples[:500]
         if self.recorder is not None:
             self.recorder.flow_sample(sample)
+
+    def _on_arrows(self, sample: FlowSample, arrows: FlowArrows) -> None:
+        if self.recorder is not None:
+            self.recorder.overlay(sample.t_curr_s, arrows)
 
     def _on_flow_job(self, prepared: Any, t_s: float, job: FlowJob) -> None:
         if self.recorder is not None:
@@ -320,14 +358,47 @@ class Daemon:
 
     def _start_mission(self, now: float, origin: VehicleState | None) -> None:
         """A fresh engage: the mission starts over relative to this pose, and the derivatives
-        forget whatever came before."""
+        forget whatever came before. Said in the log, a re-engage above all: the waypoints
+        reached before are flown again, from where the vehicle is now."""
         self._engage_origin = origin
         self.stats.engagements += 1
         self._climb_done = self.config.link.engage != "auto"
         self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
         self._samples.clear()
+        self.last_output = None
+        self._hold_logged.clear()
+        self._hold_repeats.clear()
+        relative = self.config.link.setpoint_frame == "engage" and origin is not None
+        frame_origin = (
+            (origin.north_m, origin.east_m, origin.down_m)
+            if relative and origin is not None
+            else None
+        )
+        n = self.stats.engagements
+        fields: dict[str, Any] = {"engagement": n, "waypoints": len(self.mission)}
+        if frame_origin is not None:
+            fields.update(
+                origin_north_m=round(frame_origin[0], 2),
+                origin_east_m=round(frame_origin[1], 2),
+                origin_up_m=round(-frame_origin[2], 2),
+            )
+        if n == 1:
+            log.info("mission_started", frame="engage pose" if relative else "local", **fields)
+        else:
+            log.warning(
+                "mission_restarted",
+                message="re-engaged: the mission starts over at waypoint 1"
+                + (", its waypoints relative to the pose at this engage" if relative else "")
+                + "; waypoints reached before are flown again",
+                **fields,
+            )
         if self.recorder is not None:
-            self.recorder.waypoints(now, self.mission, origin_down_m=0.0)
+            self.recorder.event(
+                now, "mission.started" if n == 1 else "mission.restarted", **fields
+            )
+            self.recorder.waypoints(
+                now, self.mission, origin_down_m=0.0, frame_origin_ned_m=frame_origin
+            )
 
     async def _next_sample(self) -> None:
         """Tick on a fresh sample: wait for the next flow sample, at most one frame period
@@ -398,35 +469,120 @@ class Daemon:
                 self._samples.clear()
                 continue
             await self._next_sample()
-            now = self.clock()
-            if machine.origin is not self._engage_origin:
-                self._start_mission(now, machine.origin)
-            local = self.latest
-            pose = self.streamer.guidance_pose(local) if local is not None else None
-            if self._climbing(pose):
-                self._samples.clear()
-                continue
-            samples, self._samples = self._samples, []
-            self.stats.ticks += 1
-            veto = self._vetoed(now, local)
-            if veto is not None or pose is None:
-                # Held before guidance could see the tick: its derivatives restart afterwards.
-                reason = veto or "no telemetry"
-                self.stats.holds[reason] = self.stats.holds.get(reason, 0) + 1
-                self.guidance.reset()
-                self.streamer.write(Hold(now, reason))
-                if self.recorder is not None:
-                    self.recorder.event(now, "guidance.reset", reason=reason)
-                continue
-            out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
-            out = self._within_altitude_band(now, out)
-            if isinstance(out, Hold):
-                self.stats.holds[out.reason] = self.stats.holds.get(out.reason, 0) + 1
-            else:
-                self.stats.commands += 1
-            self.streamer.write(out)
+            self._tick(self.clock())
+
+    def _tick(self, now: float) -> None:
+        """One guidance tick while engaged: a command or a hold into the setpoint cell."""
+        machine = self.streamer.machine
+        if machine.origin is not self._engage_origin:
+            self._start_mission(now, machine.origin)
+        local = self.latest
+        pose = self.streamer.guidance_pose(local) if local is not None else None
+        if self._climbing(pose):
+            self._samples.clear()
+            return
+        samples, self._samples = self._samples, []
+        self.stats.ticks += 1
+        veto = self._vetoed(now, local)
+        if veto is not None or pose is None:
+            # Held before guidance could see the tick: its derivatives restart afterwards.
+            reason = veto or "no telemetry"
+            self.stats.holds[reason] = self.stats.holds.get(reason, 0) + 1
+            self.guidance.reset()
+            hold = Hold(now, reason)
+            self._note_decision(now, hold, pose)
+            self.streamer.write(hold)
             if self.recorder is not None:
-                self.recorder.guidance(out, samples=samples, vehicle=pose)
+                self.recorder.event(now, "guidance.reset", reason=reason)
+            return
+        out = self.guidance.step(t_s=now, samples=samples, vehicle=pose)
+        out = self._within_altitude_band(now, out)
+        if isinstance(out, Hold):
+            self.stats.holds[out.reason] = self.stats.holds.get(out.reason, 0) + 1
+        else:
+            self.stats.commands += 1
+        self._note_decision(now, out, pose)
+        self.streamer.write(out)
+        if self.recorder is not None:
+            self.recorder.guidance(out, samples=samples, vehicle=pose)
+
+    def _note_decision(self, now: float, out: GuidanceOutput, pose: VehicleState | None) -> None:
+        """Log the changes of decision: a hold begins (with its reason, whatever decided it:
+        guidance or the daemon's own fence and telemetry checks), its reason changes, or
+        commands resume. A hold for a reason logged less than ``HOLD_LOG_REPEAT_S`` ago is
+        only counted, and the count said with the next one logged."""
+        prev, self.last_output = self.last_output, out
+        if isinstance(out, Hold):
+            reason = str(out.reason)
+            if isinstance(prev, Hold) and str(prev.reason) == reason:
+                return
+            last = self._hold_logged.get(reason)
+            if last is not None and now - last < HOLD_LOG_REPEAT_S:
+                self._hold_repeats[reason] = self._hold_repeats.get(reason, 0) + 1
+                return
+            self._hold_logged[reason] = now
+            fields: dict[str, Any] = {"reason": reason}
+            repeats = self._hold_repeats.pop(reason, 0)
+            if repeats:
+                fields["not_logged_since"] = repeats
+            o, s = self._engage_origin, self.latest
+            if reason == "outside fence" and o is not None and s is not None:
+                fields["distance_m"] = round(
+                    math.hypot(s.north_m - o.north_m, s.east_m - o.east_m), 1
+                )
+                fields["fence_radius_m"] = self.config.daemon.fence_radius_m
+            if reason == "goal reached":
+                log.info("goal_reached", waypoints=len(self.mission))
+            else:
+                log.warning("holding", **fields)
+        elif isinstance(prev, Hold):
+            log.info("guiding", after_hold=str(prev.reason), held_s=round(now - prev.time_s, 1))
+
+    # -- status --------------------------------------------------------------------------
+
+    async def _link_health(self) -> None:
+        async for h in self.link.link_healths():
+            self.health = h
+
+    def status(self, now: float, *, flow_hz: float) -> Status:
+        """What the status line shows, from the daemon's state at ``now``."""
+        m = self.streamer.machine
+        s, h = self.latest, self.health
+        out = self.last_output
+        distance = math.nan
+        wp = self.guidance.active_waypoint
+        if m.engaged and wp is not None and s is not None and s.is_finite():
+            p = self.streamer.guidance_pose(s)
+            distance = math.dist(
+                (p.north_m, p.east_m, p.down_m), (wp.north_m, wp.east_m, wp.down_m)
+            )
+        return Status(
+            state=m.state,
+            offboard_mode=self.link.offboard_mode,
+            mode=m.mode,
+            armed=m.armed,
+            hold_reason=str(out.reason) if m.engaged and isinstance(out, Hold) else None,
+            faults=tuple(sorted(m.faults)),
+            flow_hz=flow_hz,
+            link_connected=None if h is None else h.connected,
+            heartbeat_age_s=math.inf if h is None else h.heartbeat_age_s + (now - h.time_s),
+            telemetry_age_s=math.inf if s is None else max(0.0, now - s.time_s),
+            altitude_m=-s.down_m if s is not None and math.isfinite(s.down_m) else math.nan,
+            waypoint_index=self.guidance.active_waypoint_index,
+            waypoint_count=len(self.mission),
+            waypoint_distance_m=distance,
+        )
+
+    async def _status(self, display: StatusDisplay) -> None:
+        """The status line, redrawn every ``STATUS_PERIOD_S``; only hands a string over."""
+        last_t, last_samples = self.clock(), self.stats.samples
+        while True:
+            await asyncio.sleep(STATUS_PERIOD_S)
+            now = self.clock()
+            dt = now - last_t
+            hz = (self.stats.samples - last_samples) / dt if dt > 0 else 0.0
+            last_t, last_samples = now, self.stats.samples
+            display.show(format_status(self.status(now, flow_hz=hz)))
 
     # -- the tree -----------------------------------------------------------------------
 
@@ -460,6 +616,9 @@ class Daemon:
                 tg.create_task(self._guidance(), name="guidance")
                 tg.create_task(self._events(), name="events")
                 tg.create_task(self._sent(), name="setpoints-log")
+                tg.create_task(self._link_health(), name="link-health")
+                if self.status_display is not None:
+                    tg.create_task(self._status(self.status_display), name="status-line")
                 if self.pose_relay is not None:
                     tg.create_task(self.pose_relay.run(), name="pose-relay")
         except* _ShutdownRequested:
@@ -483,7 +642,7 @@ class Daemon:
             samples=self.stats.samples,
             ticks=self.stats.ticks,
             commands=self.stats.commands,
-            holds=self.stats.holds,
+            holds={str(k): v for k, v in self.stats.holds.items()},
             dropped_frames=self.flow.frames_dropped,
             setpoints=dict(self.streamer.sent_counts),
             poses_relayed=self.pose_relay.sent if self.pose_relay is not None else None,
@@ -550,6 +709,7 @@ async def run_daemon(
     camera: FrameSource | None = None,
     link_factory: Callable[[], AbstractAsyncContextManager[AutopilotLink]] | None = None,
     recorder: RecorderLike | None = None,
+    status: StatusDisplay | None = None,
 ) -> int:
     """Connect, fly until ``shutdown``, hold, close the log. Returns the exit code."""
     factory = link_factory or (
@@ -558,7 +718,9 @@ async def run_daemon(
     try:
         async with factory() as link:
             cam = camera if camera is not None else default_camera(config, link, clock)
-            daemon = Daemon(config, camera=cam, link=link, recorder=recorder, clock=clock)
+            daemon = Daemon(
+                config, camera=cam, link=link, recorder=recorder, clock=clock, status=status
+            )
             return await _bounded(daemon, shutdown, timeout_s=config.daemon.shutdown_timeout_s)
     except LinkError as e:
         log.error("link_failed", error=str(e), result=e.result, origin=e.origin)
