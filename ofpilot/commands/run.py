@@ -19,6 +19,7 @@ from ofpilot.errors import ConfigError
 if TYPE_CHECKING:
     from ofpilot.daemon.status import TerminalStatus
     from ofpilot.record import ThreadedRecorder
+    from ofpilot.record.live import LiveView
 
 log = structlog.get_logger("ofpilot.run")
 
@@ -36,6 +37,15 @@ def register(sub: Any) -> None:
     p.add_argument("--config", type=Path, help="TOML configuration file")
     p.add_argument("--no-record", action="store_true", help="do not write an MCAP log")
     p.add_argument(
+        "--live",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="HOST:PORT",
+        help="serve the flight live to Foxglove (WebSocket; default record.live_host:"
+        "live_port, 127.0.0.1:8765): the channels the log has, as they are written",
+    )
+    p.add_argument(
         "--no-status",
         action="store_true",
         help="no status line on the terminal (it is shown only when stdout is a terminal "
@@ -44,7 +54,9 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _open_recorder(config: OfpilotConfig, *, origin: str) -> ThreadedRecorder:
+def _open_recorder(
+    config: OfpilotConfig, *, origin: str, live: LiveView | None = None
+) -> ThreadedRecorder:
     """The MCAP log, opened (its first file created) before anything connects: a log
     directory that cannot be created or written is bad configuration, not a crash."""
     from ofpilot.record import ThreadedRecorder
@@ -56,6 +68,7 @@ def _open_recorder(config: OfpilotConfig, *, origin: str) -> ThreadedRecorder:
             config=config.record,
             resolved_config=config.model_dump(mode="json"),
             clock=time.monotonic,
+            live=live,
         )
     except OSError as e:
         raise ConfigError(
@@ -64,6 +77,41 @@ def _open_recorder(config: OfpilotConfig, *, origin: str) -> ThreadedRecorder:
         ) from None
     log.info("recording", directory=directory)
     return recorder
+
+
+def _live_only_recorder(config: OfpilotConfig, live: LiveView) -> ThreadedRecorder:
+    """Recording off and the live view on: a recorder that writes to nowhere but the view
+    (the null device; kept open to the end of the process)."""
+    from ofpilot.record import Recorder, ThreadedRecorder
+
+    rec = Recorder(
+        open(os.devnull, "wb"),  # noqa: SIM115
+        config=config.record,
+        resolved_config=config.model_dump(mode="json"),
+        live=live,
+    )
+    return ThreadedRecorder(rec, clock=time.monotonic, queue_size=config.record.queue_size)
+
+
+def _start_live(config: OfpilotConfig, cli: str | None) -> LiveView | None:
+    """The live view, if asked for (``record.live`` or ``--live [HOST:PORT]``). One that
+    cannot start is one warning line, and the daemon flies without it."""
+    from ofpilot.record.live import LiveView, LiveViewError, parse_address
+
+    rc = config.record
+    if cli is None and not rc.live:
+        return None
+    try:
+        host, port = parse_address(cli or "", host=rc.live_host, port=rc.live_port)
+    except ValueError as e:
+        raise ConfigError(f"--live: {e}") from None
+    try:
+        live = LiveView.start(host=host, port=port)
+    except LiveViewError as e:
+        log.warning("live_view_unavailable", error=str(e), message="flying on without it")
+        return None
+    log.info("live_view", url=live.url, layout="foxglove/ofpilot-layout.json")
+    return live
 
 
 def _open_status(config: OfpilotConfig, *, wanted: bool) -> TerminalStatus | None:
@@ -88,13 +136,26 @@ def _close_status(status: TerminalStatus | None) -> None:
 
 
 async def _serve(
-    config: OfpilotConfig, *, record: bool, origin: str, status_line: bool = True
+    config: OfpilotConfig,
+    *,
+    record: bool,
+    origin: str,
+    status_line: bool = True,
+    live_address: str | None = None,
 ) -> int:
     from ofpilot.daemon.supervisor import run_daemon
 
-    recorder = None
-    if record and config.record.enabled:
-        recorder = _open_recorder(config, origin=origin)
+    live = _start_live(config, live_address)
+    recorder: ThreadedRecorder | None = None
+    try:
+        if record and config.record.enabled:
+            recorder = _open_recorder(config, origin=origin, live=live)
+        elif live is not None:
+            recorder = _live_only_recorder(config, live)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     status = _open_status(config, wanted=status_line)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -109,6 +170,8 @@ async def _serve(
         )
     finally:
         _close_status(status)
+        if live is not None:
+            live.close()  # run_daemon has closed the recorder: nothing more to serve
         shutdown.cancel()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
@@ -121,6 +184,10 @@ def run(args: argparse.Namespace) -> int:
     origin = "defaults" if args.config is None else str(args.config)
     return asyncio.run(
         _serve(
-            config, record=not args.no_record, origin=origin, status_line=not args.no_status
+            config,
+            record=not args.no_record,
+            origin=origin,
+            status_line=not args.no_status,
+            live_address=args.live,
         )
     )

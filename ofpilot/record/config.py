@@ -58,6 +58,22 @@ class RecordConfig(BaseModel):
     flow_overlay_scale: float = Field(
         4.0, gt=0, description="Arrow length per pixel of flow in the overlay (dimensionless)."
     )
+    live: bool = Field(
+        False,
+        description="Serve what is recorded live to Foxglove over its WebSocket protocol "
+        "(Open connection -> Foxglove WebSocket, ws://live_host:live_port), the same channels "
+        "as the log; with recording off, served all the same. A port that cannot be had is "
+        "said in one log line and the daemon flies on without it. `ofpilot run --live` too.",
+    )
+    live_host: str = Field(
+        "127.0.0.1",
+        min_length=1,
+        description="Address the live view listens on: 127.0.0.1 this machine only; 0.0.0.0 "
+        "every interface (anyone on that network can watch the flight).",
+    )
+    live_port: int = Field(
+        8765, ge=0, le=65535, description="Port of the live view (0: any free one)."
+    )
     queue_size: int = Field(
         512,
         ge=1,

@@ -37,6 +37,7 @@ from ofpilot.messages import (
     Waypoint,
 )
 from ofpilot.record.config import RecordConfig
+from ofpilot.record.live import LiveView
 from ofpilot.record.writer import Recorder
 
 log = structlog.get_logger("ofpilot.record")
@@ -124,9 +125,11 @@ class ThreadedRecorder:
         config: RecordConfig,
         resolved_config: Mapping[str, Any] | None = None,
         clock: Callable[[], float] | None = None,
+        live: LiveView | None = None,
     ) -> ThreadedRecorder:
-        """``Recorder.open`` plus the writer thread; ``config.queue_size`` bounds the queue."""
-        rec = Recorder.open(target, config=config, resolved_config=resolved_config)
+        """``Recorder.open`` plus the writer thread; ``config.queue_size`` bounds the queue.
+        ``live`` gets every message from the writer thread, never from the caller's."""
+        rec = Recorder.open(target, config=config, resolved_config=resolved_config, live=live)
         return cls(rec, clock=clock, queue_size=config.queue_size)
 
     # --- bookkeeping ------------------------------------------------------------------------

@@ -10,10 +10,14 @@ Crash safety: chunks are small (``chunk_size_kib``) and closed at least every
 ``max_chunk_age_s`` of log time, so a killed writer loses at most the open chunk; the file is
 rotated by size/time, and each file repeats the configuration, metadata and waypoints so it
 stands on its own.
+
+Live view: with a ``LiveView`` every message written is also handed to it, the same bytes on
+the same topic and schema (``ofpilot.record.live``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -57,6 +61,7 @@ from ofpilot.messages import (
 )
 from ofpilot.record import codec
 from ofpilot.record.config import RecordConfig
+from ofpilot.record.live import ChannelSpec, LiveView
 
 PROFILE = ""  # no ROS profile: Foxglove reads the schema encodings directly
 LIBRARY = f"ofpilot {__version__}"
@@ -79,6 +84,22 @@ _FOXGLOVE_TYPES: dict[str, Any] = {
 # NED (child) expressed in ENU "world" (parent): 180 deg about (1, 1, 0)/sqrt(2).
 _NED_IN_ENU = Quaternion(x=math.sqrt(0.5), y=math.sqrt(0.5), z=0.0, w=0.0)
 _OVERLAY_COLOR = Color(r=0.1, g=1.0, b=0.2, a=1.0)
+
+
+@functools.cache
+def channel_spec(topic: str) -> ChannelSpec:
+    """How ``topic`` is written: protobuf for Foxglove's well-known types, else JSON with a
+    JSON Schema."""
+    if topic in _FOXGLOVE_TYPES:
+        s = _FOXGLOVE_TYPES[topic].get_schema()
+        return ChannelSpec(topic, "protobuf", s.name, s.encoding, bytes(s.data))
+    name, schema = codec.JSON_CHANNELS[topic]
+    return ChannelSpec(topic, "json", name, "jsonschema", codec.dumps(schema))
+
+
+def recorded_topics() -> tuple[str, ...]:
+    """Every topic the recorder can write."""
+    return (*_FOXGLOVE_TYPES, *codec.JSON_CHANNELS)
 
 
 def _stamp(t_ns: int) -> Timestamp:
@@ -180,6 +201,8 @@ class Recorder:
         as the first message of every file.
     clock
         Injected clock (s) stamping ``log_time``; ``None`` stamps log time = sample time.
+    live
+        A live view that gets every message as it is written (not closed here).
 
     Every writing method takes ``log_time_s`` (keyword) to override the log stamp; the threaded
     recorder uses it to stamp records when they are handed over, not when they are written.
@@ -193,8 +216,9 @@ class Recorder:
         config: RecordConfig,
         resolved_config: Mapping[str, Any] | None = None,
         clock: Callable[[], float] | None = None,
+        live: LiveView | None = None,
     ) -> None:
-        self._init(_Target(stream, None), config, resolved_config, clock)
+        self._init(_Target(stream, None), config, resolved_config, clock, live)
 
     @classmethod
     def open(
@@ -204,6 +228,7 @@ class Recorder:
         config: RecordConfig,
         resolved_config: Mapping[str, Any] | None = None,
         clock: Callable[[], float] | None = None,
+        live: LiveView | None = None,
     ) -> Recorder:
         """Record to a file: ``target`` is a ``*.mcap`` path, or a directory in which a file
         named ``ofpilot-YYYYmmddTHHMMSSZ.mcap`` (UTC) is created. Rotated files get ``-001``,
@@ -222,7 +247,7 @@ class Recorder:
         else:
             p.parent.mkdir(parents=True, exist_ok=True)
         self = cls.__new__(cls)
-        self._init(_Target(None, p), config, resolved_config, clock)
+        self._init(_Target(None, p), config, resolved_config, clock, live)
         return self
 
     def _init(
@@ -231,8 +256,10 @@ class Recorder:
         config: RecordConfig,
         resolved_config: Mapping[str, Any] | None,
         clock: Callable[[], float] | None,
+        live: LiveView | None = None,
     ) -> None:
         self._target = target
+        self._live = live
         self._cfg = config
         self._resolved = dict(resolved_config) if resolved_config is not None else {}
         self._clock = clock
@@ -307,18 +334,13 @@ class Recorder:
         cid = self._channels.get(topic)
         if cid is not None:
             return cid
-        if topic in _FOXGLOVE_TYPES:
-            s = _FOXGLOVE_TYPES[topic].get_schema()
-            sid = self._writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-            cid = self._writer.register_channel(
-                topic=topic, message_encoding="protobuf", schema_id=sid
-            )
-        else:
-            name, schema = codec.JSON_CHANNELS[topic]
-            sid = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=codec.dumps(schema)
-            )
-            cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        spec = channel_spec(topic)
+        sid = self._writer.register_schema(
+            name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
+        )
+        cid = self._writer.register_channel(
+            topic=topic, message_encoding=spec.message_encoding, schema_id=sid
+        )
         self._channels[topic] = cid
         self._sequence[cid] = 0
         return cid
@@ -330,27 +352,34 @@ class Recorder:
             return codec.time_ns(self._clock())
         return publish_ns
 
-    def _write(self, topic: str, data: bytes, *, publish_ns: int, log_ns: int) -> None:
+    def _write(
+        self, topic: str, data: bytes, *, publish_ns: int, log_ns: int, latch: str | None = None
+    ) -> None:
         if self._closed:
             raise RuntimeError("recorder is closed")
         self._maybe_rotate(log_ns)
         self._ensure_started(log_ns)
-        self._add(topic, data, publish_ns, log_ns)
+        self._add(topic, data, publish_ns, log_ns, latch=latch)
 
     def _ensure_started(self, log_ns: int) -> None:
         if self._file_start_ns is not None:
             return
         self._file_start_ns = log_ns
         # The whole resolved configuration is the first message of every file.
-        self._add(codec.TOPIC_CONFIG, codec.dumps(self._resolved), log_ns, log_ns)
+        self._add(codec.TOPIC_CONFIG, codec.dumps(self._resolved), log_ns, log_ns, latch="")
         if self._waypoints is not None:
-            self._add(codec.TOPIC_WAYPOINTS, self._waypoints, log_ns, log_ns)
+            self._add(codec.TOPIC_WAYPOINTS, self._waypoints, log_ns, log_ns, latch="")
 
-    def _add(self, topic: str, data: bytes, publish_ns: int, log_ns: int) -> None:
+    def _add(
+        self, topic: str, data: bytes, publish_ns: int, log_ns: int, *, latch: str | None = None
+    ) -> None:
+        """Write one message; ``latch``: a live viewer connecting later gets it too."""
         cid = self._channel(topic)
         seq = self._sequence[cid] + 1
         self._sequence[cid] = seq
         self._writer.add_message(cid, log_ns, data, publish_ns, seq)
+        if self._live is not None:
+            self._live.publish(channel_spec(topic), data, log_ns=log_ns, latch=latch)
         if self._chunk_start_ns is None:
             self._chunk_start_ns = log_ns
         age_ns = self._cfg.max_chunk_age_s * 1e9
@@ -423,7 +452,7 @@ class Recorder:
         if self._file_start_ns is None:
             self._ensure_started(ns)  # writes the waypoints right after the configuration
         else:
-            self._add(codec.TOPIC_WAYPOINTS, data, ns, ns)
+            self._add(codec.TOPIC_WAYPOINTS, data, ns, ns, latch="")
 
     def frame(
         self,
@@ -578,7 +607,9 @@ class Recorder:
                 translation=Vector3(x=0.0, y=0.0, z=0.0),
                 rotation=_NED_IN_ENU,
             )
-            self._write(codec.TOPIC_TF, static.encode(), publish_ns=ns, log_ns=log_ns)
+            self._write(
+                codec.TOPIC_TF, static.encode(), publish_ns=ns, log_ns=log_ns, latch="static"
+            )
         tf = FrameTransform(
             timestamp=stamp,
             parent_frame_id=codec.FRAME_NED,
