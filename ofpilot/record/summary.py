@@ -51,7 +51,7 @@ class LogInfo:
 
     @property
     def faults(self) -> list[Event]:
-        return [e for e in self.events if e.name.split(".")[0] == FAULT_PREFIX]
+        return [e for e in self.events if is_fault(e)]
 
     def format(self, *, max_faults: int = 10) -> str:
         state = (
@@ -103,6 +103,12 @@ class LogInfo:
         if len(faults) > max_faults:
             lines.append(f"  ... {len(faults) - max_faults} more")
         return "\n".join(lines)
+
+
+def is_fault(event: Event) -> bool:
+    """A fault: the daemon's own (``fault.*``: camera, flow worker, a stage that failed) and
+    the engage machine's (``engage.fault``: stale or NaN telemetry, link lost, pose stale)."""
+    return event.name.split(".")[0] == FAULT_PREFIX or event.name == "engage.fault"
 
 
 def summarize(reader: LogReader) -> LogInfo:
