@@ -63,10 +63,12 @@ def register(sub: Any) -> None:
     q = add(
         "plot",
         "PNG figures: trajectory, EOF, weights, flow differences, yaw rate, altitude",
-        "Write PNG figures: the trajectory from above and from the side (with the world's "
-        "obstacles when the log came from the simulator), and against time η_sum with the "
+        "Write PNG figures: the trajectory from above and along the path flown (with the "
+        "world's obstacles when the log came from a rendered world, and every mission's "
+        "waypoints in the local frame), and against time from the log's start η_sum with the "
         "sigmoid thresholds, σ_rl/σ_eta/σ_wp, M_left−M_right and M_down−M_up, commanded vs "
-        "measured yaw rate, and altitude.",
+        "measured yaw rate, and altitude, with holds shaded by reason and engages, takeovers "
+        "and faults marked.",
     )
     q.add_argument("--out", type=Path, default=None, help="output directory (default: beside FILE)")
     q.set_defaults(func=run_plot)

@@ -134,6 +134,9 @@ def summarize(reader: LogReader) -> LogInfo:
             e = reader.decode(ch, schema, msg.data)
             if isinstance(e, Event):
                 info.events.append(e)
+                if e.name == "guidance.reset" and e.fields.get("reason"):
+                    # A tick the daemon held before guidance saw it (fence, telemetry).
+                    info.decisions[str(e.fields["reason"])] += 1
             elif isinstance(e, GuidanceRecord):
                 d = e.raw
                 info.decisions["command" if d["kind"] == "command" else str(d["reason"])] += 1

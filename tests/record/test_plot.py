@@ -107,9 +107,13 @@ def test_faults_engages_and_restarts_are_marked(log: Path) -> None:
     ]
 
 
-def test_log_info_counts_the_engage_machines_faults(log: Path) -> None:
-    faults = summarize(LogReader(log)).faults
-    assert [f.name for f in faults] == ["engage.fault"]
+def test_log_info_counts_the_engage_machines_faults_and_the_daemons_holds(log: Path) -> None:
+    info = summarize(LogReader(log))
+    assert [f.name for f in info.faults] == ["engage.fault"]
+    assert info.decisions == {"command": 4, "texture below gate": 1, "outside fence": 1}
+    assert "guidance: 6 ticks, 4 command, 2 hold (outside fence: 1, texture below gate: 1)" in (
+        info.format()
+    )
 
 
 def test_time_starts_at_the_first_sample(log: Path) -> None:
