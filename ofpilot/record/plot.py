@@ -1,9 +1,11 @@
 """``ofpilot log plot``: the figures a person looks at after a flight (headless matplotlib).
 
-In the spirit of the paper's Figs 9, 11, 13 and 17: the trajectory from above and from the side
-(with the world's obstacles when the log came from a simulated world), and against time η_sum
-with the sigmoid thresholds, the three weights σ_rl/σ_eta/σ_wp, the flow differences
-M_left−M_right and M_down−M_up, commanded vs measured yaw rate, and altitude.
+In the spirit of the paper's Figs 9, 11, 13 and 17: the trajectory from above and along the
+path flown (with the world's obstacles when the log came from a rendered world, and every
+mission's waypoints in the autopilot's local frame), and against time from the log's start
+η_sum with the sigmoid thresholds, the three weights σ_rl/σ_eta/σ_wp, the flow differences
+M_left−M_right and M_down−M_up, commanded vs measured yaw rate, and altitude, with the holds
+shaded by reason and engages, takeovers and faults marked.
 """
 
 from __future__ import annotations
@@ -221,16 +223,6 @@ def _world(meta: dict[str, dict[str, str]]) -> tuple[World | None, str | None]:
         return parse_world_toml(world["toml"]), None
     except Exception as e:  # any failure only costs the obstacles, never the plot
         return None, f"world in the log not drawn ({type(e).__name__}: {e})"
-
-
-def world_polygons(
-    meta: dict[str, dict[str, str]],
-) -> tuple[list[list[tuple[float, float]]], list[list[tuple[float, float]]], str | None]:
-    """(top-view (north, east) polygons, side-view (north, up) polygons, problem or None)."""
-    w, problem = _world(meta)
-    if w is None:
-        return [], [], problem
-    return w.top_view_polygons(), w.side_view_polygons(), None
 
 
 def plot_log(reader: LogReader, out_dir: Path) -> tuple[list[Path], list[str]]:
