@@ -51,7 +51,7 @@ class LogInfo:
 
     @property
     def faults(self) -> list[Event]:
-        return [e for e in self.events if e.name.split(".")[0] == FAULT_PREFIX]
+        return [e for e in self.events if is_fault(e)]
 
     def format(self, *, max_faults: int = 10) -> str:
         state = (
@@ -105,6 +105,12 @@ class LogInfo:
         return "\n".join(lines)
 
 
+def is_fault(event: Event) -> bool:
+    """A fault: the daemon's own (``fault.*``: camera, flow worker, a stage that failed) and
+    the engage machine's (``engage.fault``: stale or NaN telemetry, link lost, pose stale)."""
+    return event.name.split(".")[0] == FAULT_PREFIX or event.name == "engage.fault"
+
+
 def summarize(reader: LogReader) -> LogInfo:
     """Count, time and size every channel; collect config, metadata, events, decisions."""
     info = LogInfo(
@@ -128,6 +134,9 @@ def summarize(reader: LogReader) -> LogInfo:
             e = reader.decode(ch, schema, msg.data)
             if isinstance(e, Event):
                 info.events.append(e)
+                if e.name == "guidance.reset" and e.fields.get("reason"):
+                    # A tick the daemon held before guidance saw it (fence, telemetry).
+                    info.decisions[str(e.fields["reason"])] += 1
             elif isinstance(e, GuidanceRecord):
                 d = e.raw
                 info.decisions["command" if d["kind"] == "command" else str(d["reason"])] += 1
