@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ofpilot.errors import ConfigError
-from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config
+from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config, nest_dotted
 from ofpilot.sim.world import WorldError, builtin_world_names, load_world, world_problems
 
 PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
@@ -41,7 +41,7 @@ def _config_args(p: argparse.ArgumentParser) -> None:
 
 
 def _parse_set(items: list[str]) -> dict[str, dict[str, Any]]:
-    out: dict[str, Any] = {}
+    pairs: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         parts = key.strip().split(".")
@@ -51,11 +51,8 @@ def _parse_set(items: list[str]) -> dict[str, dict[str, Any]]:
             v = tomllib.loads(f"v = {value}")["v"]
         except tomllib.TOMLDecodeError:
             v = value  # a bare word: take it as a string
-        node = out
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = v
-    return out
+        pairs[key.strip()] = v
+    return nest_dotted(pairs, origin="--set")
 
 
 def build_config(args: argparse.Namespace) -> SimConfig:

@@ -12,6 +12,7 @@ file holds any of the ``[camera]``, ``[flow]``, ``[guidance]``, ``[record]`` sec
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -146,13 +147,32 @@ class SimConfig(BaseModel):
             camera=self.camera, flow=self.flow, guidance=self.guidance, record=self.record
         )
 
-    def with_overrides(self, overrides: dict[str, dict[str, Any]]) -> SimConfig:
-        """A copy with some fields replaced: ``{"flow": {"derotate": True}, ...}``; validated."""
+    def with_overrides(
+        self, overrides: Mapping[str, Any], *, origin: str = "overrides"
+    ) -> SimConfig:
+        """A copy with some fields replaced: ``{"flow": {"derotate": True}, ...}``; validated.
+        ``ConfigError`` names every bad field, each line starting with ``origin``."""
         data = merge_tables(self.model_dump(), overrides)
         try:
             return SimConfig.model_validate(data)
         except ValidationError as e:
-            raise ConfigError(format_validation_error(e, origin="overrides")) from None
+            raise ConfigError(format_validation_error(e, origin=origin)) from None
+
+
+def nest_dotted(settings: Mapping[str, Any], *, origin: str = "overrides") -> dict[str, Any]:
+    """``{"guidance.k_p_eta": 2.0, "flow.derotate": False}`` as the nested tables
+    ``with_overrides`` takes: ``{"guidance": {"k_p_eta": 2.0}, "flow": {"derotate": False}}``.
+    A key that is not ``SECTION.KEY`` (two or more non-empty parts) is a ``ConfigError``."""
+    out: dict[str, Any] = {}
+    for key, value in settings.items():
+        parts = key.strip().split(".")
+        if len(parts) < 2 or not all(parts):
+            raise ConfigError(f"{origin}: {key!r}: expected SECTION.KEY")
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
 
 
 DEFAULT_PRESET: str | None = None
