@@ -48,7 +48,10 @@ class RunSummary:
     wall_time_s: float
 
 
-def _one(world: str, seed: int, config_json: str) -> RunSummary:
+def fly_summary(world: str, seed: int, config_json: str) -> RunSummary:
+    """One flight of ``world`` with ``seed`` and the configuration ``config_json`` (a
+    ``SimConfig`` as JSON: plain data that any worker process can take), as the table keeps
+    it. The table and ``sim sweep`` score every flight through this function."""
     cfg = SimConfig.model_validate_json(config_json)
     r = run_flight(load_world(world), seed=seed, config=cfg)
     return RunSummary(
@@ -99,12 +102,12 @@ def run_jobs(
     out: list[RunSummary | None] = [None] * len(jobs)
     if n_workers <= 1:
         for i, p in enumerate(payload):
-            out[i] = _one(*p)
+            out[i] = fly_summary(*p)
             if on_done is not None:
                 on_done(out[i])  # type: ignore[arg-type]
     else:
         with ProcessPoolExecutor(max_workers=n_workers) as ex:
-            futures = {ex.submit(_one, *p): i for i, p in enumerate(payload)}
+            futures = {ex.submit(fly_summary, *p): i for i, p in enumerate(payload)}
             for f in as_completed(futures):
                 res = f.result()
                 out[futures[f]] = res
