@@ -16,7 +16,7 @@ OUT ?= runs/demo
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==25.3"
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,cluster]"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[mocap]" \
 		|| echo "motioncapture did not install: pose.source = 'motioncapture' is unavailable"
 	touch $(STAMP)
