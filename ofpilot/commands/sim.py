@@ -109,6 +109,39 @@ def register(sub: Any) -> None:
     _config_args(t)
     t.set_defaults(func=table_cmd)
 
+    sw = s.add_parser(
+        "sweep",
+        help="a grid or sampled search over settings, each point flown on worlds x seeds",
+        description="Fly a sweep file (README 'Sweeps', examples/sweeps/): a grid, random, "
+        "Sobol or Latin-hypercube search over settings named by their dotted paths, each point "
+        "flown on the file's worlds x seeds x conditions and scored as 'sim table' scores a "
+        "flight. Writes DIR/flights.parquet (one row per flight), summary.json (the points "
+        "ranked), success.png and pareto.png; prints the ranking. A run resumes: flights "
+        "DIR already holds are not flown again. The file is checked whole before anything "
+        "flies (exit 2 naming the bad field).",
+    )
+    sw.add_argument("file", metavar="SWEEP.toml", help="the sweep file")
+    sw.add_argument(
+        "--out",
+        metavar="DIR",
+        help="results directory; what it already holds is not flown again "
+        "(default: runs/sweeps/<file name>)",
+    )
+    sw.add_argument("--workers", type=int, help="local processes (default: available cores)")
+    sw.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="fly on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786) instead "
+        "of local processes; its workers need the same ofpilot installed",
+    )
+    sw.add_argument("--top", type=int, default=10, help="points printed (default 10)")
+    sw.add_argument("--no-plots", action="store_true", help="do not draw the PNGs")
+    sw.add_argument(
+        "--dry-run", action="store_true", help="check the file, print its size, fly nothing"
+    )
+    sw.add_argument("--json", action="store_true", help="print the ranked points as JSON")
+    sw.set_defaults(func=sweep_cmd)
+
     w = s.add_parser("worlds", help="list the built-in worlds; --check a world file")
     w.add_argument(
         "--check",
@@ -258,6 +291,57 @@ def table_cmd(args: argparse.Namespace) -> int:
         print(format_by_world(table))  # one column per map would not fit a terminal
     else:
         print(format_table(table))
+    return 0
+
+
+def sweep_cmd(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ofpilot.sim.sweep import load_sweep, run_sweep
+    from ofpilot.sim.sweep.report import format_summary, plot_pareto, plot_success, point_stats
+
+    sweep = load_sweep(args.file)  # ConfigError (exit 2) before anything flies
+    out = Path(args.out) if args.out else Path("runs") / "sweeps" / Path(args.file).stem
+    p = sweep.spec.protocol
+    size = (
+        f"{len(sweep.points)} points x {len(p.conditions)} conditions x {len(p.worlds)} worlds "
+        f"x {len(p.seed_list())} seeds = {len(sweep.flights)} flights"
+    )
+    if args.dry_run:
+        print(f"{args.file}: {sweep.spec.sweep.method}, {size}")
+        return 0
+    bars: list[Any] = []  # made once the number of flights left to fly is known
+
+    def started(n: int) -> None:
+        bars.append(tqdm(total=n, unit="flight", file=sys.stderr, desc="sim sweep"))
+
+    try:
+        run = run_sweep(
+            sweep,
+            out=out,
+            workers=args.workers,
+            cluster=args.cluster,
+            on_start=started,
+            on_flight=lambda f, r: bars[0].update(1),
+        )
+    finally:
+        for bar in bars:
+            bar.close()
+    stats = point_stats(sweep, run.table)
+    (out / "summary.json").write_text(json.dumps(stats, indent=2))
+    if not args.no_plots:
+        plot_success(stats, sweep.parameter_names, out / "success.png")
+        plot_pareto(stats, out / "pareto.png")
+    if args.json:
+        print(json.dumps(stats))
+        return 0
+    rate = run.flown / run.seconds if run.seconds > 0 else 0.0
+    print(format_summary(stats, sweep.parameter_names, top=args.top))
+    print(
+        f"{size}: {run.flown} flown"
+        + (f" ({rate:.2f} flights/s on {run.workers} workers)" if run.flown else "")
+        + f", {run.reused} already in {out}; {run.seconds:.0f} s -> {out}/flights.parquet"
+    )
     return 0
 
 
