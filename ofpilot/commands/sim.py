@@ -294,6 +294,10 @@ def table_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
 def sweep_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -304,8 +308,16 @@ def sweep_cmd(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / "sweeps" / Path(args.file).stem
     p = sweep.spec.protocol
     size = (
-        f"{len(sweep.points)} points x {len(p.conditions)} conditions x {len(p.worlds)} worlds "
-        f"x {len(p.seed_list())} seeds = {len(sweep.flights)} flights"
+        " x ".join(
+            _count(n, what)
+            for n, what in (
+                (len(sweep.points), "point"),
+                (len(p.conditions), "condition"),
+                (len(p.worlds), "world"),
+                (len(p.seed_list()), "seed"),
+            )
+        )
+        + f" = {_count(len(sweep.flights), 'flight')}"
     )
     if args.dry_run:
         print(f"{args.file}: {sweep.spec.sweep.method}, {size}")

@@ -158,7 +158,8 @@ def plot_success(stats: Sequence[Mapping[str, Any]], names: Sequence[str], path:
 
 def plot_pareto(stats: Sequence[Mapping[str, Any]], path: Path) -> Path:
     """Safety (mean minimum distance) against speed (mean time to goal), every point that
-    reached a goal coloured by its success rate, the Pareto front joined and numbered."""
+    reached a goal coloured by its success rate, the Pareto front joined and numbered, the
+    baseline ringed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -193,6 +194,16 @@ def plot_pareto(stats: Sequence[Mapping[str, Any]], path: Path) -> Path:
                 xytext=(4, 4),
                 fontsize=8,
             )
+        for s in pts:
+            if not s["parameters"]:
+                ax.scatter(
+                    [s["time_to_goal_mean_s"]],
+                    [s["min_distance_mean_m"]],
+                    s=140,
+                    facecolors="none",
+                    edgecolors="black",
+                    label=f"baseline (point {s['point']})",
+                )
         ax.legend(loc="lower right", fontsize=8)
     else:
         ax.text(0.5, 0.5, "no point reached a goal", ha="center", transform=ax.transAxes)
