@@ -285,6 +285,9 @@ def _cast(
     n_planes = plane_down.shape[0]
     mask = atlas.shape[2] - 1
     n_levels = atlas.shape[1]
+    # log2(ratio) <= 0 for ratio <= 1 and >= n_levels - 1 from 2 ** (n_levels - 1) on, both
+    # exactly: the level is known there without the logarithm.
+    top_ratio = 2.0 ** (n_levels - 1)
     # Camera origin in every box's local frame, once per frame.
     o_loc = np.empty((nb, 3))
     for b in range(nb):
@@ -305,14 +308,12 @@ def _cast(
             )
         t_best = np.inf
         best_b = -1
-        best_axis = 0
         for b in range(nb):
-            for i in range(3):
-                dl[i] = rots[b, 0, i] * d[0] + rots[b, 1, i] * d[1] + rots[b, 2, i] * d[2]
             t_near = -np.inf
             t_far = np.inf
-            axis = 0
+            missed = False
             for i in range(3):
+                dl[i] = rots[b, 0, i] * d[0] + rots[b, 1, i] * d[1] + rots[b, 2, i] * d[2]
                 h = halves[b, i]
                 o = o_loc[b, i]
                 if dl[i] != 0.0:
@@ -328,15 +329,19 @@ def _cast(
                     hi = -np.inf
                 if lo > t_near:
                     t_near = lo
-                    axis = i
                 if hi < t_far:
                     t_far = hi
-            if t_near <= t_far and t_far > 0.0:
+                # t_near only grows and t_far only falls from axis to axis: once the slabs are
+                # disjoint, behind the camera or no nearer than the best hit so far, the box
+                # is missed whatever the other axes say (the frame is the same to the bit).
+                if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                    missed = True
+                    break
+            if not missed:
                 t = t_near if t_near > 0.0 else 0.0
                 if t < t_best:
                     t_best = t
                     best_b = b
-                    best_axis = axis
                     best_dl[0] = dl[0]
                     best_dl[1] = dl[1]
                     best_dl[2] = dl[2]
@@ -351,8 +356,7 @@ def _cast(
             qy = o_loc[b, 1] + t_best * best_dl[1] + halves[b, 1]
             qz = o_loc[b, 2] + t_best * best_dl[2] + halves[b, 2]
             up = 2.0 * halves[b, 2] - qz
-            a = best_axis
-            # Re-derive the face from the hit point (the slab axis can tie at edges).
+            # The face from the hit point (the slab axis can tie at edges).
             px = abs(qx - halves[b, 0]) / halves[b, 0]
             py = abs(qy - halves[b, 1]) / halves[b, 1]
             pz = abs(qz - halves[b, 2]) / halves[b, 2]
@@ -398,11 +402,13 @@ def _cast(
         footprint = t_best * pixel_rad / cos_inc
         ratio = footprint / texel_m[tex]
         level = 0
-        if ratio > 1e-6:
+        if ratio >= top_ratio:
+            level = n_levels - 1
+        elif ratio > 1.0:
             lf = np.rint(np.log2(ratio))
             level = int(lf) if lf > 0 else 0
-        if level > n_levels - 1:
-            level = n_levels - 1
+            if level > n_levels - 1:
+                level = n_levels - 1
         scale = texels_per_m[tex]
         iu = int(np.floor(u * scale)) & mask
         iv = int(np.floor(v * scale)) & mask
