@@ -116,6 +116,7 @@ def _flights(
     if n <= 1:
         yield 1, ((f, fly_summary(f.world, f.seed, cfg)) for f, cfg in payload)
         return
+    _warm_up(payload)
     pool = ProcessPoolExecutor(max_workers=n, initializer=_ignore_sigint)
     try:
         with closing(_landed(pool, payload)) as g:
@@ -134,6 +135,22 @@ def _landed(executor: Executor, payload: Sequence[tuple[Flight, str]]) -> Landed
     finally:
         for fut in futures:
             fut.cancel()
+
+
+def _warm_up(payload: Sequence[tuple[Flight, str]]) -> None:
+    """Fly a few steps in every world of the sweep in this process before the pool forks:
+    each worker then starts with the numba kernels loaded and the worlds' texture tiles made
+    (0.5-1 s a world, otherwise paid again by every worker for every world it flies)."""
+    from ofpilot.sim.config import SimConfig
+    from ofpilot.sim.loop import run_flight
+    from ofpilot.sim.world import load_world
+
+    seen: set[str] = set()
+    for flight, cfg in payload:
+        if flight.world not in seen:
+            seen.add(flight.world)
+            config = SimConfig.model_validate_json(cfg)
+            run_flight(load_world(flight.world), seed=flight.seed, config=config, time_limit_s=0.5)
 
 
 def _ignore_sigint() -> None:
