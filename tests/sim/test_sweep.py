@@ -403,3 +403,16 @@ def test_ranking_puts_success_first_then_distance() -> None:
     assert stats[1]["time_to_goal_mean_s"] is None
     assert stats[0]["pareto"]
     assert not stats[1]["pareto"]
+
+
+def test_bench_sweep_reports_rates_and_the_same_table(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["bench", "sweep", "--worlds", "ramp", "--seeds", "2", "--flight-s", "1"]
+    assert main([*args, "--workers", "1", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["same_table"] is True
+    assert [r["workers"] for r in report["runs"]] == [1, 2]
+    for r in report["runs"]:
+        assert r["flights"] == 2
+        assert r["flights_per_s"] > 0
+        assert r["sim_s_per_wall_s"] > 0
+    assert report["runs"][0]["speedup_vs_one"] == 1.0
