@@ -336,6 +336,17 @@ def sweep_cmd(args: argparse.Namespace) -> int:
             on_start=started,
             on_flight=lambda f, r: bars[0].update(1),
         )
+    except KeyboardInterrupt:
+        for bar in bars:
+            bar.close()
+        kept = len(list((out / "parts").glob("*.parquet")))
+        print(
+            f"ofpilot sim sweep: interrupted; {_count(kept, 'finished point')} kept in "
+            f"{out}/parts, "
+            "the same command flies the rest",
+            file=sys.stderr,
+        )
+        return 130
     finally:
         for bar in bars:
             bar.close()

@@ -416,3 +416,46 @@ def test_bench_sweep_reports_rates_and_the_same_table(capsys: pytest.CaptureFixt
         assert r["flights_per_s"] > 0
         assert r["sim_s_per_wall_s"] > 0
     assert report["runs"][0]["speedup_vs_one"] == 1.0
+
+
+def test_a_killed_sweep_keeps_its_finished_points_and_resumes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    n = 16
+    values = ", ".join(str(1.0 + 0.1 * i) for i in range(n))
+    path = _write(
+        tmp_path,
+        TINY.replace('["l-shape", "ramp"]', '["ramp"]').replace("[1.0, 2.5]", f"[{values}]"),
+    )
+    out = tmp_path / "out"
+    parts = out / "parts"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ofpilot", "sim", "sweep", str(path), "--out", str(out),
+         "--workers", "2", "--no-plots"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (parts.is_dir() and any(parts.glob("*.parquet"))):
+            assert proc.poll() is None, "the sweep ended before it could be killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the process and its pool, mid-flight
+        proc.wait()
+    kept = len(list(parts.glob("*.parquet")))
+    assert 1 <= kept < n
+    assert not (out / "flights.parquet").exists()
+
+    sweep = load_sweep(path)
+    flown: list[int] = []
+    run = run_sweep(sweep, out=out, workers=1, on_flight=lambda f, r: flown.append(f.point))
+    assert len(flown) == n - kept
+    assert run.reused == kept
+    whole = run_sweep(sweep, out=tmp_path / "whole", workers=1).table
+    assert run.table.equals(whole)
