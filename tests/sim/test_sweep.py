@@ -459,3 +459,12 @@ def test_a_killed_sweep_keeps_its_finished_points_and_resumes(tmp_path: Path) ->
     assert run.reused == kept
     whole = run_sweep(sweep, out=tmp_path / "whole", workers=1).table
     assert run.table.equals(whole)
+
+
+def test_a_config_file_is_found_beside_the_sweep_file(tmp_path: Path) -> None:
+    (tmp_path / "sim.toml").write_text("[guidance]\nk_p_eta = 2.5\n")
+    path = _write(tmp_path, '[sweep]\nconfig = "sim.toml"\n' + TINY.replace("[sweep]\n", ""))
+    sweep = load_sweep(path)
+    assert sweep.base.guidance.k_p_eta == 2.5
+    assert sweep.base.sim.time_limit_s == 2.0  # [base] on top of the file
+    assert {sweep.configs[f.config_digest].guidance.k_p_rl for f in sweep.flights} == {1.0, 2.5}

@@ -43,6 +43,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -123,6 +124,8 @@ class Protocol(BaseModel):
             raise ValueError(f"seeds must be at least 1 (got {self.seeds})")
         if isinstance(self.seeds, list) and not self.seeds:
             raise ValueError("seeds: an empty list flies nothing")
+        if isinstance(self.seeds, list) and min(self.seeds) < 0:
+            raise ValueError(f"seeds: a seed is a non-negative integer (got {min(self.seeds)})")
         if not self.conditions:
             raise ValueError("conditions: an empty table flies nothing (leave it out instead)")
         return self
@@ -216,7 +219,14 @@ class Sweep:
         return list(self.spec.parameters)
 
     def flights_of(self, point: int) -> list[Flight]:
-        return [f for f in self.flights if f.point == point]
+        return self._by_point.get(point, [])
+
+    @cached_property
+    def _by_point(self) -> dict[int, list[Flight]]:
+        out: dict[int, list[Flight]] = {}
+        for f in self.flights:
+            out.setdefault(f.point, []).append(f)
+        return out
 
 
 def config_digest(config: SimConfig) -> str:
