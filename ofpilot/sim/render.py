@@ -1,4 +1,4 @@
-"""A forward pinhole camera rendered by vectorised ray casting (NumPy).
+"""A forward pinhole camera rendered by ray casting (a numba kernel; NumPy reference).
 
 Frames: the camera is x right, y down, z forward; the body is FRD (x forward, y right, z down);
 the world is local NED. The camera sits at the body origin, pitched up by ``mount_pitch_rad``
@@ -8,7 +8,10 @@ acceleration is seen in the image.
 Every solid is an oriented box, so one slab test per box and axis (in the box's local frame)
 finds each ray's entry distance; floors and ceilings are half-spaces. Per world the renderer
 precomputes the box arrays, the per-face shading and the texture atlas; per camera the ray
-directions. Per frame it costs a handful of (rays x boxes x 3) array passes.
+directions. Per frame the kernel first leaves out, for each 16 x 12 pixel tile, the boxes that
+lie wholly outside the tile's cone of rays, then casts each ray against the tile's boxes in
+index order, leaving a box at the first axis that rules it out: the frame is the one the plain
+all-rays x all-boxes test gives, to the bit.
 """
 
 from __future__ import annotations
@@ -160,6 +163,7 @@ class Renderer:
             self._texels_per_m,
             self._texel_m,
             self._pixel_rad,
+            k.width_px,
             out,
         )
         return out.reshape(k.height_px, k.width_px)
@@ -261,6 +265,106 @@ class Renderer:
         return np.clip(img, 0, 255).astype(np.uint8).reshape(k.height_px, k.width_px)
 
 
+TILE_W = 16
+TILE_H = 12
+"""Pixels per tile of the ray caster's culling (160x120 frames: 10 x 10 tiles)."""
+_CULL_MARGIN = 1e-6
+"""How far outside a tile's cone (relative to the corner's size, m) every corner of a box must
+lie for the box to be left out: far above rounding, so a box that could be hit never is."""
+
+
+@njit(cache=True)
+def _box_corners_camera(
+    r_wc: np.ndarray, origin: np.ndarray, centres: np.ndarray, rots: np.ndarray, halves: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """(B, 8, 3): every box's corners in the camera frame, relative to the camera."""
+    nb = centres.shape[0]
+    out = np.empty((nb, 8, 3))
+    w = np.empty(3)
+    for b in range(nb):
+        for c in range(8):
+            sx = 1.0 if c & 1 else -1.0
+            sy = 1.0 if c & 2 else -1.0
+            sz = 1.0 if c & 4 else -1.0
+            for j in range(3):
+                w[j] = (
+                    centres[b, j]
+                    + rots[b, j, 0] * sx * halves[b, 0]
+                    + rots[b, j, 1] * sy * halves[b, 1]
+                    + rots[b, j, 2] * sz * halves[b, 2]
+                    - origin[j]
+                )
+            for i in range(3):
+                out[b, c, i] = r_wc[0, i] * w[0] + r_wc[1, i] * w[1] + r_wc[2, i] * w[2]
+    return out
+
+
+@njit(cache=True)
+def _tile_candidates(
+    dirs_cam: np.ndarray, width: int, corners: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The boxes each tile's rays can hit, in index order: (tiles, B) indices and (tiles,)
+    counts. A tile's rays lie in the cone of its four corner rays (a pinhole grid); a box with
+    every corner outside one face of that cone is hit by none of them."""
+    nb = corners.shape[0]
+    height = dirs_cam.shape[0] // width
+    tiles_x = (width + TILE_W - 1) // TILE_W
+    tiles_y = (height + TILE_H - 1) // TILE_H
+    cand = np.empty((tiles_x * tiles_y, nb), dtype=np.int64)
+    count = np.zeros(tiles_x * tiles_y, dtype=np.int64)
+    normals = np.empty((4, 3))
+    ks = np.empty(4, dtype=np.int64)
+    for ty in range(tiles_y):
+        r0 = ty * TILE_H
+        r1 = min(r0 + TILE_H, height) - 1
+        for tx in range(tiles_x):
+            c0 = tx * TILE_W
+            c1 = min(c0 + TILE_W, width) - 1
+            ks[0] = r0 * width + c0
+            ks[1] = r0 * width + c1
+            ks[2] = r1 * width + c1
+            ks[3] = r1 * width + c0
+            km = ((r0 + r1) // 2) * width + (c0 + c1) // 2
+            for e in range(4):
+                a = ks[e]
+                b = ks[(e + 1) % 4]
+                nx = dirs_cam[a, 1] * dirs_cam[b, 2] - dirs_cam[a, 2] * dirs_cam[b, 1]
+                ny = dirs_cam[a, 2] * dirs_cam[b, 0] - dirs_cam[a, 0] * dirs_cam[b, 2]
+                nz = dirs_cam[a, 0] * dirs_cam[b, 1] - dirs_cam[a, 1] * dirs_cam[b, 0]
+                norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+                if norm > 0.0:  # a one-pixel-wide tile has two faces that are no plane
+                    if nx * dirs_cam[km, 0] + ny * dirs_cam[km, 1] + nz * dirs_cam[km, 2] < 0.0:
+                        norm = -norm  # the face's normal points into the cone
+                    nx /= norm
+                    ny /= norm
+                    nz /= norm
+                normals[e, 0] = nx
+                normals[e, 1] = ny
+                normals[e, 2] = nz
+            tile = ty * tiles_x + tx
+            for bx in range(nb):
+                culled = False
+                for e in range(4):
+                    if normals[e, 0] == 0.0 and normals[e, 1] == 0.0 and normals[e, 2] == 0.0:
+                        continue
+                    outside = True
+                    for c in range(8):
+                        x = corners[bx, c, 0]
+                        y = corners[bx, c, 1]
+                        z = corners[bx, c, 2]
+                        inner = normals[e, 0] * x + normals[e, 1] * y + normals[e, 2] * z
+                        if inner >= -_CULL_MARGIN * (1.0 + abs(x) + abs(y) + abs(z)):
+                            outside = False
+                            break
+                    if outside:
+                        culled = True
+                        break
+                if not culled:
+                    cand[tile, count[tile]] = bx
+                    count[tile] += 1
+    return cand, count
+
+
 @njit(cache=True)
 def _cast(
     dirs_cam: np.ndarray,
@@ -279,6 +383,7 @@ def _cast(
     texels_per_m: np.ndarray,
     texel_m: np.ndarray,
     pixel_rad: float,
+    width: int,
     out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     nb = centres.shape[0]
@@ -296,10 +401,14 @@ def _cast(
             for j in range(3):
                 acc += rots[b, j, i] * (origin[j] - centres[b, j])
             o_loc[b, i] = acc
+    corners = _box_corners_camera(r_wc, origin, centres, rots, halves)
+    cand, n_cand = _tile_candidates(dirs_cam, width, corners)
+    tiles_x = (width + TILE_W - 1) // TILE_W
     d = np.empty(3)
     dl = np.empty(3)
     best_dl = np.empty(3)
     for n in range(dirs_cam.shape[0]):
+        tile = (n // width) // TILE_H * tiles_x + (n % width) // TILE_W
         for i in range(3):
             d[i] = (
                 r_wc[i, 0] * dirs_cam[n, 0]
@@ -308,7 +417,8 @@ def _cast(
             )
         t_best = np.inf
         best_b = -1
-        for b in range(nb):
+        for ci in range(n_cand[tile]):  # in index order: equal distances go to the lower
+            b = cand[tile, ci]
             t_near = -np.inf
             t_far = np.inf
             missed = False
