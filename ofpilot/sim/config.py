@@ -169,8 +169,11 @@ def nest_dotted(settings: Mapping[str, Any], *, origin: str = "overrides") -> di
         if len(parts) < 2 or not all(parts):
             raise ConfigError(f"{origin}: {key!r}: expected SECTION.KEY")
         node = out
-        for part in parts[:-1]:
+        for i, part in enumerate(parts[:-1]):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                prefix = ".".join(parts[: i + 1])
+                raise ConfigError(f"{origin}: {key!r}: {prefix} is set to a value, not a table")
         node[parts[-1]] = value
     return out
 

@@ -468,3 +468,10 @@ def test_a_config_file_is_found_beside_the_sweep_file(tmp_path: Path) -> None:
     assert sweep.base.guidance.k_p_eta == 2.5
     assert sweep.base.sim.time_limit_s == 2.0  # [base] on top of the file
     assert {sweep.configs[f.config_digest].guidance.k_p_rl for f in sweep.flights} == {1.0, 2.5}
+
+
+def test_a_setting_under_one_already_set_to_a_value_is_one_line(tmp_path: Path) -> None:
+    base = '"sim.time_limit_s" = 2.0'
+    text = TINY.replace(base, base + '\n"sim.vehicle" = 1\n"sim.vehicle.mpc_xy_p" = 2.0')
+    with pytest.raises(ConfigError, match=r"\[base\]: 'sim.vehicle.mpc_xy_p': sim.vehicle is"):
+        load_sweep(_write(tmp_path, text))
