@@ -449,8 +449,8 @@ PX4_SIH_NOISE = HoverNoiseParams(
     wander_z_sd_m=0.08,
     roll_rate_lf_sd_rad_s=0.086,
     roll_rate_hf_sd_rad_s=0.070,
-    pitch_rate_lf_sd_rad_s=0.033,
-    pitch_rate_hf_sd_rad_s=0.037,
+    pitch_rate_lf_sd_rad_s=0.015,
+    pitch_rate_hf_sd_rad_s=0.040,
     yaw_rate_lf_sd_rad_s=0.010,
     yaw_rate_hf_sd_rad_s=0.015,
 )
