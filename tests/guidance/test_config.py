@@ -30,7 +30,8 @@ def test_defaults_are_the_values_tuned_against_px4s_model() -> None:
     assert (cfg.lead_cross_gain, cfg.lead_along_gain) == (3.0, 2.0)
     assert cfg.k_p_wp_h == 0.3
     assert cfg.k_p_eta == 1.5
-    assert cfg.k_p_wp_psi == 0.15
+    assert cfg.k_p_wp_psi == 0.1
+    assert (cfg.track_hold, cfg.start_ramp_s, cfg.lead_max_m) == (True, 2.0, 0.5)
     for kp, kd in ((cfg.k_p_rl, cfg.k_d_rl), (cfg.k_p_ud, cfg.k_d_ud), (cfg.k_p_eta, cfg.k_d_eta)):
         assert kd <= 0.3 * kp + 1e-12
     assert cfg.k_psi < 0.0
