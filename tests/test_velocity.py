@@ -65,3 +65,31 @@ def test_a_non_finite_state_passes_through_and_is_not_kept() -> None:
 def test_window_must_be_positive() -> None:
     with pytest.raises(ValueError, match="window_s"):
         PositionVelocity(0.0)
+
+
+@pytest.mark.parametrize(
+    ("source", "kind", "from_positions"),
+    [
+        ("auto", "px4", True),
+        ("auto", "ardupilot", False),
+        ("position", "ardupilot", True),
+        ("autopilot", "px4", False),
+    ],
+)
+def test_the_link_publishes_the_velocity_its_setting_and_autopilot_call_for(
+    source: str, kind: str, from_positions: bool
+) -> None:
+    from ofpilot.link.topic import TelemetryTopics
+
+    class Link(TelemetryTopics):
+        def __init__(self) -> None:
+            super().__init__()
+            self.kind = kind
+            self._use_position_velocity(source, 0.3)
+
+    link = Link()
+    got: list[VehicleState] = []
+    link._states.publish = got.append  # type: ignore[method-assign]
+    for k in range(15):
+        link._publish_state(at(0.03 * k, 0.5 * 0.03 * k, 0.0))
+    assert got[-1].vn_m_s == (pytest.approx(0.5, abs=1e-9) if from_positions else 9.0)

@@ -39,12 +39,14 @@ class LinkConfig(BaseModel):
         "silence after a takeover -- except with the MAVSDK backend, which re-sends its last "
         "setpoint by itself; there the last target is hold-here kept at the current position.",
     )
-    velocity_source: Literal["autopilot", "position"] = Field(
-        "position",
-        description="The vehicle velocity the daemon uses (focus-of-expansion split, setpoint "
-        "lead): 'autopilot' = the one it reports; 'position' = the slope of its reported "
-        "positions over velocity_window_s (for an autopilot whose velocity estimate disagrees "
-        "with its position estimate, as PX4 SIH's does).",
+    velocity_source: Literal["auto", "autopilot", "position"] = Field(
+        "auto",
+        description="The vehicle velocity the daemon uses (whether to split at the focus of "
+        "expansion, setpoint lead): 'autopilot' = the one it reports; 'position' = the slope "
+        "of its reported positions over velocity_window_s, for an autopilot whose velocity "
+        "estimate disagrees with its position estimate; 'auto' = 'position' on PX4 (SIH's "
+        "EKF2 misses 0.2-0.5 m/s of drift), 'autopilot' on ArduPilot (measured: "
+        "docs/realloop.md).",
     )
     velocity_window_s: float = Field(
         0.3, gt=0, description="With velocity_source = 'position': the fit window, s."

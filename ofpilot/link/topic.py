@@ -81,14 +81,19 @@ class TelemetryTopics:
         self._attitudes: Topic[Attitude] = Topic("attitude", depth=256)
         self._truths: Topic[VehicleState] = Topic("ground_truth", depth=128)
         self._velocity: PositionVelocity | None = None
+        self._velocity_auto = False
 
     def _use_position_velocity(self, source: str, window_s: float) -> None:
-        """With ``source == "position"`` publish states whose velocity is their positions'
-        slope (``link.velocity_source``)."""
-        self._velocity = PositionVelocity(window_s) if source == "position" else None
+        """With ``source == "position"`` (or ``"auto"`` on PX4) publish states whose velocity
+        is their positions' slope (``link.velocity_source``)."""
+        self._velocity = PositionVelocity(window_s) if source in ("position", "auto") else None
+        self._velocity_auto = source == "auto"
 
     def _publish_state(self, state: VehicleState) -> None:
-        self._states.publish(state if self._velocity is None else self._velocity.update(state))
+        v = self._velocity
+        if v is not None and self._velocity_auto and getattr(self, "kind", "px4") != "px4":
+            v = None  # auto: ArduPilot's own velocity
+        self._states.publish(state if v is None else v.update(state))
 
     def vehicle_states(self) -> AsyncIterator[VehicleState]:
         return self._states.subscribe()

@@ -91,11 +91,12 @@ class SimSettings(BaseModel):
     stream_hz: float = Field(
         20.0, gt=0, description="Setpoint stream rate, Hz (as the daemon's streamer)."
     )
-    velocity_source: Literal["autopilot", "position"] = Field(
-        "position",
+    velocity_source: Literal["auto", "autopilot", "position"] = Field(
+        "auto",
         description="The velocity guidance and flow use, as the daemon's link.velocity_source: "
         "'autopilot' = the reported one (with the px4-sih model, the estimate with its error); "
-        "'position' = the slope of the reported positions over 0.3 s.",
+        "'position' = the slope of the reported positions over 0.3 s; 'auto' = 'position' "
+        "with the px4-sih vehicle, 'autopilot' with the kinematic one.",
     )
     reproject_setpoints: bool = Field(
         True,

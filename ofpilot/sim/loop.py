@@ -210,7 +210,10 @@ def run_flight(
     # attitude the camera sees and reports.
     hover = HoverNoise(PX4_SIH_NOISE, seed=seed + 1) if cfg.sim.autopilot == "px4-sih" else None
     noise = NoiseSample()
-    position_velocity = PositionVelocity(0.3) if cfg.sim.velocity_source == "position" else None
+    source = cfg.sim.velocity_source
+    if source == "auto":
+        source = "position" if cfg.sim.autopilot == "px4-sih" else "autopilot"
+    position_velocity = PositionVelocity(0.3) if source == "position" else None
 
     intrinsics = cfg.intrinsics()
     mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
