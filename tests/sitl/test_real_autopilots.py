@@ -96,8 +96,19 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
             gcs.request_interval(85, 5.0)  # POSITION_TARGET_LOCAL_NED: what it flies to
         gcs.poll(4.0)  # guidance flies the corridor
         rc = f.stop_daemon()  # SIGTERM: the daemon's last act is a hold-here target
-        gcs.poll(4.0)
-        settled = (gcs.pose.north_m, gcs.pose.east_m)
+        gcs.poll(3.0)
+        # Where it settled: the mean of the last second, so that one sample of the hold's own
+        # wander (PX4 SIH: its estimate drifts 0.2-0.5 m/s unseen) does not decide.
+        last: list[tuple[float, float]] = []
+        before = gcs.on_pose
+        gcs.on_pose = lambda p: (last.append((p.north_m, p.east_m)), before and before(p))
+        gcs.poll(1.0)
+        gcs.on_pose = before
+        assert last, "no position in the last second"
+        settled = (
+            sum(n for n, _ in last) / len(last),
+            sum(e for _, e in last) / len(last),
+        )
         target = gcs.position_target
     finally:
         f.end()
