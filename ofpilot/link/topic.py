@@ -129,7 +129,11 @@ class TelemetryTopics:
         True when connectedness changed."""
         changed = h.connected != self._link_connected
         if changed:
-            log.warning("link_up" if h.connected else "link_lost", age_s=h.heartbeat_age_s)
+            age = h.heartbeat_age_s if math.isfinite(h.heartbeat_age_s) else None
+            if h.connected:
+                log.info("link_up", heartbeat_age_s=age)  # news, not a problem
+            else:
+                log.warning("link_lost", heartbeat_age_s=age)
         if changed or h.time_s - self._health_published_s >= 1.0:
             self._link_connected = h.connected
             self._health.publish(h)
