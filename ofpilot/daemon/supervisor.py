@@ -594,7 +594,7 @@ class Daemon:
             self.stopping.set()
             raise _ShutdownRequested
 
-        log.info("daemon_started", autopilot=self.link.kind, mode=self.link.offboard_mode)
+        log.info("daemon_started", autopilot=self.link.kind, guides_in=self.link.offboard_mode)
         if self.recorder is not None:
             self.recorder.intrinsics(self.config.camera.intrinsics())
             world = getattr(self.camera, "world", None)
