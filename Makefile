@@ -8,7 +8,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 WORLD ?= l-shape
-SEED ?= 1
+SEED ?= 0
 OUT ?= runs/demo
 
 .PHONY: sim test lint bench venv clean
