@@ -84,8 +84,11 @@ def test_the_link_publishes_the_velocity_its_setting_and_autopilot_call_for(
     class Link(TelemetryTopics):
         def __init__(self) -> None:
             super().__init__()
-            self.kind = kind
             self._use_position_velocity(source, 0.3)
+
+        @property
+        def kind(self) -> str:
+            return kind
 
     link = Link()
     got: list[VehicleState] = []

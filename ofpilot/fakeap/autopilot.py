@@ -644,14 +644,7 @@ class FakeAutopilot:
         else:
             if self._noise is not None and not on_ground:
                 # Where a real vehicle holds wanders (PX4 SIH: ~0.3 m from its target).
-                w = self._noise_now
-                pn, pe = w.position_error_ned(tr.yaw_rad)
-                sp = replace(
-                    sp,
-                    north_m=sp.north_m + w.north_m + pn,
-                    east_m=sp.east_m + w.east_m + pe,
-                    down_m=sp.down_m + (w.down_m if z_noise else 0.0),
-                )
+                sp = self._noise_now.held_target(sp, tr.yaw_rad, height=z_noise)
             v_err = (
                 self._noise_now.velocity_error_ned(tr.yaw_rad)
                 if self._noise is not None and not on_ground

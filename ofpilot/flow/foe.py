@@ -30,6 +30,7 @@ to infinity). The FOE is clamped to the image, and the split column (row) furthe
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -62,6 +63,14 @@ def focus_of_expansion_px(
     return k.cx_px + k.fx_px * vx / vz, k.cy_px + k.fy_px * vy / vz
 
 
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> np.ndarray:
+    """Row and column indices of an (h, w) image, float64 (2, h, w); made once per size."""
+    grid = np.mgrid[0:h, 0:w].astype(np.float64)
+    grid.flags.writeable = False
+    return grid
+
+
 def focus_of_expansion_from_flow_px(
     u: np.ndarray,
     v: np.ndarray,
@@ -84,10 +93,9 @@ def focus_of_expansion_from_flow_px(
     if omega_cam_rad_s is not None:
         ru, rv = rotational_flow_px_s(omega_cam_rad_s, intrinsics=intrinsics)
         fu, fv = fu - ru, fv - rv
-    h, w = fu.shape
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    ys, xs = _pixel_grid(*fu.shape)
     mask = (ix * ix + iy * iy >= texture_threshold**2) & (fu * fu + fv * fv >= min_flow_px_s**2)
-    if mask.sum() < 0.05 * h * w:
+    if mask.sum() < 0.05 * mask.size:
         return None
     a, b = fv[mask], -fu[mask]  # (F_y, -F_x) . p_foe = F_y x - F_x y
     c = a * xs[mask] + b * ys[mask]

@@ -81,19 +81,23 @@ class TelemetryTopics:
         self._attitudes: Topic[Attitude] = Topic("attitude", depth=256)
         self._truths: Topic[VehicleState] = Topic("ground_truth", depth=128)
         self._velocity: PositionVelocity | None = None
-        self._velocity_auto = False
+        self._velocity_source = "autopilot"
 
+    @property
+    def kind(self) -> str:
+        """The autopilot's family (``px4`` / ``ardupilot``); each backend says."""
+        raise NotImplementedError
     def _use_position_velocity(self, source: str, window_s: float) -> None:
         """With ``source == "position"`` (or ``"auto"`` on PX4) publish states whose velocity
         is their positions' slope (``link.velocity_source``)."""
         self._velocity = PositionVelocity(window_s) if source in ("position", "auto") else None
-        self._velocity_auto = source == "auto"
+        self._velocity_source = source
 
     def _publish_state(self, state: VehicleState) -> None:
         v = self._velocity
-        if v is not None and self._velocity_auto and getattr(self, "kind", "px4") != "px4":
-            v = None  # auto: ArduPilot's own velocity
-        self._states.publish(state if v is None else v.update(state))
+        if v is not None and (self._velocity_source == "position" or self.kind == "px4"):
+            state = v.update(state)  # "auto" takes the positions' velocity on PX4 only
+        self._states.publish(state)
 
     def vehicle_states(self) -> AsyncIterator[VehicleState]:
         return self._states.subscribe()

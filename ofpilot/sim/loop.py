@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
@@ -372,14 +372,7 @@ def run_flight(
 
         if hover is not None:
             noise = hover.step(dt)
-            # It holds its estimate at the target: the truth sits off by the estimate's error.
-            pn, pe = noise.position_error_ned(state.yaw_rad)
-            target = replace(
-                setpoint,
-                north_m=setpoint.north_m + noise.north_m + pn,
-                east_m=setpoint.east_m + noise.east_m + pe,
-                down_m=setpoint.down_m + noise.down_m,
-            )
+            target = noise.held_target(setpoint, state.yaw_rad)
         else:
             target = setpoint
         v_err = noise.velocity_error_ned(state.yaw_rad) if hover is not None else (0.0, 0.0)

@@ -489,6 +489,18 @@ class NoiseSample:
         north and east, m."""
         return _ned(self.p_err_fwd_m, self.p_err_right_m, yaw_rad)
 
+    def held_target(self, sp: Setpoint, yaw_rad: float, *, height: bool = True) -> Setpoint:
+        """The point the vehicle truly holds for target ``sp``: off by the wander and, since
+        the autopilot holds its estimate there, by the estimate's position error; ``height``
+        off: the wander leaves the height alone."""
+        pn, pe = self.position_error_ned(yaw_rad)
+        return replace(
+            sp,
+            north_m=sp.north_m + self.north_m + pn,
+            east_m=sp.east_m + self.east_m + pe,
+            down_m=sp.down_m + (self.down_m if height else 0.0),
+        )
+
     def estimated(self, tr: TruthState) -> TruthState:
         """``tr`` (as the camera sees it) as the autopilot reports it: its position and
         velocity estimates' errors taken off."""

@@ -48,27 +48,20 @@ def test_track_hold_keeps_the_point_on_the_ticks_line_whatever_the_drift(hold: b
 
 
 def test_lead_is_limited_in_length_and_keeps_its_direction() -> None:
-    free = velocity_lead_m(
-        heading_cos=1.0,
-        heading_sin=0.0,
-        vn_m_s=0.0,
-        ve_m_s=0.3,
-        speed_m_s=1.0,
-        lookahead_s=1.0,
-        cross_gain=3.0,
-        along_gain=2.0,
-    )
-    limited = velocity_lead_m(
-        heading_cos=1.0,
-        heading_sin=0.0,
-        vn_m_s=0.0,
-        ve_m_s=0.3,
-        speed_m_s=1.0,
-        lookahead_s=1.0,
-        cross_gain=3.0,
-        along_gain=2.0,
-        max_m=0.5,
-    )
+    def lead(**limit: float) -> tuple[float, float]:
+        return velocity_lead_m(
+            heading_cos=1.0,
+            heading_sin=0.0,
+            vn_m_s=0.0,
+            ve_m_s=0.3,
+            speed_m_s=1.0,
+            lookahead_s=1.0,
+            cross_gain=3.0,
+            along_gain=2.0,
+            **limit,
+        )
+
+    free, limited = lead(), lead(max_m=0.5)
     assert free == pytest.approx((2.0, -0.9))  # from rest: 2 m ahead, 0.9 m against the drift
     assert math.hypot(*limited) == pytest.approx(0.5)
     assert limited[0] / limited[1] == pytest.approx(free[0] / free[1])
