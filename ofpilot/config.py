@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import codecs
 import importlib.util
+import os
 import re
 import tomllib
 from collections.abc import Mapping
@@ -167,7 +168,9 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
             config = OfpilotConfig.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(e, origin=origin)) from None
-    problem = _sim_world_problem(config.camera.source)
+    problem = _sim_world_problem(config.camera.source) or _capture_path_problem(
+        config.camera.source
+    )
     if problem is not None:
         raise ConfigError(f"{origin}: camera.source: {problem} (got {config.camera.source!r})")
     if config.pose.source == "motioncapture" and importlib.util.find_spec("motioncapture") is None:
@@ -176,6 +179,44 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
             "not installed (pip install 'ofpilot[mocap]')"
         )
     return config
+
+
+def _capture_path_problem(source: str) -> str | None:
+    """Why a camera source that names a video file (not a device index or path, a URL, a
+    GStreamer pipeline or ``sim:``) cannot be read (None: it can, or it names no file).
+    Checked here so that a wrong path fails validation, not the daemon after it has connected
+    to the vehicle. Devices are the vehicle's: ``ofpilot config`` may validate a vehicle's
+    file elsewhere, so the daemon checks them when it starts (``camera_device_problem``)."""
+    if (
+        source.isdigit()
+        or source.startswith(("sim:", "/dev/"))
+        or "://" in source
+        or "!" in source
+    ):
+        return None
+    path = Path(source)
+    if not path.exists():
+        return "no such video file"
+    if path.is_dir():
+        return "a directory, not a video file"
+    if not os.access(path, os.R_OK):
+        return "the video file is not readable by this user"
+    return None
+
+
+def camera_device_problem(source: str) -> str | None:
+    """Why a camera device path (``/dev/...``) cannot be opened here (None: it can, or the
+    source is no device path): the daemon asks before it connects to the vehicle."""
+    if not source.startswith("/dev/"):
+        return None
+    if not os.path.exists(source):
+        return f"camera.source: no such device {source!r} (is the camera plugged in?)"
+    if not os.access(source, os.R_OK | os.W_OK):
+        return (
+            f"camera.source: {source!r} is not readable by this user "
+            "(add the user to the 'video' group)"
+        )
+    return None
 
 
 def _sim_world_problem(source: str) -> str | None:

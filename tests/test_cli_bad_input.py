@@ -51,6 +51,19 @@ def an_unknown_world(tmp_path: Path, port: int) -> Path:
     return p
 
 
+def a_missing_video(tmp_path: Path, port: int) -> Path:
+    p = tmp_path / "video.toml"
+    p.write_text(run_config(port, f'[camera]\nsource = "{tmp_path / "flight.mp4"}"\n'))
+    return p
+
+
+def a_video_directory(tmp_path: Path, port: int) -> Path:
+    (tmp_path / "clips").mkdir()
+    p = tmp_path / "video.toml"
+    p.write_text(run_config(port, f'[camera]\nsource = "{tmp_path / "clips"}"\n'))
+    return p
+
+
 BAD_FILES: dict[str, tuple[Callable[[Path, int], Path], list[str]]] = {
     "directory": (a_directory, ["conf.d: is a directory"]),
     "binary": (a_binary_file, ["picture.toml: not UTF-8 text", "byte 0x89 at offset 0"]),
@@ -60,6 +73,8 @@ BAD_FILES: dict[str, tuple[Callable[[Path, int], Path], list[str]]] = {
         an_unknown_world,
         ["camera.source", "unknown world 'nosuchworld'", ", ".join(builtin_world_names())],
     ),
+    "missing video": (a_missing_video, ["camera.source: no such video file", "flight.mp4"]),
+    "video directory": (a_video_directory, ["camera.source: a directory", "clips"]),
 }
 
 
@@ -141,3 +156,22 @@ def test_a_world_file_as_camera_source_passes_validation(
     config.write_text(f'[camera]\nsource = "sim:{world}"\n')
     assert main(["config", str(config)]) == 0
     assert "my-world.toml" in capsys.readouterr().out
+
+
+def test_a_camera_device_elsewhere_passes_validation_and_run_stops_before_connecting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A vehicle's file may be validated on a machine without its camera; the daemon, which
+    # would need it, says so and exits 1 before it connects (systemd restarts it).
+    port = free_udp_port()
+    config = tmp_path / "ofpilot.toml"
+    device = "/dev/video-ofpilot-test-absent"
+    config.write_text(run_config(port, f'[camera]\nsource = "{device}"\n'))
+    assert main(["config", str(config)]) == 0
+    capsys.readouterr()
+    assert run_without_connecting(config, port) == 1
+    captured = capsys.readouterr()
+    out = captured.out + captured.err
+    assert "camera_failed" in out
+    assert f"no such device {device!r}" in out
+    assert "Traceback" not in out

@@ -31,7 +31,7 @@ import structlog
 
 from ofpilot.camera.capture import FrameSource, OpenCVCamera
 from ofpilot.camera.lens import undistortion_for
-from ofpilot.config import OfpilotConfig
+from ofpilot.config import OfpilotConfig, camera_device_problem
 from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
 from ofpilot.daemon.status import Status, format_status
 from ofpilot.errors import OfpilotError
@@ -715,6 +715,14 @@ async def run_daemon(
     factory = link_factory or (
         lambda: open_link(config.link, clock=clock, ground_truth=wants_ground_truth(config))
     )
+    if camera is None and (problem := camera_device_problem(config.camera.source)) is not None:
+        # Before anything connects: a daemon without its camera never commands the vehicle.
+        log.error("camera_failed", error=problem)
+        if recorder is not None:
+            with contextlib.suppress(Exception):
+                recorder.event(clock(), "fault.daemon", error=problem)
+                recorder.close()
+        return 1
     try:
         async with factory() as link:
             cam = camera if camera is not None else default_camera(config, link, clock)
