@@ -173,7 +173,6 @@ class Daemon:
         self.stats = DaemonStats()
         self.latest: VehicleState | None = None
         self._samples: list[FlowSample] = []
-        self._climb_done = config.link.engage != "auto"
         self._engage_origin: VehicleState | None = None
         self.attitudes = AttitudeHistory()
         self.status_display = status
@@ -362,7 +361,6 @@ class Daemon:
         reached before are flown again, from where the vehicle is now."""
         self._engage_origin = origin
         self.stats.engagements += 1
-        self._climb_done = self.config.link.engage != "auto"
         self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
         self._samples.clear()
         self.last_output = None
@@ -450,13 +448,10 @@ class Daemon:
         sp = replace(out.setpoint, down_m=-clamped - offset)
         return replace(out, setpoint=sp, terms={**out.terms, "altitude_limited_up_m": clamped})
 
-    def _climbing(self, pose: VehicleState | None) -> bool:
-        """Auto policy: the streamer is still flying the take-off climb after this engage."""
-        if self._climb_done:
-            return False
-        if pose is not None and -pose.down_m >= self.config.link.start_altitude_m - 0.15:
-            self._climb_done = True
-        return not self._climb_done
+    def _climbing(self) -> bool:
+        """Auto policy: the streamer is still flying its take-off climb (only after its own
+        arm; a re-engage in the air guides at once)."""
+        return self.streamer.auto_climbing
 
     async def _guidance(self) -> None:
         period = 1.0 / self.config.guidance.rate_hz
@@ -478,7 +473,7 @@ class Daemon:
             self._start_mission(now, machine.origin)
         local = self.latest
         pose = self.streamer.guidance_pose(local) if local is not None else None
-        if self._climbing(pose):
+        if self._climbing():
             self._samples.clear()
             return
         samples, self._samples = self._samples, []

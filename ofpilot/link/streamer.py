@@ -101,6 +101,9 @@ class SetpointStreamer:
         self._stream_up = asyncio.Event()
         self._refusal: str | None = None  # the last engage_refused message
         self.auto_engage_failed: LinkError | None = None
+        self.auto_climbing = False
+        """The auto policy is arming and flying its own take-off climb: guidance waits. Only
+        the policy's own engage climbs; an operator's re-engage in the air guides at once."""
         """Why the auto policy gave up (None: it did not, or is not in use)."""
 
     # -- guidance side ---------------------------------------------------------------------
@@ -243,6 +246,7 @@ class SetpointStreamer:
         stream go on holding. The daemon keeps running; only the operator's switch engages
         after that. A vehicle armed, perhaps airborne, is not left to a failsafe because a
         request was refused."""
+        self.auto_climbing = True
         try:
             await self._auto_engage_steps()
         except LinkError as e:
@@ -261,6 +265,8 @@ class SetpointStreamer:
                     )
                 ]
             )
+        finally:
+            self.auto_climbing = False
 
     async def _retry(self, request: Callable[[], Awaitable[None]], *, deadline_s: float) -> None:
         """``request`` again each second while it fails (pre-flight checks not yet passed),

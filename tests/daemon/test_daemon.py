@@ -271,6 +271,34 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
         assert await asyncio.wait_for(task, 10) == 0
 
 
+async def test_auto_policy_re_engaged_in_the_air_guides_without_a_second_climb(
+    px4: tuple[FakeAutopilot, int],
+) -> None:
+    # The auto policy climbs once, after its own arm; an operator's takeover and switch back
+    # to OFFBOARD in the air is a fresh engage that guides at once (it waited for a climb
+    # relative to the new engage pose that nothing commands, and never ticked).
+    ap, port = px4
+    config = daemon_config(port, engage="auto", start_altitude_m=1.5)
+    stop = asyncio.Event()
+    async with open_link(config.link) as link:
+        daemon, task = start_daemon(config, link, stop)
+        await wait_until(lambda: daemon.stats.commands >= 3, 40, "three guidance commands")
+        ap.operator_set_mode("POSCTL")
+        await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "takeover")
+        await asyncio.sleep(1.0)
+        commands_before = daemon.stats.commands
+        altitude_before = -ap.reported_pose()[2]
+        ap.operator_set_mode("OFFBOARD")
+        await wait_until(lambda: daemon.streamer.machine.engaged, 5, "the re-engage")
+        await wait_until(
+            lambda: daemon.stats.commands >= commands_before + 3, 10, "guidance after re-engage"
+        )
+        assert daemon.stats.engagements == 2
+        assert -ap.reported_pose()[2] < altitude_before + 0.5, "no second take-off climb"
+        stop.set()
+        assert await asyncio.wait_for(task, 10) == 0
+
+
 async def test_operator_engage_and_the_fence(tmp_path: Path) -> None:
     port, gcs_port = free_udp_port(), free_udp_port()
     ap = FakeAutopilot(
