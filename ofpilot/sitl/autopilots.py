@@ -97,9 +97,9 @@ class AutopilotProcess:
 
     kind: Literal["px4", "ardupilot"]
     ground_truth = False
-    """Whether it sends its simulator's ground truth over MAVLink (PX4 SIH's
-    HIL_STATE_QUATERNION). The fake's reported pose is its truth but for a slow z wander and
-    the attitude jitter; ArduCopter SITL's SIMSTATE carries no velocity and is not used."""
+    """Whether it sends its simulator's ground truth over MAVLink (HIL_STATE_QUATERNION: PX4
+    SIH's, and the fake's, built as SIH builds it). ArduCopter SITL's SIMSTATE carries no
+    velocity and is not used."""
 
     def __init__(
         self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
@@ -147,7 +147,13 @@ class AutopilotProcess:
 
 
 class FakeProcess(AutopilotProcess):
-    """``ofpilot fake-autopilot`` at the start pose; its ground-station link on its own port."""
+    """``ofpilot fake-autopilot`` at the start pose; its ground-station link on its own port.
+
+    It sends its truth as PX4 SIH does, and it differs from the pose it reports as SIH's does
+    (``PX4_SIH_NOISE``: the estimate's velocity and position error, the z wander): the camera
+    renders the truth and the referee judges it, as against SIH and in ``sim table``."""
+
+    ground_truth = True
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         n = self.instance

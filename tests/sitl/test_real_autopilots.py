@@ -333,7 +333,7 @@ def _nearest(states: list[VehicleState], t_s: float) -> tuple[float, float, floa
     return s.north_m, s.east_m, s.down_m
 
 
-def test_the_fake_is_judged_from_the_pose_it_reports(tmp_path: Path) -> None:
+def test_the_fake_sends_its_truth_and_is_judged_from_it_as_px4_sih(tmp_path: Path) -> None:
     f = Flight(_spec("fake", tmp_path), tmp_path)
     try:
         gcs = f.begin()
@@ -341,7 +341,7 @@ def test_the_fake_is_judged_from_the_pose_it_reports(tmp_path: Path) -> None:
     finally:
         rc = f.end()
     assert rc == 0
-    assert f.judged_pose == "estimate"
-    assert f.camera_pose == "estimate"
-    assert gcs.truths == 0
-    assert 'sim_pose = "estimate"' in (tmp_path / "ofpilot.toml").read_text()
+    assert f.judged_pose == "truth"
+    assert f.camera_pose == "truth"
+    assert gcs.truths > 0
+    assert 'sim_pose = "truth"' in (tmp_path / "ofpilot.toml").read_text()

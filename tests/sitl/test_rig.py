@@ -22,7 +22,7 @@ from ofpilot.sitl.table import format_real_table, real_map_stats
 
 
 @pytest.mark.parametrize(
-    ("autopilot", "pose"), [("px4", "truth"), ("fake", "estimate"), ("ardupilot", "estimate")]
+    ("autopilot", "pose"), [("px4", "truth"), ("fake", "truth"), ("ardupilot", "estimate")]
 )
 def test_the_camera_renders_from_the_truth_where_the_autopilot_sends_one(
     autopilot: str, pose: str, tmp_path: Path
