@@ -162,6 +162,10 @@ class FlowSample:
     compute_time_s: float = 0.0
     foe_x_px: float = math.nan
     foe_y_px: float = math.nan
+    eta_up_1_s: float = 0.0
+    eta_down_1_s: float = 0.0
+    """Mean EOF of the vertical window's upper and lower halves, 1/s (logs written before
+    they existed read as 0)."""
 
     @property
     def dt_s(self) -> float:

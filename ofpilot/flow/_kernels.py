@@ -412,12 +412,13 @@ def _window_sums(
     rotational flow is subtracted (zeros: no derotation). ``split`` (6,) float64, px: the
     column and row the halves split at (a pixel exactly on it belongs to neither half), the
     point the EOF r vectors start from, and how far each half reaches from the split column
-    and row (inf: to the image edge). Returns 20 float64: [0:4] Σ|F| over left, right,
+    and row (inf: to the image edge). Returns 24 float64: [0:4] Σ|F| over left, right,
     up, down (rad/s); [4:8] their pixel counts; [8:11] Ση over left, right, whole horizontal
-    window (1/s); [11:14] their counts; [16:20] textured-pixel counts L, R, U, D.
+    window (1/s); [11:14] their counts; [16:20] textured-pixel counts L, R, U, D; [20:22]
+    Ση over the vertical window's upper and lower halves (1/s), [22:24] their counts.
     """
     h, w = u.shape
-    out = np.zeros(20, np.float64)
+    out = np.zeros(24, np.float64)
     wx, wy, wz = omega[0], omega[1], omega[2]
     sx, sy, ex, ey, reach_x, reach_y = split[0], split[1], split[2], split[3], split[4], split[5]
     for i in range(h):
@@ -434,13 +435,13 @@ def _window_sums(
             fv = v[i, j] * inv_dt - fy * ((1.0 + yn * yn) * wx - xn * yn * wy - xn * wz)
             mag = np.sqrt((fu / fx) ** 2 + (fv / fy) ** 2)  # rad/s
             textured = 1.0 if ix[i, j] * ix[i, j] + iy[i, j] * iy[i, j] > texture_g2 else 0.0
+            rx = j - ex
+            ry = i - ey
+            r2 = rx * rx + ry * ry
+            use_eta = r2 >= exclusion_r2 and r2 > 0.0
+            eta = (fu * rx + fv * ry) / r2 if use_eta else 0.0  # eq 18, 1/s
             if in_h:
                 side = -1 if abs(j - sx) > reach_x else (0 if j < sx else (1 if j > sx else -1))
-                rx = j - ex
-                ry = i - ey
-                r2 = rx * rx + ry * ry
-                use_eta = r2 >= exclusion_r2 and r2 > 0.0
-                eta = (fu * rx + fv * ry) / r2 if use_eta else 0.0  # eq 18, 1/s
                 if side >= 0:
                     out[side] += mag
                     out[4 + side] += 1.0
@@ -455,4 +456,7 @@ def _window_sums(
                 out[2 + vert] += mag
                 out[6 + vert] += 1.0
                 out[18 + vert] += textured
+                if use_eta:
+                    out[20 + vert] += eta
+                    out[22 + vert] += 1.0
     return out

@@ -154,6 +154,8 @@ def _compute(
         method=config.method,
         foe_x_px=foe[0] if foe is not None else math.nan,
         foe_y_px=foe[1] if foe is not None else math.nan,
+        eta_up_1_s=st.eta_up_1_s,
+        eta_down_1_s=st.eta_down_1_s,
     )
     return sample, u, v
 

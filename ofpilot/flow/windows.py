@@ -21,8 +21,9 @@ With F the flow in px/s (pixel flow / dt, minus the rotational field when derota
 - M = mean over the half-window of sqrt((Fx/fx)² + (Fy/fy)²): angular flow rate, rad/s.
 - η_i = (F_i · r_i) / |r_i|² (eq 18), r_i from the principal point (or the FOE) in px: 1/s.
   η_left, η_right are the means over the halves of the horizontal window, η_sum the mean over
-  the whole horizontal window; pixels with |r| < ``eta_exclusion_radius_px`` are left out
-  (r -> 0 is singular).
+  the whole horizontal window; η_up, η_down the means over the vertical window's halves
+  (an obstacle ahead above or below: a beam, a rising floor); pixels with
+  |r| < ``eta_exclusion_radius_px`` are left out (r -> 0 is singular).
 - texture = the fraction of the half-window's pixels whose gradient magnitude sqrt(Ix² + Iy²)
   (central differences, intensity units per pixel) exceeds ``texture_threshold``.
 - quality = the smallest of the four texture fractions: the balance terms compare halves, so the
@@ -104,6 +105,8 @@ class WindowStats:
     texture_right: float
     texture_up: float
     texture_down: float
+    eta_up_1_s: float = 0.0
+    eta_down_1_s: float = 0.0
 
     @property
     def quality(self) -> float:
@@ -170,4 +173,6 @@ def window_statistics(
         texture_right=_mean(s[17], s[5]),
         texture_up=_mean(s[18], s[6]),
         texture_down=_mean(s[19], s[7]),
+        eta_up_1_s=_mean(s[20], s[22]),
+        eta_down_1_s=_mean(s[21], s[23]),
     )

@@ -75,6 +75,8 @@ class FlowAggregate:
     quality: float
     newest_age_s: float
     """Age of the newest used sample's newer frame at the tick, s."""
+    eta_up_1_s: float = 0.0
+    eta_down_1_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +106,8 @@ _FIGURES = (
     "texture_up",
     "texture_down",
     "quality",
+    "eta_up_1_s",
+    "eta_down_1_s",
 )
 
 

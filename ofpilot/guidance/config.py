@@ -176,6 +176,21 @@ class GuidanceConfig(BaseModel):
         "EOF difference is inside the deadband (a wall straight ahead).",
     )
 
+    frontal_climb: Literal["off", "weighted", "always"] = Field(
+        "weighted",
+        description="Beyond the paper: climb away from the half of the vertical window with "
+        "more expansion (an obstacle ahead below -- a rising floor, a beam to pass over -- "
+        "or above), at k_p_eta_ud x (η_down - η_up): 'weighted' by σ_eta (only where the "
+        "EOF ahead is high), 'always' unweighted as the balance, 'off' (the paper). On PX4's "
+        "model over 40 runs 'weighted' took the ramp from 57 to 80 % and the complex map "
+        "from 48 to 75 % (docs/realloop.md).",
+    )
+    k_p_eta_ud: float = Field(
+        2.0,
+        ge=0,
+        description="Climb rate per η_down - η_up of the vertical window, (m/s)/(1/s) = m.",
+    )
+
     # --- waypoint guidance, eqs 21-24 ---------------------------------------------------------
     k_p_wp_psi: float = Field(
         0.1, ge=0, description="Eq 21 k_P,wp,psi: yaw rate per heading error, (rad/s)/rad = 1/s."

@@ -237,6 +237,8 @@ class Guidance:
             eta_left_1_s=flow.eta_left_1_s,
             eta_right_1_s=flow.eta_right_1_s,
             eta_sum_1_s=flow.eta_sum_1_s,
+            eta_up_1_s=flow.eta_up_1_s,
+            eta_down_1_s=flow.eta_down_1_s,
             texture_left=flow.texture_left,
             texture_right=flow.texture_right,
             texture_up=flow.texture_up,
@@ -335,6 +337,11 @@ class Guidance:
 
         # Blend (eqs 25-29) and limit.
         weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
+        e_eta_ud = flow.eta_down_1_s - flow.eta_up_1_s
+        climb_frontal = 0.0
+        if cfg.frontal_climb != "off":
+            w = weights.sigma_eta if cfg.frontal_climb == "weighted" else 1.0
+            climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud
         yaw_blend = blend_yaw_rate_rad_s(
             weights=weights,
             balance_rad_s=yaw_balance,
@@ -342,7 +349,9 @@ class Guidance:
             waypoint_rad_s=yaw_waypoint,
         )
         yaw_cmd = clamp(yaw_blend, -cfg.max_yaw_rate_rad_s, cfg.max_yaw_rate_rad_s)
-        climb_sum = climb_balance + climb_waypoint  # eq 29: no weights on the climb rate
+        # Eq 29: no weights on the climb rate (the frontal climb, beyond the paper, is weighted
+        # by σ_eta where so configured).
+        climb_sum = climb_balance + climb_waypoint + climb_frontal
         altitude = self._origin_down_m - vehicle.down_m
         period = cfg.period_s
         climb_cmd = limit_climb_rate_m_s(
@@ -383,6 +392,8 @@ class Guidance:
             climb_rate_balance_m_s=climb_balance,
             vertical_balance_active=1.0 if vertical_active else 0.0,
             e_eta_1_s=e_eta,
+            e_eta_ud_1_s=e_eta_ud,
+            climb_rate_frontal_m_s=climb_frontal,
             eta_sum_dot_1_s2=eta_sum_dot,
             turn_direction=float(self._direction),
             yaw_rate_compensation_rad_s=frontal.compensation_rad_s,

@@ -26,6 +26,8 @@ TERMS: dict[str, str] = {
     "eta_left_1_s": "Mean EOF of the horizontal window's left half, 1/s.",
     "eta_right_1_s": "Mean EOF of the horizontal window's right half, 1/s.",
     "eta_sum_1_s": "Mean EOF η_sum over the horizontal window (eq 20), 1/s.",
+    "eta_up_1_s": "Mean EOF of the vertical window's upper half, 1/s.",
+    "eta_down_1_s": "Mean EOF of the vertical window's lower half, 1/s.",
     "texture_left": "Mean textured fraction of the left half, 0..1.",
     "texture_right": "Mean textured fraction of the right half, 0..1.",
     "texture_up": "Mean textured fraction of the upper half, 0..1.",
@@ -49,6 +51,8 @@ TERMS: dict[str, str] = {
     "vertical_balance_active": "1 when vertical balance is on and its window passes the gate.",
     # frontal avoidance, eqs 19-20, 32
     "e_eta_1_s": "e_eta = η_left - η_right, 1/s (positive: more expansion left, turn right).",
+    "e_eta_ud_1_s": "e_eta,ud = η_down - η_up, 1/s (positive: more expansion below, climb).",
+    "climb_rate_frontal_m_s": "Frontal climb k_p_eta_ud·(σ_eta)·e_eta,ud, m/s (0 when off).",
     "eta_sum_dot_1_s2": "Filtered d(η_sum)/dt, 1/s^2.",
     "turn_direction": "Frontal turn direction: +1 right, -1 left (sign of eq 19).",
     "yaw_rate_compensation_rad_s": "Eq 32 compensator k_psi·(measured yaw rate), rad/s.",

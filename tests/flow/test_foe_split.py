@@ -119,6 +119,30 @@ def test_an_exact_radial_field_about_the_foe_gives_its_rate_in_every_half() -> N
         assert eta == pytest.approx(rate, rel=1e-6)  # float32 field
     left, right, _ = stats(None)
     assert left > 1.5 * rate > rate > right
+    # The vertical window's halves too: r from the FOE gives the rate above and below it.
+    st = window_statistics(
+        u, v, g, g, dt_s=dt, config=flow_config(), intrinsics=k, omega_cam_rad_s=None, split=split
+    )
+    assert st.eta_up_1_s == pytest.approx(rate, rel=1e-6)
+    assert st.eta_down_1_s == pytest.approx(rate, rel=1e-6)
+
+
+def test_expansion_below_ahead_reads_in_the_lower_half_of_the_vertical_window() -> None:
+    # A floor rising ahead (or a beam to pass over) looms in the lower half only: η_down
+    # carries it, η_up does not, and the horizontal window's halves split it evenly.
+    k = K160
+    xs, ys = synth.grid(160, 120)
+    dt, rate = 0.125, 0.8
+    below = ys > k.cy_px
+    u = np.where(below, rate * dt * (xs - k.cx_px), 0.0).astype(np.float32)
+    v = np.where(below, rate * dt * (ys - k.cy_px), 0.0).astype(np.float32)
+    g = np.ones_like(u)
+    st = window_statistics(
+        u, v, g, g, dt_s=dt, config=flow_config(), intrinsics=k, omega_cam_rad_s=None
+    )
+    assert st.eta_down_1_s == pytest.approx(rate, rel=1e-5)
+    assert st.eta_up_1_s == 0.0
+    assert st.eta_left_1_s == pytest.approx(st.eta_right_1_s, rel=1e-5)
 
 
 def test_the_halves_split_at_the_given_column_and_row() -> None:

@@ -21,6 +21,8 @@ def sample(
     eta_left: float = 0.05,
     eta_right: float = 0.05,
     eta_sum: float | None = None,
+    eta_up: float = 0.0,
+    eta_down: float = 0.0,
     texture: float = 0.8,
     texture_up: float | None = None,
     texture_down: float | None = None,
@@ -45,6 +47,8 @@ def sample(
         quality=quality,
         valid=valid,
         reason=None if valid else "test: marked invalid",
+        eta_up_1_s=eta_up,
+        eta_down_1_s=eta_down,
     )
 
 

@@ -14,6 +14,7 @@ from ofpilot.guidance import TERMS, Guidance, GuidanceConfig
 from ofpilot.guidance.config import GuidanceConfig as Cfg
 from ofpilot.messages import Command, Waypoint
 from ofpilot.presets import load_preset, preset_names, preset_path
+from ofpilot.sim.config import load_sim_config
 from tests.guidance.helpers import samples, state
 
 
@@ -32,6 +33,7 @@ def test_defaults_are_the_values_tuned_against_px4s_model() -> None:
     assert cfg.k_p_eta == 1.5
     assert cfg.k_p_wp_psi == 0.1
     assert (cfg.track_hold, cfg.start_ramp_s, cfg.lead_max_m) == (True, 2.0, 0.5)
+    assert (cfg.frontal_climb, cfg.k_p_eta_ud) == ("weighted", 2.0)
     for kp, kd in ((cfg.k_p_rl, cfg.k_d_rl), (cfg.k_p_ud, cfg.k_d_ud), (cfg.k_p_eta, cfg.k_d_eta)):
         assert kd <= 0.3 * kp + 1e-12
     assert cfg.k_psi < 0.0
@@ -78,6 +80,9 @@ def test_paper_presets_carry_the_paper_numbers() -> None:
     assert (sim.k_eta, sim.eta_eta0_1_s, sim.k_wp, sim.eta_wp0_1_s) == (20.0, 3.0, 20.0, 2.0)
     assert not sim.texture_gate
     flight = load_preset("paper-flight").guidance
+    kinematic = load_sim_config(preset="kinematic-tuned").guidance
+    for preset in (sim, flight, kinematic):
+        assert preset.frontal_climb == "off", "the paper's EOF steers the yaw only"
     assert (flight.k_p_rl, flight.k_d_rl, flight.k_p_ud, flight.k_p_eta) == (
         0.007,
         0.001,

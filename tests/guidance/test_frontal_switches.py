@@ -167,3 +167,42 @@ def test_projection_applies_the_commands_lead_gains() -> None:
     assert plain.east_m - sp.east_m == pytest.approx(
         2.0 * 0.3 * math.cos(c.setpoint.yaw_rad), rel=1e-6
     )
+
+
+def climb_and_yaw(mode: str, *, eta_up: float, eta_down: float, eta: float = 0.8) -> Command:
+    """One tick with a high EOF ahead (η_left = η_right = ``eta``), balanced flow, no
+    waypoint, and the vertical window's halves at ``eta_up`` / ``eta_down``."""
+    g = Guidance(
+        avoidance_only(frontal_climb=mode, k_p_eta_ud=2.0, vertical_balance=False), []
+    )
+    return command(
+        g.step(
+            t_s=1.0,
+            samples=samples(1.0, eta_left=eta, eta_right=eta, eta_up=eta_up, eta_down=eta_down),
+            vehicle=state(1.0),
+        )
+    )
+
+
+@pytest.mark.parametrize("mode", ["weighted", "always"])
+def test_frontal_climb_climbs_over_what_looms_below_and_descends_under_what_looms_above(
+    mode: str,
+) -> None:
+    over = climb_and_yaw(mode, eta_up=0.1, eta_down=0.6)
+    under = climb_and_yaw(mode, eta_up=0.6, eta_down=0.1)
+    assert over.terms["climb_rate_frontal_m_s"] == pytest.approx(
+        2.0 * over.terms["sigma_eta"] * 0.5 if mode == "weighted" else 2.0 * 0.5
+    )
+    assert over.climb_rate_m_s > 0.2
+    assert under.climb_rate_m_s < -0.2
+    level = climb_and_yaw(mode, eta_up=0.3, eta_down=0.3)
+    assert level.climb_rate_m_s == pytest.approx(0.0, abs=1e-9)
+
+
+def test_frontal_climb_weighted_waits_for_the_eof_ahead_and_off_is_the_paper() -> None:
+    quiet = climb_and_yaw("weighted", eta_up=0.1, eta_down=0.6, eta=0.05)
+    assert quiet.terms["sigma_eta"] < 0.01
+    assert abs(quiet.climb_rate_m_s) < 0.01
+    off = climb_and_yaw("off", eta_up=0.1, eta_down=0.6)
+    assert off.terms["climb_rate_frontal_m_s"] == 0.0
+    assert off.climb_rate_m_s == pytest.approx(0.0, abs=1e-9)
