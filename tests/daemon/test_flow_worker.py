@@ -55,8 +55,11 @@ async def test_samples_flow_and_a_crashed_worker_is_restarted() -> None:
         await wait_for(lambda: worker.crashes == 1, 30)
         n = len(samples)
         for i in range(6, 10):
+            # One at a time, each taken before the next: the restarted worker may take seconds
+            # to start on a loaded machine, and a frame submitted meanwhile replaces the one
+            # waiting (the daemon's drop-the-oldest), which would leave no pair to sample.
             worker.submit(imgs[i], t_s=i * 0.125, body_rates=None)
-            await asyncio.sleep(0.3)
+            await wait_for(lambda: worker._pending is None, 60)
         await wait_for(lambda: len(samples) >= n + 2, 60)
         assert await worker.worker_pid() != pid
     finally:
