@@ -9,7 +9,7 @@ import argparse
 import importlib
 from typing import Any
 
-BENCH_MODULES: tuple[str, ...] = ("flow", "sim", "sweep", "link", "record")
+BENCH_MODULES: tuple[str, ...] = ("flow", "sim", "sweep", "link", "record", "daemon")
 
 
 def register(sub: Any) -> None:

@@ -215,6 +215,9 @@ class Daemon:
 
     def _on_sample(self, sample: FlowSample) -> None:
         self.stats.samples += 1
+        if self.stats.samples == 1:
+            # The flow runs: said once, with how long the worker took (cold start, #9).
+            log.info("flow_ready", compute_ms=round(sample.compute_time_s * 1e3, 1))
         self._samples.append(sample)
         self._sample_arrived.set()
         if len(self._samples) > 1000:  # guidance not consuming (not engaged): keep it bounded
