@@ -108,9 +108,7 @@ class _Memory:
                     if math.isnan(self.started_s):
                         self.started_s = p.create_time()
                     own = p.memory_info().rss / 2**20
-                    kids = sum(
-                        c.memory_info().rss for c in p.children(recursive=True)
-                    ) / 2**20
+                    kids = sum(c.memory_info().rss for c in p.children(recursive=True)) / 2**20
                     self.daemon_mb = max(self.daemon_mb, own)
                     self.children_mb = max(self.children_mb, kids)
                     self.total_mb = max(self.total_mb, own + kids)

@@ -339,7 +339,10 @@ class Guidance:
         weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
         e_eta_ud = flow.eta_down_1_s - flow.eta_up_1_s
         climb_frontal = 0.0
-        if cfg.frontal_climb != "off":
+        vertical_bare = (
+            cfg.texture_gate and terms["texture_vertical_min"] < cfg.min_texture_fraction
+        )
+        if cfg.frontal_climb != "off" and not vertical_bare:  # a bare window's EOF is no signal
             w = weights.sigma_eta if cfg.frontal_climb == "weighted" else 1.0
             climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud
         yaw_blend = blend_yaw_rate_rad_s(

@@ -101,10 +101,10 @@ class SetpointStreamer:
         self._stream_up = asyncio.Event()
         self._refusal: str | None = None  # the last engage_refused message
         self.auto_engage_failed: LinkError | None = None
+        """Why the auto policy gave up (None: it did not, or is not in use)."""
         self.auto_climbing = False
         """The auto policy is arming and flying its own take-off climb: guidance waits. Only
         the policy's own engage climbs; an operator's re-engage in the air guides at once."""
-        """Why the auto policy gave up (None: it did not, or is not in use)."""
 
     # -- guidance side ---------------------------------------------------------------------
 

@@ -169,7 +169,9 @@ def test_projection_applies_the_commands_lead_gains() -> None:
     )
 
 
-def climb_and_yaw(mode: str, *, eta_up: float, eta_down: float, eta: float = 0.8) -> Command:
+def climb_and_yaw(
+    mode: str, *, eta_up: float, eta_down: float, eta: float = 0.8, texture_up: float = 0.8
+) -> Command:
     """One tick with a high EOF ahead (η_left = η_right = ``eta``), balanced flow, no
     waypoint, and the vertical window's halves at ``eta_up`` / ``eta_down``."""
     g = Guidance(
@@ -178,7 +180,14 @@ def climb_and_yaw(mode: str, *, eta_up: float, eta_down: float, eta: float = 0.8
     return command(
         g.step(
             t_s=1.0,
-            samples=samples(1.0, eta_left=eta, eta_right=eta, eta_up=eta_up, eta_down=eta_down),
+            samples=samples(
+                1.0,
+                eta_left=eta,
+                eta_right=eta,
+                eta_up=eta_up,
+                eta_down=eta_down,
+                texture_up=texture_up,
+            ),
             vehicle=state(1.0),
         )
     )
@@ -206,3 +215,11 @@ def test_frontal_climb_weighted_waits_for_the_eof_ahead_and_off_is_the_paper() -
     off = climb_and_yaw("off", eta_up=0.1, eta_down=0.6)
     assert off.terms["climb_rate_frontal_m_s"] == 0.0
     assert off.climb_rate_m_s == pytest.approx(0.0, abs=1e-9)
+
+
+def test_frontal_climb_ignores_a_bare_vertical_window() -> None:
+    # Too little texture above (a white ceiling): its EOF is no measurement, as for the balance.
+    bare = climb_and_yaw("weighted", eta_up=0.0, eta_down=0.6, texture_up=0.02)
+    assert bare.terms["climb_rate_frontal_m_s"] == 0.0
+    textured = climb_and_yaw("weighted", eta_up=0.0, eta_down=0.6, texture_up=0.5)
+    assert textured.terms["climb_rate_frontal_m_s"] > 0.5
