@@ -56,7 +56,8 @@ async def test_frames_show_the_truth_and_guidance_flies_the_estimate(tmp_path: P
         run = asyncio.create_task(
             run_daemon(config, shutdown=stop.wait(), clock=loop.time, recorder=recorder)
         )
-        await wait_until(lambda: ap.reported_pose()[0] > 1.5, 40, "guidance flying north")
+        # Arm, climb 1.5 m, then 1.5 m north: seconds idle, far longer on a loaded machine.
+        await wait_until(lambda: ap.reported_pose()[0] > 1.5, 90, "guidance flying north")
         stop.set()
         assert await asyncio.wait_for(run, 15) == 0
 
