@@ -34,7 +34,9 @@ AUTOPILOTS = ["fake", "px4", "ardupilot"]
 INSTANCE = 7  # ports of their own: a SITL the developer runs on instance 0 is not disturbed
 
 # SIH holding a fixed target wanders ~0.3 m, 0.5 m at most (recorded); ArduCopter less.
-HOLD_TOLERANCE_M = {"fake": 0.8, "px4": 0.8, "ardupilot": 0.6}
+HOLD_TOLERANCE_M = {"fake": 0.8, "px4": 1.0, "ardupilot": 0.6}
+"""How far from the final hold the vehicle may settle: its braking from cruise speed plus its
+own hold wander (PX4 SIH on its GPS: the estimate wanders 0.3-0.5 m; one settled 0.83 m off)."""
 
 
 def _need(autopilot: str) -> None:
@@ -130,6 +132,7 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
         # The vehicle stays at the final hold (within the autopilot's own hold wander), not
         # at the last guidance target it was flying to (a metre ahead).
         assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
+        assert math.dist(settled, hold) < math.dist(settled, last_target)
 
 
 def _final_hold(daemon_log: Path) -> tuple[float, float]:
