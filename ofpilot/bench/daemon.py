@@ -38,14 +38,14 @@ from typing import Any
 
 from ofpilot.bench.machine import machine_info, machine_line
 
-TARGETS: dict[str, tuple[float, str]] = {
-    "stream_jitter_p99_ms": (2.0, "<="),
-    "tick_sample_age_p99_ms": (20.0, "<="),
-    "capture_to_decision_p99_ms": (30.0, "<="),
-    "rss_total_peak_mb": (150.0, "<="),
-    "start_to_first_sample_s": (5.0, "<="),
+TARGETS: dict[str, float] = {
+    "stream_jitter_p99_ms": 2.0,
+    "tick_sample_age_p99_ms": 20.0,
+    "capture_to_decision_p99_ms": 30.0,
+    "rss_total_peak_mb": 150.0,
+    "start_to_first_sample_s": 5.0,
 }
-"""What the daemon is held to (the jitter target is for the loaded phase)."""
+"""The most each figure may be (the jitter target is for the loaded phase)."""
 
 LABELS: dict[str, str] = {
     "stream_jitter_p99_ms": "setpoint-stream jitter p99 [ms]",
@@ -101,7 +101,7 @@ class _Memory:
         import psutil
 
         while not self.stop.is_set():
-            proc = getattr(flight, "daemon", None)
+            proc = flight.daemon
             if proc is not None and proc.poll() is None:
                 with contextlib.suppress(psutil.Error):
                     p = psutil.Process(proc.pid)
@@ -221,8 +221,7 @@ def _verdict(key: str, value: float, phase: str) -> str:
         return ""
     if key == "stream_jitter_p99_ms" and phase != "loaded":
         return ""
-    limit, _ = TARGETS[key]
-    return "met" if value <= limit else "NOT met"
+    return "met" if value <= TARGETS[key] else "NOT met"
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -239,7 +238,7 @@ def format_report(report: dict[str, Any]) -> str:
             verdict = _verdict(key, float(v), n) if isinstance(v, float | int) else ""
             row += f"{cell + (' ' + verdict if verdict else ''):>16s}"
         target = TARGETS.get(key)
-        row += f"{'<= ' + format(target[0], 'g') if target else '':>10s}"
+        row += f"{'<= ' + format(target, 'g') if target is not None else '':>10s}"
         lines.append(row)
     flights = "; ".join(
         f"{n}: {p['status']}, min distance {p['min_distance_m']:.2f} m"
