@@ -361,11 +361,13 @@ class Daemon:
     def _start_mission(self, now: float, origin: VehicleState | None) -> None:
         """A fresh engage: the mission starts over relative to this pose, and the derivatives
         forget whatever came before. Said in the log, a re-engage above all: the waypoints
-        reached before are flown again, from where the vehicle is now."""
+        reached before are flown again, from where the vehicle is now. The flow samples
+        already in (at most a guidance period of them: the buffer is emptied every period
+        while not engaged) are kept for this first tick, as the lockstep simulator keeps
+        them; emptied here, every engage began with a period's "no flow samples" hold."""
         self._engage_origin = origin
         self.stats.engagements += 1
         self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
-        self._samples.clear()
         self.last_output = None
         self._hold_logged.clear()
         self._hold_repeats.clear()
