@@ -15,7 +15,9 @@ through an inner corner; derivative gains at 0.3·k_P (k_D = k_P kicks on noisy 
 moved the balance gain from 3 to 1 (at 3 the 1 Hz loop weaves into the walls), the frontal
 threshold η_eta,0 from 0.3 to 0.4 1/s (corridor EOF reads 0.2-0.3 1/s, which kept the frontal
 term half on), η_wp,0 from 0.2 to 0.25 1/s, and the waypoint height gain from 0.5 to 0.3 1/s
-(more clearance over a rising floor). The vertical balance gains reuse the horizontal scale, and
+(more clearance over a rising floor; back to 0.5 against PX4's cascade, with the lateral
+centring: over the ramp's plateau the vehicle held 0.75 m above the goal, at the edge of its
+acceptance sphere). The vertical balance gains reuse the horizontal scale, and
 eq 15's climb-rate weighting is 1 s/m, not the paper's 1000 (which, with climb rate in m/s,
 switches vertical balance off in practice). Limits are indoor values for a small multirotor.
 
@@ -59,6 +61,13 @@ class GuidanceConfig(BaseModel):
         description="Forward speed falls by this fraction of the cruise speed as the frontal "
         "weight σ_eta rises to 1: speed = cruise·(1 - frontal_slowdown·σ_eta) (0 = the paper's "
         "constant cruise).",
+    )
+    eta_per_speed: bool = Field(
+        False,
+        description="The EOF the weights and the frontal term use is scaled by cruise / "
+        "measured forward speed (the latter at least half the cruise): the EOF is speed over "
+        "distance, so a vehicle that slows (frontal_slowdown, the start ramp) still sees the "
+        "wall as near as it is (off = the paper's η).",
     )
     lead_cross_gain: float = Field(
         3.0,
@@ -111,6 +120,18 @@ class GuidanceConfig(BaseModel):
     )
     k_d_rl: float = Field(
         0.3, ge=0, description="Eq 14 k_D,rl: yaw rate per d(e_rl)/dt, (rad/s)/(rad/s^2) = s."
+    )
+    k_center_m: float = Field(
+        1.0,
+        ge=0,
+        description="Lateral centring (beyond the paper): the setpoint moves across the decided "
+        "heading, away from the side with more flow, by this x σ_rl x (M_left - M_right) / "
+        "(M_left + M_right), m. In a corridor that ratio is the offset from its centre over "
+        "its half-width, whatever the speed; a sideways drift the yaw of eq 14 corrects only "
+        "ticks later is taken out where it is (0 = off, the paper).",
+    )
+    max_center_step_m: float = Field(
+        0.5, gt=0, description="Largest lateral centring step per tick, m."
     )
 
     # --- vertical balance, eqs 15-16 ---------------------------------------------------------
@@ -202,7 +223,7 @@ class GuidanceConfig(BaseModel):
         "(rad/s)/(rad/s), dimensionless.",
     )
     k_p_wp_h: float = Field(
-        0.3, ge=0, description="Eq 22 k_P,wp,h: climb rate per height error, (m/s)/m = 1/s."
+        0.5, ge=0, description="Eq 22 k_P,wp,h: climb rate per height error, (m/s)/m = 1/s."
     )
     k_d_wp_h: float = Field(
         0.09,

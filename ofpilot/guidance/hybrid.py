@@ -250,6 +250,21 @@ class Guidance:
         )
         if cfg.texture_gate and terms["texture_horizontal_min"] < cfg.min_texture_fraction:
             return self._hold(t_s, HoldReason.LOW_TEXTURE, terms)
+        eta_scale = 1.0
+        if cfg.eta_per_speed:
+            forward = vehicle.vn_m_s * math.cos(vehicle.yaw_rad) + vehicle.ve_m_s * math.sin(
+                vehicle.yaw_rad
+            )
+            eta_scale = cfg.cruise_speed_m_s / max(forward, 0.5 * cfg.cruise_speed_m_s)
+            flow = replace(
+                flow,
+                eta_left_1_s=flow.eta_left_1_s * eta_scale,
+                eta_right_1_s=flow.eta_right_1_s * eta_scale,
+                eta_sum_1_s=flow.eta_sum_1_s * eta_scale,
+                eta_up_1_s=flow.eta_up_1_s * eta_scale,
+                eta_down_1_s=flow.eta_down_1_s * eta_scale,
+            )
+        terms["eta_speed_scale"] = eta_scale
 
         # Derivatives difference against the previous tick over the measured dt; a fresh start
         # (first tick, after a hold or reset, or after a gap) has none.
@@ -379,6 +394,21 @@ class Guidance:
             cruise_speed_m_s=speed,
             anchor=anchor,
         )
+        center_m = 0.0
+        m_sum = flow.m_left_rad_s + flow.m_right_rad_s
+        if cfg.k_center_m > 0.0 and m_sum > 0.0:
+            ratio = (flow.m_left_rad_s - flow.m_right_rad_s) / m_sum
+            center_m = clamp(
+                cfg.k_center_m * weights.sigma_rl * ratio,
+                -cfg.max_center_step_m,
+                cfg.max_center_step_m,
+            )
+            # Across the decided heading, positive to its right (away from the left wall).
+            setpoint = replace(
+                setpoint,
+                north_m=setpoint.north_m - center_m * math.sin(setpoint.yaw_rad),
+                east_m=setpoint.east_m + center_m * math.cos(setpoint.yaw_rad),
+            )
         if anchor is not None:
             # The band (eq 29's limits) holds for the setpoint, whatever it was anchored on.
             lo = self._origin_down_m - cfg.max_altitude_m
@@ -428,6 +458,7 @@ class Guidance:
             track_hold=1.0 if cfg.track_hold else 0.0,
             lead_max_m=cfg.lead_max_m,
             anchored_on_path=1.0 if anchor is not None else 0.0,
+            center_step_m=center_m,
         )
         outputs = (
             yaw_cmd,

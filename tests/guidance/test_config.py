@@ -29,7 +29,8 @@ def test_defaults_are_the_values_tuned_against_px4s_model() -> None:
     assert cfg.k_p_rl == 2.0
     assert (cfg.frontal_latch, cfg.frontal_tie_fraction, cfg.frontal_slowdown) == (True, 0.2, 0.0)
     assert (cfg.lead_cross_gain, cfg.lead_along_gain) == (3.0, 2.0)
-    assert cfg.k_p_wp_h == 0.3
+    assert cfg.k_p_wp_h == 0.5
+    assert (cfg.k_center_m, cfg.max_center_step_m, cfg.eta_per_speed) == (1.0, 0.5, False)
     assert cfg.k_p_eta == 1.5
     assert cfg.k_p_wp_psi == 0.1
     assert (cfg.track_hold, cfg.start_ramp_s, cfg.lead_max_m) == (True, 2.0, 0.5)
@@ -83,6 +84,8 @@ def test_paper_presets_carry_the_paper_numbers() -> None:
     kinematic = load_sim_config(preset="kinematic-tuned").guidance
     for preset in (sim, flight, kinematic):
         assert preset.frontal_climb == "off", "the paper's EOF steers the yaw only"
+        assert preset.k_center_m == 0.0, "the paper's balance steers the yaw only"
+    assert kinematic.k_p_wp_h == 0.3, "kinematic-tuned keeps the height gain it was tuned with"
     assert (flight.k_p_rl, flight.k_d_rl, flight.k_p_ud, flight.k_p_eta) == (
         0.007,
         0.001,
