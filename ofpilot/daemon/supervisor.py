@@ -361,13 +361,15 @@ class Daemon:
     def _start_mission(self, now: float, origin: VehicleState | None) -> None:
         """A fresh engage: the mission starts over relative to this pose, and the derivatives
         forget whatever came before. Said in the log, a re-engage above all: the waypoints
-        reached before are flown again, from where the vehicle is now. The flow samples
-        already in (at most a guidance period of them: the buffer is emptied every period
-        while not engaged) are kept for this first tick, as the lockstep simulator keeps
-        them; emptied here, every engage began with a period's "no flow samples" hold."""
+        reached before are flown again, from where the vehicle is now. The flow samples from
+        before the engage are dropped, so the first tick holds (``no flow samples``) and the
+        first command comes a period after it, while the autopilot settles into its offboard
+        mode: deciding on them at once measured worse against PX4 SIH (the ramp, 30 flights:
+        53 % against 73 %; docs/realloop.md)."""
         self._engage_origin = origin
         self.stats.engagements += 1
         self.guidance = Guidance(self.config.guidance, self.mission, origin_down_m=0.0)
+        self._samples.clear()
         self.last_output = None
         self._hold_logged.clear()
         self._hold_repeats.clear()

@@ -1,5 +1,6 @@
-"""The first guidance tick of an engage decides on the flow samples already in, as the lockstep
-simulator's first tick does: an engage does not begin with a "no flow samples" hold."""
+"""The first guidance tick of an engage holds: the flow samples from before the engage are
+dropped, so the first command comes a period later, while the autopilot settles into its
+offboard mode (deciding on them at once measured worse against PX4 SIH: docs/realloop.md)."""
 
 from __future__ import annotations
 
@@ -27,19 +28,18 @@ def _engaged_daemon(now: float) -> Daemon:
     return d
 
 
-def test_the_first_tick_after_an_engage_commands_on_the_samples_already_in() -> None:
+def test_the_first_tick_of_an_engage_holds_and_the_next_one_commands() -> None:
     now = 20.0
     d = _engaged_daemon(now)
-    d._samples = [sample(now - 0.5 + 0.125 * i) for i in range(4)]
+    d._samples = [sample(now - 0.5 + 0.125 * i) for i in range(4)]  # from before the engage
     d._tick(now)
     assert d.stats.engagements == 1
+    assert isinstance(d.last_output, Hold), d.last_output
+    assert "flow" in str(d.last_output.reason)
+    later = now + 1.0
+    d.latest = VehicleState(later - 0.01, 0.0, 0.0, -1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    d._samples = [sample(later - 0.5 + 0.125 * i) for i in range(4)]  # flown in the engage
+    d._tick(later)
+    assert d.stats.engagements == 1, "the same engage"
     assert isinstance(d.last_output, Command), d.last_output
     assert d.last_output.terms["n_samples_used"] == 4.0
-
-
-def test_without_samples_the_first_tick_still_holds_for_no_flow() -> None:
-    now = 20.0
-    d = _engaged_daemon(now)
-    d._tick(now)
-    assert isinstance(d.last_output, Hold)
-    assert "flow" in str(d.last_output.reason)
