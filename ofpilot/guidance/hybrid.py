@@ -252,9 +252,7 @@ class Guidance:
             return self._hold(t_s, HoldReason.LOW_TEXTURE, terms)
         eta_scale = 1.0
         if cfg.eta_per_speed:
-            forward = vehicle.vn_m_s * math.cos(vehicle.yaw_rad) + vehicle.ve_m_s * math.sin(
-                vehicle.yaw_rad
-            )
+            forward = vehicle.body_velocity.forward_m_s
             eta_scale = cfg.cruise_speed_m_s / max(forward, 0.5 * cfg.cruise_speed_m_s)
             flow = replace(
                 flow,
@@ -289,9 +287,11 @@ class Guidance:
         e_m_ud = damped_vertical_error_rad_s(
             e_ud_rad_s=e_ud, climb_rate_m_s=vehicle.climb_rate_m_s, config=cfg
         )
-        vertical_active = cfg.vertical_balance and not (
+        # A vertical window too bare to trust gives neither balance nor frontal climb.
+        vertical_bare = (
             cfg.texture_gate and terms["texture_vertical_min"] < cfg.min_texture_fraction
         )
+        vertical_active = cfg.vertical_balance and not vertical_bare
         if vertical_active:
             e_m_ud_dot = self._d_ud.update(value=e_m_ud, dt_s=dt)
             climb_balance = vertical_balance_m_s(
@@ -354,9 +354,6 @@ class Guidance:
         weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
         e_eta_ud = flow.eta_down_1_s - flow.eta_up_1_s
         climb_frontal = 0.0
-        vertical_bare = (
-            cfg.texture_gate and terms["texture_vertical_min"] < cfg.min_texture_fraction
-        )
         if cfg.frontal_climb != "off" and not vertical_bare:  # a bare window's EOF is no signal
             w = weights.sigma_eta if cfg.frontal_climb == "weighted" else 1.0
             climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud

@@ -7,19 +7,12 @@ from __future__ import annotations
 from ofpilot.config import OfpilotConfig
 from ofpilot.daemon.supervisor import Daemon
 from ofpilot.messages import Command, Hold, VehicleState
+from tests.daemon.helpers import OfflineLink
 from tests.guidance.helpers import sample
 
 
-class _Link:
-    """What constructing the daemon reads of a link (nothing here connects)."""
-
-    kind = "px4"
-    offboard_mode = "OFFBOARD"
-    repeats_last_setpoint = False
-
-
 def _engaged_daemon(now: float) -> Daemon:
-    d = Daemon(OfpilotConfig(), camera=None, link=_Link(), recorder=None, clock=lambda: now)  # type: ignore[arg-type]
+    d = Daemon(OfpilotConfig(), camera=None, link=OfflineLink(), recorder=None, clock=lambda: now)  # type: ignore[arg-type]
     pose = VehicleState(now - 0.01, 0.0, 0.0, -1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     machine = d.streamer.machine
     machine.state = "engaged"

@@ -12,14 +12,7 @@ from ofpilot.config import OfpilotConfig
 from ofpilot.daemon.supervisor import Daemon
 from ofpilot.errors import ConfigError
 from ofpilot.messages import Command, Hold, Setpoint, VehicleState
-
-
-class _Link:
-    """What constructing the daemon reads of a link (nothing here connects)."""
-
-    kind = "px4"
-    offboard_mode = "OFFBOARD"
-    repeats_last_setpoint = False
+from tests.daemon.helpers import OfflineLink
 
 
 class _Recorder:
@@ -33,7 +26,7 @@ class _Recorder:
 def _daemon(*, frame: str, **band: float) -> tuple[Daemon, _Recorder]:
     config = OfpilotConfig.model_validate({"link": {"setpoint_frame": frame}, "daemon": dict(band)})
     rec = _Recorder()
-    d = Daemon(config, camera=None, link=_Link(), recorder=rec, clock=lambda: 0.0)  # type: ignore[arg-type]
+    d = Daemon(config, camera=None, link=OfflineLink(), recorder=rec, clock=lambda: 0.0)  # type: ignore[arg-type]
     return d, rec
 
 

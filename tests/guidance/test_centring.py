@@ -70,13 +70,14 @@ def test_off_or_balanced_there_is_no_step() -> None:
     assert shift_m(0.8, 0.2, 0.2) == pytest.approx((0.0, 0.0), abs=1e-12)
 
 
-def frontal(per_speed: bool, speed: float) -> Command:
+def frontal(per_speed: bool, speed: float, *, eof: float = 1.0) -> Command:
+    """One tick seeing a wall ahead (η_left, η_right = 0.3, 0.1, times ``eof``) at ``speed``."""
     cfg = avoidance_only(eta_per_speed=per_speed, frontal_tie_fraction=0.0)
     g = Guidance(cfg, [])
     return command(
         g.step(
             t_s=1.0,
-            samples=samples(1.0, eta_left=0.3, eta_right=0.1),
+            samples=samples(1.0, eta_left=0.3 * eof, eta_right=0.1 * eof),
             vehicle=state(1.0, speed=speed),
         )
     )
@@ -88,23 +89,11 @@ def test_per_speed_a_slowed_vehicle_weighs_the_same_wall_as_at_cruise() -> None:
     at_cruise = frontal(True, 1.0)
     slowed = frontal(True, 0.5)
     assert slowed.terms["eta_speed_scale"] == pytest.approx(2.0)
-    c_half = command(
-        Guidance(avoidance_only(eta_per_speed=True, frontal_tie_fraction=0.0), []).step(
-            t_s=1.0,
-            samples=samples(1.0, eta_left=0.15, eta_right=0.05),
-            vehicle=state(1.0, speed=0.5),
-        )
-    )
+    c_half = frontal(True, 0.5, eof=0.5)
     assert c_half.terms["sigma_eta"] == pytest.approx(at_cruise.terms["sigma_eta"])
     assert c_half.yaw_rate_rad_s == pytest.approx(at_cruise.yaw_rate_rad_s)
     # Off, the slowed vehicle's smaller EOF weighs less.
-    off = command(
-        Guidance(avoidance_only(frontal_tie_fraction=0.0), []).step(
-            t_s=1.0,
-            samples=samples(1.0, eta_left=0.15, eta_right=0.05),
-            vehicle=state(1.0, speed=0.5),
-        )
-    )
+    off = frontal(False, 0.5, eof=0.5)
     assert off.terms["sigma_eta"] < at_cruise.terms["sigma_eta"]
 
 
