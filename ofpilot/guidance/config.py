@@ -191,6 +191,25 @@ class GuidanceConfig(BaseModel):
         "tell the sides apart (a wall square ahead): the frontal turn goes to the side of the "
         "active waypoint instead (0 = off, the paper's sign of the difference).",
     )
+    frontal_vertical_discount: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="Beyond the paper: the EOF that turns the vehicle (the weights of the yaw "
+        "blend, the frontal turn and its trigger) is η_sum x (1 - d x a), a = |η_down - η_up| "
+        "/ (η_down + η_up) the vertical window's asymmetry of expansion. A wall ahead expands "
+        "both halves alike (a = 0); a rising floor or a beam expands one (a -> 1), which the "
+        "frontal climb answers, not a turn. The frontal climb keeps the whole η_sum "
+        "(0 = off, the paper).",
+    )
+    frontal_vertical_deadband: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="The asymmetry a below which frontal_vertical_discount does nothing: the "
+        "discount uses (a - a0) / (1 - a0), so a wall seen off-centre between a nearer floor "
+        "and a farther ceiling still turns the vehicle.",
+    )
     default_turn: Literal["right", "left"] = Field(
         "right",
         description="Frontal turn direction when there is no previous direction and the "

@@ -327,9 +327,18 @@ class Guidance:
             bearing = distance = e_psi = e_h = e_psi_dot = e_h_dot = 0.0
             yaw_waypoint = climb_waypoint = 0.0
 
-        # Frontal avoidance, eqs 19-20 with the eq 32 compensator.
+        # Frontal avoidance, eqs 19-20 with the eq 32 compensator, on the EOF that turns:
+        # η_sum less the share a floor or a beam ahead (one vertical half expanding) explains.
+        eta_v = flow.eta_up_1_s + flow.eta_down_1_s
+        asym = abs(flow.eta_down_1_s - flow.eta_up_1_s) / eta_v if eta_v > 0.0 else 0.0
+        if vertical_bare:
+            asym = 0.0  # a bare vertical window's EOF is no signal
+        a0 = cfg.frontal_vertical_deadband
+        eta_turn = flow.eta_sum_1_s * (
+            1.0 - cfg.frontal_vertical_discount * max(0.0, asym - a0) / (1.0 - a0)
+        )
         e_eta = flow.eta_left_1_s - flow.eta_right_1_s
-        engaged = flow.eta_sum_1_s >= cfg.eta_eta0_1_s
+        engaged = eta_turn >= cfg.eta_eta0_1_s
         latched = cfg.frontal_latch and engaged and self._frontal_engaged
         if not (latched and self._direction is not None):
             # A tie (the EOF cannot tell the sides apart): the waypoint's side decides.
@@ -341,21 +350,26 @@ class Guidance:
                     e_eta_1_s=e_eta, previous=self._direction, config=cfg
                 )
         self._frontal_engaged = engaged
-        eta_sum_dot = self._d_eta.update(value=flow.eta_sum_1_s, dt_s=dt)
+        eta_sum_dot = self._d_eta.update(value=eta_turn, dt_s=dt)
         frontal = frontal_avoidance(
             direction=self._direction,
-            eta_sum_1_s=flow.eta_sum_1_s,
+            eta_sum_1_s=eta_turn,
             eta_sum_dot_1_s2=eta_sum_dot,
             measured_yaw_rate_rad_s=vehicle.yaw_rate_rad_s,
             config=cfg,
         )
 
         # Blend (eqs 25-29) and limit.
-        weights = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg)
+        weights = sigmoid_weights(eta_sum_1_s=eta_turn, config=cfg)
         e_eta_ud = flow.eta_down_1_s - flow.eta_up_1_s
         climb_frontal = 0.0
         if cfg.frontal_climb != "off" and not vertical_bare:  # a bare window's EOF is no signal
-            w = weights.sigma_eta if cfg.frontal_climb == "weighted" else 1.0
+            climb_sigma = (
+                weights.sigma_eta
+                if eta_turn == flow.eta_sum_1_s
+                else sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg).sigma_eta
+            )
+            w = climb_sigma if cfg.frontal_climb == "weighted" else 1.0
             climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud
         yaw_blend = blend_yaw_rate_rad_s(
             weights=weights,
@@ -422,6 +436,8 @@ class Guidance:
             climb_rate_balance_m_s=climb_balance,
             vertical_balance_active=1.0 if vertical_active else 0.0,
             e_eta_1_s=e_eta,
+            eta_vertical_asymmetry=asym,
+            eta_turn_1_s=eta_turn,
             e_eta_ud_1_s=e_eta_ud,
             climb_rate_frontal_m_s=climb_frontal,
             eta_sum_dot_1_s2=eta_sum_dot,

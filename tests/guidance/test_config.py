@@ -85,6 +85,7 @@ def test_paper_presets_carry_the_paper_numbers() -> None:
     for preset in (sim, flight, kinematic):
         assert preset.frontal_climb == "off", "the paper's EOF steers the yaw only"
         assert preset.k_center_m == 0.0, "the paper's balance steers the yaw only"
+        assert preset.frontal_vertical_discount == 0.0, "the paper's whole η_sum turns"
     assert kinematic.k_p_wp_h == 0.3, "kinematic-tuned keeps the height gain it was tuned with"
     assert (flight.k_p_rl, flight.k_d_rl, flight.k_p_ud, flight.k_p_eta) == (
         0.007,

@@ -223,3 +223,64 @@ def test_frontal_climb_ignores_a_bare_vertical_window() -> None:
     assert bare.terms["climb_rate_frontal_m_s"] == 0.0
     textured = climb_and_yaw("weighted", eta_up=0.0, eta_down=0.6, texture_up=0.5)
     assert textured.terms["climb_rate_frontal_m_s"] > 0.5
+
+
+def turn_and_climb(
+    *, discount: float, deadband: float = 0.0, eta_up: float, eta_down: float
+) -> Command:
+    """One tick 1 s after a quiet one, with a high EOF ahead, more of it on the left
+    (η_left 0.9, η_right 0.7: turn right) and the vertical window's halves at ``eta_up`` /
+    ``eta_down``."""
+    cfg = avoidance_only(
+        **PAPER_FRONTAL,
+        frontal_climb="weighted",
+        vertical_balance=False,
+        frontal_vertical_discount=discount,
+        frontal_vertical_deadband=deadband,
+    )
+    g = Guidance(cfg, [])
+    return command(
+        g.step(
+            t_s=1.0,
+            samples=samples(1.0, eta_left=0.9, eta_right=0.7, eta_up=eta_up, eta_down=eta_down),
+            vehicle=state(1.0),
+        )
+    )
+
+
+def test_vertical_discount_lets_a_floor_ahead_climb_without_turning() -> None:
+    paper = turn_and_climb(discount=0.0, eta_up=0.0, eta_down=0.8)
+    floor = turn_and_climb(discount=1.0, eta_up=0.0, eta_down=0.8)
+    # Without the discount the rising floor turns the vehicle hard; with it, not at all.
+    assert paper.terms["yaw_rate_frontal_rad_s"] > 1.0
+    assert paper.terms["sigma_eta"] > 0.99
+    assert floor.terms["eta_vertical_asymmetry"] == pytest.approx(1.0)
+    assert floor.terms["eta_turn_1_s"] == pytest.approx(0.0)
+    assert floor.terms["yaw_rate_frontal_rad_s"] == pytest.approx(0.0)
+    assert floor.terms["sigma_eta"] < 0.01
+    # The climb still reads the whole EOF ahead: the same as without the discount.
+    assert floor.terms["climb_rate_frontal_m_s"] == pytest.approx(
+        paper.terms["climb_rate_frontal_m_s"]
+    )
+    assert floor.climb_rate_m_s > 0.4
+
+
+def test_vertical_discount_leaves_a_wall_ahead_alone() -> None:
+    paper = turn_and_climb(discount=0.0, eta_up=0.5, eta_down=0.5)
+    wall = turn_and_climb(discount=1.0, eta_up=0.5, eta_down=0.5)
+    assert wall.terms["eta_vertical_asymmetry"] == pytest.approx(0.0)
+    assert wall.yaw_rate_rad_s == pytest.approx(paper.yaw_rate_rad_s)
+    assert wall.yaw_rate_rad_s > 0.9  # turns right, away from the left's expansion
+
+
+@pytest.mark.parametrize(
+    ("eta_up", "eta_down", "share"),
+    [
+        (0.4, 0.6, 1.0),  # a = 0.2: inside the deadband, no discount
+        (0.15, 0.65, 0.5),  # a = 0.625: (0.625 - 0.25) / 0.75 = half discounted
+        (0.0, 0.6, 0.0),  # a = 1: all of it
+    ],
+)
+def test_vertical_discount_deadband(eta_up: float, eta_down: float, share: float) -> None:
+    c = turn_and_climb(discount=1.0, deadband=0.25, eta_up=eta_up, eta_down=eta_down)
+    assert c.terms["eta_turn_1_s"] == pytest.approx(share * c.terms["eta_sum_1_s"])
