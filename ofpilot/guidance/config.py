@@ -192,7 +192,7 @@ class GuidanceConfig(BaseModel):
         "active waypoint instead (0 = off, the paper's sign of the difference).",
     )
     frontal_vertical_discount: float = Field(
-        0.0,
+        1.0,
         ge=0,
         le=1,
         description="Beyond the paper: the EOF that turns the vehicle (the weights of the yaw "
@@ -200,10 +200,11 @@ class GuidanceConfig(BaseModel):
         "/ (η_down + η_up) the vertical window's asymmetry of expansion. A wall ahead expands "
         "both halves alike (a = 0); a rising floor or a beam expands one (a -> 1), which the "
         "frontal climb answers, not a turn. The frontal climb keeps the whole η_sum "
-        "(0 = off, the paper).",
+        "(0 = off, the paper). On PX4's model (160 seeds per map, with the deadband 0.25) "
+        "the ramp went from 76 to 88 % and the complex map from 66 to 78 % (docs/tuning.md).",
     )
     frontal_vertical_deadband: float = Field(
-        0.0,
+        0.25,
         ge=0,
         lt=1,
         description="The asymmetry a below which frontal_vertical_discount does nothing: the "

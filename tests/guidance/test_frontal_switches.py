@@ -175,7 +175,13 @@ def climb_and_yaw(
     """One tick with a high EOF ahead (η_left = η_right = ``eta``), balanced flow, no
     waypoint, and the vertical window's halves at ``eta_up`` / ``eta_down``."""
     g = Guidance(
-        avoidance_only(frontal_climb=mode, k_p_eta_ud=2.0, vertical_balance=False), []
+        avoidance_only(
+            frontal_climb=mode,
+            k_p_eta_ud=2.0,
+            vertical_balance=False,
+            frontal_vertical_discount=0.0,  # σ_eta in the terms is then the climb's own
+        ),
+        [],
     )
     return command(
         g.step(
