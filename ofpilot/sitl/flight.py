@@ -414,6 +414,25 @@ class Flight:
             if now > end:
                 raise GroundStationError("the vehicle did not come to rest within 30 s")
 
+    def settle_at_start(
+        self, gcs: GroundStation, pose: tuple[float, float, float, float]
+    ) -> None:
+        """Still, and at the start pose, before the switch. On relayed truth PX4 holds to
+        centimetres, so the vehicle must be within 0.2 m of the start and under 0.1 m/s for
+        2 s: its reposition overshoots at 0.3 m/s for a few seconds after it first reads as
+        arrived, and a switch then engages 0.3-0.7 m off the seeded pose (measured: 4 of 20
+        L and T flights engaged inside the walls' boundary). On GPS the hold's own wander
+        (~0.5 m) sets the looser test. A vehicle that settles elsewhere is sent back."""
+        tight = self.spec.pose == "truth"
+        speed, still_s, near_m = (0.1, 2.0, 0.2) if tight else (0.25, 1.0, 0.4)
+        for _ in range(3):
+            self.settle(gcs, speed_m_s=speed, for_s=still_s)
+            p = gcs.pose
+            if math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m:
+                return
+            self.fly_to_start(gcs, pose)
+        raise GroundStationError(f"the vehicle did not settle within {near_m:g} m of the start")
+
     def engage(self, gcs: GroundStation) -> None:
         offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
         end = time.monotonic() + 30.0
@@ -450,7 +469,7 @@ class Flight:
             self.start_daemon(ports.daemon_url)
         self.wait_daemon_ready()
         gcs.poll(1.0)  # let the daemon's stream run before the switch
-        self.settle(gcs)
+        self.settle_at_start(gcs, pose)
         if self.judged_pose == "truth":
             # The referee needs it from the first instant of the flight.
             gcs.wait("the autopilot's ground truth", gcs.truth_fresh, 10.0)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import socket
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -16,8 +17,8 @@ from ofpilot.link.truth import GlobalOrigin, global_from_local
 from ofpilot.sim.table import RunSummary, paper_row
 from ofpilot.sim.world import load_world
 from ofpilot.sitl.autopilots import make
-from ofpilot.sitl.flight import FlightResult, FlightSpec, daemon_config, write_toml
-from ofpilot.sitl.ground import GroundStation
+from ofpilot.sitl.flight import Flight, FlightResult, FlightSpec, daemon_config, write_toml
+from ofpilot.sitl.ground import GroundStation, Pose
 from ofpilot.sitl.table import format_real_table, real_map_stats
 
 
@@ -243,3 +244,65 @@ def test_the_cli_refuses_the_truth_pose_for_other_autopilots(
     rc = main(["sitl", "fly", "--autopilot", "fake", "--pose", "truth", "--out", str(tmp_path)])
     assert rc == 2
     assert "--pose truth flies PX4 SIH only" in capsys.readouterr().err
+
+
+class _DriftingVehicle:
+    """A ground station's view of a vehicle that reads as arrived while its reposition still
+    overshoots: west at 0.2 m/s for 3 s from 0.1 m east of the start, then hovering 0.5 m
+    west of it, until it is flown to the start again (then still, on it)."""
+
+    def __init__(self, start: tuple[float, float]) -> None:
+        self.t = 0.0
+        self.start = start
+        self.returned_at: float | None = None
+        self.pose = Pose()
+        self._update()
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def poll(self, dt_s: float) -> None:
+        self.t += dt_s
+        self._update()
+
+    def _update(self) -> None:
+        n0, e0 = self.start
+        if self.returned_at is not None:
+            e, ve = e0, 0.0
+        elif self.t < 3.0:
+            e, ve = e0 + 0.1 - 0.2 * self.t, -0.2
+        else:
+            e, ve = e0 - 0.5, 0.0
+        self.pose = Pose(self.t, n0, e, -1.5, 0.0, ve, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(("pose", "returns"), [("truth", 1), ("gps", 0)])
+def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
+    pose: str, returns: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ofpilot.sitl.flight as flight_module
+
+    spec = FlightSpec(world="l-shape", seed=3, autopilot="px4", pose=pose)  # type: ignore[arg-type]
+    flight = Flight(spec, tmp_path)
+    start = (2.0, -0.8, -1.5, 0.0)
+    vehicle = _DriftingVehicle(start[:2])
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    flown: list[float] = []
+
+    def fly_to_start(gcs: Any, p: Any) -> None:
+        flown.append(vehicle.t)
+        vehicle.returned_at = vehicle.t
+
+    monkeypatch.setattr(flight, "fly_to_start", fly_to_start)
+    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    p = vehicle.pose
+    off = math.hypot(p.north_m - start[0], p.east_m - start[1])
+    if pose == "truth":
+        # On relayed truth the overshoot is seen out: flown back, engaged on the start.
+        assert len(flown) == returns
+        assert off < 0.2
+    else:
+        # GPS's looser test (its hold wanders ~0.5 m anyway) takes the drift as still.
+        assert flown == []
+        assert 0.05 < off < 0.4
+        assert vehicle.t < 3.0
