@@ -55,15 +55,16 @@ class GuidanceConfig(BaseModel):
         "of it (0 = at once, the paper).",
     )
     frontal_slowdown: float = Field(
-        0.0,
+        0.5,
         ge=0,
         le=1,
         description="Forward speed falls by this fraction of the cruise speed as the frontal "
         "weight σ_eta rises to 1: speed = cruise·(1 - frontal_slowdown·σ_eta) (0 = the paper's "
-        "constant cruise).",
+        "constant cruise). With eta_per_speed, on PX4's model over 160 seeds per map, 0.5 "
+        "took the L and the T from 68 / 67 to 79 / 80 % (docs/tuning.md).",
     )
     eta_per_speed: bool = Field(
-        False,
+        True,
         description="The EOF the weights and the frontal term use is scaled by cruise / "
         "measured forward speed (the latter at least half the cruise): the EOF is speed over "
         "distance, so a vehicle that slows (frontal_slowdown, the start ramp) still sees the "

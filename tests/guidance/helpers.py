@@ -85,10 +85,11 @@ def state(
 
 
 def avoidance_only(**overrides: object) -> GuidanceConfig:
-    """Defaults with derivatives off and no speed ramp from rest, so one tick's output is the
-    proportional law alone."""
+    """Defaults with derivatives off, no speed ramp from rest and a constant cruise (no
+    frontal slow-down), so one tick's output is the proportional law alone."""
     base: dict[str, object] = {
         "start_ramp_s": 0.0,
+        "frontal_slowdown": 0.0,
         "k_d_rl": 0.0,
         "k_d_ud": 0.0,
         "k_d_eta": 0.0,

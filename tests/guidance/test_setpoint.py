@@ -122,7 +122,7 @@ def test_projection_rejects_a_non_finite_vehicle_state() -> None:
 
 
 def test_command_setpoint_uses_the_config_period_and_cruise_speed() -> None:
-    cfg = GuidanceConfig(rate_hz=2.0, cruise_speed_m_s=1.6, start_ramp_s=0.0)
+    cfg = GuidanceConfig(rate_hz=2.0, cruise_speed_m_s=1.6, start_ramp_s=0.0, frontal_slowdown=0)
     c = Guidance(cfg, []).step(t_s=1.0, samples=samples(1.0), vehicle=state(1.0))
     assert isinstance(c, Command)
     assert math.hypot(c.setpoint.north_m, c.setpoint.east_m) == pytest.approx(0.8)
