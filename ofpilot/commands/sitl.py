@@ -108,7 +108,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 
 def _check(args: argparse.Namespace, worlds: list[str]) -> str | None:
-    from ofpilot.sitl.autopilots import available
+    from ofpilot.sitl.autopilots import available, px4_instance_problem
 
     for w in worlds:
         try:
@@ -117,6 +117,11 @@ def _check(args: argparse.Namespace, worlds: list[str]) -> str | None:
             return f"invalid world:\n{e}"
     if args.pose == "truth" and args.autopilot != "px4":
         return "--pose truth flies PX4 SIH only (its ground truth): add --autopilot px4"
+    if args.autopilot == "px4":
+        first = getattr(args, "instance0", getattr(args, "instance", 0))
+        problem = px4_instance_problem(first, first + getattr(args, "parallel", 1) - 1)
+        if problem:
+            return problem
     return available(args.autopilot)
 
 

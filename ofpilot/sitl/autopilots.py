@@ -185,6 +185,22 @@ class FakeProcess(AutopilotProcess):
         return Ports(f"udp://:{offboard_remote}", f"udpin:127.0.0.1:{gcs_remote}")
 
 
+PX4_MAX_INSTANCE = 9
+"""PX4 SITL instance N's offboard link is UDP 14540+N; from N = 10 on that is 14550+, where every
+instance sends its ground-station link."""
+
+
+def px4_instance_problem(first: int, last: int) -> str | None:
+    """Why PX4 instances ``first``..``last`` cannot run side by side here, or None."""
+    if first < 0 or last > PX4_MAX_INSTANCE:
+        return (
+            f"PX4 instances {first}-{last}: PX4 SITL takes instances 0-{PX4_MAX_INSTANCE} "
+            "(instance N's offboard port 14540+N meets the ground-station port 14550 from "
+            "N = 10 on); lower --instance0 or --parallel"
+        )
+    return None
+
+
 class Px4Process(AutopilotProcess):
     """PX4 SITL (SIH quadrotor, instance ``N``) from ``PX4_DIR``, working in its own directory
     (fresh parameters every flight); PX4's startup gives instance N the system id N + 1.
@@ -209,6 +225,8 @@ class Px4Process(AutopilotProcess):
         so ones that need a reboot work); set before ``start``."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
+        if not 0 <= self.instance <= PX4_MAX_INSTANCE:
+            raise AutopilotUnavailable(px4_instance_problem(self.instance, self.instance))
         root = px4_dir()
         build = root / "build" / "px4_sitl_default"
         n = self.instance

@@ -395,17 +395,34 @@ class Flight:
         gcs.reposition(lat, lon, alt0 - down, yaw)
 
     @staticmethod
-    def settle(gcs: GroundStation, *, speed_m_s: float = 0.25, for_s: float = 1.0) -> None:
-        """Until the vehicle has been still (3-D speed under ``speed_m_s``) for ``for_s``: an
-        operator engages a hovering vehicle, not one still coasting from its takeoff or
-        reposition (the law starts as the simulator starts, at rest)."""
+    def settle(
+        gcs: GroundStation,
+        *,
+        speed_m_s: float = 0.25,
+        for_s: float = 1.0,
+        net_m: float | None = None,
+    ) -> None:
+        """Until the vehicle has been still for ``for_s``: its 3-D speed under ``speed_m_s``
+        throughout, or (``net_m``) it has moved less than ``net_m`` over the last ``for_s``,
+        whatever its hover's jitter. An operator engages a hovering vehicle, not one still
+        coasting from its takeoff or reposition (the law starts as the simulator starts, at
+        rest)."""
         still_since: float | None = None
+        track: list[tuple[float, float, float, float]] = []
         end = time.monotonic() + 30.0
         while True:
             gcs.poll(0.1)
             p = gcs.pose
             now = time.monotonic()
-            if math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
+            if net_m is not None:
+                track.append((now, p.north_m, p.east_m, p.down_m))
+                while len(track) > 1 and track[1][0] <= now - for_s:
+                    track.pop(0)
+                t0, n0, e0, d0 = track[0]
+                moved = math.dist((n0, e0, d0), (p.north_m, p.east_m, p.down_m))
+                if now - t0 >= for_s and moved < net_m:
+                    return
+            elif math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
                 still_since = now if still_since is None else still_since
                 if now - still_since >= for_s:
                     return
@@ -417,16 +434,20 @@ class Flight:
     def settle_at_start(
         self, gcs: GroundStation, pose: tuple[float, float, float, float]
     ) -> None:
-        """Still, and at the start pose, before the switch. On relayed truth PX4 holds to
-        centimetres, so the vehicle must be within 0.2 m of the start and under 0.1 m/s for
-        2 s: its reposition overshoots at 0.3 m/s for a few seconds after it first reads as
-        arrived, and a switch then engages 0.3-0.7 m off the seeded pose (measured: 4 of 20
-        L and T flights engaged inside the walls' boundary). On GPS the hold's own wander
-        (~0.5 m) sets the looser test. A vehicle that settles elsewhere is sent back."""
+        """Still, and at the start pose, before the switch. On relayed truth the vehicle must
+        have moved less than 0.2 m over 2 s and be within 0.3 m of the start: PX4's
+        reposition overshoots at 0.3 m/s for a few seconds after it first reads as arrived,
+        and a switch then engaged 0.3-0.7 m off the seeded pose (measured: 4 of 20 L and T
+        flights engaged inside the walls' boundary), while its hover jitters at 0.1-0.3 m/s
+        on a busy machine with no net motion. On GPS the hold's own wander (~0.5 m) sets the
+        looser test. A vehicle that settles elsewhere is sent back."""
         tight = self.spec.pose == "truth"
-        speed, still_s, near_m = (0.1, 2.0, 0.2) if tight else (0.25, 1.0, 0.4)
+        near_m = 0.3 if tight else 0.4
         for _ in range(3):
-            self.settle(gcs, speed_m_s=speed, for_s=still_s)
+            if tight:
+                self.settle(gcs, for_s=2.0, net_m=0.2)
+            else:
+                self.settle(gcs)
             p = gcs.pose
             if math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m:
                 return

@@ -18,7 +18,7 @@ from ofpilot.sim.table import RunSummary, paper_row
 from ofpilot.sim.world import load_world
 from ofpilot.sitl.autopilots import make
 from ofpilot.sitl.flight import Flight, FlightResult, FlightSpec, daemon_config, write_toml
-from ofpilot.sitl.ground import GroundStation, Pose
+from ofpilot.sitl.ground import GroundStation, GroundStationError, Pose
 from ofpilot.sitl.table import format_real_table, real_map_stats
 
 
@@ -246,6 +246,26 @@ def test_the_cli_refuses_the_truth_pose_for_other_autopilots(
     assert "--pose truth flies PX4 SIH only" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "refused"),
+    [
+        (["table", "--instance0", "8", "--parallel", "4"], True),  # 8-11: 14550 is the GCS's
+        (["table", "--instance0", "6", "--parallel", "4", "--worlds", "nosuchworld"], False),
+        (["fly", "--instance", "10"], True),
+    ],
+)
+def test_the_cli_refuses_px4_instances_whose_ports_meet_the_ground_stations(
+    argv: list[str], refused: bool, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ofpilot.cli import main
+
+    extra = ["--out", str(tmp_path)] if argv[0] == "fly" else []
+    rc = main(["sitl", *argv, "--autopilot", "px4", *extra])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert ("PX4 SITL takes instances 0-9" in err) == refused, err
+
+
 class _DriftingVehicle:
     """A ground station's view of a vehicle that reads as arrived while its reposition still
     overshoots: west at 0.2 m/s for 3 s from 0.1 m east of the start, then hovering 0.5 m
@@ -300,9 +320,29 @@ def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
     if pose == "truth":
         # On relayed truth the overshoot is seen out: flown back, engaged on the start.
         assert len(flown) == returns
-        assert off < 0.2
+        assert off < 0.3
     else:
         # GPS's looser test (its hold wanders ~0.5 m anyway) takes the drift as still.
         assert flown == []
         assert 0.05 < off < 0.4
         assert vehicle.t < 3.0
+
+
+def test_a_jittering_hover_with_no_net_motion_is_still_on_relayed_truth(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import ofpilot.sitl.flight as flight_module
+
+    class Jitter(_DriftingVehicle):
+        def _update(self) -> None:  # ±0.05 m at 2 Hz: 0.3 m/s at its fastest, going nowhere
+            e = 0.05 * math.sin(2 * math.pi * 2.0 * self.t)
+            ve = 0.05 * 2 * math.pi * 2.0 * math.cos(2 * math.pi * 2.0 * self.t)
+            self.pose = Pose(self.t, 0.0, e, -1.5, 0.0, ve, 0.0, 0.0)
+
+    vehicle = Jitter((0.0, 0.0))
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    Flight.settle(vehicle, for_s=2.0, net_m=0.2)  # type: ignore[arg-type]
+    assert vehicle.t == pytest.approx(2.0, abs=0.15)
+    # The instantaneous-speed test (GPS's) never calls it still.
+    with pytest.raises(GroundStationError, match="did not come to rest"):
+        Flight.settle(vehicle, speed_m_s=0.1, for_s=2.0)  # type: ignore[arg-type]
