@@ -55,20 +55,22 @@ class GuidanceConfig(BaseModel):
         "of it (0 = at once, the paper).",
     )
     frontal_slowdown: float = Field(
-        0.5,
+        0.3,
         ge=0,
         le=1,
         description="Forward speed falls by this fraction of the cruise speed as the frontal "
         "weight σ_eta rises to 1: speed = cruise·(1 - frontal_slowdown·σ_eta) (0 = the paper's "
-        "constant cruise). With eta_per_speed, on PX4's model over 160 seeds per map, 0.5 "
-        "took the L and the T from 68 / 67 to 79 / 80 % (docs/tuning.md).",
+        "constant cruise). On PX4's model over 160 seeds per map, 0.3 took the L and the T "
+        "from 68 / 67 to 74 / 77 % and the ramp from 88 to 95 % (docs/tuning.md).",
     )
     eta_per_speed: bool = Field(
-        True,
+        False,
         description="The EOF the weights and the frontal term use is scaled by cruise / "
         "measured forward speed (the latter at least half the cruise): the EOF is speed over "
         "distance, so a vehicle that slows (frontal_slowdown, the start ramp) still sees the "
-        "wall as near as it is (off = the paper's η).",
+        "wall as near as it is (off = the paper's η). With frontal_slowdown it is a loop of "
+        "gain above 1 (slower, a larger EOF, slower still): through the daemon a noisy EOF "
+        "latched the frontal turn on in open corridor (docs/realloop.md), so it stays off.",
     )
     lead_cross_gain: float = Field(
         3.0,

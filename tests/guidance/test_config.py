@@ -27,10 +27,10 @@ def test_defaults_are_the_values_tuned_against_px4s_model() -> None:
     cfg = GuidanceConfig()
     assert (cfg.eta_eta0_1_s, cfg.eta_wp0_1_s, cfg.k_eta, cfg.k_wp) == (0.35, 0.25, 20.0, 20.0)
     assert cfg.k_p_rl == 2.0
-    assert (cfg.frontal_latch, cfg.frontal_tie_fraction, cfg.frontal_slowdown) == (True, 0.2, 0.5)
+    assert (cfg.frontal_latch, cfg.frontal_tie_fraction, cfg.frontal_slowdown) == (True, 0.2, 0.3)
     assert (cfg.lead_cross_gain, cfg.lead_along_gain) == (3.0, 2.0)
     assert cfg.k_p_wp_h == 0.5
-    assert (cfg.k_center_m, cfg.max_center_step_m, cfg.eta_per_speed) == (1.0, 0.5, True)
+    assert (cfg.k_center_m, cfg.max_center_step_m, cfg.eta_per_speed) == (1.0, 0.5, False)
     assert cfg.k_p_eta == 1.5
     assert cfg.k_p_wp_psi == 0.1
     assert (cfg.track_hold, cfg.start_ramp_s, cfg.lead_max_m) == (True, 2.0, 0.5)
