@@ -200,7 +200,7 @@ class GuidanceConfig(BaseModel):
         le=1,
         description="Beyond the paper: the EOF that turns the vehicle (the weights of the yaw "
         "blend, the frontal turn and its trigger) is η_sum x (1 - d x a), a = |η_down - η_up| "
-        "/ (η_down + η_up) the vertical window's asymmetry of expansion. A wall ahead expands "
+        "/ (|η_down| + |η_up|) the vertical window's asymmetry of expansion. A wall ahead expands "
         "both halves alike (a = 0); a rising floor or a beam expands one (a -> 1), which the "
         "frontal climb answers, not a turn. The frontal climb keeps the whole η_sum "
         "(0 = off, the paper). On PX4's model (160 seeds per map, with the deadband 0.25) "

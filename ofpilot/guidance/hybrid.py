@@ -329,7 +329,9 @@ class Guidance:
 
         # Frontal avoidance, eqs 19-20 with the eq 32 compensator, on the EOF that turns:
         # η_sum less the share a floor or a beam ahead (one vertical half expanding) explains.
-        eta_v = flow.eta_up_1_s + flow.eta_down_1_s
+        # The asymmetry is in [0, 1] whatever the signs (a contracting half, as at an engage,
+        # reads as all asymmetry, never more); the EOF that turns is at most η_sum's size.
+        eta_v = abs(flow.eta_up_1_s) + abs(flow.eta_down_1_s)
         asym = abs(flow.eta_down_1_s - flow.eta_up_1_s) / eta_v if eta_v > 0.0 else 0.0
         if vertical_bare:
             asym = 0.0  # a bare vertical window's EOF is no signal

@@ -51,8 +51,8 @@ TERMS: dict[str, str] = {
     "vertical_balance_active": "1 when vertical balance is on and its window passes the gate.",
     # frontal avoidance, eqs 19-20, 32
     "e_eta_1_s": "e_eta = η_left - η_right, 1/s (positive: more expansion left, turn right).",
-    "eta_vertical_asymmetry": "|η_down - η_up| / (η_down + η_up) of the vertical window "
-    "(0 for a bare one).",
+    "eta_vertical_asymmetry": "|η_down - η_up| / (|η_down| + |η_up|) of the vertical window, "
+    "in [0, 1] (0 for a bare one).",
     "eta_turn_1_s": "The EOF that turns the vehicle: η_sum x (1 - "
     "guidance.frontal_vertical_discount x the asymmetry), 1/s.",
     "e_eta_ud_1_s": "e_eta,ud = η_down - η_up, 1/s (positive: more expansion below, climb).",

@@ -290,3 +290,32 @@ def test_vertical_discount_leaves_a_wall_ahead_alone() -> None:
 def test_vertical_discount_deadband(eta_up: float, eta_down: float, share: float) -> None:
     c = turn_and_climb(discount=1.0, deadband=0.25, eta_up=eta_up, eta_down=eta_down)
     assert c.terms["eta_turn_1_s"] == pytest.approx(share * c.terms["eta_sum_1_s"])
+
+
+@pytest.mark.parametrize(
+    ("eta_left", "eta_right", "eta_up", "eta_down"),
+    [
+        (-0.25, 0.17, 0.02, -0.3),  # an engage: the halves contract and expand at once
+        (-0.3, 0.2, -0.2, 0.21),  # η_up + η_down near zero
+        (0.6, 0.5, -0.4, -0.1),
+    ],
+)
+def test_vertical_discount_never_makes_the_eof_that_turns_larger(
+    eta_left: float, eta_right: float, eta_up: float, eta_down: float
+) -> None:
+    cfg = avoidance_only(
+        **PAPER_FRONTAL, vertical_balance=False, frontal_vertical_discount=1.0
+    )
+    c = command(
+        Guidance(cfg, []).step(
+            t_s=1.0,
+            samples=samples(
+                1.0, eta_left=eta_left, eta_right=eta_right, eta_up=eta_up, eta_down=eta_down
+            ),
+            vehicle=state(1.0),
+        )
+    )
+    assert 0.0 <= c.terms["eta_vertical_asymmetry"] <= 1.0
+    assert abs(c.terms["eta_turn_1_s"]) <= abs(c.terms["eta_sum_1_s"]) + 1e-12
+    if c.terms["eta_sum_1_s"] < cfg.eta_eta0_1_s:
+        assert c.terms["sigma_eta"] < 0.5  # no frontal turn from an EOF below the threshold
