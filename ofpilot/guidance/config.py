@@ -60,8 +60,7 @@ class GuidanceConfig(BaseModel):
         le=1,
         description="Forward speed falls by this fraction of the cruise speed as the frontal "
         "weight σ_eta rises to 1: speed = cruise·(1 - frontal_slowdown·σ_eta) (0 = the paper's "
-        "constant cruise). On PX4's model over 160 seeds per map, 0.3 took the L and the T "
-        "from 68 / 67 to 74 / 77 % and the ramp from 88 to 95 % (docs/tuning.md).",
+        "constant cruise). Measured with the vertical discount (docs/tuning.md).",
     )
     eta_per_speed: bool = Field(
         False,
@@ -203,8 +202,9 @@ class GuidanceConfig(BaseModel):
         "/ (|η_down| + |η_up|) the vertical window's asymmetry of expansion. A wall ahead expands "
         "both halves alike (a = 0); a rising floor or a beam expands one (a -> 1), which the "
         "frontal climb answers, not a turn. The frontal climb keeps the whole η_sum "
-        "(0 = off, the paper). On PX4's model (160 seeds per map, with the deadband 0.25) "
-        "the ramp went from 76 to 88 % and the complex map from 66 to 78 % (docs/tuning.md).",
+        "(0 = off, the paper). With frontal_slowdown 0.3, on PX4's model over 160 seeds per "
+        "map, the ramp went from 76.5 to 95.5 % and the complex map from 66.5 to 77 % "
+        "(docs/tuning.md).",
     )
     frontal_vertical_deadband: float = Field(
         0.25,
