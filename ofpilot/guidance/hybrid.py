@@ -366,11 +366,8 @@ class Guidance:
         e_eta_ud = flow.eta_down_1_s - flow.eta_up_1_s
         climb_frontal = 0.0
         if cfg.frontal_climb != "off" and not vertical_bare:  # a bare window's EOF is no signal
-            climb_sigma = (
-                weights.sigma_eta
-                if eta_turn == flow.eta_sum_1_s
-                else sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg).sigma_eta
-            )
+            # The climb reads the whole EOF ahead: a floor ahead is what it climbs over.
+            climb_sigma = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg).sigma_eta
             w = climb_sigma if cfg.frontal_climb == "weighted" else 1.0
             climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud
         yaw_blend = blend_yaw_rate_rad_s(
