@@ -440,7 +440,12 @@ class Flight:
         and a switch then engaged 0.3-0.7 m off the seeded pose (measured: 4 of 20 L and T
         flights engaged inside the walls' boundary), while its hover jitters at 0.1-0.3 m/s
         on a busy machine with no net motion. On GPS the hold's own wander (~0.5 m) sets the
-        looser test. A vehicle that settles elsewhere is sent back."""
+        looser test. A vehicle that settles elsewhere is sent back. The fake starts on the
+        pose, and its report carries the estimate error it models: it is only let settle."""
+        if self.spec.autopilot == "fake":
+            # It starts on the pose; what it reports carries its modelled estimate error.
+            self.settle(gcs)
+            return
         tight = self.spec.pose == "truth"
         near_m = 0.3 if tight else 0.4
         for _ in range(3):

@@ -346,3 +346,20 @@ def test_a_jittering_hover_with_no_net_motion_is_still_on_relayed_truth(
     # The instantaneous-speed test (GPS's) never calls it still.
     with pytest.raises(GroundStationError, match="did not come to rest"):
         Flight.settle(vehicle, speed_m_s=0.1, for_s=2.0)  # type: ignore[arg-type]
+
+
+def test_the_fake_is_only_let_settle_its_report_carries_its_estimate_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ofpilot.sitl.flight as flight_module
+
+    flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="fake"), tmp_path)
+    start = (-0.8, -0.4, -1.5, 0.0)
+    vehicle = _DriftingVehicle(start[:2])
+    vehicle.returned_at = 0.0  # still, and reported 0.6 m east of its true start
+    vehicle.start = (start[0], start[1] + 0.6)
+    vehicle._update()
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    monkeypatch.setattr(flight, "fly_to_start", lambda *a: pytest.fail("the fake was flown"))
+    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    assert vehicle.t == pytest.approx(1.1, abs=0.15)
