@@ -19,6 +19,8 @@ from ofpilot.guidance.law import (
     limit_climb_rate_m_s,
     sigmoid_weights,
     turn_direction,
+    turning_eta_1_s,
+    vertical_asymmetry,
     vertical_balance_m_s,
     waypoint_climb_rate_m_s,
     waypoint_yaw_rate_rad_s,
@@ -327,18 +329,14 @@ class Guidance:
             bearing = distance = e_psi = e_h = e_psi_dot = e_h_dot = 0.0
             yaw_waypoint = climb_waypoint = 0.0
 
-        # Frontal avoidance, eqs 19-20 with the eq 32 compensator, on the EOF that turns:
-        # η_sum less the share a floor or a beam ahead (one vertical half expanding) explains.
-        # The asymmetry is in [0, 1] whatever the signs (a contracting half, as at an engage,
-        # reads as all asymmetry, never more); the EOF that turns is at most η_sum's size.
-        eta_v = abs(flow.eta_up_1_s) + abs(flow.eta_down_1_s)
-        asym = abs(flow.eta_down_1_s - flow.eta_up_1_s) / eta_v if eta_v > 0.0 else 0.0
-        if vertical_bare:
-            asym = 0.0  # a bare vertical window's EOF is no signal
-        a0 = cfg.frontal_vertical_deadband
-        eta_turn = flow.eta_sum_1_s * (
-            1.0 - cfg.frontal_vertical_discount * max(0.0, asym - a0) / (1.0 - a0)
+        # Frontal avoidance, eqs 19-20 with the eq 32 compensator, on the EOF that turns
+        # (a bare vertical window's EOF is no signal: no asymmetry).
+        asym = (
+            0.0
+            if vertical_bare
+            else vertical_asymmetry(eta_up_1_s=flow.eta_up_1_s, eta_down_1_s=flow.eta_down_1_s)
         )
+        eta_turn = turning_eta_1_s(eta_sum_1_s=flow.eta_sum_1_s, asymmetry=asym, config=cfg)
         e_eta = flow.eta_left_1_s - flow.eta_right_1_s
         engaged = eta_turn >= cfg.eta_eta0_1_s
         latched = cfg.frontal_latch and engaged and self._frontal_engaged

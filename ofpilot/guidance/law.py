@@ -119,6 +119,23 @@ def turn_direction(*, e_eta_1_s: float, previous: int | None, config: GuidanceCo
     return 1 if config.default_turn == "right" else -1
 
 
+def vertical_asymmetry(*, eta_up_1_s: float, eta_down_1_s: float) -> float:
+    """|η_down - η_up| / (|η_down| + |η_up|) of the vertical window, in [0, 1] whatever the
+    signs (a contracting half, as at an engage, reads as all asymmetry, never more); 0 when
+    both halves read 0."""
+    eta_v = abs(eta_up_1_s) + abs(eta_down_1_s)
+    return abs(eta_down_1_s - eta_up_1_s) / eta_v if eta_v > 0.0 else 0.0
+
+
+def turning_eta_1_s(*, eta_sum_1_s: float, asymmetry: float, config: GuidanceConfig) -> float:
+    """The EOF that turns the vehicle, 1/s: η_sum less the share that one expanding vertical
+    half explains (a floor or a beam ahead, which the frontal climb answers),
+    η_sum × (1 - d × max(0, a - a0) / (1 - a0)). Never larger than η_sum in size."""
+    a0 = config.frontal_vertical_deadband
+    excess = max(0.0, asymmetry - a0) / (1.0 - a0)
+    return eta_sum_1_s * (1.0 - config.frontal_vertical_discount * excess)
+
+
 @dataclass(frozen=True, slots=True)
 class FrontalTerm:
     """The frontal avoidance yaw rate (eq 19, with eq 32 when switched on), rad/s."""

@@ -225,8 +225,9 @@ class Px4Process(AutopilotProcess):
         so ones that need a reboot work); set before ``start``."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
-        if not 0 <= self.instance <= PX4_MAX_INSTANCE:
-            raise AutopilotUnavailable(px4_instance_problem(self.instance, self.instance))
+        problem = px4_instance_problem(self.instance, self.instance)
+        if problem:
+            raise AutopilotUnavailable(problem)
         root = px4_dir()
         build = root / "build" / "px4_sitl_default"
         n = self.instance

@@ -32,6 +32,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -408,7 +409,7 @@ class Flight:
         coasting from its takeoff or reposition (the law starts as the simulator starts, at
         rest)."""
         still_since: float | None = None
-        track: list[tuple[float, float, float, float]] = []
+        track: deque[tuple[float, float, float, float]] = deque()
         end = time.monotonic() + 30.0
         while True:
             gcs.poll(0.1)
@@ -417,7 +418,7 @@ class Flight:
             if net_m is not None:
                 track.append((now, p.north_m, p.east_m, p.down_m))
                 while len(track) > 1 and track[1][0] <= now - for_s:
-                    track.pop(0)
+                    track.popleft()
                 t0, n0, e0, d0 = track[0]
                 moved = math.dist((n0, e0, d0), (p.north_m, p.east_m, p.down_m))
                 if now - t0 >= for_s and moved < net_m:
@@ -431,9 +432,7 @@ class Flight:
             if now > end:
                 raise GroundStationError("the vehicle did not come to rest within 30 s")
 
-    def settle_at_start(
-        self, gcs: GroundStation, pose: tuple[float, float, float, float]
-    ) -> None:
+    def settle_at_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
         """Still, and at the start pose, before the switch. On relayed truth the vehicle must
         have moved less than 0.2 m over 2 s and be within 0.3 m of the start: PX4's
         reposition overshoots at 0.3 m/s for a few seconds after it first reads as arrived,

@@ -232,11 +232,17 @@ def test_frontal_climb_ignores_a_bare_vertical_window() -> None:
 
 
 def turn_and_climb(
-    *, discount: float, deadband: float = 0.0, eta_up: float, eta_down: float
+    *,
+    discount: float,
+    deadband: float = 0.0,
+    eta_up: float,
+    eta_down: float,
+    eta_left: float = 0.9,
+    eta_right: float = 0.7,
 ) -> Command:
-    """One tick 1 s after a quiet one, with a high EOF ahead, more of it on the left
-    (η_left 0.9, η_right 0.7: turn right) and the vertical window's halves at ``eta_up`` /
-    ``eta_down``."""
+    """One tick with the horizontal halves at ``eta_left`` / ``eta_right`` (by default a
+    high EOF ahead, more of it on the left: turn right) and the vertical window's halves at
+    ``eta_up`` / ``eta_down``."""
     cfg = avoidance_only(
         **PAPER_FRONTAL,
         frontal_climb="weighted",
@@ -248,7 +254,9 @@ def turn_and_climb(
     return command(
         g.step(
             t_s=1.0,
-            samples=samples(1.0, eta_left=0.9, eta_right=0.7, eta_up=eta_up, eta_down=eta_down),
+            samples=samples(
+                1.0, eta_left=eta_left, eta_right=eta_right, eta_up=eta_up, eta_down=eta_down
+            ),
             vehicle=state(1.0),
         )
     )
@@ -303,19 +311,10 @@ def test_vertical_discount_deadband(eta_up: float, eta_down: float, share: float
 def test_vertical_discount_never_makes_the_eof_that_turns_larger(
     eta_left: float, eta_right: float, eta_up: float, eta_down: float
 ) -> None:
-    cfg = avoidance_only(
-        **PAPER_FRONTAL, vertical_balance=False, frontal_vertical_discount=1.0
-    )
-    c = command(
-        Guidance(cfg, []).step(
-            t_s=1.0,
-            samples=samples(
-                1.0, eta_left=eta_left, eta_right=eta_right, eta_up=eta_up, eta_down=eta_down
-            ),
-            vehicle=state(1.0),
-        )
+    c = turn_and_climb(
+        discount=1.0, eta_left=eta_left, eta_right=eta_right, eta_up=eta_up, eta_down=eta_down
     )
     assert 0.0 <= c.terms["eta_vertical_asymmetry"] <= 1.0
     assert abs(c.terms["eta_turn_1_s"]) <= abs(c.terms["eta_sum_1_s"]) + 1e-12
-    if c.terms["eta_sum_1_s"] < cfg.eta_eta0_1_s:
+    if c.terms["eta_sum_1_s"] < avoidance_only().eta_eta0_1_s:
         assert c.terms["sigma_eta"] < 0.5  # no frontal turn from an EOF below the threshold
