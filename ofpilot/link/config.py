@@ -102,6 +102,15 @@ class LinkConfig(BaseModel):
     stream_gap_s: float = Field(
         0.5, gt=0, description="A pause longer than this, s, in our own stream restarts it."
     )
+    hold_leash_m: float = Field(
+        0.3,
+        ge=0,
+        description="Outside OFFBOARD/GUIDED the hold-here point stays put while the vehicle "
+        "is within this distance, m (and 0.2 rad of its heading), and moves to the vehicle "
+        "beyond it. The autopilot switches before ofpilot hears of it (up to a heartbeat "
+        "period): a point that followed the estimate every tick kept a drifting vehicle "
+        "drifting that long. 0: follow the vehicle every tick.",
+    )
     heartbeat_rate_hz: float = Field(1.0, gt=0, description="Companion heartbeat rate, Hz.")
     system_id: int = Field(1, ge=1, le=255, description="Our MAVLink system id.")
     component_id: int = Field(

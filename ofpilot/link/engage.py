@@ -123,6 +123,12 @@ class EngageSettings:
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
+    hold_leash_m: float = 0.3
+    """Outside the offboard mode the hold-here point stays put while the vehicle is within
+    this distance, m (and ``HOLD_LEASH_YAW_RAD`` of its heading), and moves to the vehicle
+    beyond it. The autopilot switches before ofpilot hears of it (up to a heartbeat period):
+    a point that followed the estimate every tick would keep a drifting vehicle drifting
+    for that long. 0: follow the vehicle every tick."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +139,9 @@ class _Excursion:
     time_s: float
     evidence: str  # "intended_<offboard mode>", "system_status_critical" or "unrequested"
 
+
+HOLD_LEASH_YAW_RAD = 0.2
+"""The heading half of the hold-here leash (``EngageSettings.hold_leash_m``), rad."""
 
 Refusal = tuple[str, str]  # (reason code, message for the operator)
 
@@ -238,7 +247,7 @@ class EngageMachine:
         self._observe_excursion(status, left_offboard)
         events: list[EngageEvent] = []
         if left_offboard or (not status.armed):
-            self._hold_point = None  # outside the offboard mode hold-here follows the vehicle
+            self._hold_point = None  # re-anchored at the vehicle on the next tick
         if not (self.in_offboard and self.armed):
             self._refusal_said = False
         if self.state == "engaged" and not (self.in_offboard and self.armed):
@@ -657,12 +666,22 @@ class EngageMachine:
         if not self._hold_wanted():
             return None, events
         # Not engaged: hold-here. In the offboard mode (e.g. PX4 re-entered it by itself) the
-        # hold point is frozen so the vehicle stays put; elsewhere it follows the vehicle, so
-        # a switch into the offboard mode holds wherever the vehicle is then.
+        # hold point is frozen so the vehicle stays put; elsewhere it follows the vehicle on a
+        # leash, so a switch into the offboard mode holds near wherever the vehicle is then,
+        # still while ofpilot has not heard of the switch yet.
         freeze = (self.in_offboard and self.armed) or bool(self.faults)
-        if not freeze:
+        if not freeze and not self._within_leash():
             self._hold_point = None
-        return self._hold(now, freeze=freeze), events
+        return self._hold(now, freeze=True), events
+
+    def _within_leash(self) -> bool:
+        """Whether the vehicle is within the hold-here leash of the current hold point."""
+        hp, p = self._hold_point, self.pose
+        if hp is None or p is None or self.settings.hold_leash_m <= 0:
+            return False
+        dist = math.dist((hp.north_m, hp.east_m, hp.down_m), (p.north_m, p.east_m, p.down_m))
+        dyaw = math.remainder(p.yaw_rad - hp.yaw_rad, math.tau)
+        return dist <= self.settings.hold_leash_m and abs(dyaw) <= HOLD_LEASH_YAW_RAD
 
     def _hold_wanted(self) -> bool:
         """Whether a hold-here target may go out now that guidance is not engaged."""

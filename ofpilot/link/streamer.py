@@ -57,6 +57,7 @@ def engage_settings(
         telemetry_timeout_s=config.telemetry_timeout_s,
         engage_min_stream_s=config.engage_min_stream_s,
         stream_gap_s=config.stream_gap_s,
+        hold_leash_m=config.hold_leash_m,
     )
 
 

@@ -383,12 +383,69 @@ def test_takeover_stops_guidance_and_holds_here() -> None:
     m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
     events = m.on_mode(ModeStatus(2.2, "POSCTL", True))
     assert [e.name for e in events] == ["takeover"]
-    for t, n in ((2.25, 0.4), (2.3, 0.5)):
+    # Hold-here starts where the vehicle is, stays there within the leash (0.3 m), and
+    # moves to the vehicle beyond it.
+    for t, n, held in ((2.25, 0.4, 0.4), (2.3, 0.5, 0.4), (2.35, 0.7, 0.4), (2.4, 0.75, 0.75)):
         m.on_pose(pose(t, n=n))
         sp, _ = m.tick(time_s=t)
         assert sp is not None
         assert sp.kind == "hold"
-        assert sp.north_m == n  # hold-here follows the vehicle outside OFFBOARD
+        assert sp.north_m == held
+        assert sp.time_s == t
+
+
+def _hold_norths(m: EngageMachine, norths: list[float], *, t0: float = 2.0) -> list[float]:
+    """The hold-here north sent for each pose in ``norths`` (one per 20 Hz tick)."""
+    out = []
+    for k, n in enumerate(norths):
+        t = t0 + 0.05 * (k + 1)
+        m.on_pose(pose(t, n=n))
+        sp, _ = m.tick(time_s=t)
+        assert sp is not None
+        assert sp.kind == "hold"
+        out.append(sp.north_m)
+    return out
+
+
+def test_hold_here_before_the_switch_does_not_chase_a_drifting_vehicle() -> None:
+    # PX4 switches to OFFBOARD before ofpilot hears of it: the target it then flies to must
+    # not move with a vehicle that drifts at 0.4 m/s.
+    drift = [0.02 * k for k in range(1, 21)]  # 1 s at 0.4 m/s
+    leashed = _hold_norths(machine(), drift)
+    assert max(abs(h - n) for h, n in zip(leashed, drift, strict=True)) <= 0.3 + 1e-9
+    assert len(set(leashed)) <= 3  # re-anchored at most twice in 0.4 m
+    following = _hold_norths(machine(hold_leash_m=0.0), drift)
+    assert following == drift
+
+
+def test_hold_here_leash_covers_heading_and_height() -> None:
+    m = machine()
+    ready(m)
+    m.on_pose(pose(2.05, n=1.0, d=-2.0, yaw=0.0))
+    first, _ = m.tick(time_s=2.05)
+    m.on_pose(pose(2.1, n=1.0, d=-2.25, yaw=0.15))  # inside both halves of the leash
+    sp, _ = m.tick(time_s=2.1)
+    assert first is not None
+    assert sp is not None
+    assert (sp.down_m, sp.yaw_rad) == (first.down_m, first.yaw_rad) == (-2.0, 0.0)
+    m.on_pose(pose(2.15, n=1.0, d=-2.25, yaw=0.25))  # turned beyond 0.2 rad
+    sp, _ = m.tick(time_s=2.15)
+    assert sp is not None
+    assert (sp.down_m, sp.yaw_rad) == (-2.25, 0.25)
+    m.on_pose(pose(2.2, n=1.0, d=-2.6, yaw=0.25))  # climbed 0.35 m
+    sp, _ = m.tick(time_s=2.2)
+    assert sp is not None
+    assert sp.down_m == -2.6
+
+
+def test_engage_after_the_leash_starts_from_the_pose_not_the_hold_point() -> None:
+    m = machine()
+    ready(m)
+    _hold_norths(m, [0.1, 0.2, 0.3])
+    m.on_pose(pose(2.2, n=0.35))
+    engage(m, t=2.2)
+    assert m.origin is not None
+    assert m.origin.north_m == 0.35
 
 
 def test_takeover_without_hold_switch_sends_nothing() -> None:

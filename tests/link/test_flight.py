@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.link import SetpointStreamer, open_link
+from ofpilot.link.config import LinkConfig
 from ofpilot.link.engage import EngageEvent
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import VehicleParams
@@ -121,9 +122,11 @@ async def test_engage_fly_square_and_takeover(personality: str, backend: str) ->
             assert wire_after
         assert all(s.kind == "hold" for s in after)
         # On the wire: once the fake's heartbeat has told the link, nothing but hold-here, i.e.
-        # the vehicle's own position, never the 3 m target guidance was flying to.
+        # the vehicle's own position (within the hold-here leash, plus the pose's age), never
+        # the 3 m target guidance was flying to.
+        near = LinkConfig().hold_leash_m + 0.2
         for s in wire_after:
-            assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < 0.2
+            assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < near
             assert s.north_m - origin[0] < 2.0
         assert ap.heartbeats_from_companion > 0
     finally:
@@ -149,8 +152,9 @@ async def test_mavsdk_without_hold_after_takeover_repeats_no_guidance_target() -
         t_told = min(t for t, mode, _ in ap.heartbeat_log if t >= t_switch and mode == "POSCTL")
         wire_after = [s for s in ap.setpoints if t_told + 0.1 < s.time_s]
         assert wire_after, "MAVSDK keeps sending after the takeover (its own re-send)"
+        near = cfg.hold_leash_m + 0.2  # the hold-here leash, plus the pose's age
         for s in wire_after:
-            assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < 0.2
-            assert abs(s.down_m - s.vehicle_down_m) < 0.2
+            assert math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < near
+            assert abs(s.down_m - s.vehicle_down_m) < near
     finally:
         await ap.__aexit__(None, None, None)
