@@ -26,6 +26,16 @@ from typing import IO, Literal
 
 AutopilotName = Literal["fake", "px4", "ardupilot"]
 
+AUTOPILOT_NICE = -10
+"""The scheduling priority (nice) every autopilot process starts at. On a vehicle the autopilot
+has a flight controller of its own; here it shares a small machine with the daemons it is
+flown by, and a starved PX4 SIH runs its clock slow and then catches up, its estimate falling
+0.4-0.9 m behind its own truth (measured: docs/realloop.md). Given the CPU first, it is load
+on the companion's side that the flights measure. Where raising the priority is not
+permitted (not root, no CAP_SYS_NICE) ``nice`` says so in the autopilot's log and the
+process runs at the normal priority; ``autopilot_clock_slow_s`` in the table shows what that
+cost."""
+
 PX4_SIH_AUTOSTART = 10040
 """SYS_AUTOSTART of PX4's SIH quadrotor airframe (``sihsim_quadx``)."""
 
@@ -115,7 +125,7 @@ class AutopilotProcess:
     def _spawn(self, argv: list[str], *, cwd: Path, env: dict[str, str] | None = None) -> None:
         self._log = (self.workdir / f"{self.name}.log").open("wb")
         self.proc = subprocess.Popen(
-            argv,
+            ["nice", "-n", str(AUTOPILOT_NICE), *argv],
             cwd=cwd,
             env=env,
             stdin=subprocess.DEVNULL,

@@ -46,7 +46,7 @@ from ofpilot.sim.table import RunSummary
 from ofpilot.sim.world import World, load_world
 from ofpilot.sitl.autopilots import AutopilotName, AutopilotProcess, Ports, Px4Process, make
 from ofpilot.sitl.ground import GroundStation, GroundStationError
-from ofpilot.sitl.judge import Judge
+from ofpilot.sitl.judge import Judge, clock_slow_s
 
 log = structlog.get_logger("ofpilot.sitl")
 
@@ -111,6 +111,9 @@ class FlightResult:
     autopilot: str
     holds: dict[str, int] = field(default_factory=dict)
     stream_jitter_p99_ms: float = math.nan
+    autopilot_clock_slow_s: float = 0.0
+    """Wall seconds of the flight (from the engage) in which the autopilot's clock, as the
+    ground station heard it, ran below 0.8 × wall time (``judge.clock_slow_s``)."""
     engage_altitude_m: float = math.nan
     daemon_rc: int | None = None
     error: str | None = None
@@ -224,6 +227,8 @@ class Flight:
         self.workdir = workdir
         self.world = load_world(spec.world)
         self.judge = Judge(self.world)
+        self.autopilot_clock: list[tuple[float, float]] = []
+        """(heard at s, the autopilot's boot time s) from the engage on (``watch``)."""
         self.autopilot: AutopilotProcess = make(
             spec.autopilot, spec.instance, workdir, world=spec.world
         )
@@ -525,9 +530,13 @@ class Flight:
             gcs.on_truth = judge
         else:
             gcs.on_pose = judge
+        heard = gcs.pose.time_s
         while self.judge.status == "flying":
             gcs.poll(0.1)
             now = time.monotonic()
+            if gcs.pose.time_s != heard and math.isfinite(gcs.pose.boot_s):
+                heard = gcs.pose.time_s
+                self.autopilot_clock.append((heard, gcs.pose.boot_s))
             if now - self.engaged_s > limit:
                 self.judge.time_out(now)
             elif by_truth and not gcs.truth_fresh():
@@ -632,6 +641,7 @@ def fly(spec: FlightSpec) -> FlightResult:
         spec.autopilot,
         holds=holds,
         stream_jitter_p99_ms=jitter,
+        autopilot_clock_slow_s=clock_slow_s(f.autopilot_clock),
         engage_altitude_m=f.engage_altitude_m,
         daemon_rc=rc,
         error=error,

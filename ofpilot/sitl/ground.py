@@ -48,6 +48,8 @@ class Pose:
     ve_m_s: float = math.nan
     vd_m_s: float = math.nan
     yaw_rad: float = math.nan
+    boot_s: float = math.nan
+    """The autopilot's own clock at that position (LOCAL_POSITION_NED ``time_boot_ms``), s."""
 
 
 class GroundStation:
@@ -137,6 +139,7 @@ class GroundStation:
             p = self.pose
             p.time_s, p.north_m, p.east_m, p.down_m = now, msg.x, msg.y, msg.z
             p.vn_m_s, p.ve_m_s, p.vd_m_s = msg.vx, msg.vy, msg.vz
+            p.boot_s = msg.time_boot_ms * 1e-3
             if self.on_pose is not None:
                 self.on_pose(p)
         elif mtype == "ATTITUDE":

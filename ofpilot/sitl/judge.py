@@ -81,3 +81,23 @@ class Judge:
     def trajectory(self) -> list[tuple[float, float, float, float, float]]:
         """(t_s, north_m, east_m, down_m, yaw_rad) of every judged pose."""
         return list(self._trajectory)
+
+
+def clock_slow_s(
+    samples: list[tuple[float, float]], *, window_s: float = 0.5, min_rate: float = 0.8
+) -> float:
+    """Wall seconds in which the autopilot's clock ran slow: ``samples`` are (wall time s, the
+    autopilot's boot time s) pairs as heard; over consecutive ``window_s`` windows of wall
+    time, the total length of those in which the autopilot's clock advanced less than
+    ``min_rate`` × the window (a starved simulator, or a ground station that heard it late).
+    Fewer than two samples: 0."""
+    if len(samples) < 2:
+        return 0.0
+    a = np.array(samples, dtype=float)
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    wall, boot = a[:, 0], a[:, 1]
+    edges = np.arange(wall[0], wall[-1], window_s)
+    if edges.size < 2:
+        return 0.0
+    advanced = np.diff(np.interp(edges, wall, boot))
+    return float(window_s * np.count_nonzero(advanced < min_rate * window_s))

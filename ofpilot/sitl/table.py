@@ -49,6 +49,8 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
         holds=holds,
         stream_jitter_p99_ms_mean=statistics.fmean(jitter) if jitter else math.nan,
         stream_jitter_p99_ms_max=max(jitter) if jitter else math.nan,
+        autopilot_clock_slow_flights=sum(r.autopilot_clock_slow_s > 0 for r in results),
+        autopilot_clock_slow_s_max=max((r.autopilot_clock_slow_s for r in results), default=0.0),
         errors=[f"seed {r.summary.seed}: {r.error}" for r in results if r.error],
         engage_altitude_mean_m=statistics.fmean(
             r.engage_altitude_m for r in results if math.isfinite(r.engage_altitude_m)
@@ -168,6 +170,8 @@ def format_real_table(table: dict[str, Any]) -> str:
     row("engage altitude [m]", lambda m: f"{m['engage_altitude_mean_m']:.2f}")
     row("stream jitter p99 [ms] mean", lambda m: f"{m['stream_jitter_p99_ms_mean']:.1f}")
     row("stream jitter p99 [ms] max", lambda m: f"{m['stream_jitter_p99_ms_max']:.1f}")
+    row("autopilot clock slow: flights", lambda m: str(m["autopilot_clock_slow_flights"]))
+    row("autopilot clock slow [s] max", lambda m: f"{m['autopilot_clock_slow_s_max']:.1f}")
     reasons = sorted({k for m in maps.values() for k in m["holds"]})
     for reason in reasons:
 

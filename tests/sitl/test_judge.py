@@ -8,7 +8,7 @@ import math
 from ofpilot.sim.table import RunSummary
 from ofpilot.sim.world import load_world
 from ofpilot.sitl.flight import FlightResult
-from ofpilot.sitl.judge import Judge
+from ofpilot.sitl.judge import Judge, clock_slow_s
 from ofpilot.sitl.table import real_map_stats
 
 
@@ -60,6 +60,29 @@ def test_flights_not_flown_count_as_failures_but_not_in_the_distances() -> None:
     assert m["min_distance_mean_m"] == pytest_approx(0.6)
     assert m["statuses"]["error"] == 1
     assert m["errors"] == ["seed 0: could not"]
+
+
+def test_a_slow_autopilot_clock_is_counted_in_wall_seconds() -> None:
+    # 10 s heard at 20 Hz; from 4 s to 6.2 s the autopilot's clock ran at half speed, then
+    # caught up at once (that window is not slow).
+    samples = []
+    for k in range(201):
+        t = 0.05 * k
+        boot = 100.0 + (t if t < 4.0 else 4.0 + 0.5 * (t - 4.0) if t < 6.2 else t)
+        samples.append((t, boot))
+    assert clock_slow_s(samples) == pytest_approx(2.0)  # four 0.5 s windows
+    assert clock_slow_s(samples, min_rate=0.4) == 0.0
+    steady = [(0.05 * k, 7.0 + 0.05 * k) for k in range(201)]
+    assert clock_slow_s(steady) == 0.0
+    assert clock_slow_s(steady[:1]) == 0.0
+
+
+def test_the_table_counts_flights_with_a_slow_autopilot_clock() -> None:
+    slow = _result("collision", 0.4)
+    slow.autopilot_clock_slow_s = 1.5
+    m = real_map_stats([_result("goal", 0.8), slow])
+    assert m["autopilot_clock_slow_flights"] == 1
+    assert m["autopilot_clock_slow_s_max"] == 1.5
 
 
 def pytest_approx(x: float) -> object:
