@@ -93,7 +93,8 @@ class EngageSettings:
     link_repeats_setpoint: bool = False
     """The link re-sends the last setpoint by itself (MAVSDK): after a takeover without
     ``hold_after_takeover`` the last target on it must still be hold-here, kept at the
-    vehicle's current position, because the link cannot fall silent."""
+    vehicle's current position (within ``hold_leash_m``), because the link cannot fall
+    silent."""
     engage_on_liftoff: bool = False
     """ArduPilot only: a lift-off in GUIDED engages -- the operator switched to GUIDED on the
     ground and the takeoff is the operator's command -- if this process saw that switch
