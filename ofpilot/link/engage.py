@@ -50,7 +50,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from ofpilot.guidance import project_setpoint
+from ofpilot.guidance import project_setpoint, wrap_angle_rad
 from ofpilot.link.types import LandedStatus, ModeStatus
 from ofpilot.messages import Command, Hold, Setpoint, VehicleState
 
@@ -681,7 +681,7 @@ class EngageMachine:
         if hp is None or p is None or self.settings.hold_leash_m <= 0:
             return False
         dist = math.dist((hp.north_m, hp.east_m, hp.down_m), (p.north_m, p.east_m, p.down_m))
-        dyaw = math.remainder(p.yaw_rad - hp.yaw_rad, math.tau)
+        dyaw = wrap_angle_rad(p.yaw_rad - hp.yaw_rad)
         return dist <= self.settings.hold_leash_m and abs(dyaw) <= HOLD_LEASH_YAW_RAD
 
     def _hold_wanted(self) -> bool:

@@ -110,6 +110,10 @@ class AutopilotProcess:
     """Whether it sends its simulator's ground truth over MAVLink (HIL_STATE_QUATERNION: PX4
     SIH's, and the fake's, built as SIH builds it). ArduCopter SITL's SIMSTATE carries no
     velocity and is not used."""
+    starts_on_pose = False
+    """Whether it starts on the flight's start pose, answering no reposition (the fake, whose
+    report also carries its modelled estimate error): the ground station only lets it
+    settle, and never flies it there."""
 
     def __init__(
         self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
@@ -164,6 +168,7 @@ class FakeProcess(AutopilotProcess):
     renders the truth and the referee judges it, as against SIH and in ``sim table``."""
 
     ground_truth = True
+    starts_on_pose = True
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         n = self.instance

@@ -359,8 +359,8 @@ class Flight:
 
     def fly_to_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
         north, east, down, yaw = pose
-        if self.spec.autopilot == "fake":
-            return  # it started there
+        if self.autopilot.starts_on_pose:
+            return
         if gcs.kind == "px4":
             self._reposition_px4(gcs, north, east, down, yaw)
         else:
@@ -446,8 +446,7 @@ class Flight:
         on a busy machine with no net motion. On GPS the hold's own wander (~0.5 m) sets the
         looser test. A vehicle that settles elsewhere is sent back. The fake starts on the
         pose, and its report carries the estimate error it models: it is only let settle."""
-        if self.spec.autopilot == "fake":
-            # It starts on the pose; what it reports carries its modelled estimate error.
+        if self.autopilot.starts_on_pose:
             self.settle(gcs)
             return
         tight = self.spec.pose == "truth"
