@@ -110,14 +110,15 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
         received_at_takeover = len(ap.setpoints)
         await asyncio.sleep(1.5)
         assert daemon.streamer.sent_counts["guidance"] == guidance_sent
-        # What reached the autopilot after takeover: only hold-here, the vehicle's own position
-        # (a guidance setpoint leads the vehicle by about a metre).
+        # What reached the autopilot after takeover: only hold-here, within the hold-here leash
+        # of the vehicle's own position plus the pose's age (a guidance setpoint leads the
+        # vehicle by about a metre).
         after = ap.setpoints[received_at_takeover:]
         assert len(after) > 10, "hold-here keeps streaming after takeover"
         lead = [
             math.dist((a.north_m, a.east_m), (a.vehicle_north_m, a.vehicle_east_m)) for a in after
         ]
-        assert max(lead) < 0.2
+        assert max(lead) < config.link.hold_leash_m + 0.2
         stop.set()
         assert await asyncio.wait_for(task, 10) == 0
     recorder.close()
