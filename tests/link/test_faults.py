@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from ofpilot.link import LinkError, SetpointStreamer, open_link
+from ofpilot.link import LinkConfig, LinkError, SetpointStreamer, open_link
 from ofpilot.link.transport import make_transport
 from ofpilot.link.url import parse_url
 from ofpilot.messages import Setpoint
@@ -21,7 +21,11 @@ FAST = VehicleParams(**FAST_VEHICLE)  # type: ignore[arg-type]
 FAR = Setpoint(0.0, 5.0, 0.0, 0.0, 0.0)  # guidance target far ahead (engage frame)
 
 
-def near_vehicle(s: object, tol_m: float = 0.35) -> bool:
+# Hold-here lies within the hold-here leash of the vehicle, plus what it moves in a pose's age.
+NEAR_M = LinkConfig().hold_leash_m + 0.2
+
+
+def near_vehicle(s: object, tol_m: float = NEAR_M) -> bool:
     return math.hypot(s.north_m - s.vehicle_north_m, s.east_m - s.vehicle_east_m) < tol_m  # type: ignore[attr-defined]
 
 
