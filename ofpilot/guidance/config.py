@@ -106,6 +106,13 @@ class GuidanceConfig(BaseModel):
         "setpoint_leash_m of it -- an autopilot's hold error (PX4 SIH: ~0.3 m) then stays an "
         "error around the path instead of being added to it at every tick.",
     )
+    heading_leash_rad: float = Field(
+        0.0,
+        ge=0,
+        description="Eq 31's heading turns from the previous decided heading instead of the "
+        "measured one while the vehicle is within this of it, rad: an autopilot whose yaw lags "
+        "still turns at the decided rate (0 = off, the paper).",
+    )
     setpoint_leash_m: float = Field(
         2.5,
         gt=0,

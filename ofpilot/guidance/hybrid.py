@@ -388,6 +388,14 @@ class Guidance:
             if cfg.setpoint_anchor == "path"
             else None
         )
+        heading_from = None
+        last = self._last_setpoint
+        if (
+            cfg.heading_leash_rad > 0.0
+            and last is not None
+            and abs(wrap_angle_rad(last.yaw_rad - vehicle.yaw_rad)) <= cfg.heading_leash_rad
+        ):
+            heading_from = last.yaw_rad
         speed = cfg.cruise_speed_m_s * (1.0 - cfg.frontal_slowdown * weights.sigma_eta)
         if cfg.start_ramp_s > 0.0:
             # From rest (engage, after a hold) the speed rises over start_ramp_s: a full step
@@ -401,6 +409,7 @@ class Guidance:
             period_s=period,
             cruise_speed_m_s=speed,
             anchor=anchor,
+            heading_from_rad=heading_from,
         )
         center_m = 0.0
         m_sum = flow.m_left_rad_s + flow.m_right_rad_s

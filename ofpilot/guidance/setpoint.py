@@ -17,6 +17,7 @@ def guidance_setpoint(
     period_s: float,
     cruise_speed_m_s: float,
     anchor: Setpoint | None = None,
+    heading_from_rad: float | None = None,
 ) -> Setpoint:
     """Eqs 30-31: the setpoint one guidance period ahead of the current pose.
 
@@ -27,7 +28,8 @@ def guidance_setpoint(
     ``anchor`` (``guidance.setpoint_anchor = "path"``): start P_d from this point (the previous
     setpoint) instead of P_c; the heading still turns from the measured ψ_c.
     """
-    heading = vehicle.yaw_rad + yaw_rate_rad_s * period_s
+    start_yaw = vehicle.yaw_rad if heading_from_rad is None else heading_from_rad
+    heading = start_yaw + yaw_rate_rad_s * period_s
     step_m = cruise_speed_m_s * period_s
     start = anchor if anchor is not None else vehicle
     return Setpoint(

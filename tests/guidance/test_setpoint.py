@@ -169,3 +169,34 @@ def test_a_vehicle_off_the_path_is_steered_back_and_not_followed() -> None:
 
     assert second_setpoint_east("path") == pytest.approx(0.0, abs=1e-3)
     assert second_setpoint_east("pose") == pytest.approx(0.4, abs=1e-3)
+
+
+# -- guidance.heading_leash_rad --------------------------------------------------------------
+
+
+def test_heading_turns_from_the_previous_decided_heading_while_the_yaw_lags_within_the_leash() -> (
+    None
+):
+    # Two ticks asking for the same right turn (more flow on the left). The vehicle's yaw lags:
+    # at the second tick it has turned 0.1 rad of the first tick's step. With the heading leash
+    # the second heading is the first decided one plus a step; without it (the paper) the lag
+    # is lost, the step is taken from the measured yaw; beyond the leash, from the measured yaw.
+    def headings(leash_rad: float, lag_yaw: float) -> tuple[float, float, float]:
+        g = Guidance(avoidance_only(heading_leash_rad=leash_rad), [])
+        flows = {"m_left": 0.5, "m_right": 0.3}
+        first = g.step(t_s=1.0, samples=samples(1.0, **flows), vehicle=state(1.0))
+        second = g.step(
+            t_s=2.0, samples=samples(2.0, **flows), vehicle=state(2.0, north=1.0, yaw=lag_yaw)
+        )
+        assert isinstance(first, Command)
+        assert isinstance(second, Command)
+        assert second.yaw_rate_rad_s == pytest.approx(first.yaw_rate_rad_s)
+        return first.setpoint.yaw_rad, second.setpoint.yaw_rad, second.yaw_rate_rad_s
+
+    h1, h2, rate = headings(0.6, lag_yaw=0.1)
+    assert h1 > 0.2  # a right turn of more than the lagging 0.1 rad
+    assert h2 == pytest.approx(h1 + rate)
+    _, h2_paper, _ = headings(0.0, lag_yaw=0.1)
+    assert h2_paper == pytest.approx(0.1 + rate)
+    _, h2_far, _ = headings(0.05, lag_yaw=0.1)  # the lag exceeds this leash
+    assert h2_far == pytest.approx(0.1 + rate)
