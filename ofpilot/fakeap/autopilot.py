@@ -77,7 +77,7 @@ from ofpilot.link.modes import (
     px4_mode_name,
     px4_mode_of,
 )
-from ofpilot.link.truth import GlobalOrigin, global_from_local
+from ofpilot.link.truth import GlobalOrigin, global_from_local, local_ned_m
 from ofpilot.messages import Setpoint, quaternion_wxyz_from_euler
 from ofpilot.sim.vehicle import (
     PX4_SIH_NOISE,
@@ -127,6 +127,7 @@ _PX4_STREAM_INTERVALS_S = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: 2.0,  # PX4's 0.5 Hz default
     mavlink.MAVLINK_MSG_ID_TIMESYNC: 0.1,  # requests, 10 Hz on PX4's onboard link
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.02,  # 48 Hz in the recorded onboard link
 }
 _PX4_STATUS_PERIOD_S = 0.5
 """PX4 publishes vehicle_status at 2 Hz (and on every change); CURRENT_MODE follows it."""
@@ -755,6 +756,12 @@ class FakeAutopilot:
         elif mtype == "COMMAND_LONG":
             if msg.target_system in (0, 1) and msg.target_component in (0, 1):
                 self._on_command(msg, ep, src)
+        elif mtype == "COMMAND_INT":
+            if msg.target_system in (0, 1) and msg.target_component in (0, 1):
+                result = mavlink.MAV_RESULT_UNSUPPORTED
+                if msg.command == mavlink.MAV_CMD_DO_REPOSITION and self.personality == "px4":
+                    result = self._reposition(msg)
+                self._ack(ep, msg.command, result, src)
         elif mtype == "SET_MODE":
             if msg.target_system in (0, 1):
                 if self.personality == "px4":
@@ -846,8 +853,29 @@ class FakeAutopilot:
         )
 
     def _global_position(self, ms: int) -> Any:
-        """GLOBAL_POSITION_INT: 0, 0 until ArduPilot has an origin (as ArduCopter SITL)."""
+        """GLOBAL_POSITION_INT: PX4's from its estimate at the local frame's origin; 0, 0
+        until ArduPilot has an origin (as ArduCopter SITL)."""
         tr = self.truth
+        if self.personality == "px4":
+            est = self._estimated(tr)
+            x, y, z = self._reported_position(tr, self.now_s)
+            lat_deg, lon_deg, alt_m = global_from_local(
+                self._local_origin,
+                north_m=x + est.north_m - tr.north_m,
+                east_m=y + est.east_m - tr.east_m,
+                down_m=z,
+            )
+            return self._sender.global_position_int_encode(
+                ms,
+                round(lat_deg * 1e7),
+                round(lon_deg * 1e7),
+                round(alt_m * 1000.0),
+                round(-(z - self.ground_down_m) * 1000.0),
+                round(est.vn_m_s * 100),
+                round(est.ve_m_s * 100),
+                round(est.vd_m_s * 100),
+                round(math.degrees(wrap_pi(tr.yaw_rad)) % 360.0 * 100),
+            )
         lat = lon = 0
         alt_mm = 0
         if self.origin is not None:
@@ -977,6 +1005,37 @@ class FakeAutopilot:
             )
         else:
             self._ack(ep, cmd, mavlink.MAV_RESULT_UNSUPPORTED, src)
+
+    def _reposition(self, msg: Any) -> int:
+        """PX4 v1.16's MAV_CMD_DO_REPOSITION (COMMAND_INT, global frame, altitude AMSL), as its
+        commander and navigator take it: unsupported unless param2 is exactly
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE; then Hold (AUTO.LOITER), and -- armed only -- Hold
+        holds the point given, in the estimate's frame (a NaN altitude or yaw keeps the
+        current one)."""
+        if msg.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(msg.param2) or int(msg.param2) != (
+            mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        ):
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        self._set_mode("AUTO.LOITER", by="command")
+        if not self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED  # the navigator keeps no point while disarmed
+        tr = self.truth
+        err_n, err_e, bias = self._estimate_error_m(self.now_s)
+        north, east, down = local_ned_m(
+            self._local_origin,
+            lat_deg=msg.x / 1e7,
+            lon_deg=msg.y / 1e7,
+            alt_m=msg.z if math.isfinite(msg.z) else self._local_origin.alt_m - tr.down_m - bias,
+        )
+        yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else tr.yaw_rad
+        # The hold in the true frame, as an OFFBOARD target is (the estimate's error off).
+        self._hold_truth = replace(
+            tr, north_m=north - err_n, east_m=east - err_e, down_m=down - bias, yaw_rad=yaw
+        )
+        log.info("reposition", north_m=north, east_m=east, down_m=down, yaw_rad=yaw)
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _arm(self, arm: bool, *, force: bool) -> int:
         if not arm:

@@ -357,9 +357,13 @@ class Flight:
                 40.0,
             )
 
-    def fly_to_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
+    def fly_to_start(
+        self, gcs: GroundStation, pose: tuple[float, float, float, float], *, back: bool = False
+    ) -> None:
+        """To the start pose after the takeoff, or ``back`` to it from where the vehicle
+        settled (an autopilot that starts on the pose only goes back)."""
         north, east, down, yaw = pose
-        if self.autopilot.starts_on_pose:
+        if self.autopilot.starts_on_pose and not back:
             return
         if gcs.kind == "px4":
             self._reposition_px4(gcs, north, east, down, yaw)
@@ -445,21 +449,24 @@ class Flight:
         flights engaged inside the walls' boundary), while its hover jitters at 0.1-0.3 m/s
         on a busy machine with no net motion. On GPS the hold's own wander (~0.5 m) sets the
         looser test. A vehicle that settles elsewhere is sent back. The fake starts on the
-        pose, and its report carries the estimate error it models: it is only let settle."""
-        if self.autopilot.starts_on_pose:
-            self.settle(gcs)
-            return
-        tight = self.spec.pose == "truth"
+        pose, but its takeoff drifts as SIH's hover does (0.3-1 m, measured): it is held to the
+        tight test, its estimate being its truth within ~0.1 m."""
+        tight = self.spec.pose == "truth" or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
         for _ in range(3):
             if tight:
                 self.settle(gcs, for_s=2.0, net_m=0.2)
             else:
                 self.settle(gcs)
-            p = gcs.pose
-            if math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m:
-                return
-            self.fly_to_start(gcs, pose)
+            # The hold wanders (SIH: 0.25 m SD per axis, over seconds): a vehicle at rest
+            # near the start passes within the test soon; one that does not is sent back.
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end:
+                p = gcs.pose
+                if math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m:
+                    return
+                gcs.poll(0.1)
+            self.fly_to_start(gcs, pose, back=True)
         raise GroundStationError(f"the vehicle did not settle within {near_m:g} m of the start")
 
     def engage(self, gcs: GroundStation) -> None:

@@ -296,20 +296,25 @@ class _DriftingVehicle:
         self.pose = Pose(self.t, n0, e, -1.5, 0.0, ve, 0.0, 0.0)
 
 
-@pytest.mark.parametrize(("pose", "returns"), [("truth", 1), ("gps", 0)])
+@pytest.mark.parametrize(
+    ("autopilot", "pose", "returns"), [("px4", "truth", 1), ("px4", "gps", 0), ("fake", "gps", 1)]
+)
 def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
-    pose: str, returns: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    autopilot: str, pose: str, returns: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # The fake starts on its pose, but its takeoff drifts as SIH's hover does: it is held to
+    # the tight test of relayed truth and sent back too.
     import ofpilot.sitl.flight as flight_module
 
-    spec = FlightSpec(world="l-shape", seed=3, autopilot="px4", pose=pose)  # type: ignore[arg-type]
+    spec = FlightSpec(world="l-shape", seed=3, autopilot=autopilot, pose=pose)  # type: ignore[arg-type]
     flight = Flight(spec, tmp_path)
     start = (2.0, -0.8, -1.5, 0.0)
     vehicle = _DriftingVehicle(start[:2])
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
     flown: list[float] = []
 
-    def fly_to_start(gcs: Any, p: Any) -> None:
+    def fly_to_start(gcs: Any, p: Any, *, back: bool = False) -> None:
+        assert back, "only sent back from where it settled"
         flown.append(vehicle.t)
         vehicle.returned_at = vehicle.t
 
@@ -317,7 +322,7 @@ def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
     flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
     p = vehicle.pose
     off = math.hypot(p.north_m - start[0], p.east_m - start[1])
-    if pose == "truth":
+    if returns:
         # On relayed truth the overshoot is seen out: flown back, engaged on the start.
         assert len(flown) == returns
         assert off < 0.3
@@ -348,7 +353,7 @@ def test_a_jittering_hover_with_no_net_motion_is_still_on_relayed_truth(
         Flight.settle(vehicle, speed_m_s=0.1, for_s=2.0)  # type: ignore[arg-type]
 
 
-def test_the_fake_is_only_let_settle_its_report_carries_its_estimate_error(
+def test_the_fake_at_rest_near_its_start_is_not_flown(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import ofpilot.sitl.flight as flight_module
@@ -356,10 +361,10 @@ def test_the_fake_is_only_let_settle_its_report_carries_its_estimate_error(
     flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="fake"), tmp_path)
     start = (-0.8, -0.4, -1.5, 0.0)
     vehicle = _DriftingVehicle(start[:2])
-    vehicle.returned_at = 0.0  # still, and reported 0.6 m east of its true start
-    vehicle.start = (start[0], start[1] + 0.6)
+    vehicle.returned_at = 0.0  # still, 0.2 m east of its start: inside the tight test
+    vehicle.start = (start[0], start[1] + 0.2)
     vehicle._update()
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
-    monkeypatch.setattr(flight, "fly_to_start", lambda *a: pytest.fail("the fake was flown"))
+    monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: pytest.fail("the fake was flown"))
     flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
-    assert vehicle.t == pytest.approx(1.1, abs=0.15)
+    assert vehicle.t == pytest.approx(2.1, abs=0.15)  # the 2 s net-motion settle, then at once
