@@ -102,6 +102,14 @@ class LinkConfig(BaseModel):
     stream_gap_s: float = Field(
         0.5, gt=0, description="A pause longer than this, s, in our own stream restarts it."
     )
+    pose_jump_m: float = Field(
+        2.0,
+        ge=0,
+        description="A reported position farther than this from the previous one, m, beyond "
+        "what 20 m/s covers in the time between them, is a jump of the estimate (an estimator "
+        "reset, a new origin): a fault (guidance stops, hold-here at the new pose; only a "
+        "fresh operator engage resumes). 0: off.",
+    )
     hold_leash_m: float = Field(
         0.3,
         ge=0,

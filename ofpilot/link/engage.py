@@ -130,6 +130,11 @@ class EngageSettings:
     beyond it. The autopilot switches before ofpilot hears of it (up to a heartbeat period):
     a point that followed the estimate every tick would keep a drifting vehicle drifting
     for that long. 0: follow the vehicle every tick."""
+    pose_jump_m: float = 2.0
+    """A pose farther than this from the previous one, m, beyond what ``POSE_JUMP_SPEED_M_S``
+    covers in the time between them, is a jump of the estimate (an estimator reset, a new
+    origin): a fault -- guidance stops, hold-here at the new pose, and only a fresh operator
+    engage resumes. 0: off."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +148,10 @@ class _Excursion:
 
 HOLD_LEASH_YAW_RAD = 0.2
 """The heading half of the hold-here leash (``EngageSettings.hold_leash_m``), rad."""
+
+POSE_JUMP_SPEED_M_S = 20.0
+"""The fastest a small multirotor's pose may move between two reports, m/s: what the pose-jump
+test (``EngageSettings.pose_jump_m``) allows on top of its distance."""
 
 Refusal = tuple[str, str]  # (reason code, message for the operator)
 
@@ -201,10 +210,29 @@ class EngageMachine:
         """A telemetry pose (local NED). A non-finite one is a fault and is not kept."""
         if not state.is_finite():
             return self._fault(state.time_s, "telemetry_nonfinite")
-        self.pose = state
+        previous, self.pose = self.pose, state
         events = self._clear(state.time_s, "telemetry_nonfinite")
         events += self._clear(state.time_s, "telemetry_stale")
+        jump = self._jump_m(previous, state)
+        if jump is not None:
+            events += self._fault(state.time_s, "pose_jump", jump_m=round(jump, 3))
+        else:
+            # The next pose that follows on from the new one: holding there, the fault is over
+            # (the engage it ended is not: only a fresh operator engage resumes).
+            events += self._clear(state.time_s, "pose_jump")
         return events
+
+    def _jump_m(self, previous: VehicleState | None, state: VehicleState) -> float | None:
+        """How far the pose jumped from ``previous``, m; None where it did not."""
+        limit = self.settings.pose_jump_m
+        if previous is None or limit <= 0:
+            return None
+        moved = math.dist(
+            (previous.north_m, previous.east_m, previous.down_m),
+            (state.north_m, state.east_m, state.down_m),
+        )
+        dt = abs(state.time_s - previous.time_s)
+        return moved if moved > limit + POSE_JUMP_SPEED_M_S * dt else None
 
     def _active(self) -> bool:
         """Offboard mode, armed, and airborne (unless ground engage is allowed). An unknown
@@ -453,7 +481,7 @@ class EngageMachine:
 
     # -- decisions -------------------------------------------------------------------------
 
-    def _fault(self, now: float, reason: str) -> list[EngageEvent]:
+    def _fault(self, now: float, reason: str, **detail: object) -> list[EngageEvent]:
         if reason in self.faults:
             return []
         self.faults.add(reason)
@@ -462,7 +490,7 @@ class EngageMachine:
         self._switch_seen = False
         self._switch_refusal = None
         self._intended = None
-        events = [EngageEvent(now, "fault", {"reason": reason, "state": self.state})]
+        events = [EngageEvent(now, "fault", {"reason": reason, "state": self.state, **detail})]
         if self.state == "engaged":
             self.state = "faulted"
         self._hold_point = None

@@ -58,6 +58,7 @@ def engage_settings(
         engage_min_stream_s=config.engage_min_stream_s,
         stream_gap_s=config.stream_gap_s,
         hold_leash_m=config.hold_leash_m,
+        pose_jump_m=config.pose_jump_m,
     )
 
 

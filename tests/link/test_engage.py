@@ -531,3 +531,51 @@ def test_non_finite_guidance_is_held_not_sent() -> None:
     sp, _ = m.tick(time_s=2.35)
     assert sp is not None
     assert sp.kind == "guidance"
+
+
+def test_a_jump_of_the_estimate_ends_the_engage_and_holds_at_the_new_pose() -> None:
+    # PX4's estimate jumped by thousands of km once (a new origin). Nothing a vehicle can fly:
+    # guidance stops, hold-here goes to the new pose, and only a fresh engage resumes.
+    m = machine()
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.05, 1.0, 0.0, 0.0, 0.0), time_s=2.05)
+    assert m.tick(time_s=2.05)[0].kind == "guidance"  # type: ignore[union-attr]
+    events = m.on_pose(pose(2.1, n=5.227e6))
+    assert [e.name for e in events] == ["fault"]
+    assert events[0].detail["reason"] == "pose_jump"
+    assert events[0].detail["jump_m"] == pytest.approx(5.227e6)
+    assert m.state == "faulted"
+    sp, _ = m.tick(time_s=2.1)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert sp.north_m == pytest.approx(5.227e6)
+    # The next pose follows on from the new one: the fault is over, the engage stays ended.
+    events = m.on_pose(pose(2.15, n=5.227e6 + 0.05))
+    assert [e.name for e in events] == ["fault_cleared"]
+    m.on_guidance(Setpoint(2.2, 1.0, 0.0, 0.0, 0.0), time_s=2.2)
+    sp, _ = m.tick(time_s=2.2)
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert not m.engaged
+
+
+@pytest.mark.parametrize(
+    ("dt_s", "moved_m", "limit_m", "jump"),
+    [
+        (0.05, 3.5, 2.0, True),  # 3.5 m in one report: more than 2 m + 20 m/s x 0.05 s
+        (0.05, 1.5, 2.0, False),  # within the distance
+        (1.0, 15.0, 2.0, False),  # after a telemetry gap, within 20 m/s x 1 s + 2 m
+        (1.0, 25.0, 2.0, True),
+        (0.05, 1000.0, 0.0, False),  # switched off
+    ],
+)
+def test_what_counts_as_a_jump_of_the_estimate(
+    dt_s: float, moved_m: float, limit_m: float, jump: bool
+) -> None:
+    m = machine(pose_jump_m=limit_m)
+    ready(m)
+    engage(m)
+    events = m.on_pose(pose(2.0 + dt_s, e=moved_m))
+    assert ("fault" in [e.name for e in events]) is jump
+    assert m.engaged is not jump
