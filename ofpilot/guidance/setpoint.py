@@ -26,7 +26,8 @@ def guidance_setpoint(
     rises by climb·dt, so ``down_m`` falls by it. ``dt`` is ``period_s``.
 
     ``anchor`` (``guidance.setpoint_anchor = "path"``): start P_d from this point (the previous
-    setpoint) instead of P_c; the heading still turns from the measured ψ_c.
+    setpoint) instead of P_c; the heading still turns from the measured ψ_c unless
+    ``heading_from_rad`` (``guidance.heading_leash_rad``: the previous decided heading) is given.
     """
     start_yaw = vehicle.yaw_rad if heading_from_rad is None else heading_from_rad
     heading = start_yaw + yaw_rate_rad_s * period_s

@@ -111,9 +111,8 @@ class AutopilotProcess:
     SIH's, and the fake's, built as SIH builds it). ArduCopter SITL's SIMSTATE carries no
     velocity and is not used."""
     starts_on_pose = False
-    """Whether it starts on the flight's start pose, answering no reposition (the fake, whose
-    report also carries its modelled estimate error): the ground station only lets it
-    settle, and never flies it there."""
+    """Whether it starts on the flight's start pose (the fake): the ground station does not
+    fly it there after the takeoff, only back to it when it settled elsewhere."""
 
     def __init__(
         self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
