@@ -166,6 +166,11 @@ class FlowSample:
     eta_down_1_s: float = 0.0
     """Mean EOF of the vertical window's upper and lower halves, 1/s (logs written before
     they existed read as 0)."""
+    foe_sideslip_rad: float = math.nan
+    """Where the vehicle truly moves, as the flow's own focus of expansion shows it: the
+    angle of the FOE column off the principal point, atan((x - cx) / fx), rad, positive right
+    (``flow.foe_source = "flow"``). NaN when the flow pinned no FOE down or the windows split
+    at the centre."""
 
     @property
     def dt_s(self) -> float:

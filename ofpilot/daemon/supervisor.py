@@ -219,6 +219,7 @@ class Daemon:
             # The flow runs: said once, with how long the worker took (cold start, #9).
             log.info("flow_ready", compute_ms=round(sample.compute_time_s * 1e3, 1))
         self._samples.append(sample)
+        self.streamer.flow_sample(sample)
         self._sample_arrived.set()
         if len(self._samples) > 1000:  # guidance not consuming (not engaged): keep it bounded
             del self._samples[:500]

@@ -156,6 +156,11 @@ def _compute(
         foe_y_px=foe[1] if foe is not None else math.nan,
         eta_up_1_s=st.eta_up_1_s,
         eta_down_1_s=st.eta_down_1_s,
+        foe_sideslip_rad=(
+            math.atan((foe[0] - intrinsics.cx_px) / intrinsics.fx_px)
+            if foe is not None and flow_foe is not None
+            else math.nan
+        ),
     )
     return sample, u, v
 

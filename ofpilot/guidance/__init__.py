@@ -10,7 +10,7 @@ from ofpilot.guidance.config import GuidanceConfig
 from ofpilot.guidance.derivative import FilteredDerivative
 from ofpilot.guidance.hybrid import Guidance
 from ofpilot.guidance.law import Weights, sigmoid_weights, wrap_angle_rad
-from ofpilot.guidance.setpoint import guidance_setpoint, project_setpoint
+from ofpilot.guidance.setpoint import FlowSideslip, guidance_setpoint, project_setpoint
 from ofpilot.guidance.terms import TERMS
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "AggregateResult",
     "FilteredDerivative",
     "FlowAggregate",
+    "FlowSideslip",
     "Guidance",
     "GuidanceConfig",
     "HoldReason",

@@ -79,6 +79,18 @@ class GuidanceConfig(BaseModel):
         "autopilot whose velocity lags a turn is asked for more (0 = none, the paper). Acts where "
         "setpoints are re-projected (link.reproject_setpoint, sim.reproject_setpoints).",
     )
+    lead_flow_sideslip: bool = Field(
+        True,
+        description="The lead's sideways velocity is where the flow says the vehicle goes "
+        "(its own focus of expansion, flow.foe_source = 'flow': the reported forward speed x "
+        "tan(sideslip), the mean of the samples of the last lead_flow_window_s) instead of the "
+        "reported one, which misses a drift the autopilot's estimate does not see (PX4 SIH: "
+        "0.17 m/s SD); the reported velocity where no sample has one (off = always the "
+        "reported velocity).",
+    )
+    lead_flow_window_s: float = Field(
+        0.5, gt=0, description="The samples whose sideslip the lead averages, s back."
+    )
     lead_along_gain: float = Field(
         2.0,
         ge=0,

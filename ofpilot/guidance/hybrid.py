@@ -475,6 +475,8 @@ class Guidance:
             lead_cross_gain=cfg.lead_cross_gain,
             lead_along_gain=cfg.lead_along_gain,
             track_hold=1.0 if cfg.track_hold else 0.0,
+            lead_flow_sideslip=1.0 if cfg.lead_flow_sideslip else 0.0,
+            lead_flow_window_s=cfg.lead_flow_window_s,
             lead_max_m=cfg.lead_max_m,
             anchored_on_path=1.0 if anchor is not None else 0.0,
             center_step_m=center_m,

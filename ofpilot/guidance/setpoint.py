@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from ofpilot.guidance.law import wrap_angle_rad
-from ofpilot.messages import Command, Setpoint, VehicleState
+from ofpilot.messages import Command, FlowSample, Setpoint, VehicleState
 
 
 def guidance_setpoint(
@@ -85,6 +86,57 @@ def velocity_lead_m(
     )
 
 
+class FlowSideslip:
+    """The vehicle's true sideslip as the flow shows it, for the setpoint lead.
+
+    An autopilot's velocity estimate can miss a drift the camera sees (PX4 SIH: 0.17 m/s SD
+    sideways, for seconds): the flow's own focus of expansion points where the vehicle truly
+    goes. This keeps the ``FlowSample.foe_sideslip_rad`` of the last ``keep_s`` of samples
+    and gives the mean of those whose newer frame lies within a window before the time asked,
+    or None when there is none (the lead then uses the reported velocity). Pure: the caller
+    passes the times, on the samples' clock.
+    """
+
+    def __init__(self, keep_s: float = 2.0) -> None:
+        if not (math.isfinite(keep_s) and keep_s > 0.0):
+            raise ValueError(f"FlowSideslip: keep_s must be positive, got {keep_s!r}")
+        self.keep_s = keep_s
+        self._samples: deque[tuple[float, float]] = deque()
+
+    def add(self, sample: FlowSample) -> None:
+        """Keep a valid sample's sideslip (NaN: the flow pinned no FOE down, nothing kept)."""
+        if sample.valid and math.isfinite(sample.foe_sideslip_rad):
+            self._samples.append((sample.t_curr_s, sample.foe_sideslip_rad))
+            while self._samples[0][0] < sample.t_curr_s - self.keep_s:
+                self._samples.popleft()
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+    def at(self, t_s: float, *, window_s: float) -> float | None:
+        """The mean sideslip of the samples whose newer frame is in [t_s - window_s, t_s],
+        rad; None without one."""
+        recent = [b for t, b in self._samples if t_s - window_s <= t <= t_s]
+        return sum(recent) / len(recent) if recent else None
+
+    def for_command(self, command: Command, t_s: float) -> float | None:
+        """``at`` over the command's ``lead_flow_window_s``, or None where its lead does not
+        take the flow's sideslip (term ``lead_flow_sideslip`` off)."""
+        if command.terms.get("lead_flow_sideslip", 0.0) <= 0.0:
+            return None
+        return self.at(t_s, window_s=command.terms.get("lead_flow_window_s", 0.5))
+
+
+def sideslip_velocity_ned(vehicle: VehicleState, sideslip_rad: float) -> tuple[float, float]:
+    """The horizontal velocity (north, east), m/s: the reported speed along the vehicle's
+    heading, and across it that speed x tan(``sideslip_rad``) -- where the flow says the
+    vehicle goes -- instead of the reported sideways velocity."""
+    c, s = math.cos(vehicle.yaw_rad), math.sin(vehicle.yaw_rad)
+    forward = vehicle.vn_m_s * c + vehicle.ve_m_s * s
+    right = forward * math.tan(sideslip_rad)
+    return forward * c - right * s, forward * s + right * c
+
+
 def project_setpoint(
     command: Command,
     vehicle: VehicleState,
@@ -92,6 +144,7 @@ def project_setpoint(
     t_s: float,
     lookahead_s: float,
     cruise_speed_m_s: float,
+    sideslip_rad: float | None = None,
 ) -> Setpoint:
     """Re-anchor a guidance command's setpoint at the current pose, for the streamer.
 
@@ -131,6 +184,10 @@ def project_setpoint(
         How far ahead to place the setpoint, s (> 0); the guidance period is the natural value.
     cruise_speed_m_s
         Forward speed r_c, m/s (>= 0).
+    sideslip_rad
+        The flow's sideslip (``FlowSideslip.at`` over the command's ``lead_flow_window_s``),
+        used by the lead where the command's term ``lead_flow_sideslip`` is on: v is then
+        ``sideslip_velocity_ned`` (None or NaN: the reported velocity).
 
     Returns
     -------
@@ -164,11 +221,18 @@ def project_setpoint(
         )
     step_m = cruise_speed_m_s * lookahead_s
     c, s = math.cos(sp.yaw_rad), math.sin(sp.yaw_rad)
+    vn, ve = vehicle.vn_m_s, vehicle.ve_m_s
+    if (
+        command.terms.get("lead_flow_sideslip", 0.0) > 0.0
+        and sideslip_rad is not None
+        and math.isfinite(sideslip_rad)
+    ):
+        vn, ve = sideslip_velocity_ned(vehicle, sideslip_rad)
     lead_n, lead_e = velocity_lead_m(
         heading_cos=c,
         heading_sin=s,
-        vn_m_s=vehicle.vn_m_s,
-        ve_m_s=vehicle.ve_m_s,
+        vn_m_s=vn,
+        ve_m_s=ve,
         speed_m_s=cruise_speed_m_s,
         lookahead_s=lookahead_s,
         cross_gain=command.terms.get("lead_cross_gain", 0.0),

@@ -50,9 +50,9 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from ofpilot.guidance import project_setpoint, wrap_angle_rad
+from ofpilot.guidance import FlowSideslip, project_setpoint, wrap_angle_rad
 from ofpilot.link.types import LandedStatus, ModeStatus
-from ofpilot.messages import Command, Hold, Setpoint, VehicleState
+from ofpilot.messages import Command, FlowSample, Hold, Setpoint, VehicleState
 
 EngageState = Literal["waiting", "engaged", "taken_over", "faulted"]
 GuidanceInput = Command | Hold | Setpoint
@@ -177,6 +177,8 @@ class EngageMachine:
         self.landed: str | None = None
         self.quiet = False
         self._cell: _Cell | None = None
+        self.sideslip = FlowSideslip()
+        """The flow's sideslip of the latest samples (``on_flow_sample``), for the lead."""
         self._hold_point: Setpoint | None = None
         self._link_up_since: float | None = None
         self._stream_since: float | None = None
@@ -464,6 +466,11 @@ class EngageMachine:
         self._link_up_since = None
         return self._fault(time_s, "link_lost")
 
+    def on_flow_sample(self, sample: FlowSample) -> None:
+        """A flow sample arrived: its sideslip feeds the re-projection's lead
+        (``guidance.lead_flow_sideslip``)."""
+        self.sideslip.add(sample)
+
     def on_guidance(self, value: GuidanceInput, *, time_s: float) -> None:
         """Guidance wrote the latest-setpoint cell at ``time_s`` (streamer clock)."""
         self._cell = _Cell(value, time_s, self.pose)
@@ -669,6 +676,7 @@ class EngageMachine:
                 t_s=now,
                 lookahead_s=lookahead,
                 cruise_speed_m_s=cruise,
+                sideslip_rad=self.sideslip.for_command(command, now),
             )
         except ValueError:
             return local

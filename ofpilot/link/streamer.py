@@ -19,7 +19,7 @@ from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings, Guid
 from ofpilot.link.modes import failsafe_modes
 from ofpilot.link.topic import Topic
 from ofpilot.link.types import AutopilotLink, LinkError
-from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.messages import FlowSample, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.streamer")
 
@@ -113,6 +113,10 @@ class SetpointStreamer:
     def write(self, value: GuidanceInput) -> None:
         """Guidance's latest decision (Command, Hold or Setpoint, in the guidance frame)."""
         self.machine.on_guidance(value, time_s=self._clock())
+
+    def flow_sample(self, sample: FlowSample) -> None:
+        """A flow sample arrived (its sideslip leads re-projected setpoints)."""
+        self.machine.on_flow_sample(sample)
 
     def fault(self, reason: str, *, active: bool) -> None:
         """A fault the daemon found (``EngageMachine.on_fault``): holds from the next send."""

@@ -31,7 +31,7 @@ import numpy as np
 
 from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.flow.attitude import mean_body_rates_between
-from ofpilot.guidance import Guidance, project_setpoint
+from ofpilot.guidance import FlowSideslip, Guidance, project_setpoint
 from ofpilot.guidance.aggregate import HoldReason
 from ofpilot.messages import (
     BodyRates,
@@ -237,6 +237,7 @@ def run_flight(
     hold_sp: Setpoint | None = setpoint
     command: Command | None = None
     pending: list[FlowSample] = []
+    sideslip = FlowSideslip()
     prev_rot: np.ndarray | None = None
     prev_frame_t = 0.0
     ticks: list[GuidanceTick] = []
@@ -318,6 +319,7 @@ def run_flight(
                     recorder.flow_sample(sample, estimator.last_field)  # + the arrows overlay
             if sample is not None:
                 pending.append(sample)
+                sideslip.add(sample)
 
         if k % n_guid == 0 and k > 0:
             out = guidance.step(t_s=t, samples=pending, vehicle=vs)
@@ -354,6 +356,7 @@ def run_flight(
                     t_s=t,
                     lookahead_s=lookahead,
                     cruise_speed_m_s=command.terms.get("speed_cmd_m_s", cruise),
+                    sideslip_rad=sideslip.for_command(command, t),
                 )
             if recorder is not None:
                 recorder.telemetry(vs)

@@ -89,6 +89,13 @@ def test_an_off_centre_zoom_reads_as_a_turn_with_the_centre_split_but_not_at_the
     assert foe.eta_left_1_s == pytest.approx(truth, rel=0.15)
     assert foe.eta_right_1_s == pytest.approx(truth, rel=0.15)
     assert foe.valid
+    # Where the flow says the vehicle goes: only from the flow's own FOE.
+    assert math.isnan(centre.foe_sideslip_rad)
+    if source == "flow":
+        expected = math.atan(FOE_OFFSET_PX / K160.fx_px)
+        assert foe.foe_sideslip_rad == pytest.approx(expected, abs=tol_px / K160.fx_px)
+    else:
+        assert math.isnan(foe.foe_sideslip_rad)
 
 
 def test_an_exact_radial_field_about_the_foe_gives_its_rate_in_every_half() -> None:

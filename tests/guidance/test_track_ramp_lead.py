@@ -1,5 +1,6 @@
 """What keeps an autopilot with a drifting velocity estimate on the decided path: the track
-hold of re-projected setpoints, the limited lead, and the speed ramp from rest."""
+hold of re-projected setpoints, the limited lead (its sideways velocity from the flow's own
+FOE), and the speed ramp from rest."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ from dataclasses import replace
 
 import pytest
 
-from ofpilot.guidance import Guidance, project_setpoint
-from ofpilot.guidance.setpoint import velocity_lead_m
-from ofpilot.messages import Command, Hold
-from tests.guidance.helpers import avoidance_only, samples, state
+from ofpilot.guidance import FlowSideslip, Guidance, project_setpoint
+from ofpilot.guidance.setpoint import sideslip_velocity_ned, velocity_lead_m
+from ofpilot.messages import Command, FlowSample, Hold
+from tests.guidance.helpers import avoidance_only, sample, samples, state
 
 
 def command(result: Command | Hold) -> Command:
@@ -95,3 +96,58 @@ def test_speed_ramps_up_from_rest_and_again_after_a_hold() -> None:
 def test_without_a_ramp_the_first_tick_asks_for_the_full_speed() -> None:
     c = tick(start_ramp_s=0.0)
     assert c.terms["speed_cmd_m_s"] == pytest.approx(avoidance_only().cruise_speed_m_s)
+
+
+def slipping(t_s: float, sideslip_rad: float, *, valid: bool = True) -> FlowSample:
+    return replace(sample(t_s, valid=valid), foe_sideslip_rad=sideslip_rad)
+
+
+def test_flow_sideslip_is_the_mean_over_the_window_and_skips_what_has_none() -> None:
+    s = FlowSideslip(keep_s=2.0)
+    for t, b in ((9.0, 0.9), (9.6, 0.1), (9.8, 0.3)):
+        s.add(slipping(t, b))
+    s.add(slipping(9.9, math.nan))  # the flow pinned no FOE down
+    s.add(slipping(9.95, 0.7, valid=False))  # an invalid sample is no measurement
+    assert s.at(10.0, window_s=0.5) == pytest.approx(0.2)
+    assert s.at(10.0, window_s=1.5) == pytest.approx((0.9 + 0.1 + 0.3) / 3)
+    assert s.at(9.7, window_s=0.5) == pytest.approx(0.1)  # nothing from after the time asked
+    assert s.at(11.0, window_s=0.5) is None  # none fresh: the reported velocity leads
+    s.add(slipping(12.0, -0.2))  # keeps only keep_s of samples
+    assert s.at(12.0, window_s=10.0) == pytest.approx(-0.2)
+    s.clear()
+    assert s.at(12.0, window_s=10.0) is None
+    with pytest.raises(ValueError, match="keep_s"):
+        FlowSideslip(keep_s=0.0)
+
+
+@pytest.mark.parametrize("switch", [True, False])
+def test_the_lead_opposes_the_drift_the_flow_sees_that_the_estimate_misses(switch: bool) -> None:
+    c = tick(lead_cross_gain=3.0, lead_max_m=0.5, lead_flow_sideslip=switch, start_ramp_s=0.0)
+    assert c.terms["lead_flow_sideslip"] == (1.0 if switch else 0.0)
+    yaw = c.setpoint.yaw_rad
+    # The estimate says straight along the heading at 1 m/s; the flow's FOE says 0.1 rad right.
+    here = state(1.5, north=0.5 * math.cos(yaw), east=0.5 * math.sin(yaw), yaw=yaw)
+    flow = FlowSideslip()
+    flow.add(slipping(1.45, 0.1))
+    sp = project_setpoint(
+        c, here, t_s=1.5, lookahead_s=1.0, cruise_speed_m_s=1.0,
+        sideslip_rad=flow.for_command(c, 1.5),
+    )  # fmt: skip
+    plain = project_setpoint(c, here, t_s=1.5, lookahead_s=1.0, cruise_speed_m_s=1.0)
+    cross = -(sp.north_m - plain.north_m) * math.sin(yaw) + (sp.east_m - plain.east_m) * math.cos(
+        yaw
+    )
+    if switch:
+        # 3 x (0 - tan(0.1) m/s) x 1 s, to the left: the other way from the drift.
+        assert cross == pytest.approx(-3.0 * math.tan(0.1), abs=1e-6)
+        assert flow.for_command(c, 1.5) == pytest.approx(0.1)
+    else:
+        assert cross == pytest.approx(0.0, abs=1e-12)
+        assert flow.for_command(c, 1.5) is None
+
+
+def test_the_flows_velocity_keeps_the_reported_forward_speed() -> None:
+    v = state(1.0, yaw=math.pi / 2, speed=0.8)  # flying east at 0.8 m/s
+    vn, ve = sideslip_velocity_ned(v, math.atan(0.25))
+    assert ve == pytest.approx(0.8)  # along the heading: as reported
+    assert vn == pytest.approx(-0.2)  # across it, to the right of east (south): 0.8 x 0.25
