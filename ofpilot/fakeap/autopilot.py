@@ -28,9 +28,10 @@ SIH by tests/fakeap/test_px4_recordings.py, numbers in docs/design.md):
   and body rates, latitude / longitude 1e-7 deg, altitude mm, NED velocity cm/s, ``time_usec``
   0), only while SET_MESSAGE_INTERVAL asks for it (PX4 does not stream it on the offboard
   link); the local frame's origin as GPS_GLOBAL_ORIGIN once at start and on
-  MAV_CMD_REQUEST_MESSAGE. The reported pose differs from it by the z wander, the attitude
-  jitter and, when configured, a fixed offset and white noise (``estimate_offset_m``,
-  ``estimate_noise_m``).
+  MAV_CMD_REQUEST_MESSAGE. Its attitude and rates jitter as ATTITUDE's do (on PX4 SIH the
+  airframe itself jitters: truth and estimate agree to 0.002 rad); the reported pose differs
+  from it by the z wander, the velocity estimate's error and, when configured, a fixed offset
+  and white noise (``estimate_offset_m``, ``estimate_noise_m``).
 
 ArduCopter personality (observed on ArduCopter 4.7-dev SITL): TCP server on 5760; nothing but
 HEARTBEAT is streamed until SET_MESSAGE_INTERVAL asks; modes STABILIZE 0, GUIDED 4, LAND 9;
@@ -1155,7 +1156,9 @@ class FakeAutopilot:
         ms = int(now * 1000) & 0xFFFFFFFF
         nan = now < self._nan_until
         if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.personality == "px4":
-            return self._ground_truth_message(tr)
+            # The airframe truly jitters: SIH's truth carries the jitter its estimate reports
+            # (corr 1.00, 0.002 rad apart); the position stays the true one.
+            return self._ground_truth_message(self._attitude_reported(tr))
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.personality == "px4":
             o = self._local_origin
             return s.gps_global_origin_encode(

@@ -155,3 +155,35 @@ def test_a_land_failsafe_keeps_the_intention_and_is_critical_until_disarmed() ->
     statuses = [m.system_status for t, m in fake.of_type("HEARTBEAT") if t > 6.2]
     assert statuses[0] == mavlink.MAV_STATE_CRITICAL
     assert statuses[-1] == mavlink.MAV_STATE_STANDBY
+
+
+def test_the_ground_truth_jitters_with_the_airframe_as_px4_sihs_does() -> None:
+    # On PX4 SIH HIL_STATE_QUATERNION's attitude and ATTITUDE's move together (high-passed
+    # roll 0.036 rad SD, 0.003 rad apart): the airframe jitters, and a camera rendered from
+    # the truth must turn with the attitude its derotation is told of.
+    fake = LockstepFake(FakeAutopilotConfig(seed=5))
+    c = fake.companion
+    hil = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+    fake.send(c.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, hil, 20_000,
+                                    0, 0, 0, 0, 0))  # fmt: skip
+    fake.send(c.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
+                                    0, 0, 0))  # fmt: skip
+    fake.send(c.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0))
+    fake.advance_to(20.0)
+    t0 = 12.0  # hovering at the take-off height
+    att = [(t, m.roll, m.rollspeed) for t, m in fake.of_type("ATTITUDE") if t >= t0]
+    hq = [(t, m.attitude_quaternion, m.rollspeed) for t, m in fake.of_type("HIL_STATE_QUATERNION")
+          if t >= t0]  # fmt: skip
+    assert len(hq) > 300
+    by_t = {round(t, 4): (roll, rate) for t, roll, rate in att}
+    pairs = []
+    for t, q, rate in hq:
+        if round(t, 4) in by_t:
+            w, x, y, z = q
+            roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+            pairs.append((by_t[round(t, 4)], (roll, rate)))
+    assert len(pairs) > 300
+    est = np.array([[r, w] for (r, w), _ in pairs])
+    truth = np.array([[r, w] for _, (r, w) in pairs])
+    assert est[:, 1].std() > 0.05  # the jitter is there (roll rate, rad/s)
+    assert np.abs(est - truth).max() < 1e-3  # and the truth has it too
