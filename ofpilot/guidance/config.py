@@ -79,6 +79,13 @@ class GuidanceConfig(BaseModel):
         "autopilot whose velocity lags a turn is asked for more (0 = none, the paper). Acts where "
         "setpoints are re-projected (link.reproject_setpoint, sim.reproject_setpoints).",
     )
+    vertical_track_hold: bool = Field(
+        True,
+        description="Re-projected setpoints keep the tick's decided height instead of the "
+        "current height plus the climb over the lookahead: the vertical setpoint does not "
+        "follow the estimate's height noise at stream rate (off = the current height, capped "
+        "at the decided one). Acts where setpoints are re-projected.",
+    )
     lead_flow_sideslip: bool = Field(
         True,
         description="The lead's sideways velocity is where the flow says the vehicle goes "

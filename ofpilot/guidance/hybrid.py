@@ -475,6 +475,7 @@ class Guidance:
             lead_cross_gain=cfg.lead_cross_gain,
             lead_along_gain=cfg.lead_along_gain,
             track_hold=1.0 if cfg.track_hold else 0.0,
+            vertical_track_hold=1.0 if cfg.vertical_track_hold else 0.0,
             lead_flow_sideslip=1.0 if cfg.lead_flow_sideslip else 0.0,
             lead_flow_window_s=cfg.lead_flow_window_s,
             lead_max_m=cfg.lead_max_m,

@@ -158,6 +158,8 @@ def project_setpoint(
     * vertical: the current height plus ``command.climb_rate_m_s · lookahead_s``, but never
       past the tick's decided height (``command.setpoint.down_m``, already inside the altitude
       band) in the direction of the climb; with a zero climb rate the decided height itself;
+      with the command's term ``vertical_track_hold`` (``guidance.vertical_track_hold``) always
+      the decided height, so the setpoint does not follow the estimate's height noise;
     * track (``guidance.track_hold``, carried in the command's term ``track_hold``; 0 = off):
       the point stays on the tick's track -- the line through the tick's setpoint along ψ_d --
       at the vehicle's place along it plus the step, so a sideways drift is a position error
@@ -241,7 +243,9 @@ def project_setpoint(
     )
     climb = command.climb_rate_m_s
     projected_down = vehicle.down_m - climb * lookahead_s
-    if climb > 0.0:
+    if command.terms.get("vertical_track_hold", 0.0) > 0.0:
+        down = sp.down_m  # the decided height, whatever the estimate's height does now
+    elif climb > 0.0:
         down = max(projected_down, sp.down_m)  # up = smaller down: not above the decided height
     elif climb < 0.0:
         down = min(projected_down, sp.down_m)  # not below the decided height

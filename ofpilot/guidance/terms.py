@@ -87,6 +87,8 @@ TERMS: dict[str, str] = {
     "lead_cross_gain": "guidance.lead_cross_gain, for the re-projection of this command.",
     "lead_along_gain": "guidance.lead_along_gain, for the re-projection of this command.",
     "lead_max_m": "guidance.lead_max_m, for the re-projection of this command.",
+    "vertical_track_hold": "1 when re-projections of this command keep its decided height "
+    "(guidance.vertical_track_hold), 0 when they start from the current height.",
     "lead_flow_sideslip": "1 when the re-projections' lead takes the sideways velocity from "
     "the flow's sideslip (guidance.lead_flow_sideslip), 0 from the reported velocity.",
     "lead_flow_window_s": "guidance.lead_flow_window_s, for the re-projection of this command.",

@@ -151,3 +151,23 @@ def test_the_flows_velocity_keeps_the_reported_forward_speed() -> None:
     vn, ve = sideslip_velocity_ned(v, math.atan(0.25))
     assert ve == pytest.approx(0.8)  # along the heading: as reported
     assert vn == pytest.approx(-0.2)  # across it, to the right of east (south): 0.8 x 0.25
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_the_vertical_track_hold_keeps_the_decided_height_whatever_the_estimate_says(
+    hold: bool,
+) -> None:
+    c = tick(vertical_track_hold=hold, start_ramp_s=0.0)
+    c = replace(c, climb_rate_m_s=0.3, setpoint=replace(c.setpoint, down_m=-1.8))
+    assert c.terms["vertical_track_hold"] == (1.0 if hold else 0.0)
+    # The estimate's height jumps 5 cm up and down between two streamed setpoints.
+    downs = [
+        project_setpoint(
+            c, replace(state(1.5), down_m=d), t_s=1.5, lookahead_s=1.0, cruise_speed_m_s=1.0
+        ).down_m
+        for d in (-1.30, -1.35)
+    ]
+    if hold:
+        assert downs == [pytest.approx(-1.8), pytest.approx(-1.8)]
+    else:  # the current height plus 0.3 m of climb: the noise goes out with it
+        assert downs == [pytest.approx(-1.6), pytest.approx(-1.65)]

@@ -360,15 +360,14 @@ def test_reprojection_leads_against_the_sideslip_of_the_latest_flow_samples() ->
     terms = {"period_s": 1.0, "lead_cross_gain": 2.0, "lead_max_m": 1.0, "lead_flow_sideslip": 1.0}
     c = Command(2.1, 0.0, 0.0, Setpoint(2.1, 1.0, 0.0, -0.0, 0.0), terms=terms)
     m.on_guidance(c, time_s=2.1)
-    m.on_pose(pose(2.5, n=0.4))  # straight north, as the estimate has it (no velocity)
-    before, _ = m.tick(time_s=2.5)
     # The flow says the vehicle goes 0.2 rad right of its heading at the reported speed.
     moving = replace(pose(2.6, n=0.5), vn_m_s=1.0)
     m.on_pose(moving)
     plain, _ = m.tick(time_s=2.6)
     m.on_flow_sample(replace(flow_sample(2.55), foe_sideslip_rad=0.2))
     led, _ = m.tick(time_s=2.6)
-    assert before is not None and plain is not None and led is not None
+    assert plain is not None
+    assert led is not None
     assert plain.east_m == pytest.approx(0.0)  # the estimate's velocity has no drift
     assert led.east_m == pytest.approx(-2.0 * math.tan(0.2))  # the lead opposes the flow's
     assert led.north_m == pytest.approx(plain.north_m)
