@@ -171,11 +171,12 @@ def test_physical_inputs_give_bounded_finite_commands(
             check_command(result, cfg, vehicle, origin)
 
 
-# foe_x_px / foe_y_px are NaN by design ("split at the centre") and guidance does not read them.
+# foe_x_px / foe_y_px / foe_sideslip_rad are NaN by design ("split at the centre", "no FOE of
+# the flow's own") and guidance does not read them (the sideslip leads only the re-projection).
 SAMPLE_FIELDS = [
     f.name
     for f in dataclasses.fields(FlowSample)
-    if f.type in ("float", float) and f.name not in ("foe_x_px", "foe_y_px")
+    if f.type in ("float", float) and f.name not in ("foe_x_px", "foe_y_px", "foe_sideslip_rad")
 ]
 VEHICLE_FIELDS = [f.name for f in dataclasses.fields(VehicleState)]
 

@@ -46,8 +46,14 @@ def test_setpoint_yaw_is_wrapped() -> None:
 
 def a_command(climb_m_s: float) -> Command:
     m_down, m_up = (0.3 + climb_m_s, 0.3) if climb_m_s >= 0 else (0.3, 0.3 - climb_m_s)
-    # the lead: test_frontal_switches; the track hold: test_track_ramp_lead
-    lead_off = {"lead_cross_gain": 0.0, "lead_along_gain": 0.0, "track_hold": False}
+    # the lead: test_frontal_switches; the track holds: test_track_ramp_lead (these tests are
+    # of the height from the current one, capped at the decided height)
+    lead_off = {
+        "lead_cross_gain": 0.0,
+        "lead_along_gain": 0.0,
+        "track_hold": False,
+        "vertical_track_hold": False,
+    }
     c = Guidance(avoidance_only(k_p_ud=1.0, **lead_off), []).step(
         t_s=1.0,
         samples=samples(1.0, m_left=0.5, m_right=0.3, m_down=m_down, m_up=m_up),
