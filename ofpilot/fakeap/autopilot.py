@@ -29,7 +29,7 @@ SIH by tests/fakeap/test_px4_recordings.py, numbers in docs/design.md):
   0), only while SET_MESSAGE_INTERVAL asks for it (PX4 does not stream it on the offboard
   link); the local frame's origin as GPS_GLOBAL_ORIGIN once at start and on
   MAV_CMD_REQUEST_MESSAGE. Its attitude and rates jitter as ATTITUDE's do (on PX4 SIH the
-  airframe itself jitters: truth and estimate agree to 0.002 rad); the reported pose differs
+  airframe itself jitters: truth and estimate agree to 0.003 rad); the reported pose differs
   from it by the z wander, the velocity estimate's error and, when configured, a fixed offset
   and white noise (``estimate_offset_m``, ``estimate_noise_m``).
 
@@ -1157,8 +1157,8 @@ class FakeAutopilot:
         nan = now < self._nan_until
         if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.personality == "px4":
             # The airframe truly jitters: SIH's truth carries the jitter its estimate reports
-            # (corr 1.00, 0.002 rad apart); the position stays the true one.
-            return self._ground_truth_message(self._attitude_reported(tr))
+            # (corr 1.00, 0.003 rad apart); the position stays the true one.
+            return self._ground_truth_message(self._attitude_jittered(tr))
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.personality == "px4":
             o = self._local_origin
             return s.gps_global_origin_encode(
@@ -1167,7 +1167,7 @@ class FakeAutopilot:
         if msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY):
             x, y, z = self._reported_position(tr, now)
         if msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ODOMETRY):
-            tr = self._attitude_reported(tr)
+            tr = self._attitude_jittered(tr)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             if nan:
                 return s.attitude_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
@@ -1335,8 +1335,9 @@ class FakeAutopilot:
             return tr
         return self._noise_now.estimated(tr)
 
-    def _attitude_reported(self, tr: TruthState) -> TruthState:
-        """The attitude as ATTITUDE / ODOMETRY report it: with the hover jitter in the air."""
+    def _attitude_jittered(self, tr: TruthState) -> TruthState:
+        """``tr`` with the airframe's hover jitter in the air, as ATTITUDE / ODOMETRY report it
+        and HIL_STATE_QUATERNION carries it."""
         if self._noise is None or not self.armed or self._on_ground():
             return tr
         return self._noise_now.on_attitude(tr)

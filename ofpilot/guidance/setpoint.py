@@ -110,9 +110,6 @@ class FlowSideslip:
             while self._samples[0][0] < sample.t_curr_s - self.keep_s:
                 self._samples.popleft()
 
-    def clear(self) -> None:
-        self._samples.clear()
-
     def at(self, t_s: float, *, window_s: float) -> float | None:
         """The mean sideslip of the samples whose newer frame is in [t_s - window_s, t_s],
         rad; None without one."""
@@ -187,9 +184,9 @@ def project_setpoint(
     cruise_speed_m_s
         Forward speed r_c, m/s (>= 0).
     sideslip_rad
-        The flow's sideslip (``FlowSideslip.at`` over the command's ``lead_flow_window_s``),
-        used by the lead where the command's term ``lead_flow_sideslip`` is on: v is then
-        ``sideslip_velocity_ned`` (None or NaN: the reported velocity).
+        The flow's sideslip for this command (``FlowSideslip.for_command``, None where its
+        term ``lead_flow_sideslip`` is off): the lead's v is then ``sideslip_velocity_ned``
+        (None or NaN: the reported velocity).
 
     Returns
     -------
@@ -224,11 +221,7 @@ def project_setpoint(
     step_m = cruise_speed_m_s * lookahead_s
     c, s = math.cos(sp.yaw_rad), math.sin(sp.yaw_rad)
     vn, ve = vehicle.vn_m_s, vehicle.ve_m_s
-    if (
-        command.terms.get("lead_flow_sideslip", 0.0) > 0.0
-        and sideslip_rad is not None
-        and math.isfinite(sideslip_rad)
-    ):
+    if sideslip_rad is not None and math.isfinite(sideslip_rad):
         vn, ve = sideslip_velocity_ned(vehicle, sideslip_rad)
     lead_n, lead_e = velocity_lead_m(
         heading_cos=c,

@@ -114,8 +114,6 @@ def test_flow_sideslip_is_the_mean_over_the_window_and_skips_what_has_none() -> 
     assert s.at(11.0, window_s=0.5) is None  # none fresh: the reported velocity leads
     s.add(slipping(12.0, -0.2))  # keeps only keep_s of samples
     assert s.at(12.0, window_s=10.0) == pytest.approx(-0.2)
-    s.clear()
-    assert s.at(12.0, window_s=10.0) is None
     with pytest.raises(ValueError, match="keep_s"):
         FlowSideslip(keep_s=0.0)
 
