@@ -76,6 +76,12 @@ def _f32(v: float) -> float:
     return float(np.float32(v))
 
 
+ENGAGE_CLEARANCE_M = 0.1
+"""The switch waits for the judged pose this far outside the walls' collision boundary (or as
+far as the seeded start itself, where that is nearer): a hover's wander near the start must not
+begin the flight inside the boundary the referee judges."""
+
+
 SIH_ORIGIN = (_f32(47.397742), _f32(8.545594), 0.0)
 """Where PX4 SIH starts the vehicle (SIH_LOC_LAT0, SIH_LOC_LON0 in deg: float parameters, so
 their single-precision values; SIH_LOC_H0 set to 0 m, ``EV_PARAMS``): the origin the daemon
@@ -453,6 +459,7 @@ class Flight:
         tight test, its estimate being its truth within ~0.1 m."""
         tight = self.spec.pose == "truth" or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
+        clear_m = self.engage_clearance_m(pose)
         for _ in range(3):
             if tight:
                 self.settle(gcs, for_s=2.0, net_m=0.2)
@@ -463,11 +470,30 @@ class Flight:
             end = time.monotonic() + 5.0
             while time.monotonic() < end:
                 p = gcs.pose
-                if math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m:
+                near = math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m
+                if near and self._judged_clearance_m(gcs) >= clear_m:
                     return
                 gcs.poll(0.1)
             self.fly_to_start(gcs, pose, back=True)
-        raise GroundStationError(f"the vehicle did not settle within {near_m:g} m of the start")
+        raise GroundStationError(
+            f"the vehicle did not settle within {near_m:g} m of the start "
+            f"and {clear_m:.2f} m clear of the walls"
+        )
+
+    def engage_clearance_m(self, pose: tuple[float, float, float, float]) -> float:
+        """How far from the walls the judged pose must be at the switch: ``ENGAGE_CLEARANCE_M``
+        outside the collision boundary, or the seeded start's own distance where it is
+        nearer (a start 0.08 m outside the boundary is flown from there, not from inside)."""
+        start_m = self.world.distance_m(pose[0], pose[1], pose[2])
+        return min(start_m, self.world.collision_radius_m + ENGAGE_CLEARANCE_M)
+
+    def _judged_clearance_m(self, gcs: GroundStation) -> float:
+        """The distance to the walls of the pose the referee will judge (the ground truth
+        where the autopilot sends one, else its reported pose)."""
+        p: Any = gcs.pose
+        if self.judged_pose == "truth" and gcs.truth is not None:
+            p = gcs.truth
+        return self.world.distance_m(p.north_m, p.east_m, p.down_m)
 
     def engage(self, gcs: GroundStation) -> None:
         offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"

@@ -17,7 +17,14 @@ from ofpilot.link.truth import GlobalOrigin, global_from_local
 from ofpilot.sim.table import RunSummary, paper_row
 from ofpilot.sim.world import load_world
 from ofpilot.sitl.autopilots import make
-from ofpilot.sitl.flight import Flight, FlightResult, FlightSpec, daemon_config, write_toml
+from ofpilot.sitl.flight import (
+    Flight,
+    FlightResult,
+    FlightSpec,
+    daemon_config,
+    start_pose,
+    write_toml,
+)
 from ofpilot.sitl.ground import GroundStation, GroundStationError, Pose
 from ofpilot.sitl.table import format_real_table, real_map_stats
 
@@ -276,6 +283,7 @@ class _DriftingVehicle:
         self.start = start
         self.returned_at: float | None = None
         self.pose = Pose()
+        self.truth: Pose | None = None
         self._update()
 
     def monotonic(self) -> float:
@@ -308,7 +316,7 @@ def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
 
     spec = FlightSpec(world="l-shape", seed=3, autopilot=autopilot, pose=pose)  # type: ignore[arg-type]
     flight = Flight(spec, tmp_path)
-    start = (2.0, -0.8, -1.5, 0.0)
+    start = (2.0, 0.0, -1.5, 0.0)  # mid-corridor: the drift stays clear of the walls
     vehicle = _DriftingVehicle(start[:2])
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
     flown: list[float] = []
@@ -368,3 +376,64 @@ def test_the_fake_at_rest_near_its_start_is_not_flown(
     monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: pytest.fail("the fake was flown"))
     flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
     assert vehicle.t == pytest.approx(2.1, abs=0.15)  # the 2 s net-motion settle, then at once
+
+
+@pytest.mark.parametrize(("autopilot", "pose"), [("px4", "truth"), ("fake", "gps")])
+def test_the_switch_waits_for_the_vehicle_clear_of_the_walls_near_a_start_close_to_one(
+    autopilot: str, pose: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # L seed 13 starts 0.58 m from the west wall, 0.08 m outside the 0.499 m boundary: a hover
+    # 0.1 m west of it is within the start test but inside the boundary, and a switch there
+    # is judged a collision at once. It is sent back until it is as clear as its start.
+    import ofpilot.sitl.flight as flight_module
+
+    flight = Flight(FlightSpec(world="l-shape", seed=13, autopilot=autopilot, pose=pose), tmp_path)  # type: ignore[arg-type]
+    world = flight.world
+    start = start_pose(world, 13)
+    start_clear = world.distance_m(*start[:3])
+    assert world.collision_radius_m < start_clear < world.collision_radius_m + 0.1
+    west = min((-0.1, 0.1), key=lambda de: world.distance_m(start[0], start[1] + de, start[2]))
+    vehicle = _DriftingVehicle(start[:2])
+    vehicle.returned_at = 0.0  # at rest from the first instant...
+    vehicle.start = (start[0], start[1] + west)  # ...0.1 m toward the wall
+    vehicle._update()
+    if pose == "truth":
+        vehicle.truth = vehicle.pose
+    assert (
+        world.distance_m(vehicle.pose.north_m, vehicle.pose.east_m, -1.5) < world.collision_radius_m
+    )
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    flown: list[float] = []
+
+    def fly_to_start(gcs: Any, p: Any, *, back: bool = False) -> None:
+        flown.append(vehicle.t)
+        vehicle.start = (start[0], start[1])
+        vehicle._update()
+        if pose == "truth":
+            vehicle.truth = vehicle.pose
+
+    monkeypatch.setattr(flight, "fly_to_start", fly_to_start)
+    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    assert len(flown) == 1
+    p = vehicle.pose
+    assert world.distance_m(p.north_m, p.east_m, p.down_m) >= start_clear - 1e-9
+
+
+def test_a_vehicle_that_never_clears_the_boundary_is_not_flown(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ofpilot.sitl.flight as flight_module
+
+    flight = Flight(FlightSpec(world="l-shape", seed=13, autopilot="fake"), tmp_path)
+    start = start_pose(flight.world, 13)
+    west = min(
+        (-0.1, 0.1), key=lambda de: flight.world.distance_m(start[0], start[1] + de, start[2])
+    )
+    vehicle = _DriftingVehicle(start[:2])
+    vehicle.returned_at = 0.0
+    vehicle.start = (start[0], start[1] + west)
+    vehicle._update()
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: None)
+    with pytest.raises(GroundStationError, match="clear of the walls"):
+        flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
