@@ -17,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("config", "validate a config file and print the resolved configuration"),
     "calibrate": (
         "calibrate",
-        "calibrate the camera on a chessboard and write the result into the config",
+        "calibrate the camera on a chessboard or ChArUco board, write it into the config",
     ),
     "bench": ("bench", "run a benchmark and print its figures"),
     "log": ("log", "review an MCAP flight log: info, plot, export, replay"),

@@ -1,15 +1,21 @@
-"""Chessboard camera calibration with OpenCV: corners, view selection by coverage, the solve.
+"""Camera calibration with OpenCV on a chessboard or a ChArUco board: corners, view selection
+by coverage, the solve.
 
 The pieces ``ofpilot calibrate`` strings together, each usable on its own:
 
-* ``find_chessboard`` — ``cv2.findChessboardCorners`` refined by ``cv2.cornerSubPix``;
+* ``Chessboard.find`` — ``cv2.findChessboardCorners`` refined by ``cv2.cornerSubPix``: the
+  whole board or nothing;
+* ``CharucoBoard.find`` — ``cv2.aruco.CharucoDetector``: the corners next to the markers it
+  reads, so a board that runs off the edge of the image still gives the corners in view —
+  where the distortion is largest;
 * ``describe_view`` / ``Coverage`` — where a view puts the board (position, size, tilt) and
   whether it adds anything to the views kept so far: a view that repeats one already kept
   adds no information and only weights that pose more;
 * ``calibrate`` — ``cv2.calibrateCameraExtended`` on the kept views: the camera matrix, the
   distortion, the RMS reprojection error and each view's own.
 
-A chessboard is named by its *inner* corners (a board of 10 x 7 squares has 9 x 6).
+A chessboard is named by its *inner* corners (a board of 10 x 7 squares has 9 x 6), a ChArUco
+board by its squares (OpenCV's convention for each).
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -32,6 +40,35 @@ SIZE_BINS = (0.35, 0.6)
 """Board size (square root of its image-area fraction) small < 0.35 <= medium < 0.6 <= large."""
 
 TILTS = ("left", "right", "up", "down")
+
+
+@dataclass(frozen=True, slots=True)
+class View:
+    """The corners of one image of a board: where each is on the board and in the image.
+
+    ``board_mm``: (N, 3) float32, z = 0; ``image_px``: (N, 2) float32, row k the image of row k.
+    """
+
+    board_mm: np.ndarray
+    image_px: np.ndarray
+
+
+class Board(Protocol):
+    """What calibration needs of a calibration target."""
+
+    @property
+    def name(self) -> str:
+        """What the user holds, in words: ``9x6 chessboard``."""
+        ...
+
+    def find(self, gray: np.ndarray) -> View | None:
+        """The board's corners in ``gray`` (uint8 H x W); None when too few are seen."""
+        ...
+
+    def outline_mm(self) -> np.ndarray:
+        """(4, 3) the board's outermost corners: top-left, top-right, bottom-right,
+        bottom-left (board coordinates)."""
+        ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +102,120 @@ class Chessboard:
         pts[:, 0] = i.ravel() * self.square_mm
         pts[:, 1] = j.ravel() * self.square_mm
         return pts
+
+    @property
+    def name(self) -> str:
+        return f"{self.columns}x{self.rows} chessboard"
+
+    def outline_mm(self) -> np.ndarray:
+        pts = self.object_points().reshape(self.rows, self.columns, 3)
+        return np.array([pts[0, 0], pts[0, -1], pts[-1, -1], pts[-1, 0]])
+
+    def view(self, corners: np.ndarray) -> View:
+        """The ``View`` of every inner corner, ``corners`` (columns*rows, 2) in OpenCV's
+        order."""
+        return View(self.object_points(), np.asarray(corners, np.float32).reshape(-1, 2))
+
+    def find(self, gray: np.ndarray) -> View | None:
+        corners = find_chessboard(gray, self)
+        return None if corners is None else self.view(corners)
+
+
+CHARUCO_MIN_CORNERS = 6
+"""A ChArUco view is kept only with at least this many corners, over two rows and two columns
+at least: fewer (or all on one line) pin no homography down and drag the solve."""
+
+
+@dataclass(frozen=True)
+class CharucoBoard:
+    """A ChArUco board: ``squares_x`` x ``squares_y`` squares of ``square_mm``, an ArUco marker of
+    ``marker_mm`` from ``dictionary`` in each white square (``cv2.aruco.CharucoBoard``).
+    ``legacy``: the pattern OpenCV drew before 4.6 (differs for an even number of rows)."""
+
+    squares_x: int
+    squares_y: int
+    square_mm: float = 30.0
+    marker_mm: float = 22.0
+    dictionary: str = "DICT_4X4_50"
+    legacy: bool = False
+
+    def __post_init__(self) -> None:
+        if self.squares_x < 3 or self.squares_y < 3:
+            raise ValueError(
+                f"a ChArUco board needs at least 3x3 squares, got {self.squares_x}x{self.squares_y}"
+            )
+        if not (math.isfinite(self.square_mm) and self.square_mm > 0):
+            raise ValueError(f"square_mm must be positive, got {self.square_mm!r}")
+        if not (math.isfinite(self.marker_mm) and 0 < self.marker_mm < self.square_mm):
+            raise ValueError(
+                f"marker_mm must be positive and smaller than the square ({self.square_mm:g} "
+                f"mm), got {self.marker_mm!r}"
+            )
+        if self.dictionary not in charuco_dictionaries():
+            raise ValueError(
+                f"unknown ArUco dictionary {self.dictionary!r}; one of "
+                + ", ".join(charuco_dictionaries())
+            )
+        markers = self.squares_x * self.squares_y // 2
+        codes = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList
+        if markers > len(codes):
+            raise ValueError(
+                f"a {self.squares_x}x{self.squares_y} board has {markers} markers, "
+                f"{self.dictionary} only {len(codes)}"
+            )
+
+    @cached_property
+    def cv_board(self) -> cv2.aruco.CharucoBoard:
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        board = cv2.aruco.CharucoBoard(
+            (self.squares_x, self.squares_y), self.square_mm, self.marker_mm, dictionary
+        )
+        board.setLegacyPattern(self.legacy)
+        return board
+
+    @cached_property
+    def _detector(self) -> cv2.aruco.CharucoDetector:
+        return cv2.aruco.CharucoDetector(self.cv_board)
+
+    @property
+    def name(self) -> str:
+        return f"{self.squares_x}x{self.squares_y} ChArUco board ({self.dictionary})"
+
+    def outline_mm(self) -> np.ndarray:
+        pts = np.asarray(self.cv_board.getChessboardCorners(), np.float32).reshape(
+            self.squares_y - 1, self.squares_x - 1, 3
+        )
+        return np.array([pts[0, 0], pts[0, -1], pts[-1, -1], pts[-1, 0]], np.float32)
+
+    def find(self, gray: np.ndarray) -> View | None:
+        corners, ids, _markers, _marker_ids = self._detector.detectBoard(gray)
+        if ids is None or len(ids) < CHARUCO_MIN_CORNERS:
+            return None
+        columns = self.squares_x - 1
+        flat = np.ravel(ids)
+        if len(set(flat % columns)) < 2 or len(set(flat // columns)) < 2:
+            return None
+        # detectBoard's corners are one (N, 1, 2) array; the stubs type the argument as
+        # matchImagePoints' other use, a list of marker corners.
+        obj, img = self.cv_board.matchImagePoints(corners, ids)  # type: ignore[call-overload]
+        return View(
+            np.asarray(obj, np.float32).reshape(-1, 3), np.asarray(img, np.float32).reshape(-1, 2)
+        )
+
+    def image(self, *, px_per_mm: float, margin_mm: float) -> np.ndarray:
+        """The board to print, uint8 gray, ``px_per_mm`` with a white margin of ``margin_mm``."""
+        margin = round(margin_mm * px_per_mm)
+        w = round(self.squares_x * self.square_mm * px_per_mm) + 2 * margin
+        h = round(self.squares_y * self.square_mm * px_per_mm) + 2 * margin
+        out: np.ndarray = self.cv_board.generateImage((w, h), marginSize=margin, borderBits=1)
+        return out
+
+
+def charuco_dictionaries() -> tuple[str, ...]:
+    """The names of OpenCV's predefined ArUco dictionaries (``DICT_4X4_50`` ...)."""
+    return tuple(
+        n for n in dir(cv2.aruco) if n.startswith("DICT_") and n.upper() == n and "_SIZE" not in n
+    )
 
 
 def find_chessboard(gray: np.ndarray, board: Chessboard) -> np.ndarray | None:
@@ -139,12 +290,31 @@ class ViewPose:
         return "medium" if self.size < SIZE_BINS[1] else "large"
 
 
-def describe_view(
-    corners: np.ndarray, board: Chessboard, *, width_px: int, height_px: int
-) -> ViewPose:
-    """The ``ViewPose`` of detected ``corners`` ((columns*rows, 2) pixels)."""
-    grid = corners.reshape(board.rows, board.columns, 2).astype(np.float64)
-    quad = np.array([grid[0, 0], grid[0, -1], grid[-1, -1], grid[-1, 0]])
+def board_outline_px(view: View, board: Board) -> np.ndarray:
+    """(4, 2) the image of the board's outline (``Board.outline_mm``): a corner found is where
+    it was found; one not in view (a partial ChArUco view) where the homography fitted to the
+    corners found puts it."""
+    outline = board.outline_mm().astype(np.float32)
+    quad = np.zeros((4, 2))
+    missing = []
+    for k, corner in enumerate(outline):
+        hit = np.flatnonzero((view.board_mm == corner).all(axis=1))
+        if len(hit):
+            quad[k] = view.image_px[hit[0]]
+        else:
+            missing.append(k)
+    if missing:
+        h, _ = cv2.findHomography(view.board_mm[:, :2], view.image_px)
+        if h is None:
+            raise ValueError("the corners of the view fit no homography (all on one line?)")
+        fitted = cv2.perspectiveTransform(outline[missing, :2].reshape(-1, 1, 2), h)
+        quad[missing] = fitted.reshape(-1, 2)
+    return quad
+
+
+def describe_view(view: View, board: Board, *, width_px: int, height_px: int) -> ViewPose:
+    """The ``ViewPose`` of a ``view`` of ``board``."""
+    quad = board_outline_px(view, board)
     area = float(cv2.contourArea(quad.astype(np.float32)))
     centre = quad.mean(axis=0)
     edges = [(quad[k], quad[(k + 1) % 4]) for k in range(4)]
@@ -192,17 +362,18 @@ class Coverage:
     width_px: int
     height_px: int
     min_novelty: float = 0.2
-    views: list[np.ndarray] = field(default_factory=list)
+    views: list[View] = field(default_factory=list)
     poses: list[ViewPose] = field(default_factory=list)
     corners_per_cell: np.ndarray = field(default_factory=lambda: np.zeros((GRID, GRID), int))
 
-    def offer(self, corners: np.ndarray, board: Chessboard) -> ViewPose | None:
-        """Keep ``corners`` if they add coverage; the view's pose when kept, else None."""
-        pose = describe_view(corners, board, width_px=self.width_px, height_px=self.height_px)
+    def offer(self, view: View, board: Board) -> ViewPose | None:
+        """Keep ``view`` if it adds coverage; the view's pose when kept, else None."""
+        pose = describe_view(view, board, width_px=self.width_px, height_px=self.height_px)
         if any(pose.distance(p) < self.min_novelty for p in self.poses):
             return None
-        self.views.append(corners)
+        self.views.append(view)
         self.poses.append(pose)
+        corners = view.image_px
         col = np.clip((corners[:, 0] * GRID / self.width_px).astype(int), 0, GRID - 1)
         row = np.clip((corners[:, 1] * GRID / self.height_px).astype(int), 0, GRID - 1)
         np.add.at(self.corners_per_cell, (row, col), 1)
@@ -280,14 +451,13 @@ MODEL_FLAGS = {4: cv2.CALIB_FIX_K3, 5: 0, 8: cv2.CALIB_RATIONAL_MODEL}
 
 
 def calibrate(
-    views: Sequence[np.ndarray],
-    board: Chessboard,
+    views: Sequence[View],
     *,
     width_px: int,
     height_px: int,
     coefficients: int = 5,
 ) -> Calibration:
-    """``cv2.calibrateCameraExtended`` on ``views`` (each (columns*rows, 2) pixel corners).
+    """``cv2.calibrateCameraExtended`` on ``views``.
 
     Raises
     ------
@@ -298,9 +468,8 @@ def calibrate(
         raise ValueError(f"coefficients must be 4, 5 or 8, got {coefficients}")
     if len(views) < 3:
         raise ValueError(f"calibration needs at least 3 views, got {len(views)}")
-    obj = board.object_points()
-    object_points = [obj] * len(views)
-    image_points = [v.reshape(-1, 1, 2).astype(np.float32) for v in views]
+    object_points = [v.board_mm.reshape(-1, 1, 3).astype(np.float32) for v in views]
+    image_points = [v.image_px.reshape(-1, 1, 2).astype(np.float32) for v in views]
     rms, k, dist, _r, _t, _si, _se, per_view = cv2.calibrateCameraExtended(
         object_points,
         image_points,
@@ -330,8 +499,7 @@ OUTLIER_FLOOR_PX = 0.5
 
 
 def calibrate_dropping_outliers(
-    views: Sequence[np.ndarray],
-    board: Chessboard,
+    views: Sequence[View],
     *,
     width_px: int,
     height_px: int,
@@ -343,7 +511,7 @@ def calibrate_dropping_outliers(
     views it used. A misread view pulls the whole solution (one misordered board moved the
     principal point by 4 px in a test), so it is dropped rather than averaged in."""
     used = list(range(len(views)))
-    cal = calibrate(views, board, width_px=width_px, height_px=height_px, coefficients=coefficients)
+    cal = calibrate(views, width_px=width_px, height_px=height_px, coefficients=coefficients)
     for _ in range(rounds):
         limit = max(OUTLIER_FACTOR * float(np.median(cal.view_errors_px)), OUTLIER_FLOOR_PX)
         keep = [i for i, e in zip(used, cal.view_errors_px, strict=True) if e <= limit]
@@ -352,7 +520,6 @@ def calibrate_dropping_outliers(
         used = keep
         cal = calibrate(
             [views[i] for i in used],
-            board,
             width_px=width_px,
             height_px=height_px,
             coefficients=coefficients,

@@ -1,4 +1,5 @@
-"""``ofpilot calibrate``: chessboard calibration of the camera, written into the config file."""
+"""``ofpilot calibrate``: chessboard or ChArUco calibration of the camera, written into the
+config file."""
 
 from __future__ import annotations
 
@@ -12,22 +13,32 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ofpilot.camera.calibration import Calibration, Chessboard, Coverage
+    from ofpilot.camera.calibration import Board, Calibration, CharucoBoard, Coverage
 
-DEFAULT_BOARD = "9x6"
+DEFAULT_BOARD = {"chessboard": "9x6", "charuco": "7x5"}
+DEFAULT_SQUARE_MM = {"chessboard": 25.0, "charuco": 30.0}
+MARKER_FRACTION = 0.75
+"""A ChArUco marker's side by default, as a fraction of the square's (the board
+``--write-board`` draws)."""
+DEFAULT_DICTIONARY = "DICT_4X4_50"
+BOARD_PX_PER_MM = 10.0
 EXIT_REFUSED = 2
 
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "calibrate",
-        help="calibrate the camera on a chessboard and write the result into the config",
-        description="Find a printed chessboard in a live camera or a video, keep the views "
+        help="calibrate the camera on a chessboard or ChArUco board, write it into the config",
+        description="Find a printed chessboard or ChArUco board in a live camera or a video, "
+        "keep the views "
         "that add coverage (image regions, tilts, sizes), solve the camera matrix and the lens "
         "distortion with OpenCV, print the reprojection error, and write fx_px, fy_px, cx_px, "
         "cy_px, the calibration size and the distortion into the [camera] section of --config "
         "(the rest of the file is kept). Refuses (exit 2) when too few views were kept or the "
-        "error is too large. Without --config the [camera] lines are only printed.",
+        "error is too large. Without --config the [camera] lines are only printed. A ChArUco "
+        "board (--pattern charuco) is read even when part of it is out of the image, so views "
+        "can reach the image corners; --write-board draws one to print.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--source",
@@ -36,11 +47,45 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--config", type=Path, help="TOML config file to write the calibration into")
     p.add_argument(
-        "--board",
-        default=DEFAULT_BOARD,
-        help=f"inner corners COLSxROWS, not squares (default {DEFAULT_BOARD}: a 10x7-square board)",
+        "--pattern",
+        choices=("chessboard", "charuco"),
+        default="chessboard",
+        help="the board: a plain chessboard (all of it must be in view) or a ChArUco board "
+        "(markers in the white squares; partial views count)",
     )
-    p.add_argument("--square-mm", type=float, default=25.0, help="square side, mm (default 25)")
+    p.add_argument(
+        "--board",
+        help="COLSxROWS: a chessboard's inner corners (default 9x6: a 10x7-square board), a "
+        "ChArUco board's squares (default 7x5)",
+    )
+    p.add_argument(
+        "--square-mm",
+        type=float,
+        help="square side, mm, as measured on the print (default 25 chessboard, 30 ChArUco)",
+    )
+    p.add_argument(
+        "--marker-mm",
+        type=float,
+        help=f"ChArUco marker side, mm, as measured (default {MARKER_FRACTION} x --square-mm)",
+    )
+    p.add_argument(
+        "--dictionary",
+        default=DEFAULT_DICTIONARY,
+        help="ChArUco markers' ArUco dictionary (OpenCV's name)",
+    )
+    p.add_argument(
+        "--legacy",
+        action="store_true",
+        help="a ChArUco board drawn by OpenCV before 4.6 (its pattern differs for an even "
+        "number of rows)",
+    )
+    p.add_argument(
+        "--write-board",
+        type=Path,
+        metavar="PNG",
+        help="write the ChArUco board (--board, --square-mm, --marker-mm, --dictionary) as an "
+        f"image of {BOARD_PX_PER_MM:g} px/mm to print, and exit",
+    )
     p.add_argument(
         "--coefficients",
         type=int,
@@ -82,16 +127,39 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def parse_board(text: str, square_mm: float) -> Chessboard:
-    from ofpilot.camera.calibration import Chessboard
+def parse_board(
+    text: str | None,
+    square_mm: float | None,
+    *,
+    pattern: str = "chessboard",
+    marker_mm: float | None = None,
+    dictionary: str = DEFAULT_DICTIONARY,
+    legacy: bool = False,
+) -> Board:
+    """The board the options describe; ``ValueError`` naming the option that is wrong."""
+    from ofpilot.camera.calibration import CharucoBoard, Chessboard
 
+    text = DEFAULT_BOARD[pattern] if text is None else text
+    square = DEFAULT_SQUARE_MM[pattern] if square_mm is None else square_mm
+    counted = "inner corners" if pattern == "chessboard" else "squares"
     try:
         cols, rows = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise ValueError(
-            f"--board must be COLSxROWS inner corners, e.g. 9x6, got {text!r}"
+            f"--board must be COLSxROWS {counted}, e.g. {DEFAULT_BOARD[pattern]}, got {text!r}"
         ) from None
-    return Chessboard(cols, rows, square_mm)
+    if pattern == "chessboard":
+        return Chessboard(cols, rows, square)
+    marker = MARKER_FRACTION * square if marker_mm is None else marker_mm
+    return CharucoBoard(cols, rows, square, marker, dictionary.upper(), legacy)
+
+
+def write_board(path: Path, board: CharucoBoard) -> None:
+    import cv2
+
+    image = board.image(px_per_mm=BOARD_PX_PER_MM, margin_mm=board.square_mm / 2)
+    if not cv2.imwrite(str(path), image):
+        raise ValueError(f"could not write {path} (an image name: .png)")
 
 
 def _refuse(message: str) -> int:
@@ -101,7 +169,7 @@ def _refuse(message: str) -> int:
 
 def collect_views(
     source: str,
-    board: Chessboard,
+    board: Board,
     *,
     width_px: int,
     height_px: int,
@@ -113,7 +181,7 @@ def collect_views(
     board, frame index of each kept view). Coverage is None when no frame was read."""
     import cv2
 
-    from ofpilot.camera.calibration import Coverage, find_chessboard
+    from ofpilot.camera.calibration import Coverage
     from ofpilot.camera.capture import open_capture
 
     cap = open_capture(source, width_px, height_px, 30.0)
@@ -130,20 +198,17 @@ def collect_views(
             h, w = gray.shape
             if coverage is None:
                 coverage = Coverage(w, h, min_novelty=novelty)
-                print(
-                    f"frames of {w}x{h} from {source}; looking for a {board.columns}x"
-                    f"{board.rows} chessboard (inner corners)"
-                )
+                print(f"frames of {w}x{h} from {source}; looking for a {board.name}")
             elif (w, h) != (coverage.width_px, coverage.height_px):
                 raise ValueError(
                     f"frame {frames} is {w}x{h}, earlier frames were "
                     f"{coverage.width_px}x{coverage.height_px}"
                 )
-            corners = find_chessboard(gray, board)
-            if corners is None:
+            view = board.find(gray)
+            if view is None:
                 continue
             found += 1
-            pose = coverage.offer(corners, board)
+            pose = coverage.offer(view, board)
             if pose is None:
                 continue
             kept_at.append(frames - 1)
@@ -235,15 +300,35 @@ def write_calibration(path: Path, entries: dict[str, Any], *, note: str) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofpilot.camera.calibration import calibrate_dropping_outliers
+    from ofpilot.camera.calibration import CharucoBoard, calibrate_dropping_outliers
     from ofpilot.camera.capture import CameraError
     from ofpilot.camera.config import CameraConfig
     from ofpilot.config import load_config
 
     try:
-        board = parse_board(args.board, args.square_mm)
+        board = parse_board(
+            args.board,
+            args.square_mm,
+            pattern=args.pattern,
+            marker_mm=args.marker_mm,
+            dictionary=args.dictionary,
+            legacy=args.legacy,
+        )
     except ValueError as e:
         return _refuse(str(e))
+    if args.write_board is not None:
+        if not isinstance(board, CharucoBoard):
+            return _refuse("--write-board draws a ChArUco board: add --pattern charuco")
+        try:
+            write_board(args.write_board, board)
+        except ValueError as e:
+            return _refuse(str(e))
+        print(
+            f"wrote {board.name} to {args.write_board}: print it at 100 % scale on stiff card, "
+            f"then measure a square (--square-mm {board.square_mm:g}) and a marker "
+            f"(--marker-mm {board.marker_mm:g}) and pass what you measure"
+        )
+        return 0
     camera = (
         load_config(args.config, use_environment=False).camera
         if args.config is not None and args.config.exists()
@@ -266,12 +351,17 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(str(e))
     if coverage is None:
         return _refuse(f"no frames could be read from {source!r}")
-    board_name = f"{board.columns}x{board.rows}"
     if found == 0:
+        hint = (
+            "--board counts squares; check --dictionary and --marker-mm (a board drawn by "
+            "OpenCV before 4.6 with an even number of rows needs --legacy); at least "
+            "a few markers must be in view, sharp and evenly lit"
+            if isinstance(board, CharucoBoard)
+            else "--board counts inner corners (a board of 10x7 squares is 9x6); the whole "
+            "board, with its white margin, must be in view, sharp and evenly lit"
+        )
         return _refuse(
-            f"no {board_name} chessboard found in {frames} frames of {source!r}. --board counts "
-            "inner corners (a board of 10x7 squares is 9x6); the whole board, with its white "
-            "margin, must be in view, sharp and evenly lit. Nothing written."
+            f"no {board.name} found in {frames} frames of {source!r}. {hint}. Nothing written."
         )
     print(f"board found in {found} of {frames} frames; kept {coverage.summary()}")
     print("board corners per image region (top row first):")
@@ -289,7 +379,6 @@ def run(args: argparse.Namespace) -> int:
         )
     cal, used = calibrate_dropping_outliers(
         coverage.views,
-        board,
         width_px=coverage.width_px,
         height_px=coverage.height_px,
         coefficients=args.coefficients,
@@ -320,7 +409,7 @@ def run(args: argparse.Namespace) -> int:
     stamp = datetime.date.today().isoformat()
     note = (
         f"ofpilot calibrate {stamp}: RMS {cal.rms_px:.3f} px, {len(used)} views of a "
-        f"{board_name} board at {cal.width_px}x{cal.height_px}"
+        f"{board.name} at {cal.width_px}x{cal.height_px}"
     )
     write_calibration(args.config, entries, note=note)
     print(f"wrote into [camera] of {args.config}:")

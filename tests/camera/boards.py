@@ -1,8 +1,9 @@
-"""Chessboard views rendered through a known camera matrix and lens distortion.
+"""Chessboard and ChArUco views rendered through a known camera matrix and lens distortion.
 
 Each output pixel is traced back through the lens: its pixel centre is undistorted
 (``cv2.undistortPoints``, iterated to convergence) to a ray of the pinhole camera, the ray
-meets the board plane, and the board's pattern at that point is the pixel's value. Rendered
+meets the board plane, and the board's pattern at that point is the pixel's value (a
+chessboard's computed, a ChArUco board's looked up in the image OpenCV draws of it). Rendered
 at ``SUPERSAMPLE`` x the size and area-averaged down, so edges are anti-aliased as a real
 sensor integrates them.
 """
@@ -15,6 +16,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from ofpilot.camera.calibration import CharucoBoard
 
 SUPERSAMPLE = 3
 
@@ -101,15 +104,7 @@ def render(
 ) -> np.ndarray:
     """The board at pose (``rvec``, ``tvec``: board -> camera, mm) through ``rays``, as a
     ``size`` (W, H) uint8 gray image."""
-    r, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
-    t = np.asarray(tvec, np.float64).reshape(3)
-    d = np.concatenate([rays, np.ones((*rays.shape[:2], 1))], axis=2)
-    n = r[:, 2]
-    along = d @ n
-    depth = np.where(np.abs(along) > 1e-9, float(n @ t) / np.where(along == 0, 1, along), -1.0)
-    p = d * depth[..., None] - t
-    uv = p @ r  # board coordinates: R^T (X - t)
-    u, v = uv[..., 0], uv[..., 1]
+    u, v, depth = board_coordinates(rays, rvec, tvec)
     s = board.square_mm
     on_board = (u >= -s) & (u < board.columns * s) & (v >= -s) & (v < board.rows * s)
     on_margin = (u >= -1.8 * s) & (u < (board.columns + 0.8) * s)
@@ -119,9 +114,88 @@ def render(
     img[on_margin] = 225.0
     img[on_board & black] = 25.0
     img[depth <= 0] = 110.0
+    return _sensor(img, size, noise=noise, seed=seed)
+
+
+def board_coordinates(
+    rays: np.ndarray, rvec: np.ndarray, tvec: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each ray meets the board plane, in board mm (u, v), and the depth along it
+    (<= 0: the ray misses the board's front)."""
+    r, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    t = np.asarray(tvec, np.float64).reshape(3)
+    d = np.concatenate([rays, np.ones((*rays.shape[:2], 1))], axis=2)
+    n = r[:, 2]
+    along = d @ n
+    depth = np.where(np.abs(along) > 1e-9, float(n @ t) / np.where(along == 0, 1, along), -1.0)
+    p = d * depth[..., None] - t
+    uv = p @ r  # board coordinates: R^T (X - t)
+    return uv[..., 0], uv[..., 1], depth
+
+
+def _sensor(img: np.ndarray, size: tuple[int, int], *, noise: float, seed: int) -> np.ndarray:
+    """The supersampled ``img`` integrated down to ``size`` (W, H), with sensor noise."""
     out = cv2.resize(img.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     out += np.random.default_rng(seed).normal(0.0, noise, out.shape)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+CHARUCO_PX_PER_MM = 8.0
+
+
+def charuco_sheet(board: CharucoBoard) -> np.ndarray:
+    """``board`` as OpenCV draws it, CHARUCO_PX_PER_MM, no margin: pixel (i, j) covers board
+    mm [j, j+1) x [i, i+1) / CHARUCO_PX_PER_MM (board origin at its top-left corner)."""
+    return board.image(px_per_mm=CHARUCO_PX_PER_MM, margin_mm=0.0)
+
+
+def render_charuco(
+    rays: np.ndarray,
+    board: CharucoBoard,
+    sheet: np.ndarray,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    *,
+    size: tuple[int, int],
+    noise: float = 1.5,
+    seed: int = 0,
+) -> np.ndarray:
+    """The ChArUco ``board`` (drawn as ``sheet``, see ``charuco_sheet``) at pose (``rvec``,
+    ``tvec``: board -> camera, mm; board origin at its top-left corner) through ``rays``, on
+    white card with a margin of one square, as a ``size`` (W, H) uint8 gray image."""
+    u, v, depth = board_coordinates(rays, rvec, tvec)
+    k = CHARUCO_PX_PER_MM
+    looked_up = cv2.remap(
+        sheet,
+        (u * k - 0.5).astype(np.float32),
+        (v * k - 0.5).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=255,
+    ).astype(np.float64)
+    img = 25.0 + looked_up * (200.0 / 255.0)  # black 25, white 225, as the chessboard's
+    s = board.square_mm
+    on_card = (
+        (u >= -s) & (u < (board.squares_x + 1) * s) & (v >= -s) & (v < (board.squares_y + 1) * s)
+    )
+    img[~on_card | (depth <= 0)] = 110.0
+    return _sensor(img, size, noise=noise, seed=seed)
+
+
+def charuco_poses(
+    lens: Lens, board: CharucoBoard, count: int, *, seed: int = 1, nearer: float = 1.0
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``varied_poses`` of the ChArUco board's inner corners, each brought ``nearer`` (< 1:
+    the board runs off the image, as a ChArUco board may)."""
+    inner = Board(board.squares_x - 1, board.squares_y - 1, board.square_mm)
+    origin = np.array([board.square_mm, board.square_mm, 0.0])  # its first inner corner
+    out = []
+    for rvec, tvec in varied_poses(lens, inner, count, seed=seed):
+        r, _ = cv2.Rodrigues(rvec)
+        centre = r @ inner.centre_mm + tvec
+        t = centre * nearer - r @ inner.centre_mm
+        out.append((rvec, t - r @ origin))
+    return out
 
 
 def board_in_view(lens: Lens, board: Board, rvec: np.ndarray, tvec: np.ndarray) -> bool:

@@ -1,4 +1,5 @@
-"""``ofpilot calibrate`` on a video of a chessboard rendered through a known lens."""
+"""``ofpilot calibrate`` on videos of a chessboard and a ChArUco board rendered through a known
+lens."""
 
 from __future__ import annotations
 
@@ -8,10 +9,21 @@ import cv2
 import numpy as np
 import pytest
 
-from ofpilot.camera.calibration import Chessboard, Coverage, describe_view
+from ofpilot.camera.calibration import CharucoBoard, Chessboard, Coverage, describe_view
 from ofpilot.cli import main
 from ofpilot.config import load_config
-from tests.camera.boards import WEBCAM, Board, pixel_rays, render, varied_poses, write_video
+from tests.camera.boards import (
+    WEBCAM,
+    Board,
+    Lens,
+    charuco_poses,
+    charuco_sheet,
+    pixel_rays,
+    render,
+    render_charuco,
+    varied_poses,
+    write_video,
+)
 
 BOARD = Board(columns=9, rows=6, square_mm=25.0)
 
@@ -234,7 +246,8 @@ def test_tilt_is_read_from_the_board_outline(
     turn: tuple[float, float, float], tilts: set[str]
 ) -> None:
     board = Chessboard(9, 6)
-    pose = describe_view(board_corners(turn, (160, 120)), board, width_px=320, height_px=240)
+    view = board.view(board_corners(turn, (160, 120)))
+    pose = describe_view(view, board, width_px=320, height_px=240)
     assert set(pose.tilts) == tilts
     assert pose.x == pytest.approx(0.5, abs=0.05)
     assert pose.y == pytest.approx(0.5, abs=0.05)
@@ -244,10 +257,12 @@ def test_coverage_keeps_only_views_that_add_something() -> None:
     board = Chessboard(9, 6)
     cov = Coverage(320, 240)
     centre = board_corners((0.0, 0.0, 0.0), (160, 120), 700.0)
-    assert cov.offer(centre, board) is not None
-    assert cov.offer(centre + 0.5, board) is None  # the same view, half a pixel on
-    assert cov.offer(board_corners((0.0, 0.5, 0.0), (160, 120), 700.0), board) is not None
-    assert cov.offer(board_corners((0.0, 0.0, 0.0), (60, 50), 700.0), board) is not None
+    assert cov.offer(board.view(centre), board) is not None
+    assert cov.offer(board.view(centre + 0.5), board) is None  # the same view, half a pixel on
+    tilted = board_corners((0.0, 0.5, 0.0), (160, 120), 700.0)
+    assert cov.offer(board.view(tilted), board) is not None
+    top_left = board_corners((0.0, 0.0, 0.0), (60, 50), 700.0)
+    assert cov.offer(board.view(top_left), board) is not None
     assert len(cov.views) == 3
     assert cov.tilts_seen == {"left"}
     assert cov.corners_per_cell[0, 0] == 54  # the top-left view, all in the top-left region
@@ -261,3 +276,118 @@ def test_coverage_keeps_only_views_that_add_something() -> None:
 def test_square_board_is_refused() -> None:
     with pytest.raises(ValueError, match="unequal sides"):
         Chessboard(7, 7)
+
+
+# -- ChArUco -------------------------------------------------------------------------------
+
+# The WEBCAM lens at 640x480: a ChArUco board's markers need more pixels than a chessboard's
+# corners (at 320x240 most of these views' markers are not read).
+VGA = Lens(640, 480, 512.0, 508.0, 327.5, 234.5, WEBCAM.distortion)
+CHARUCO = CharucoBoard(7, 5, square_mm=30.0, marker_mm=22.5)
+CHARUCO_ARGS = ["--pattern", "charuco", "--board", "7x5", "--square-mm", "30"]  # marker 0.75
+
+
+@pytest.fixture(scope="module")
+def vga_rays() -> np.ndarray:
+    return pixel_rays(VGA)
+
+
+@pytest.fixture(scope="module")
+def charuco_video(tmp_path_factory: pytest.TempPathFactory, vga_rays: np.ndarray) -> Path:
+    """36 views of the ChArUco board through VGA: 18 whole, 18 brought nearer so that most run
+    off the edge of the image."""
+    sheet = charuco_sheet(CHARUCO)
+    poses = charuco_poses(VGA, CHARUCO, 18) + charuco_poses(VGA, CHARUCO, 18, seed=2, nearer=0.6)
+    images = [
+        render_charuco(vga_rays, CHARUCO, sheet, rvec, tvec, size=(640, 480), seed=i)
+        for i, (rvec, tvec) in enumerate(poses)
+    ]
+    path = tmp_path_factory.mktemp("charuco") / "charuco.avi"
+    write_video(path, images)
+    return path
+
+
+def test_charuco_calibration_recovers_the_lens(
+    charuco_video: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg_path = user_config(tmp_path)
+    args = ["calibrate", "--source", str(charuco_video), "--config", str(cfg_path)]
+    assert main([*args, *CHARUCO_ARGS]) == 0
+    out = capsys.readouterr().out
+    assert "looking for a 7x5 ChArUco board (DICT_4X4_50)" in out
+    assert "regions 9/9" in out
+    cam = load_config(cfg_path, use_environment=False).camera
+    assert (cam.calibration_width_px, cam.calibration_height_px) == (640, 480)
+    # Measured: fx, fy within 0.1 %, cx, cy within 0.4 px, k1 within 0.004.
+    assert cam.fx_px == pytest.approx(VGA.fx_px, rel=0.01)
+    assert cam.fy_px == pytest.approx(VGA.fy_px, rel=0.01)
+    assert cam.cx_px == pytest.approx(VGA.cx_px, abs=2.0)
+    assert cam.cy_px == pytest.approx(VGA.cy_px, abs=2.0)
+    assert cam.distortion is not None
+    assert cam.distortion[0] == pytest.approx(VGA.distortion[0], abs=0.01)
+    assert "7x5 ChArUco board (DICT_4X4_50) at 640x480" in cfg_path.read_text()
+
+
+def test_a_charuco_board_partly_out_of_the_image_gives_the_corners_in_view(
+    vga_rays: np.ndarray,
+) -> None:
+    sheet = charuco_sheet(CHARUCO)
+    rvec, tvec = charuco_poses(VGA, CHARUCO, 3, seed=2, nearer=0.6)[2]  # the top-right region
+    image = render_charuco(vga_rays, CHARUCO, sheet, rvec, tvec, size=(640, 480))
+    view = CHARUCO.find(image)
+    assert view is not None
+    assert 6 <= len(view.image_px) < 24
+    truth, _ = cv2.projectPoints(
+        view.board_mm.astype(np.float64), rvec, tvec, VGA.matrix(), np.array(VGA.distortion)
+    )
+    assert np.abs(truth.reshape(-1, 2) - view.image_px).max() < 1.0
+    # Where it is: in the top-right of the image, the outline extrapolated beyond its edge.
+    pose = describe_view(view, CHARUCO, width_px=640, height_px=480)
+    assert pose.x > 0.6
+    assert pose.y < 0.4
+
+
+def test_the_board_written_to_print_is_the_board_looked_for(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    png = tmp_path / "board.png"
+    assert main(["calibrate", *CHARUCO_ARGS, "--write-board", str(png)]) == 0
+    assert "print it at 100 % scale" in capsys.readouterr().out
+    image = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert image.shape == (5 * 300 + 300, 7 * 300 + 300)  # 10 px/mm, half a square of margin
+    view = CHARUCO.find(cv2.resize(image, (840, 600), interpolation=cv2.INTER_AREA))
+    assert view is not None
+    assert len(view.image_px) == 24
+
+
+def test_a_wrong_dictionary_finds_no_charuco_board(
+    charuco_video: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["calibrate", "--source", str(charuco_video), *CHARUCO_ARGS]
+    assert main([*args, "--dictionary", "DICT_5X5_50", "--max-frames", "6"]) == 2
+    err = capsys.readouterr().err
+    assert "no 7x5 ChArUco board (DICT_5X5_50) found in 6 frames" in err
+    assert "check --dictionary and --marker-mm" in err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--dictionary", "DICT_9X9_1"], "unknown ArUco dictionary 'DICT_9X9_1'; one of DICT_4X4"),
+        (["--marker-mm", "30"], "marker_mm must be positive and smaller than the square (30 mm)"),
+        (["--board", "12x10"], "a 12x10 board has 60 markers, DICT_4X4_50 only 50"),
+        (["--board", "7by5"], "--board must be COLSxROWS squares, e.g. 7x5"),
+    ],
+)
+def test_bad_charuco_options_are_one_line_each(
+    extra: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["calibrate", "--source", "unused.avi", *CHARUCO_ARGS, *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert err.count("\n") == 1
+
+
+def test_write_board_is_for_a_charuco_board(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["calibrate", "--write-board", "board.png"]) == 2
+    assert "--write-board draws a ChArUco board: add --pattern charuco" in capsys.readouterr().err
