@@ -97,6 +97,7 @@ def _start_live(config: OfpilotConfig, cli: str | None) -> LiveView | None:
     """The live view, if asked for (``record.live`` or ``--live [HOST:PORT]``). One that
     cannot start is one warning line, and the daemon flies without it."""
     from ofpilot.record.live import LiveView, LiveViewError, parse_address
+    from ofpilot.record.writer import channel_spec, recorded_topics
 
     rc = config.record
     if cli is None and not rc.live:
@@ -106,7 +107,8 @@ def _start_live(config: OfpilotConfig, cli: str | None) -> LiveView | None:
     except ValueError as e:
         raise ConfigError(f"--live: {e}") from None
     try:
-        live = LiveView.start(host=host, port=port)
+        channels = [channel_spec(topic) for topic in recorded_topics()]
+        live = LiveView.start(host=host, port=port, channels=channels)
     except LiveViewError as e:
         log.warning("live_view_unavailable", error=str(e), message="flying on without it")
         return None

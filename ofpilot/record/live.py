@@ -18,6 +18,7 @@ in one line and flies on without it.
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import foxglove
@@ -71,6 +72,17 @@ class ChannelSpec:
     schema_data: bytes
 
 
+def _channel(spec: ChannelSpec, context: foxglove.Context) -> foxglove.Channel:
+    return foxglove.Channel(
+        spec.topic,
+        schema=foxglove.Schema(
+            name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
+        ),
+        message_encoding=spec.message_encoding,
+        context=context,
+    )
+
+
 class LiveView:
     """A Foxglove WebSocket server that serves the recorder's channels.
 
@@ -106,16 +118,29 @@ class LiveView:
         name: str = "ofpilot",
         backlog: int = 256,
         latch_period_s: float = 1.0,
+        channels: Iterable[ChannelSpec] = (),
     ) -> LiveView:
-        """Start the server on ``host:port`` (port 0: any free one; ``port`` says which)."""
+        """Start the server on ``host:port`` (port 0: any free one; ``port`` says which).
+
+        ``channels`` are advertised from the start, before any viewer can connect. Give every
+        channel the recorder may write: foxglove-sdk (0.30) refuses a viewer's subscription to
+        a channel created while it is connected if it comes right after the advertisement
+        ("Unknown channel ID"), and the Foxglove app subscribes at once and does not ask again,
+        so its panels stayed empty for the flight.
+        """
         context = foxglove.Context()
+        declared = {spec.topic: _channel(spec, context) for spec in channels}
         try:
             server = foxglove.start_server(
                 name=name, host=host, port=port, context=context, message_backlog_size=backlog
             )
         except Exception as e:  # the SDK raises RuntimeError("FoxgloveError: ...")
+            for ch in declared.values():
+                ch.close()
             raise LiveViewError(f"live view on {host}:{port}: {e}") from None
-        return cls(server, context, host=host, latch_period_s=latch_period_s)
+        view = cls(server, context, host=host, latch_period_s=latch_period_s)
+        view._channels.update(declared)
+        return view
 
     @property
     def port(self) -> int:
@@ -152,14 +177,7 @@ class LiveView:
     def _log(self, spec: ChannelSpec, data: bytes, log_ns: int) -> None:
         ch = self._channels.get(spec.topic)
         if ch is None:
-            ch = foxglove.Channel(
-                spec.topic,
-                schema=foxglove.Schema(
-                    name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
-                ),
-                message_encoding=spec.message_encoding,
-                context=self._context,
-            )
+            ch = _channel(spec, self._context)
             self._channels[spec.topic] = ch
         ch.log(data, log_time=log_ns)
         self.published += 1

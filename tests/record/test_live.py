@@ -25,6 +25,7 @@ from ofpilot.record import LogReader, Recorder, ThreadedRecorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.live import LiveView, LiveViewError, parse_address
 from ofpilot.record.summary import summarize
+from ofpilot.record.writer import channel_spec, recorded_topics
 from tests.record._flight import CONFIG, WAYPOINTS, FakeEstimator, fly
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -88,6 +89,43 @@ async def test_a_viewer_sees_every_channel_the_log_has_with_its_schema(
     assert base64.b64decode(channels["/vehicle/pose"]["schema"])
     assert json.loads(channels["/vehicle/state"]["schema"])["title"] == "ofpilot.VehicleState"
     await ws.close()
+
+
+async def test_a_viewer_subscribing_as_channels_appear_gets_every_one_of_them(
+    tmp_path: Path,
+) -> None:
+    """The Foxglove app subscribes to a channel as soon as it is advertised, once. foxglove-sdk
+    refuses such a subscription to a channel created while the viewer is connected now and
+    then; channels declared at start are advertised to it on connecting instead."""
+    specs = [channel_spec(t) for t in recorded_topics()]
+    view = LiveView.start(host="127.0.0.1", port=0, channels=specs)
+    try:
+        ws = await _viewer(view)
+        channels = await _advertised(ws, {s.topic for s in specs})
+        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in channels.values()]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        await asyncio.sleep(0.3)
+        path = tmp_path / "flight.mcap"
+        rec = ThreadedRecorder.open(
+            path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"), live=view
+        )
+        guidance = Guidance(CONFIG.guidance, WAYPOINTS)
+        fly(rec, estimator=FakeEstimator(), guidance=guidance, seconds=2)
+        rec.close()
+        logged = set(summarize(LogReader(path)).channels)
+        topic_of = {ch["id"]: topic for topic, ch in channels.items()}
+        got: set[str] = set()
+        refused: list[str] = []
+        while got != logged:
+            msg = await asyncio.wait_for(ws.recv(), 5)
+            if isinstance(msg, bytes) and msg[0] == 1:
+                got.add(topic_of[struct.unpack_from("<I", msg, 1)[0]])
+            elif isinstance(msg, str) and json.loads(msg)["op"] == "status":
+                refused.append(json.loads(msg)["message"])
+        assert not refused
+        await ws.close()
+    finally:
+        view.close()
 
 
 async def test_a_subscriber_gets_the_logged_bytes_and_a_late_one_the_configuration(
