@@ -187,12 +187,7 @@ def _capture_path_problem(source: str) -> str | None:
     Checked here so that a wrong path fails validation, not the daemon after it has connected
     to the vehicle. Devices are the vehicle's: ``ofpilot config`` may validate a vehicle's
     file elsewhere, so the daemon checks them when it starts (``camera_device_problem``)."""
-    if (
-        source.isdigit()
-        or source.startswith(("sim:", "/dev/"))
-        or "://" in source
-        or "!" in source
-    ):
+    if source.isdigit() or source.startswith(("sim:", "/dev/")) or "://" in source or "!" in source:
         return None
     path = Path(source)
     if not path.exists():

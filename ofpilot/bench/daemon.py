@@ -65,6 +65,10 @@ def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "daemon",
         help="the daemon's real-time figures over a whole flight, idle and beside a CPU load",
+        description="Fly the daemon against the fake autopilot for a whole flight, idle and "
+        "beside a CPU load it starts itself, and print its real-time figures (p99 each): "
+        "setpoint-stream jitter, the age of the flow sample a tick used, capture to sample and "
+        "tick to setpoint, peak memory, start to the first flow sample.",
     )
     p.add_argument("--world", default="l-shape", help="world to fly (default l-shape)")
     p.add_argument("--seed", type=int, default=0, help="start-pose seed (default 0)")

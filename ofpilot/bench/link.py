@@ -32,11 +32,20 @@ def _free_udp_port() -> int:
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "link", help="setpoint-stream period jitter (p50/p99), idle and with a core saturated"
+        "link",
+        help="setpoint-stream period jitter (p50/p99), idle and with a core saturated",
+        description="Stream setpoints to the fake autopilot (its own process) and print the "
+        "stream's period as p50 / p99 / max, idle and while another process saturates a "
+        "core: PX4 leaves OFFBOARD below 2 Hz.",
     )
     p.add_argument("--rate-hz", type=float, default=20.0, help="stream rate, Hz (default 20)")
     p.add_argument("--duration-s", type=float, default=10.0, help="seconds per phase (default 10)")
-    p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink")
+    p.add_argument(
+        "--backend",
+        choices=["pymavlink", "mavsdk"],
+        default="pymavlink",
+        help="MAVLink backend (default pymavlink)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 

@@ -46,7 +46,10 @@ PREPARED_SIZE = (160, 120)
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "record", help="recorder overhead: CPU share of one core and bytes per minute"
+        "record",
+        help="recorder overhead: CPU share of one core and bytes per minute",
+        description="Record a simulated flight's messages at flight rates and print the "
+        "recorder's share of one core, the bytes per minute and the write latency.",
     )
     p.add_argument("--seconds", type=float, default=60.0, help="simulated flight, s (default 60)")
     p.add_argument("--fps", type=float, default=8.0, help="camera frames per second (default 8)")
@@ -55,7 +58,10 @@ def register(sub: Any) -> None:
     p.add_argument("--telemetry-hz", type=float, default=30.0, help="telemetry rate (default 30)")
     p.add_argument("--setpoint-hz", type=float, default=20.0, help="setpoint rate (default 20)")
     p.add_argument(
-        "--jpeg-quality", type=int, default=RecordConfig().jpeg_quality, help="JPEG quality"
+        "--jpeg-quality",
+        type=int,
+        default=RecordConfig().jpeg_quality,
+        help=f"JPEG quality (default {RecordConfig().jpeg_quality})",
     )
     p.add_argument(
         "--latency-seconds",

@@ -21,13 +21,26 @@ from ofpilot.messages import CameraIntrinsics
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "sim", help="simulator speed: render, flow step, whole loop (real-time factor)"
+        "sim",
+        help="simulator speed: render, flow step, whole loop (real-time factor)",
+        description="Time the simulator's parts on this machine: the textured render, the "
+        "flow step, and whole lockstep flights of each world, as a real-time factor (how many "
+        "simulated seconds per wall-clock second).",
     )
     p.add_argument("--width", type=int, default=160, help="render width, px (default 160)")
     p.add_argument("--height", type=int, default=120, help="render height, px (default 120)")
-    p.add_argument("--frames", type=int, default=200, help="frames per render measurement")
-    p.add_argument("--flight-s", type=float, default=30.0, help="simulated seconds per flight")
-    p.add_argument("--worlds", nargs="+", default=["l-shape", "t-junction", "ramp", "complex"])
+    p.add_argument(
+        "--frames", type=int, default=200, help="frames per render measurement (default 200)"
+    )
+    p.add_argument(
+        "--flight-s", type=float, default=30.0, help="simulated seconds per flight (default 30)"
+    )
+    p.add_argument(
+        "--worlds",
+        nargs="+",
+        default=["l-shape", "t-junction", "ramp", "complex"],
+        help="worlds to fly (default: l-shape t-junction ramp complex)",
+    )
     p.add_argument(
         "--preset", default=None, help="configuration preset (default: none, the shipped defaults)"
     )

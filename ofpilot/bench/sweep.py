@@ -24,9 +24,17 @@ from ofpilot.bench.machine import machine_info
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
-        "sweep", help="sweep throughput: flights/s per core, scaling from 1 to N local workers"
+        "sweep",
+        help="sweep throughput: flights/s per core, scaling from 1 to N local workers",
+        description="Fly the same small sweep with 1 to N local worker processes and print "
+        "flights per second and the scaling, to size a sweep before starting it.",
     )
-    p.add_argument("--worlds", nargs="+", default=["l-shape", "t-junction", "ramp", "complex"])
+    p.add_argument(
+        "--worlds",
+        nargs="+",
+        default=["l-shape", "t-junction", "ramp", "complex"],
+        help="worlds to fly (default: l-shape t-junction ramp complex)",
+    )
     p.add_argument("--seeds", type=int, default=3, help="seeds per world (default 3)")
     p.add_argument("--flight-s", type=float, default=20.0, help="flight time limit, s (default 20)")
     p.add_argument(

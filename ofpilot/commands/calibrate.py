@@ -38,7 +38,6 @@ def register(sub: Any) -> None:
         "error is too large. Without --config the [camera] lines are only printed. A ChArUco "
         "board (--pattern charuco) is read even when part of it is out of the image, so views "
         "can reach the image corners; --write-board draws one to print.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--source",
@@ -51,7 +50,7 @@ def register(sub: Any) -> None:
         choices=("chessboard", "charuco"),
         default="chessboard",
         help="the board: a plain chessboard (all of it must be in view) or a ChArUco board "
-        "(markers in the white squares; partial views count)",
+        "(markers in the white squares; partial views count) (default chessboard)",
     )
     p.add_argument(
         "--board",
@@ -71,7 +70,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--dictionary",
         default=DEFAULT_DICTIONARY,
-        help="ChArUco markers' ArUco dictionary (OpenCV's name)",
+        help=f"ChArUco markers' ArUco dictionary, OpenCV's name (default {DEFAULT_DICTIONARY})",
     )
     p.add_argument(
         "--legacy",

@@ -115,8 +115,12 @@ def register(sub: Any) -> None:
         action="store_true",
         help="judge collisions against --world: a contact is logged and sent as a STATUSTEXT",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the start pose and z drift")
-    p.add_argument("--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the start pose and z drift (default 0)"
+    )
+    p.add_argument(
+        "--yaw-deg", type=float, default=0.0, help="start yaw, degrees from north (default 0)"
+    )
     p.add_argument(
         "--vehicle",
         choices=["default", "px4-sih", "kinematic"],

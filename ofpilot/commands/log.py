@@ -100,7 +100,10 @@ def register(sub: Any) -> None:
         help="TOML whose keys override the recorded configuration, e.g. [guidance] k_p_eta = 1",
     )
     q.add_argument(
-        "--max-differences", type=int, default=10, help="differences to list per channel"
+        "--max-differences",
+        type=int,
+        default=10,
+        help="differences to list per channel (default 10)",
     )
     q.set_defaults(func=run_replay)
 

@@ -72,13 +72,21 @@ def register(sub: Any) -> None:
     )
     s = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", required=True)
 
-    r = s.add_parser("run", help="fly once; write an MCAP log and a PNG; print one line")
+    r = s.add_parser(
+        "run",
+        help="fly once; write an MCAP log and a PNG; print one line",
+        description="Fly one seeded flight in a world, in lockstep (faster than real time), "
+        "write flight.mcap and flight.png into --out, and print one line: goal or collision, "
+        "time, minimum distance, path length and the real-time factor.",
+    )
     r.add_argument(
         "--world",
         default="l-shape",
         help="a built-in world (ofpilot sim worlds lists them) or a world file (default: l-shape)",
     )
-    r.add_argument("--seed", type=int, default=1, help="seed of the start pose and the noise")
+    r.add_argument(
+        "--seed", type=int, default=1, help="seed of the start pose and the noise (default 1)"
+    )
     r.add_argument("--out", metavar="DIR", help="directory for flight.mcap and flight.png")
     r.add_argument("--time-limit", type=float, metavar="S", help="flight time limit, s")
     r.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
@@ -86,7 +94,12 @@ def register(sub: Any) -> None:
     _config_args(r)
     r.set_defaults(func=run_cmd)
 
-    t = s.add_parser("table", help="the paper's protocol: runs per map, beside its Table 1")
+    t = s.add_parser(
+        "table",
+        help="the paper's protocol: runs per map, beside its Table 1",
+        description="Fly --runs seeded flights per world and print the success rate, time and "
+        "path per world beside the paper's Table 1.",
+    )
     t.add_argument("--runs", type=int, default=20, help="runs per map (default 20)")
     t.add_argument(
         "--worlds",
@@ -96,7 +109,7 @@ def register(sub: Any) -> None:
         help="built-in worlds or world files; 'all' = every built-in world, the paper's four "
         "first (default: " + " ".join(PAPER_WORLDS) + ")",
     )
-    t.add_argument("--seed0", type=int, default=0, help="run i uses seed SEED0 + i")
+    t.add_argument("--seed0", type=int, default=0, help="run i uses seed SEED0 + i (default 0)")
     t.add_argument("--workers", type=int, help="processes (default: available cores)")
     t.add_argument(
         "--compensator",
@@ -142,7 +155,12 @@ def register(sub: Any) -> None:
     sw.add_argument("--json", action="store_true", help="print the ranked points as JSON")
     sw.set_defaults(func=sweep_cmd)
 
-    w = s.add_parser("worlds", help="list the built-in worlds; --check a world file")
+    w = s.add_parser(
+        "worlds",
+        help="list the built-in worlds; --check a world file",
+        description="List the built-in worlds, one line each; with --check, check worlds "
+        "(built-in or files) before flying them.",
+    )
     w.add_argument(
         "--check",
         nargs="*",

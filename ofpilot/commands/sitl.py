@@ -65,10 +65,20 @@ def register(sub: Any) -> None:
         )
         p.add_argument("--json", action="store_true", help="print the result as JSON")
 
-    f = ss.add_parser("fly", help="one flight; keeps every log in --out")
+    f = ss.add_parser(
+        "fly",
+        help="one flight; keeps every log in --out",
+        description="Start the autopilot, fly one seeded flight of a world through the real "
+        "daemon, judge it against the world (goal, collision, minimum distance), print one "
+        "line, and keep every log of the flight in --out.",
+    )
     f.add_argument("--world", default="l-shape", help="world to fly (default l-shape)")
-    f.add_argument("--seed", type=int, default=0, help="start-pose seed (as sim table's)")
-    f.add_argument("--instance", type=int, default=0, help="autopilot instance (shifts ports)")
+    f.add_argument(
+        "--seed", type=int, default=0, help="start-pose seed, as sim table's (default 0)"
+    )
+    f.add_argument(
+        "--instance", type=int, default=0, help="autopilot instance, shifts the ports (default 0)"
+    )
     f.add_argument("--out", metavar="DIR", required=True, help="where the logs go")
     common(f)
     f.set_defaults(func=fly_cmd)
@@ -81,21 +91,36 @@ def register(sub: Any) -> None:
         "ground station connect, and stops it (by its pid) on Ctrl-C or SIGTERM. Nothing is "
         "built: build them first (README).",
     )
-    st.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
-    st.add_argument("--instance", type=int, default=0, help="instance N (shifts the ports)")
+    st.add_argument(
+        "--autopilot", choices=["px4", "ardupilot"], default="px4", help="which (default px4)"
+    )
+    st.add_argument(
+        "--instance", type=int, default=0, help="instance N, shifts the ports (default 0)"
+    )
     st.add_argument("--dir", metavar="DIR", help="working directory (default: a fresh one)")
     st.set_defaults(func=start_cmd)
 
-    t = ss.add_parser("table", help="N flights per world, in the shape of sim table")
+    t = ss.add_parser(
+        "table",
+        help="N flights per world, in the shape of sim table",
+        description="Fly --runs seeded flights per world through the real daemon against the "
+        "chosen autopilot, --parallel instances side by side, and print sim table's table.",
+    )
     t.add_argument("--runs", type=int, default=20, help="flights per world (default 20)")
     t.add_argument(
-        "--worlds", nargs="+", metavar="WORLD", default=["l-shape", "t-junction", "ramp", "complex"]
+        "--worlds",
+        nargs="+",
+        metavar="WORLD",
+        default=["l-shape", "t-junction", "ramp", "complex"],
+        help="worlds to fly (default: l-shape t-junction ramp complex)",
     )
-    t.add_argument("--seed0", type=int, default=0, help="flight i uses seed SEED0 + i")
+    t.add_argument("--seed0", type=int, default=0, help="flight i uses seed SEED0 + i (default 0)")
     t.add_argument(
         "--parallel", type=int, default=2, help="autopilot instances side by side (default 2)"
     )
-    t.add_argument("--instance0", type=int, default=0, help="first instance number (ports)")
+    t.add_argument(
+        "--instance0", type=int, default=0, help="first instance number, for the ports (default 0)"
+    )
     t.add_argument("--out", metavar="DIR", help="keep every flight's logs and table.json here")
     common(t)
     t.set_defaults(func=table_cmd)
@@ -237,7 +262,7 @@ def start_cmd(args: argparse.Namespace) -> int:
     print(
         f"{args.autopilot} instance {args.instance} running in {workdir} (output in "
         f"{workdir / (args.autopilot + '.log')})\n"
-        f"  daemon:         [link] url = \"{ports.daemon_url}\"\n"
+        f'  daemon:         [link] url = "{ports.daemon_url}"\n'
         f"  ground station: {ports.gcs_url} (system id {ports.system_id})\n"
         "Ctrl-C stops it.",
         flush=True,

@@ -399,9 +399,7 @@ class Daemon:
                 **fields,
             )
         if self.recorder is not None:
-            self.recorder.event(
-                now, "mission.started" if n == 1 else "mission.restarted", **fields
-            )
+            self.recorder.event(now, "mission.started" if n == 1 else "mission.restarted", **fields)
             self.recorder.waypoints(
                 now, self.mission, origin_down_m=0.0, frame_origin_ned_m=frame_origin
             )

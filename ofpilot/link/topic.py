@@ -87,6 +87,7 @@ class TelemetryTopics:
     def kind(self) -> str:
         """The autopilot's family (``px4`` / ``ardupilot``); each backend says."""
         raise NotImplementedError
+
     def _use_position_velocity(self, source: str, window_s: float) -> None:
         """With ``source == "position"`` (or ``"auto"`` on PX4) publish states whose velocity
         is their positions' slope (``link.velocity_source``)."""

@@ -542,9 +542,7 @@ class Recorder:
             )
             self._write(codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=log_ns)
 
-    def overlay(
-        self, t_s: float, arrows: FlowArrows, *, log_time_s: float | None = None
-    ) -> None:
+    def overlay(self, t_s: float, arrows: FlowArrows, *, log_time_s: float | None = None) -> None:
         """The flow field of the sample at ``t_s`` as arrows on ``/flow/overlay`` (with
         ``flow_overlay`` on): what ``flow_sample`` draws from a whole field, from arrows
         already sampled (the daemon's flow worker sends only those)."""
