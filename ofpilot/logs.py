@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import enum
 import logging
 import sys
 from collections.abc import Callable
@@ -35,6 +36,17 @@ def _stderr_logger(*_args: object) -> structlog.PrintLogger:
     return _GuardedPrintLogger(file=sys.stderr)
 
 
+def _plain_enums(
+    _logger: object, _method: str, event_dict: structlog.types.EventDict
+) -> structlog.types.EventDict:
+    """Enum fields as their values: ``reason=no flow samples``, not the repr
+    ``<HoldReason.NO_FLOW: 'no flow samples'>`` the console renderer makes of some."""
+    for key, value in event_dict.items():
+        if isinstance(value, enum.Enum):
+            event_dict[key] = value.value
+    return event_dict
+
+
 def configure_logging(*, level: str = "info", json: bool = False) -> None:
     """Route structlog to stderr, as key=value lines (or JSON lines for journald/machines)."""
     lvl = logging.getLevelNamesMapping().get(level.upper(), logging.INFO)
@@ -48,6 +60,7 @@ def configure_logging(*, level: str = "info", json: bool = False) -> None:
             structlog.processors.TimeStamper(fmt="iso", utc=True),
             structlog.processors.StackInfoRenderer(),
             structlog.processors.format_exc_info,
+            _plain_enums,
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(lvl),

@@ -153,8 +153,19 @@ class RunResult:
             f", min distance {self.min_distance_m:.2f} m (collision below "
             f"{self.collision_radius_m:.3f} m), path {self.path_length_m:.1f} m, "
             f"{self.u_turns} U-turns, yaw-rate sign changes "
-            f"{self.yaw_rate_sign_changes_per_min:.1f}/min, {self.real_time_factor:.0f}x real time"
+            f"{self.yaw_rate_sign_changes_per_min:.1f}/min, "
+            + times_real_time(self.real_time_factor)
         )
+
+
+def times_real_time(factor: float) -> str:
+    """``12x real time``, ``2.5x``, ``0.38x``: two significant figures below 10 (a flight slower
+    than real time once printed "0x real time"); no figure when the wall time was too short."""
+    if not math.isfinite(factor):
+        return "too fast to time"
+    if factor >= 10:
+        return f"{factor:.0f}x real time"
+    return f"{factor:.2g}x real time"
 
 
 def _observed(state: TruthState, noise: NoiseSample) -> TruthState:

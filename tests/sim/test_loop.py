@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ofpilot.sim.config import SimConfig, load_sim_config
-from ofpilot.sim.loop import Status, run_flight
+from ofpilot.sim.loop import RunResult, Status, run_flight, times_real_time
 from ofpilot.sim.world import StartPose, load_world, parse_world_toml
 
 CFG = load_sim_config()
@@ -160,3 +160,35 @@ def test_white_walls_trip_the_texture_gate_and_the_vehicle_holds() -> None:
     blind = run_flight(w, seed=0, config=blind_cfg, start=start, time_limit_s=6.0)
     assert blind.hold_ticks == 0
     assert blind.path_length_m > 3.0
+
+
+@pytest.mark.parametrize(
+    ("flight_s", "wall_s", "text"),
+    [
+        (30.0, 1.5, "20x real time"),
+        (30.0, 12.0, "2.5x real time"),
+        (30.0, 80.0, "0.38x real time"),  # a loaded machine: slower than real time, not "0x"
+        (30.0, 0.0, "too fast to time"),
+    ],
+)
+def test_the_summary_line_says_how_fast_the_flight_ran(
+    flight_s: float, wall_s: float, text: str
+) -> None:
+    result = RunResult(
+        world="l-shape",
+        seed=0,
+        status=Status.GOAL,
+        flight_time_s=flight_s,
+        min_distance_m=0.8,
+        collision_radius_m=0.5,
+        start=StartPose(0.0, 0.0, -1.5, 0.0),
+        trajectory=np.zeros((0, 7)),
+        ticks=(),
+        u_turns=0,
+        yaw_rate_sign_changes_per_min=0.0,
+        path_length_m=24.0,
+        wall_time_s=wall_s,
+        frames=0,
+    )
+    assert result.summary().endswith(", " + text)
+    assert times_real_time(result.real_time_factor) == text
