@@ -37,6 +37,17 @@ def test_unit_stops_with_sigterm_and_restarts_on_failure() -> None:
     assert "multi-user.target" in unit()["Install"]["WantedBy"]
 
 
+def test_unit_waits_for_ready_and_watches_the_event_loop() -> None:
+    """``ofpilot run`` speaks sd_notify (tests/daemon/test_notify.py): the unit must ask."""
+    service = unit()["Service"]
+    assert service["Type"] == "notify"
+    assert service["NotifyAccess"] == "main"
+    watchdog_s = float(service["WatchdogSec"])
+    assert 0 < watchdog_s <= float(service["TimeoutStopSec"])
+    connect_s = load_config(ROOT / "systemd" / "ofpilot.toml", use_environment=False)
+    assert float(service["TimeoutStartSec"]) > connect_s.link.connect_timeout_s
+
+
 def test_example_vehicle_config_validates() -> None:
     cfg = load_config(ROOT / "systemd" / "ofpilot.toml", use_environment=False)
     assert cfg.link.url.startswith("serial://")

@@ -145,6 +145,7 @@ async def _serve(
     status_line: bool = True,
     live_address: str | None = None,
 ) -> int:
+    from ofpilot.daemon.notify import ServiceNotifier
     from ofpilot.daemon.supervisor import run_daemon
 
     live = _start_live(config, live_address)
@@ -166,11 +167,19 @@ async def _serve(
     # A task, not a bare coroutine: a link that fails before the daemon awaits it must not
     # leave a never-awaited coroutine behind.
     shutdown = asyncio.create_task(stop.wait(), name="shutdown-signal")
+    notifier = ServiceNotifier.from_environ(os.environ)  # systemd's Type=notify, WatchdogSec
     try:
         return await run_daemon(
-            config, shutdown=shutdown, clock=time.monotonic, recorder=recorder, status=status
+            config,
+            shutdown=shutdown,
+            clock=time.monotonic,
+            recorder=recorder,
+            status=status,
+            notifier=notifier,
         )
     finally:
+        if notifier is not None:
+            notifier.close()
         _close_status(status)
         if live is not None:
             live.close()  # run_daemon has closed the recorder: nothing more to serve

@@ -33,6 +33,7 @@ from ofpilot.camera.capture import FrameSource, OpenCVCamera
 from ofpilot.camera.lens import undistortion_for
 from ofpilot.config import OfpilotConfig, camera_device_problem
 from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
+from ofpilot.daemon.notify import ServiceNotifier
 from ofpilot.daemon.status import Status, format_status
 from ofpilot.errors import OfpilotError
 from ofpilot.flow import prepare_frame
@@ -161,8 +162,11 @@ class Daemon:
         recorder: RecorderLike | None,
         clock: Clock,
         status: StatusDisplay | None = None,
+        notifier: ServiceNotifier | None = None,
     ) -> None:
         self.config = config
+        self.notifier = notifier
+        """The service manager's socket (systemd): watchdog pings from this task tree."""
         self.camera = camera
         self.link = link
         self.recorder = recorder
@@ -593,6 +597,8 @@ class Daemon:
         async def trigger() -> None:
             await shutdown
             self.stopping.set()
+            if self.notifier is not None:
+                self.notifier.stopping()
             raise _ShutdownRequested
 
         log.info("daemon_started", autopilot=self.link.kind, guides_in=self.link.offboard_mode)
@@ -622,6 +628,9 @@ class Daemon:
                     tg.create_task(self._status(self.status_display), name="status-line")
                 if self.pose_relay is not None:
                     tg.create_task(self.pose_relay.run(), name="pose-relay")
+                if self.notifier is not None:
+                    # On this loop: a stalled loop stops the pings, and systemd restarts us.
+                    tg.create_task(self.notifier.watchdog_pings(), name="watchdog")
         except* _ShutdownRequested:
             log.info("daemon_stopping", reason="shutdown requested")
         except* OfpilotError as failed:
@@ -711,8 +720,11 @@ async def run_daemon(
     link_factory: Callable[[], AbstractAsyncContextManager[AutopilotLink]] | None = None,
     recorder: RecorderLike | None = None,
     status: StatusDisplay | None = None,
+    notifier: ServiceNotifier | None = None,
 ) -> int:
-    """Connect, fly until ``shutdown``, hold, close the log. Returns the exit code."""
+    """Connect, fly until ``shutdown``, hold, close the log. Returns the exit code. With a
+    ``notifier`` (systemd), READY once the link is up, watchdog pings while the daemon runs,
+    STOPPING when it stops."""
     factory = link_factory or (
         lambda: open_link(config.link, clock=clock, ground_truth=wants_ground_truth(config))
     )
@@ -728,13 +740,23 @@ async def run_daemon(
         async with factory() as link:
             cam = camera if camera is not None else default_camera(config, link, clock)
             daemon = Daemon(
-                config, camera=cam, link=link, recorder=recorder, clock=clock, status=status
+                config,
+                camera=cam,
+                link=link,
+                recorder=recorder,
+                clock=clock,
+                status=status,
+                notifier=notifier,
             )
+            if notifier is not None:
+                notifier.ready(f"link up ({link.kind}); holding until engaged")
             return await _bounded(daemon, shutdown, timeout_s=config.daemon.shutdown_timeout_s)
     except LinkError as e:
         log.error("link_failed", error=str(e), result=e.result, origin=e.origin)
         return 1
     finally:
+        if notifier is not None:
+            notifier.stopping()
         if recorder is not None:
             with contextlib.suppress(Exception):
                 recorder.close()
