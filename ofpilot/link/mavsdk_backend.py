@@ -328,26 +328,31 @@ class MavsdkLink(TelemetryTopics):
 
             return cb
 
-        pairs: list[tuple[str, Callable[[Any], None]]] = [
-            ("position_velocity_ned", self._on_pos_vel),
-            ("attitude_euler", self._on_attitude),
-            ("attitude_angular_velocity_body", self._on_rates),
-            ("landed_state", self._on_landed),
-        ]
-
         def stamped(fn: Callable[[Any, float], None]) -> Callable[[Any, Any], None]:
             def cb(data: Any, _user: Any) -> None:  # on MAVSDK's thread: stamp the arrival
                 loop.call_soon_threadsafe(fn, data, self._clock())
 
             return cb
 
+        # The pose is stamped where it arrives, on MAVSDK's thread: read from the loop's
+        # backlog after a stall it is as old as it is, not as new as the read (MAVSDK's
+        # position_velocity_ned carries no sample time of its own).
+        pairs: list[tuple[str, Callable[[Any, Any], None]]] = [
+            ("position_velocity_ned", stamped(self._on_pos_vel)),
+            ("attitude_euler", stamped(self._on_attitude)),
+            ("attitude_angular_velocity_body", threadsafe(self._on_rates)),
+            ("landed_state", threadsafe(self._on_landed)),
+        ]
         direct = self._direct
         if direct is None:
-            pairs += [("flight_mode", self._on_flight_mode), ("armed", self._on_armed)]
+            pairs += [
+                ("flight_mode", threadsafe(self._on_flight_mode)),
+                ("armed", threadsafe(self._on_armed)),
+            ]
             if self.ground_truth:
                 log.warning("ground_truth_unavailable", reason="no MavlinkDirect in this MAVSDK")
-        for name, fn in pairs:
-            handle = getattr(tel, f"subscribe_{name}")(threadsafe(fn))
+        for name, cb in pairs:
+            handle = getattr(tel, f"subscribe_{name}")(cb)
             self._subs.append((getattr(tel, f"unsubscribe_{name}"), handle))
         if direct is not None:
             raw: list[tuple[str, Callable[[Any, Any], None]]] = [
@@ -389,14 +394,14 @@ class MavsdkLink(TelemetryTopics):
 
     # -- telemetry callbacks (on the loop) -------------------------------------------------
 
-    def _on_attitude(self, att: Any) -> None:
+    def _on_attitude(self, att: Any, received_s: float) -> None:
         self._attitude = att
         rates = self._rates
         if rates is None:
             return  # an Attitude carries its rates (extrapolation uses them)
         self._attitudes.publish(
             Attitude(
-                self._remote_clock.to_local(att.timestamp_us / 1e6, received_s=self._clock()),
+                self._remote_clock.to_local(att.timestamp_us / 1e6, received_s=received_s),
                 math.radians(att.roll_deg),
                 math.radians(att.pitch_deg),
                 math.radians(att.yaw_deg),
@@ -409,7 +414,8 @@ class MavsdkLink(TelemetryTopics):
     def _on_rates(self, rates: Any) -> None:
         self._rates = rates
 
-    def _on_pos_vel(self, pv: Any) -> None:
+    def _on_pos_vel(self, pv: Any, received_s: float) -> None:
+        """A position and velocity that reached MAVSDK's thread at ``received_s``."""
         att, rates = self._attitude, self._rates
         if att is None or rates is None:
             # A VehicleState is all or nothing: no pose before attitude *and* body rates have
@@ -418,7 +424,7 @@ class MavsdkLink(TelemetryTopics):
         p, v = pv.position, pv.velocity
         self._publish_state(
             VehicleState(
-                time_s=self._clock(),
+                time_s=received_s,
                 north_m=float(p.north_m),
                 east_m=float(p.east_m),
                 down_m=float(p.down_m),
