@@ -122,7 +122,9 @@ def _leaves(group: BaseExceptionGroup[Any]) -> list[BaseException]:
     not "unhandled errors in a TaskGroup"."""
     out: list[BaseException] = []
     for e in group.exceptions:
-        out.extend(_leaves(e) if isinstance(e, BaseExceptionGroup) else [e])
+        for leaf in _leaves(e) if isinstance(e, BaseExceptionGroup) else [e]:
+            if not any(leaf is seen for seen in out):  # one link fault ends several stages
+                out.append(leaf)
     return out
 
 

@@ -17,7 +17,6 @@ dropped, counted (``spoofed_frames``) and never answered.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -197,8 +196,8 @@ class MavlinkLink(TelemetryTopics):
         except (OSError, ConnectionError) as e:
             raise LinkError("CONNECTION_ERROR", "connect", f"{self._endpoint}: {e}") from e
         self._tasks = [
-            asyncio.create_task(self._heartbeat_loop(), name="link-heartbeat"),
-            asyncio.create_task(self._health_loop(), name="link-health"),
+            self._spawn(self._heartbeat_loop(), name="link-heartbeat"),
+            self._spawn(self._health_loop(), name="link-health"),
         ]
         try:
             await asyncio.wait_for(self._heard.wait(), self.config.connect_timeout_s)
@@ -222,7 +221,7 @@ class MavlinkLink(TelemetryTopics):
         else:
             # PX4 streams by itself; CURRENT_MODE is asked for in the background (an older
             # PX4 may not know it: the engage rule then falls back on heartbeats).
-            self._rerequest = asyncio.create_task(self._rerequest_streams())
+            self._rerequest = self._spawn(self._rerequest_streams(), name="link-streams")
         self._streams_requested = True
         return self
 
@@ -235,16 +234,11 @@ class MavlinkLink(TelemetryTopics):
         await self._shutdown()
 
     async def _shutdown(self) -> None:
-        for task in (self._rerequest, self._origin_task):
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-        for t in self._tasks:
+        tasks = [t for t in (self._rerequest, self._origin_task, *self._tasks) if t is not None]
+        for t in tasks:
             t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+        # A task that crashed has said so (``_spawn``): the link closes all the same.
+        await asyncio.gather(*tasks, return_exceptions=True)
         self._tasks = []
         self._close_topics()
         if self._transport is not None:
@@ -306,9 +300,7 @@ class MavlinkLink(TelemetryTopics):
             busy = self._origin_task is not None and not self._origin_task.done()
             if not busy and now - self._origin_asked_s >= ORIGIN_REQUEST_PERIOD_S:
                 self._origin_asked_s = now
-                self._origin_task = asyncio.create_task(
-                    self._request_origin(), name="link-origin-request"
-                )
+                self._origin_task = self._spawn(self._request_origin(), name="link-origin-request")
             return
         state = track.update_from_fields(msg.to_dict(), received_s=now)
         if state is not None:
@@ -534,7 +526,7 @@ class MavlinkLink(TelemetryTopics):
                 self._global_known = False  # a rebooted autopilot has lost its origin
             if came_up and self._streams_requested and self._rerequest is None:
                 # A rebooted ArduPilot (or a new SITL) streams nothing until asked again.
-                self._rerequest = asyncio.create_task(self._rerequest_streams())
+                self._rerequest = self._spawn(self._rerequest_streams(), name="link-streams")
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------

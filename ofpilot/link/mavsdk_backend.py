@@ -21,7 +21,6 @@ position only), each stamped on MAVSDK's receiving thread, before the hand-over 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
 import time
@@ -204,7 +203,7 @@ class MavsdkLink(TelemetryTopics):
         self._subscribe()
         # The health loop also asks for CURRENT_MODE (and the ground truth), each time the
         # link comes up (a rebooted PX4 is back at its defaults).
-        self._tasks.append(asyncio.create_task(self._health_loop(), name="mavsdk-health"))
+        self._tasks.append(self._spawn(self._health_loop(), name="mavsdk-health"))
         log.info(
             "link_connected",
             autopilot="px4",
@@ -376,9 +375,8 @@ class MavsdkLink(TelemetryTopics):
     ) -> None:
         for t in self._tasks:
             t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+        # A task that crashed has said so (``_spawn``): the link closes all the same.
+        await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
         for unsubscribe, handle in self._subs:
             unsubscribe(handle)
@@ -530,7 +528,7 @@ class MavsdkLink(TelemetryTopics):
                 self._origin_asked_s = received_s
                 self._tasks = [t for t in self._tasks if not t.done()]
                 self._tasks.append(
-                    asyncio.create_task(self._request_origin(), name="mavsdk-origin-request")
+                    self._spawn(self._request_origin(), name="mavsdk-origin-request")
                 )
             return
         try:
@@ -557,9 +555,7 @@ class MavsdkLink(TelemetryTopics):
             came_up = self._publish_health(h) and h.connected
             if came_up and self._direct is not None:
                 self._tasks = [t for t in self._tasks if not t.done()]
-                self._tasks.append(
-                    asyncio.create_task(self._request_streams(), name="mavsdk-streams")
-                )
+                self._tasks.append(self._spawn(self._request_streams(), name="mavsdk-streams"))
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import AsyncIterator
-from typing import TYPE_CHECKING, Generic, TypeVar
+from collections.abc import AsyncIterator, Coroutine
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import structlog
 
@@ -34,6 +34,7 @@ class Topic(Generic[T]):
         self.dropped = 0
         self._queues: set[asyncio.Queue[object]] = set()
         self._closed = False
+        self._failure: BaseException | None = None
 
     def publish(self, item: T) -> None:
         self.latest = item
@@ -50,16 +51,27 @@ class Topic(Generic[T]):
                 q.get_nowait()
             q.put_nowait(self._END)
 
+    def fail(self, error: BaseException) -> None:
+        """End every subscription, now and later, by raising ``error`` in it: the source
+        of the items has died (a subscriber waiting for more would wait forever)."""
+        if self._failure is None:
+            self._failure = error
+        self.close()
+
     async def subscribe(self) -> AsyncIterator[T]:
-        """Items published from now on, until the topic closes."""
+        """Items published from now on, until the topic closes (or ``fail``s: its error)."""
         q: asyncio.Queue[object] = asyncio.Queue(maxsize=self.depth)
         if self._closed:
+            if self._failure is not None:
+                raise self._failure
             return
         self._queues.add(q)
         try:
             while True:
                 item = await q.get()
                 if item is self._END:
+                    if self._failure is not None:
+                        raise self._failure
                     return
                 yield item  # type: ignore[misc]
         finally:
@@ -150,6 +162,30 @@ class TelemetryTopics:
         topics = (self._states, self._attitudes, self._truths, self._modes, self._landed)
         for topic in (*topics, self._health):
             topic.close()
+
+    def _spawn(self, coro: Coroutine[Any, Any, None], *, name: str) -> asyncio.Task[None]:
+        """One of the backend's own tasks (heartbeats out, link health, stream requests).
+        They run beside the daemon's task tree, not in it, so a crash in one is made seen:
+        it fails every subscription with a ``LinkError`` naming the task, and the daemon's
+        stages reading them end the flight in order (final hold, exit 1). A link whose
+        heartbeats or health stopped silently would fly on, unwatched."""
+        task = asyncio.create_task(coro, name=name)
+        task.add_done_callback(self._background_done)
+        return task
+
+    def _background_done(self, task: asyncio.Task[None]) -> None:
+        if task.cancelled():
+            return
+        exc = task.exception()
+        if exc is None:
+            return
+        from ofpilot.link.types import LinkError
+
+        log.error("link_task_failed", task=task.get_name(), error=repr(exc))
+        error = LinkError("TASK_FAILED", task.get_name(), f"{type(exc).__name__}: {exc}")
+        topics = (self._states, self._attitudes, self._truths, self._modes, self._landed)
+        for topic in (*topics, self._health):
+            topic.fail(error)
 
 
 def check_setpoint_finite(setpoint: Setpoint) -> None:
