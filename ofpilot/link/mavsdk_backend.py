@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
@@ -80,22 +81,64 @@ ORIGIN_REQUEST_PERIOD_S = 2.0
 """Ground truth without a known origin: ask for GPS_GLOBAL_ORIGIN again at most this often, s."""
 
 
+MAVSDK_LOG_REPEAT_S = 10.0
+"""A MAVSDK warning repeated within this long, s, of the same one logged is counted, not
+logged (with the autopilot gone MAVSDK said "Sending message failed" 610 times in 25 s)."""
+
+
+class RepeatLimiter:
+    """Says whether a line may be logged: the first of its text, then at most once per
+    ``period_s``; the repeats held back in between are counted and handed to the next one
+    logged. Thread-safe (MAVSDK logs from its own threads); time is an argument."""
+
+    def __init__(self, *, period_s: float, max_lines: int = 256) -> None:
+        self.period_s = period_s
+        self.max_lines = max_lines
+        self._lines: dict[str, tuple[float, int]] = {}  # text -> (logged at, held back since)
+        self._lock = threading.Lock()
+
+    def admit(self, line: str, *, now_s: float) -> int | None:
+        """None: hold ``line`` back; else log it, with this many repeats held back before."""
+        with self._lock:
+            seen = self._lines.get(line)
+            if seen is not None and now_s - seen[0] < self.period_s:
+                self._lines[line] = (seen[0], seen[1] + 1)
+                return None
+            if seen is None and len(self._lines) >= self.max_lines:
+                self._lines.pop(next(iter(self._lines)))
+            self._lines[line] = (now_s, 0)
+            return 0 if seen is None else seen[1]
+
+
+def mavsdk_log_handler(
+    limiter: RepeatLimiter, *, clock: Callable[[], float]
+) -> Callable[[Any, str, str | None, int], bool]:
+    """MAVSDK's log lines as structlog events, its warnings rate-limited by ``limiter``."""
+    from mavsdk import LogLevel
+
+    mlog = structlog.get_logger("mavsdk")
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        if level < LogLevel.WARN:
+            mlog.debug("mavsdk", message=message)
+            return True
+        held = limiter.admit(message, now_s=clock())
+        if held is not None:
+            fields = {"repeated": held} if held else {}
+            mlog.warning("mavsdk", message=message, **fields)
+        return True
+
+    return handler
+
+
 def _route_mavsdk_log() -> None:
     """Send MAVSDK's own log lines to structlog instead of stdout (once per process)."""
     global _mavsdk_log_routed
     if _mavsdk_log_routed:
         return
-    from mavsdk import LogLevel, log_subscribe
+    from mavsdk import log_subscribe
 
-    mlog = structlog.get_logger("mavsdk")
-
-    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
-        if level >= LogLevel.WARN:
-            mlog.warning("mavsdk", message=message)
-        else:
-            mlog.debug("mavsdk", message=message)
-        return True
-
+    handler = mavsdk_log_handler(RepeatLimiter(period_s=MAVSDK_LOG_REPEAT_S), clock=time.monotonic)
     log_subscribe(handler)
     _mavsdk_log_routed = True
 

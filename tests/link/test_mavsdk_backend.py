@@ -85,3 +85,32 @@ def test_a_pose_read_from_the_loops_backlog_keeps_its_arrival_time() -> None:
     a = link._attitudes.latest
     assert a is not None
     assert a.time_s == 5.0
+
+
+def test_mavsdk_warnings_repeated_while_the_autopilot_is_gone_are_counted_not_flooded() -> None:
+    """610 "Sending message failed" in 25 s (the autopilot gone): one line per 10 s, each
+    after the first saying how many it stood for; other lines and debug lines unaffected."""
+    from mavsdk import LogLevel
+    from structlog.testing import capture_logs
+
+    from ofpilot.link.mavsdk_backend import RepeatLimiter, mavsdk_log_handler
+
+    now = [0.0]
+    handler = mavsdk_log_handler(RepeatLimiter(period_s=10.0), clock=lambda: now[0])
+    with capture_logs() as logs:
+        for i in range(610):
+            now[0] = i * 25.0 / 610
+            handler(LogLevel.WARN, "Sending message failed", None, 0)
+            if i == 300:
+                handler(LogLevel.ERROR, "Connection lost", None, 0)
+                handler(LogLevel.DEBUG, "tick", None, 0)
+    warned = [e for e in logs if e["log_level"] == "warning"]
+    failed = [e for e in warned if e["message"] == "Sending message failed"]
+    assert len(failed) == 3  # at 0, 10 and 20 s
+    assert "repeated" not in failed[0]
+    assert sum(e.get("repeated", 0) for e in failed) + len(failed) < 610
+    assert all(e["repeated"] > 200 for e in failed[1:])
+    assert [e["message"] for e in warned if e["message"] != "Sending message failed"] == [
+        "Connection lost"
+    ]
+    assert [e["message"] for e in logs if e["log_level"] == "debug"] == ["tick"]
