@@ -21,9 +21,9 @@ position only), each stamped on MAVSDK's receiving thread, before the hand-over 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
@@ -81,22 +81,64 @@ ORIGIN_REQUEST_PERIOD_S = 2.0
 """Ground truth without a known origin: ask for GPS_GLOBAL_ORIGIN again at most this often, s."""
 
 
+MAVSDK_LOG_REPEAT_S = 10.0
+"""A MAVSDK warning repeated within this long, s, of the same one logged is counted, not
+logged (with the autopilot gone MAVSDK said "Sending message failed" 610 times in 25 s)."""
+
+
+class RepeatLimiter:
+    """Says whether a line may be logged: the first of its text, then at most once per
+    ``period_s``; the repeats held back in between are counted and handed to the next one
+    logged. Thread-safe (MAVSDK logs from its own threads); time is an argument."""
+
+    def __init__(self, *, period_s: float, max_lines: int = 256) -> None:
+        self.period_s = period_s
+        self.max_lines = max_lines
+        self._lines: dict[str, tuple[float, int]] = {}  # text -> (logged at, held back since)
+        self._lock = threading.Lock()
+
+    def admit(self, line: str, *, now_s: float) -> int | None:
+        """None: hold ``line`` back; else log it, with this many repeats held back before."""
+        with self._lock:
+            seen = self._lines.get(line)
+            if seen is not None and now_s - seen[0] < self.period_s:
+                self._lines[line] = (seen[0], seen[1] + 1)
+                return None
+            if seen is None and len(self._lines) >= self.max_lines:
+                self._lines.pop(next(iter(self._lines)))
+            self._lines[line] = (now_s, 0)
+            return 0 if seen is None else seen[1]
+
+
+def mavsdk_log_handler(
+    limiter: RepeatLimiter, *, clock: Callable[[], float]
+) -> Callable[[Any, str, str | None, int], bool]:
+    """MAVSDK's log lines as structlog events, its warnings rate-limited by ``limiter``."""
+    from mavsdk import LogLevel
+
+    mlog = structlog.get_logger("mavsdk")
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        if level < LogLevel.WARN:
+            mlog.debug("mavsdk", message=message)
+            return True
+        held = limiter.admit(message, now_s=clock())
+        if held is not None:
+            fields = {"repeated": held} if held else {}
+            mlog.warning("mavsdk", message=message, **fields)
+        return True
+
+    return handler
+
+
 def _route_mavsdk_log() -> None:
     """Send MAVSDK's own log lines to structlog instead of stdout (once per process)."""
     global _mavsdk_log_routed
     if _mavsdk_log_routed:
         return
-    from mavsdk import LogLevel, log_subscribe
+    from mavsdk import log_subscribe
 
-    mlog = structlog.get_logger("mavsdk")
-
-    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
-        if level >= LogLevel.WARN:
-            mlog.warning("mavsdk", message=message)
-        else:
-            mlog.debug("mavsdk", message=message)
-        return True
-
+    handler = mavsdk_log_handler(RepeatLimiter(period_s=MAVSDK_LOG_REPEAT_S), clock=time.monotonic)
     log_subscribe(handler)
     _mavsdk_log_routed = True
 
@@ -204,7 +246,7 @@ class MavsdkLink(TelemetryTopics):
         self._subscribe()
         # The health loop also asks for CURRENT_MODE (and the ground truth), each time the
         # link comes up (a rebooted PX4 is back at its defaults).
-        self._tasks.append(asyncio.create_task(self._health_loop(), name="mavsdk-health"))
+        self._tasks.append(self._spawn(self._health_loop(), name="mavsdk-health"))
         log.info(
             "link_connected",
             autopilot="px4",
@@ -328,26 +370,31 @@ class MavsdkLink(TelemetryTopics):
 
             return cb
 
-        pairs: list[tuple[str, Callable[[Any], None]]] = [
-            ("position_velocity_ned", self._on_pos_vel),
-            ("attitude_euler", self._on_attitude),
-            ("attitude_angular_velocity_body", self._on_rates),
-            ("landed_state", self._on_landed),
-        ]
-
         def stamped(fn: Callable[[Any, float], None]) -> Callable[[Any, Any], None]:
             def cb(data: Any, _user: Any) -> None:  # on MAVSDK's thread: stamp the arrival
                 loop.call_soon_threadsafe(fn, data, self._clock())
 
             return cb
 
+        # The pose is stamped where it arrives, on MAVSDK's thread: read from the loop's
+        # backlog after a stall it is as old as it is, not as new as the read (MAVSDK's
+        # position_velocity_ned carries no sample time of its own).
+        pairs: list[tuple[str, Callable[[Any, Any], None]]] = [
+            ("position_velocity_ned", stamped(self._on_pos_vel)),
+            ("attitude_euler", stamped(self._on_attitude)),
+            ("attitude_angular_velocity_body", threadsafe(self._on_rates)),
+            ("landed_state", threadsafe(self._on_landed)),
+        ]
         direct = self._direct
         if direct is None:
-            pairs += [("flight_mode", self._on_flight_mode), ("armed", self._on_armed)]
+            pairs += [
+                ("flight_mode", threadsafe(self._on_flight_mode)),
+                ("armed", threadsafe(self._on_armed)),
+            ]
             if self.ground_truth:
                 log.warning("ground_truth_unavailable", reason="no MavlinkDirect in this MAVSDK")
-        for name, fn in pairs:
-            handle = getattr(tel, f"subscribe_{name}")(threadsafe(fn))
+        for name, cb in pairs:
+            handle = getattr(tel, f"subscribe_{name}")(cb)
             self._subs.append((getattr(tel, f"unsubscribe_{name}"), handle))
         if direct is not None:
             raw: list[tuple[str, Callable[[Any, Any], None]]] = [
@@ -371,9 +418,8 @@ class MavsdkLink(TelemetryTopics):
     ) -> None:
         for t in self._tasks:
             t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+        # A task that crashed has said so (``_spawn``): the link closes all the same.
+        await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
         for unsubscribe, handle in self._subs:
             unsubscribe(handle)
@@ -389,14 +435,14 @@ class MavsdkLink(TelemetryTopics):
 
     # -- telemetry callbacks (on the loop) -------------------------------------------------
 
-    def _on_attitude(self, att: Any) -> None:
+    def _on_attitude(self, att: Any, received_s: float) -> None:
         self._attitude = att
         rates = self._rates
         if rates is None:
             return  # an Attitude carries its rates (extrapolation uses them)
         self._attitudes.publish(
             Attitude(
-                self._remote_clock.to_local(att.timestamp_us / 1e6, received_s=self._clock()),
+                self._remote_clock.to_local(att.timestamp_us / 1e6, received_s=received_s),
                 math.radians(att.roll_deg),
                 math.radians(att.pitch_deg),
                 math.radians(att.yaw_deg),
@@ -409,7 +455,8 @@ class MavsdkLink(TelemetryTopics):
     def _on_rates(self, rates: Any) -> None:
         self._rates = rates
 
-    def _on_pos_vel(self, pv: Any) -> None:
+    def _on_pos_vel(self, pv: Any, received_s: float) -> None:
+        """A position and velocity that reached MAVSDK's thread at ``received_s``."""
         att, rates = self._attitude, self._rates
         if att is None or rates is None:
             # A VehicleState is all or nothing: no pose before attitude *and* body rates have
@@ -418,7 +465,7 @@ class MavsdkLink(TelemetryTopics):
         p, v = pv.position, pv.velocity
         self._publish_state(
             VehicleState(
-                time_s=self._clock(),
+                time_s=received_s,
                 north_m=float(p.north_m),
                 east_m=float(p.east_m),
                 down_m=float(p.down_m),
@@ -524,7 +571,7 @@ class MavsdkLink(TelemetryTopics):
                 self._origin_asked_s = received_s
                 self._tasks = [t for t in self._tasks if not t.done()]
                 self._tasks.append(
-                    asyncio.create_task(self._request_origin(), name="mavsdk-origin-request")
+                    self._spawn(self._request_origin(), name="mavsdk-origin-request")
                 )
             return
         try:
@@ -551,9 +598,7 @@ class MavsdkLink(TelemetryTopics):
             came_up = self._publish_health(h) and h.connected
             if came_up and self._direct is not None:
                 self._tasks = [t for t in self._tasks if not t.done()]
-                self._tasks.append(
-                    asyncio.create_task(self._request_streams(), name="mavsdk-streams")
-                )
+                self._tasks.append(self._spawn(self._request_streams(), name="mavsdk-streams"))
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------
