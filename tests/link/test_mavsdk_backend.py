@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
+
+import structlog
 
 from ofpilot.link.config import LinkConfig
 from ofpilot.link.mavsdk_backend import MavsdkLink
@@ -97,13 +100,20 @@ def test_mavsdk_warnings_repeated_while_the_autopilot_is_gone_are_counted_not_fl
 
     now = [0.0]
     handler = mavsdk_log_handler(RepeatLimiter(period_s=10.0), clock=lambda: now[0])
-    with capture_logs() as logs:
-        for i in range(610):
-            now[0] = i * 25.0 / 610
-            handler(LogLevel.WARN, "Sending message failed", None, 0)
-            if i == 300:
-                handler(LogLevel.ERROR, "Connection lost", None, 0)
-                handler(LogLevel.DEBUG, "tick", None, 0)
+    # Debug lines pass whatever level an earlier test configured (capture_logs keeps the
+    # configured wrapper, whose level filter would drop them).
+    saved = structlog.get_config()
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.DEBUG))
+    try:
+        with capture_logs() as logs:
+            for i in range(610):
+                now[0] = i * 25.0 / 610
+                handler(LogLevel.WARN, "Sending message failed", None, 0)
+                if i == 300:
+                    handler(LogLevel.ERROR, "Connection lost", None, 0)
+                    handler(LogLevel.DEBUG, "tick", None, 0)
+    finally:
+        structlog.configure(**saved)
     warned = [e for e in logs if e["log_level"] == "warning"]
     failed = [e for e in warned if e["message"] == "Sending message failed"]
     assert len(failed) == 3  # at 0, 10 and 20 s
