@@ -109,6 +109,13 @@ class SimSettings(BaseModel):
     time_limit_s: float | None = Field(
         None, gt=0, description="Flight time limit, s (None = the world's)."
     )
+    command_latency_s: float = Field(
+        0.0,
+        ge=0,
+        description="How long after a guidance tick its decision reaches the autopilot, s: "
+        "the daemon's exposure -> flow sample -> tick -> first setpoint carrying it "
+        "(docs/realloop.md, 'The daemon's timing'); 0 = at the tick, as the paper's loop.",
+    )
     autopilot: Literal["kinematic", "px4-sih"] = Field(
         "px4-sih",
         description="The vehicle the simulator flies: 'kinematic' = the first-order sketch "

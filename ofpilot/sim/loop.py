@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -248,6 +249,9 @@ def run_flight(
     hold_sp: Setpoint | None = setpoint
     command: Command | None = None
     pending: list[FlowSample] = []
+    latency = cfg.sim.command_latency_s
+    decided: deque[tuple[float, GuidanceOutput]] = deque()
+    """Decisions on their way to the autopilot: (when they reach it, s; the decision)."""
     sideslip = FlowSideslip()
     prev_rot: np.ndarray | None = None
     prev_frame_t = 0.0
@@ -346,6 +350,14 @@ def run_flight(
                 if out.reason == HoldReason.GOAL_REACHED:
                     status = Status.GOAL
                     break
+            decided.append((t + latency, out))
+        # A decision reaches the autopilot ``latency`` after its tick (the daemon's pipeline);
+        # until then the previous one is flown.
+        applied_now = False
+        while decided and decided[0][0] <= t + 1e-9:
+            _, out = decided.popleft()
+            applied_now = True
+            if isinstance(out, Hold):
                 command = None
                 if hold_sp is None:
                     hold_sp = state.hold_setpoint()
@@ -360,7 +372,7 @@ def run_flight(
                 setpoint = Setpoint(
                     t, hold_sp.north_m, hold_sp.east_m, hold_sp.down_m, hold_sp.yaw_rad, "hold"
                 )
-            elif cfg.sim.reproject_setpoints and k % n_guid != 0:
+            elif cfg.sim.reproject_setpoints and not applied_now:
                 setpoint = project_setpoint(
                     command,
                     vs,
