@@ -224,21 +224,23 @@ class VehicleState:
 
     def is_finite(self) -> bool:
         return all(
-            math.isfinite(v)
-            for v in (
-                self.time_s,
-                self.north_m,
-                self.east_m,
-                self.down_m,
-                self.vn_m_s,
-                self.ve_m_s,
-                self.vd_m_s,
-                self.roll_rad,
-                self.pitch_rad,
-                self.yaw_rad,
-                self.roll_rate_rad_s,
-                self.pitch_rate_rad_s,
-                self.yaw_rate_rad_s,
+            map(
+                math.isfinite,
+                (
+                    self.time_s,
+                    self.north_m,
+                    self.east_m,
+                    self.down_m,
+                    self.vn_m_s,
+                    self.ve_m_s,
+                    self.vd_m_s,
+                    self.roll_rad,
+                    self.pitch_rad,
+                    self.yaw_rad,
+                    self.roll_rate_rad_s,
+                    self.pitch_rate_rad_s,
+                    self.yaw_rate_rad_s,
+                ),
             )
         )
 

@@ -10,7 +10,6 @@ reported velocity by the least-squares slope of the reported positions over a sh
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import replace
 
 from ofpilot.messages import VehicleState
 
@@ -42,8 +41,27 @@ class PositionVelocity:
             pts.popleft()
         if len(pts) < self._min_samples or t - pts[0][0] < 0.5 * self._window_s:
             return state
-        n = len(pts)
-        tm = sum(p[0] for p in pts) / n
-        stt = sum((p[0] - tm) ** 2 for p in pts)
-        slopes = [sum((p[0] - tm) * p[axis] for p in pts) / stt for axis in (1, 2, 3)]
-        return replace(state, vn_m_s=slopes[0], ve_m_s=slopes[1], vd_m_s=slopes[2])
+        # Lists rather than generators (this runs at the physics rate); the same sums in the
+        # same order.
+        ts = [p[0] for p in pts]
+        tm = sum(ts) / len(pts)
+        dts = [ti - tm for ti in ts]
+        stt = sum([d**2 for d in dts])
+        vn, ve, vd = (
+            sum([d * p[axis] for d, p in zip(dts, pts, strict=True)]) / stt for axis in (1, 2, 3)
+        )
+        return VehicleState(
+            state.time_s,
+            state.north_m,
+            state.east_m,
+            state.down_m,
+            vn,
+            ve,
+            vd,
+            state.roll_rad,
+            state.pitch_rad,
+            state.yaw_rad,
+            state.roll_rate_rad_s,
+            state.pitch_rate_rad_s,
+            state.yaw_rate_rad_s,
+        )

@@ -157,11 +157,14 @@ class RunResult:
         )
 
 
+_NO_NOISE = NoiseSample()
+
+
 def _observed(state: TruthState, noise: NoiseSample) -> TruthState:
     """The state as the autopilot reports it and the camera sees it: the attitude jitter
     added (the position wander is already in ``state``: the vehicle tracks a wandering
     target)."""
-    return state if noise == NoiseSample() else noise.on_attitude(state)
+    return state if noise == _NO_NOISE else noise.on_attitude(state)
 
 
 def _every(base_hz: float, hz: float) -> int:

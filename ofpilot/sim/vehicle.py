@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 from ofpilot.guidance.law import wrap_angle_rad as wrap_pi
@@ -183,6 +183,64 @@ class TruthState:
             yaw_rate_rad_s=self.yaw_rate_rad_s,
         )
 
+    def with_estimate_error(
+        self, *, north_m: float, east_m: float, vn_m_s: float, ve_m_s: float
+    ) -> TruthState:
+        """This state with another horizontal position and velocity (``dataclasses.replace``
+        spelled out: it runs at the physics rate)."""
+        return TruthState(
+            self.time_s,
+            north_m,
+            east_m,
+            self.down_m,
+            vn_m_s,
+            ve_m_s,
+            self.vd_m_s,
+            self.yaw_rad,
+            self.yaw_rate_rad_s,
+            self.roll_rad,
+            self.pitch_rad,
+            self.roll_rate_rad_s,
+            self.pitch_rate_rad_s,
+            self.vel_int_n_m_s2,
+            self.vel_int_e_m_s2,
+            self.vel_int_d_m_s2,
+            self.accel_d_m_s2,
+            self.yaw_acc_rad_s2,
+        )
+
+    def with_attitude(
+        self,
+        *,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        roll_rate_rad_s: float,
+        pitch_rate_rad_s: float,
+        yaw_rate_rad_s: float,
+    ) -> TruthState:
+        """This state with another attitude and body rates (as ``with_estimate_error``)."""
+        return TruthState(
+            self.time_s,
+            self.north_m,
+            self.east_m,
+            self.down_m,
+            self.vn_m_s,
+            self.ve_m_s,
+            self.vd_m_s,
+            yaw_rad,
+            yaw_rate_rad_s,
+            roll_rad,
+            pitch_rad,
+            roll_rate_rad_s,
+            pitch_rate_rad_s,
+            self.vel_int_n_m_s2,
+            self.vel_int_e_m_s2,
+            self.vel_int_d_m_s2,
+            self.accel_d_m_s2,
+            self.yaw_acc_rad_s2,
+        )
+
     def hold_setpoint(self) -> Setpoint:
         """A hold-here setpoint at the current pose."""
         return Setpoint(self.time_s, self.north_m, self.east_m, self.down_m, self.yaw_rad, "hold")
@@ -282,8 +340,8 @@ def step(
     else:
         pitch = roll = 0.0
 
-    return replace(
-        state,
+    # The constructor, not dataclasses.replace: this runs at the physics rate.
+    return TruthState(
         time_s=state.time_s + dt_s,
         north_m=north,
         east_m=east,
@@ -297,6 +355,11 @@ def step(
         pitch_rad=pitch,
         roll_rate_rad_s=(roll - state.roll_rad) / dt_s,
         pitch_rate_rad_s=(pitch - state.pitch_rad) / dt_s,
+        vel_int_n_m_s2=state.vel_int_n_m_s2,
+        vel_int_e_m_s2=state.vel_int_e_m_s2,
+        vel_int_d_m_s2=state.vel_int_d_m_s2,
+        accel_d_m_s2=state.accel_d_m_s2,
+        yaw_acc_rad_s2=state.yaw_acc_rad_s2,
     )
 
 
@@ -367,8 +430,7 @@ def _step_px4(
     yaw_acc = s.yaw_acc_rad_s2 + (yaw_acc_sp - s.yaw_acc_rad_s2) * min(1.0, dt / p.tau_yaw_acc_s)
     yaw_rate = s.yaw_rate_rad_s + yaw_acc * dt
 
-    return replace(
-        s,
+    return TruthState(
         time_s=s.time_s + dt,
         north_m=s.north_m + vn * dt,
         east_m=s.east_m + ve * dt,
@@ -494,11 +556,13 @@ class NoiseSample:
         the autopilot holds its estimate there, by the estimate's position error; ``height``
         off: the wander leaves the height alone."""
         pn, pe = self.position_error_ned(yaw_rad)
-        return replace(
-            sp,
-            north_m=sp.north_m + self.north_m + pn,
-            east_m=sp.east_m + self.east_m + pe,
-            down_m=sp.down_m + (self.down_m if height else 0.0),
+        return Setpoint(
+            sp.time_s,
+            sp.north_m + self.north_m + pn,
+            sp.east_m + self.east_m + pe,
+            sp.down_m + (self.down_m if height else 0.0),
+            sp.yaw_rad,
+            sp.kind,
         )
 
     def estimated(self, tr: TruthState) -> TruthState:
@@ -508,8 +572,7 @@ class NoiseSample:
         vn, ve = self.velocity_error_ned(tr.yaw_rad)
         if pn == pe == vn == ve == 0.0:
             return tr
-        return replace(
-            tr,
+        return tr.with_estimate_error(
             north_m=tr.north_m - pn,
             east_m=tr.east_m - pe,
             vn_m_s=tr.vn_m_s - vn,
@@ -519,8 +582,7 @@ class NoiseSample:
     def on_attitude(self, tr: TruthState) -> TruthState:
         """``tr`` with the attitude jitter added: the attitude and body rates as the
         autopilot reports them and the camera sees them."""
-        return replace(
-            tr,
+        return tr.with_attitude(
             roll_rad=tr.roll_rad + self.roll_rad,
             pitch_rad=tr.pitch_rad + self.pitch_rad,
             yaw_rad=wrap_pi(tr.yaw_rad + self.yaw_rad),

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+from numba import njit
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -444,6 +445,9 @@ class World:
         self._ceilings = np.array(
             [p.down_m for p in self.planes if p.collide and p.kind == "ceiling"]
         )
+        # float64 copies for the kernel (an empty list makes a float64 array too, but say so).
+        self._floors_down_m = np.asarray(self._floors, dtype=np.float64)
+        self._ceilings_down_m = np.asarray(self._ceilings, dtype=np.float64)
 
     @property
     def name(self) -> str:
@@ -461,8 +465,26 @@ class World:
         """Distance from a point (NED, m) to the nearest colliding surface, m.
 
         Negative inside a solid (minus the depth). Exact for every primitive: each solid is an
-        oriented box (distance in its local frame), each plane a half-space.
+        oriented box (distance in its local frame), each plane a half-space. A compiled kernel
+        (the loop asks once per physics step); the same figure as ``distance_reference_m`` to
+        the bit.
         """
+        if not (math.isfinite(north_m) and math.isfinite(east_m) and math.isfinite(down_m)):
+            return self.distance_reference_m(north_m, east_m, down_m)  # NaN / inf as NumPy has it
+        return _distance_to_surfaces_m(
+            north_m,
+            east_m,
+            down_m,
+            self._centres,
+            self._rots,
+            self._halves,
+            self._floors_down_m,
+            self._ceilings_down_m,
+        )
+
+    def distance_reference_m(self, north_m: float, east_m: float, down_m: float) -> float:
+        """``distance_m`` by whole-array NumPy passes (the reference the kernel is tested
+        against)."""
         p = np.array([north_m, east_m, down_m])
         best = math.inf
         if len(self._centres):
@@ -665,3 +687,48 @@ def load_world(name_or_path: str | Path) -> World:
             + ", ".join(builtin_world_names())
         )
     return parse_world_toml(p.read_text(encoding="utf-8"), origin=str(p))
+
+
+@njit(cache=True)
+def _distance_to_surfaces_m(
+    north_m: float,
+    east_m: float,
+    down_m: float,
+    centres: np.ndarray,
+    rots: np.ndarray,
+    halves: np.ndarray,
+    floors_down_m: np.ndarray,
+    ceilings_down_m: np.ndarray,
+) -> float:  # pragma: no cover - compiled
+    """``World.distance_reference_m`` as one loop: per box the point in its local frame
+    (R^T (p - c), summed in NumPy's order), the distance outside it (the norm of the positive
+    parts) plus the depth inside it (the largest negative part); floors and ceilings as
+    half-spaces. The operations are NumPy's, in its order, so the figure is the same bit for
+    bit."""
+    p = (north_m, east_m, down_m)
+    best = math.inf
+    for b in range(centres.shape[0]):
+        sq = 0.0
+        largest = -math.inf
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += rots[b, j, i] * (p[j] - centres[b, j])
+            local = abs(acc) - halves[b, i]
+            if local > largest:
+                largest = local
+            pos = local if local > 0.0 else 0.0
+            sq += pos * pos
+        inside = largest if largest < 0.0 else 0.0
+        d = math.sqrt(sq) + inside
+        if d < best:
+            best = d
+    for f in range(floors_down_m.shape[0]):
+        d = floors_down_m[f] - down_m
+        if d < best:
+            best = d
+    for c in range(ceilings_down_m.shape[0]):
+        d = down_m - ceilings_down_m[c]
+        if d < best:
+            best = d
+    return best

@@ -109,6 +109,17 @@ def test_ramp_distance_is_perpendicular_to_the_slope() -> None:
     assert w.distance_m(12.0, 0.0, -1.5) == pytest.approx(0.1)  # over the plateau (up 1.4)
 
 
+@pytest.mark.parametrize("name", builtin_world_names())
+def test_compiled_distance_equals_the_numpy_reference_to_the_bit(name: str) -> None:
+    w = load_world(name)
+    lo, hi = w.bounds_ned()
+    rng = np.random.default_rng(7)
+    points = rng.uniform(lo - 1.0, hi + 1.0, size=(300, 3))
+    for n, e, d in points:
+        assert w.distance_m(n, e, d) == w.distance_reference_m(n, e, d)
+    assert math.isnan(w.distance_m(math.nan, 0.0, -1.0))
+
+
 def test_start_distribution_is_seeded_and_has_the_protocol_spread() -> None:
     w = load_world("l-shape")
     a = w.sample_start(np.random.default_rng(7))
