@@ -16,6 +16,7 @@ all-rays x all-boxes test gives, to the bit.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -24,7 +25,7 @@ from numba import njit
 from ofpilot.flow.attitude import rotation_ned_from_body
 from ofpilot.messages import CameraIntrinsics
 from ofpilot.sim.textures import MIP_LEVELS, TILE_PX, make_tile
-from ofpilot.sim.world import World
+from ofpilot.sim.world import TextureSpec, World
 
 _LIGHT = np.array([0.35, 0.55, 0.76])
 """Direction (NED) *towards* which faces are darkest; faces are shaded 0.7..1.0 by it."""
@@ -72,7 +73,8 @@ class Renderer:
         names = sorted(world.spec.textures)
         tex_index = {n: i for i, n in enumerate(names)}
         tiles = [make_tile(world.spec.textures[n]) for n in names]
-        self._atlas = np.stack([t.levels for t in tiles])  # (T, L, S, S) uint8
+        # (T, L, S, S) uint8 and the same in 8 x 8 blocks, made once per set of textures.
+        self._atlas, self._atlas_blocks = _atlases(tuple(world.spec.textures[n] for n in names))
         self._texels_per_m = np.array([TILE_PX / t.tile_m for t in tiles], dtype=np.float64)
         self._texel_m = np.array([t.texel_m for t in tiles], dtype=np.float64)
 
@@ -159,7 +161,7 @@ class Renderer:
             self._plane_floor,
             self._plane_tex,
             self._plane_shade,
-            self._atlas,
+            self._atlas_blocks,
             self._texels_per_m,
             self._texel_m,
             self._pixel_rad,
@@ -265,6 +267,32 @@ class Renderer:
         return np.clip(img, 0, 255).astype(np.uint8).reshape(k.height_px, k.width_px)
 
 
+ATLAS_BLOCK_PX = 8
+"""Side of the square texel blocks the ray caster reads the atlas in (64 texels: a cache line)."""
+
+
+@functools.lru_cache(maxsize=8)
+def _atlases(specs: tuple[TextureSpec, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The texture atlas of ``specs`` (T, L, S, S) and ``atlas_in_blocks`` of it, read-only
+    (cached: every flight in a world renders from the same 6.5 MB)."""
+    atlas = np.stack([make_tile(spec).levels for spec in specs])
+    blocks = atlas_in_blocks(atlas)
+    atlas.flags.writeable = False
+    blocks.flags.writeable = False
+    return atlas, blocks
+
+
+def atlas_in_blocks(atlas: np.ndarray) -> np.ndarray:
+    """(T, L, S, S) texels -> (T, L, S/8, S/8, 8, 8): the same texels with every 8 x 8 block
+    contiguous. A pixel's texel is a few texels from its neighbours' in both directions, so
+    rows of the frame then share cache lines instead of each row of texels being 512 B apart
+    (the 6.5 MB atlas does not fit in cache; the values read are the same)."""
+    t, lv, sv, su = atlas.shape
+    b = ATLAS_BLOCK_PX
+    blocks = atlas.reshape(t, lv, sv // b, b, su // b, b).transpose(0, 1, 2, 4, 3, 5)
+    return np.ascontiguousarray(blocks)
+
+
 TILE_W = 16
 TILE_H = 12
 """Pixels per tile of the ray caster's culling (160x120 frames: 10 x 10 tiles)."""
@@ -365,6 +393,36 @@ def _tile_candidates(
     return cand, count
 
 
+_HALF_WAY_TOLERANCE = 1e-9
+"""Relative distance from a half-way ratio 2**(k + 1/2) within which ``_mip_level`` asks the
+logarithm: far above its rounding error (1e-16), so outside it a comparison gives the same
+level."""
+
+
+@njit(cache=True, inline="always")
+def _mip_level(ratio: float, n_levels: int, top_ratio: float) -> int:  # pragma: no cover
+    """The texture level of a footprint of ``ratio`` texels: rint(log2(ratio)) clipped to
+    [0, n_levels - 1], by comparing with the half-way ratios 2**(k + 1/2) instead of taking
+    the logarithm of every pixel; within ``_HALF_WAY_TOLERANCE`` of one the logarithm decides,
+    so the level is the one the logarithm gives, to the bit."""
+    if ratio >= top_ratio:
+        return n_levels - 1
+    if not ratio > 1.0:  # log2 <= 0 (and NaN: the level 0 the logarithm gave)
+        return 0
+    level = 0
+    half_way = math.sqrt(2.0)
+    while level < n_levels - 1:
+        if ratio < half_way * (1.0 - _HALF_WAY_TOLERANCE):
+            return level
+        if ratio <= half_way * (1.0 + _HALF_WAY_TOLERANCE):
+            lf = np.rint(np.log2(ratio))
+            exact = int(lf) if lf > 0 else 0
+            return exact if exact < n_levels - 1 else n_levels - 1
+        level += 1
+        half_way *= 2.0
+    return level
+
+
 @njit(cache=True)
 def _cast(
     dirs_cam: np.ndarray,
@@ -388,7 +446,7 @@ def _cast(
 ) -> None:  # pragma: no cover - compiled
     nb = centres.shape[0]
     n_planes = plane_down.shape[0]
-    mask = atlas.shape[2] - 1
+    mask = atlas.shape[2] * atlas.shape[4] - 1
     n_levels = atlas.shape[1]
     # log2(ratio) <= 0 for ratio <= 1 and >= n_levels - 1 from 2 ** (n_levels - 1) on, both
     # exactly: the level is known there without the logarithm.
@@ -511,18 +569,11 @@ def _cast(
             cos_inc = 0.15
         footprint = t_best * pixel_rad / cos_inc
         ratio = footprint / texel_m[tex]
-        level = 0
-        if ratio >= top_ratio:
-            level = n_levels - 1
-        elif ratio > 1.0:
-            lf = np.rint(np.log2(ratio))
-            level = int(lf) if lf > 0 else 0
-            if level > n_levels - 1:
-                level = n_levels - 1
+        level = _mip_level(ratio, n_levels, top_ratio)
         scale = texels_per_m[tex]
         iu = int(np.floor(u * scale)) & mask
         iv = int(np.floor(v * scale)) & mask
-        val = atlas[tex, level, iv, iu] * shade
+        val = atlas[tex, level, iv >> 3, iu >> 3, iv & 7, iu & 7] * shade
         if val > 255.0:
             val = 255.0
         out[n] = np.uint8(val)

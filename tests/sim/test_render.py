@@ -133,3 +133,32 @@ def test_non_finite_pose_is_rejected_by_name() -> None:
         _render(r, yaw_rad=math.nan)
     with pytest.raises(ValueError, match="down_m"):
         _render(r, down_m=math.inf)
+
+
+def test_mip_level_by_comparison_equals_the_rounded_logarithm() -> None:
+    from ofpilot.sim.render import _mip_level
+    from ofpilot.sim.textures import MIP_LEVELS
+
+    top = 2.0 ** (MIP_LEVELS - 1)
+    rng = np.random.default_rng(3)
+    ratios = list(np.exp(rng.uniform(-1.0, 4.0, 3000)))
+    for k in range(MIP_LEVELS + 1):
+        half_way = 2.0 ** (k + 0.5)
+        ratios += [half_way, *np.nextafter(half_way, [0.0, np.inf]), half_way * (1 + 1e-9)]
+    ratios += [1.0, top, np.nextafter(1.0, 2.0), np.nextafter(top, 0.0), 0.0, math.nan]
+    for ratio in ratios:
+        expected = 0
+        if ratio >= top:
+            expected = MIP_LEVELS - 1
+        elif ratio > 1.0:
+            expected = min(max(int(np.rint(np.log2(ratio))), 0), MIP_LEVELS - 1)
+        assert _mip_level(float(ratio), MIP_LEVELS, top) == expected, ratio
+
+
+def test_atlas_in_blocks_keeps_every_texel_where_the_kernel_reads_it() -> None:
+    from ofpilot.sim.render import atlas_in_blocks
+
+    atlas = np.random.default_rng(4).integers(0, 256, (2, 3, 32, 32), dtype=np.uint8)
+    blocks = atlas_in_blocks(atlas)
+    for t, lv, iv, iu in np.random.default_rng(5).integers(0, [2, 3, 32, 32], (500, 4)):
+        assert blocks[t, lv, iv >> 3, iu >> 3, iv & 7, iu & 7] == atlas[t, lv, iv, iu]
