@@ -460,3 +460,55 @@ def _window_sums(
                     out[20 + vert] += eta
                     out[22 + vert] += 1.0
     return out
+
+
+@njit(cache=True, fastmath=False)
+def _foe_line_pixels(
+    u: np.ndarray,
+    v: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    dt_s: float,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    omega: np.ndarray,
+    derotate: bool,
+    texture_g2: np.ndarray,
+    min_flow2_px2_s2: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The pixels ``foe.focus_of_expansion_from_flow_px`` fits its lines to, in one pass:
+    (Fx, Fy) px/s of each textured pixel whose (derotated) flow is at least the minimum, and
+    its column and row, each (n,) float64 in row-major order.
+
+    The arithmetic is the NumPy version's, operation for operation (flow / dt, minus the
+    rotational field of ``derotation.rotational_flow_px_s``; the texture test in the dtype of
+    the gradients, against ``texture_g2`` (1,) in that dtype, as NumPy makes it), so the same
+    pixels and figures come out, to the bit."""
+    h, w = u.shape
+    n_max = h * w
+    fu_out = np.empty(n_max)
+    fv_out = np.empty(n_max)
+    xs = np.empty(n_max)
+    ys = np.empty(n_max)
+    g2_min = texture_g2[0]
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    n = 0
+    for i in range(h):
+        y = (i - cy) / fy
+        for j in range(w):
+            g2 = ix[i, j] * ix[i, j] + iy[i, j] * iy[i, j]  # in the gradients' dtype
+            fu = np.float64(u[i, j]) / dt_s
+            fv = np.float64(v[i, j]) / dt_s
+            if derotate:
+                x = (j - cx) / fx
+                fu = fu - fx * (x * y * wx - (1.0 + x * x) * wy + y * wz)
+                fv = fv - fy * ((1.0 + y * y) * wx - x * y * wy - x * wz)
+            if g2 >= g2_min and fu * fu + fv * fv >= min_flow2_px2_s2:
+                fu_out[n] = fu
+                fv_out[n] = fv
+                xs[n] = j
+                ys[n] = i
+                n += 1
+    return fu_out[:n], fv_out[:n], xs[:n], ys[:n]

@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from ofpilot.flow import _kernels
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.derotation import body_to_camera, rotational_flow_px_s
 from ofpilot.flow.windows import WindowSplit
@@ -63,6 +64,9 @@ def focus_of_expansion_px(
     return k.cx_px + k.fx_px * vx / vz, k.cy_px + k.fy_px * vy / vz
 
 
+_NO_ROTATION = np.zeros(3)
+
+
 @functools.lru_cache(maxsize=4)
 def _pixel_grid(h: int, w: int) -> np.ndarray:
     """Row and column indices of an (h, w) image, float64 (2, h, w); made once per size."""
@@ -88,6 +92,52 @@ def focus_of_expansion_from_flow_px(
     its flow (a vector of F px/s at p says F x (p - p_foe) = 0). None when too few vectors
     (under 5 % of the pixels move ``min_flow_px_s`` or more), when they are nearly parallel (no
     point is pinned down), or when the field contracts toward the point (moving backwards)."""
+    k = intrinsics
+    fu_m, fv_m, xs_m, ys_m = _kernels._foe_line_pixels(
+        u,
+        v,
+        ix,
+        iy,
+        float(dt_s),
+        k.fx_px,
+        k.fy_px,
+        k.cx_px,
+        k.cy_px,
+        _NO_ROTATION if omega_cam_rad_s is None else np.asarray(omega_cam_rad_s, np.float64),
+        omega_cam_rad_s is not None,
+        # NumPy compares ix * ix + iy * iy with the threshold in the gradients' own dtype.
+        np.full(1, texture_threshold**2, dtype=ix.dtype),
+        float(min_flow_px_s**2),
+    )
+    if fu_m.size < 0.05 * u.size:
+        return None
+    a, b = fv_m, -fu_m  # (F_y, -F_x) . p_foe = F_y x - F_x y
+    c = a * xs_m + b * ys_m
+    m = np.array([[a @ a, a @ b], [a @ b, b @ b]])
+    eig = np.linalg.eigvalsh(m)
+    if not eig[0] > 1e-3 * eig[1]:
+        return None
+    x0, y0 = np.linalg.solve(m, np.array([a @ c, b @ c]))
+    outward = fu_m * (xs_m - x0) + fv_m * (ys_m - y0)
+    if not float(outward.sum()) > 0.0 or not (math.isfinite(x0) and math.isfinite(y0)):
+        return None
+    return float(x0), float(y0)
+
+
+def focus_of_expansion_from_flow_reference_px(
+    u: np.ndarray,
+    v: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    *,
+    dt_s: float,
+    intrinsics: CameraIntrinsics,
+    omega_cam_rad_s: np.ndarray | None,
+    texture_threshold: float,
+    min_flow_px_s: float = 1.0,
+) -> tuple[float, float] | None:
+    """``focus_of_expansion_from_flow_px`` by whole-image NumPy passes (the reference the
+    kernel is tested against: the same FOE to the bit)."""
     fu = u.astype(np.float64) / dt_s
     fv = v.astype(np.float64) / dt_s
     if omega_cam_rad_s is not None:
@@ -97,7 +147,7 @@ def focus_of_expansion_from_flow_px(
     mask = (ix * ix + iy * iy >= texture_threshold**2) & (fu * fu + fv * fv >= min_flow_px_s**2)
     if mask.sum() < 0.05 * mask.size:
         return None
-    a, b = fv[mask], -fu[mask]  # (F_y, -F_x) . p_foe = F_y x - F_x y
+    a, b = fv[mask], -fu[mask]
     c = a * xs[mask] + b * ys[mask]
     m = np.array([[a @ a, a @ b], [a @ b, b @ b]])
     eig = np.linalg.eigvalsh(m)

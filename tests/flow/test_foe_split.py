@@ -367,6 +367,28 @@ def test_the_flows_focus_ignores_the_rotation_it_is_told_of() -> None:
     assert foe == pytest.approx((30.0, 33.0), abs=0.05)
 
 
+@pytest.mark.parametrize("derotate", [False, True])
+@pytest.mark.parametrize("threshold", [4.0, 4.1, 9.0])
+def test_the_flows_focus_equals_the_numpy_reference_to_the_bit(
+    derotate: bool, threshold: float
+) -> None:
+    from ofpilot.flow.foe import focus_of_expansion_from_flow_reference_px
+
+    k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
+    rng = np.random.default_rng(int(threshold * 10) + derotate)
+    for _ in range(5):
+        u, v, _, _ = _radial(rng.uniform(20, 60), rng.uniform(15, 45), scale=rng.uniform(0.01, 0.1))
+        u = (u + rng.normal(0, 0.05, u.shape)).astype(np.float32)
+        v = (v + rng.normal(0, 0.05, v.shape)).astype(np.float32)
+        ix = rng.normal(0, 6, u.shape).astype(np.float32)
+        iy = rng.normal(0, 6, u.shape).astype(np.float32)
+        omega = rng.normal(0, 0.2, 3) if derotate else None
+        kw = dict(dt_s=0.125, intrinsics=k, omega_cam_rad_s=omega, texture_threshold=threshold)
+        fast = focus_of_expansion_from_flow_px(u, v, ix, iy, **kw)  # type: ignore[arg-type]
+        ref = focus_of_expansion_from_flow_reference_px(u, v, ix, iy, **kw)  # type: ignore[arg-type]
+        assert fast == ref
+
+
 @pytest.mark.parametrize("case", ["parallel", "contracting", "still", "untextured"])
 def test_no_focus_where_the_flow_pins_none_down(case: str) -> None:
     k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
