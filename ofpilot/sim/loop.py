@@ -28,6 +28,7 @@ from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.flow.attitude import mean_body_rates_between
@@ -432,10 +433,35 @@ def _sensor(
     if noise_sd <= 0 and brightness_sd <= 0:
         return image
     gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
-    out = image.astype(np.float32) * np.float32(gain)
-    if noise_sd > 0:
-        out += rng.normal(0.0, noise_sd, size=image.shape).astype(np.float32)
-    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    noise = rng.normal(0.0, noise_sd, size=image.shape) if noise_sd > 0 else _NO_PIXEL_NOISE
+    return _gain_noise_u8(image, np.float32(gain), noise, noise_sd > 0)
+
+
+_NO_PIXEL_NOISE = np.zeros((1, 1))
+
+
+@njit(cache=True)
+def _gain_noise_u8(
+    image: np.ndarray, gain: np.float32, noise: np.ndarray, add_noise: bool
+) -> np.ndarray:  # pragma: no cover - compiled
+    """clip(image * gain + noise + 0.5, 0, 255) as uint8, in float32 as the NumPy passes
+    ``image.astype(float32) * gain``, ``+= noise.astype(float32)``, ``np.clip(out + 0.5, 0,
+    255).astype(uint8)`` make it (the same pixels to the bit), in one pass."""
+    h, w = image.shape
+    out = np.empty((h, w), np.uint8)
+    half = np.float32(0.5)
+    for i in range(h):
+        for j in range(w):
+            x = np.float32(image[i, j]) * gain
+            if add_noise:
+                x = x + np.float32(noise[i, j])
+            x = x + half
+            if x < 0.0:
+                x = np.float32(0.0)
+            elif x > 255.0:
+                x = np.float32(255.0)
+            out[i, j] = np.uint8(x)
+    return out
 
 
 def _tick(out: GuidanceOutput) -> GuidanceTick:

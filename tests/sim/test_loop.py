@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ofpilot.sim.config import SimConfig, load_sim_config
-from ofpilot.sim.loop import Status, run_flight
+from ofpilot.sim.loop import Status, _sensor, run_flight
 from ofpilot.sim.world import StartPose, load_world, parse_world_toml
 
 CFG = load_sim_config()
@@ -160,3 +160,19 @@ def test_white_walls_trip_the_texture_gate_and_the_vehicle_holds() -> None:
     blind = run_flight(w, seed=0, config=blind_cfg, start=start, time_limit_s=6.0)
     assert blind.hold_ticks == 0
     assert blind.path_length_m > 3.0
+
+
+@pytest.mark.parametrize(("noise_sd", "brightness_sd"), [(2.0, 0.05), (2.0, 0.0), (0.0, 0.3)])
+def test_sensor_effects_equal_the_numpy_passes_to_the_bit(
+    noise_sd: float, brightness_sd: float
+) -> None:
+    image = np.random.default_rng(0).integers(0, 256, (120, 160), dtype=np.uint8)
+    for seed in range(3):
+        got = _sensor(image, np.random.default_rng(seed), noise_sd, brightness_sd)
+        rng = np.random.default_rng(seed)
+        gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
+        out = image.astype(np.float32) * np.float32(gain)
+        if noise_sd > 0:
+            out += rng.normal(0.0, noise_sd, size=image.shape).astype(np.float32)
+        expected = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        assert np.array_equal(got, expected)
