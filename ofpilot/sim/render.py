@@ -11,7 +11,8 @@ precomputes the box arrays, the per-face shading and the texture atlas; per came
 directions. Per frame the kernel first leaves out, for each 16 x 12 pixel tile, the boxes that
 lie wholly outside the tile's cone of rays, then casts each ray against the tile's boxes in
 index order, leaving a box at the first axis that rules it out: the frame is the one the plain
-all-rays x all-boxes test gives, to the bit.
+all-rays x all-boxes test gives, to the bit. The texels are read in a second pass over the
+frame, from an atlas stored in 8 x 8 texel blocks (see ``atlas_in_blocks``).
 """
 
 from __future__ import annotations
@@ -465,6 +466,16 @@ def _cast(
     d = np.empty(3)
     dl = np.empty(3)
     best_dl = np.empty(3)
+    # Pass 1 (geometry) leaves each pixel's texel (a flat index into the atlas, -1: nothing
+    # seen) and shade; pass 2 reads the texels. Apart, the texel reads (mostly cache misses:
+    # the atlas is 6.5 MB) are independent loads the CPU overlaps, instead of each waiting
+    # behind the next pixel's box tests (measured 1.2-1.5x the one-pass kernel; per row, or
+    # with the level and index in pass 2 too, was slower).
+    atlas_flat = atlas.reshape(-1)
+    blocks_v = atlas.shape[2]
+    blocks_u = atlas.shape[3]
+    texel_of = np.empty(dirs_cam.shape[0], np.int64)
+    shade_of = np.empty(dirs_cam.shape[0])
     for n in range(dirs_cam.shape[0]):
         tile = (n // width) // TILE_H * tiles_x + (n % width) // TILE_W
         for i in range(3):
@@ -563,7 +574,7 @@ def _cast(
                     shade = plane_shade[p]
                     cos_inc = abs(dd)
         if t_best == np.inf:
-            out[n] = 0
+            texel_of[n] = -1
             continue
         if cos_inc < 0.15:
             cos_inc = 0.15
@@ -573,7 +584,15 @@ def _cast(
         scale = texels_per_m[tex]
         iu = int(np.floor(u * scale)) & mask
         iv = int(np.floor(v * scale)) & mask
-        val = atlas[tex, level, iv >> 3, iu >> 3, iv & 7, iu & 7] * shade
+        # atlas[tex, level, iv >> 3, iu >> 3, iv & 7, iu & 7], flat
+        block = ((tex * n_levels + level) * blocks_v + (iv >> 3)) * blocks_u + (iu >> 3)
+        texel_of[n] = block * 64 + (iv & 7) * 8 + (iu & 7)
+        shade_of[n] = shade
+    for n in range(dirs_cam.shape[0]):
+        if texel_of[n] < 0:
+            out[n] = BACKGROUND
+            continue
+        val = atlas_flat[texel_of[n]] * shade_of[n]
         if val > 255.0:
             val = 255.0
         out[n] = np.uint8(val)
