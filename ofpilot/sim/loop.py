@@ -158,14 +158,11 @@ class RunResult:
         )
 
 
-_NO_NOISE = NoiseSample()
-
-
 def _observed(state: TruthState, noise: NoiseSample) -> TruthState:
     """The state as the autopilot reports it and the camera sees it: the attitude jitter
     added (the position wander is already in ``state``: the vehicle tracks a wandering
     target)."""
-    return state if noise == _NO_NOISE else noise.on_attitude(state)
+    return state if noise.is_zero() else noise.on_attitude(state)
 
 
 def _every(base_hz: float, hz: float) -> int:
@@ -267,7 +264,7 @@ def run_flight(
     for k in range(n_steps + 1):
         t = k * dt
         seen = _observed(state, noise)
-        vs = noise.estimated(seen).to_vehicle_state()
+        vs = noise.reported(seen)
         if position_velocity is not None:
             vs = position_velocity.update(vs)
         if distance < world.collision_radius_m:

@@ -542,6 +542,25 @@ class NoiseSample:
     p_err_fwd_m: float = 0.0
     p_err_right_m: float = 0.0
 
+    def is_zero(self) -> bool:
+        """``self == NoiseSample()``, stopping at the first non-zero field (it runs at the
+        physics rate)."""
+        return (
+            self.north_m == 0.0
+            and self.east_m == 0.0
+            and self.down_m == 0.0
+            and self.roll_rad == 0.0
+            and self.pitch_rad == 0.0
+            and self.yaw_rad == 0.0
+            and self.roll_rate_rad_s == 0.0
+            and self.pitch_rate_rad_s == 0.0
+            and self.yaw_rate_rad_s == 0.0
+            and self.v_err_fwd_m_s == 0.0
+            and self.v_err_right_m_s == 0.0
+            and self.p_err_fwd_m == 0.0
+            and self.p_err_right_m == 0.0
+        )
+
     def velocity_error_ned(self, yaw_rad: float) -> tuple[float, float]:
         """The velocity estimate's error (true − estimated), north and east, m/s."""
         return _ned(self.v_err_fwd_m_s, self.v_err_right_m_s, yaw_rad)
@@ -577,6 +596,29 @@ class NoiseSample:
             east_m=tr.east_m - pe,
             vn_m_s=tr.vn_m_s - vn,
             ve_m_s=tr.ve_m_s - ve,
+        )
+
+    def reported(self, tr: TruthState) -> VehicleState:
+        """``estimated(tr).to_vehicle_state()`` built at once (one record less per physics
+        step; the same figures)."""
+        pn, pe = self.position_error_ned(tr.yaw_rad)
+        vn, ve = self.velocity_error_ned(tr.yaw_rad)
+        if pn == pe == vn == ve == 0.0:
+            return tr.to_vehicle_state()
+        return VehicleState(
+            time_s=tr.time_s,
+            north_m=tr.north_m - pn,
+            east_m=tr.east_m - pe,
+            down_m=tr.down_m,
+            vn_m_s=tr.vn_m_s - vn,
+            ve_m_s=tr.ve_m_s - ve,
+            vd_m_s=tr.vd_m_s,
+            roll_rad=tr.roll_rad,
+            pitch_rad=tr.pitch_rad,
+            yaw_rad=tr.yaw_rad,
+            roll_rate_rad_s=tr.roll_rate_rad_s,
+            pitch_rate_rad_s=tr.pitch_rate_rad_s,
+            yaw_rate_rad_s=tr.yaw_rate_rad_s,
         )
 
     def on_attitude(self, tr: TruthState) -> TruthState:
