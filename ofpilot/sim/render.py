@@ -424,6 +424,20 @@ def _mip_level(ratio: float, n_levels: int, top_ratio: float) -> int:  # pragma:
     return level
 
 
+@njit(cache=True, inline="always")
+def _slab_m(o: float, dl: float, h: float) -> tuple[float, float]:  # pragma: no cover
+    """Where a ray at ``o`` moving ``dl`` per metre along one axis of a box's local frame is
+    inside the slab [-h, h] of that axis: (entry, exit), m; parallel to it, (-inf, inf)
+    inside and (inf, -inf) outside."""
+    if dl != 0.0:
+        ta = (-h - o) / dl
+        tb = (h - o) / dl
+        return (ta, tb) if ta < tb else (tb, ta)
+    if -h <= o <= h:
+        return -np.inf, np.inf
+    return np.inf, -np.inf
+
+
 @njit(cache=True)
 def _cast(
     dirs_cam: np.ndarray,
@@ -463,9 +477,6 @@ def _cast(
     corners = _box_corners_camera(r_wc, origin, centres, rots, halves)
     cand, n_cand = _tile_candidates(dirs_cam, width, corners)
     tiles_x = (width + TILE_W - 1) // TILE_W
-    d = np.empty(3)
-    dl = np.empty(3)
-    best_dl = np.empty(3)
     # Pass 1 (geometry) leaves each pixel's texel (a flat index into the atlas, -1: nothing
     # seen) and shade; pass 2 reads the texels. Apart, the texel reads (mostly cache misses:
     # the atlas is 6.5 MB) are independent loads the CPU overlaps, instead of each waiting
@@ -478,52 +489,46 @@ def _cast(
     shade_of = np.empty(dirs_cam.shape[0])
     for n in range(dirs_cam.shape[0]):
         tile = (n // width) // TILE_H * tiles_x + (n % width) // TILE_W
-        for i in range(3):
-            d[i] = (
-                r_wc[i, 0] * dirs_cam[n, 0]
-                + r_wc[i, 1] * dirs_cam[n, 1]
-                + r_wc[i, 2] * dirs_cam[n, 2]
-            )
+        d0 = r_wc[0, 0] * dirs_cam[n, 0] + r_wc[0, 1] * dirs_cam[n, 1] + r_wc[0, 2] * dirs_cam[n, 2]
+        d1 = r_wc[1, 0] * dirs_cam[n, 0] + r_wc[1, 1] * dirs_cam[n, 1] + r_wc[1, 2] * dirs_cam[n, 2]
+        d2 = r_wc[2, 0] * dirs_cam[n, 0] + r_wc[2, 1] * dirs_cam[n, 1] + r_wc[2, 2] * dirs_cam[n, 2]
         t_best = np.inf
         best_b = -1
+        bd0 = 0.0
+        bd1 = 0.0
+        bd2 = 0.0
         for ci in range(n_cand[tile]):  # in index order: equal distances go to the lower
             b = cand[tile, ci]
-            t_near = -np.inf
-            t_far = np.inf
-            missed = False
-            for i in range(3):
-                dl[i] = rots[b, 0, i] * d[0] + rots[b, 1, i] * d[1] + rots[b, 2, i] * d[2]
-                h = halves[b, i]
-                o = o_loc[b, i]
-                if dl[i] != 0.0:
-                    ta = (-h - o) / dl[i]
-                    tb = (h - o) / dl[i]
-                    lo = ta if ta < tb else tb
-                    hi = tb if ta < tb else ta
-                elif -h <= o <= h:
-                    lo = -np.inf
-                    hi = np.inf
-                else:
-                    lo = np.inf
-                    hi = -np.inf
-                if lo > t_near:
-                    t_near = lo
-                if hi < t_far:
-                    t_far = hi
-                # t_near only grows and t_far only falls from axis to axis: once the slabs are
-                # disjoint, behind the camera or no nearer than the best hit so far, the box
-                # is missed whatever the other axes say (the frame is the same to the bit).
-                if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
-                    missed = True
-                    break
-            if not missed:
-                t = t_near if t_near > 0.0 else 0.0
-                if t < t_best:
-                    t_best = t
-                    best_b = b
-                    best_dl[0] = dl[0]
-                    best_dl[1] = dl[1]
-                    best_dl[2] = dl[2]
+            # Axis by axis; t_near only grows and t_far only falls from axis to axis: once the
+            # slabs are disjoint, behind the camera or no nearer than the best hit so far, the
+            # box is missed whatever the other axes say (the frame is the same to the bit).
+            dl0 = rots[b, 0, 0] * d0 + rots[b, 1, 0] * d1 + rots[b, 2, 0] * d2
+            t_near, t_far = _slab_m(o_loc[b, 0], dl0, halves[b, 0])
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            dl1 = rots[b, 0, 1] * d0 + rots[b, 1, 1] * d1 + rots[b, 2, 1] * d2
+            lo, hi = _slab_m(o_loc[b, 1], dl1, halves[b, 1])
+            if lo > t_near:
+                t_near = lo
+            if hi < t_far:
+                t_far = hi
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            dl2 = rots[b, 0, 2] * d0 + rots[b, 1, 2] * d1 + rots[b, 2, 2] * d2
+            lo, hi = _slab_m(o_loc[b, 2], dl2, halves[b, 2])
+            if lo > t_near:
+                t_near = lo
+            if hi < t_far:
+                t_far = hi
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            t = t_near if t_near > 0.0 else 0.0
+            if t < t_best:
+                t_best = t
+                best_b = b
+                bd0 = dl0
+                bd1 = dl1
+                bd2 = dl2
         u = 0.0
         v = 0.0
         tex = 0
@@ -531,9 +536,9 @@ def _cast(
         cos_inc = 1.0
         if best_b >= 0:
             b = best_b
-            qx = o_loc[b, 0] + t_best * best_dl[0] + halves[b, 0]
-            qy = o_loc[b, 1] + t_best * best_dl[1] + halves[b, 1]
-            qz = o_loc[b, 2] + t_best * best_dl[2] + halves[b, 2]
+            qx = o_loc[b, 0] + t_best * bd0 + halves[b, 0]
+            qy = o_loc[b, 1] + t_best * bd1 + halves[b, 1]
+            qz = o_loc[b, 2] + t_best * bd2 + halves[b, 2]
             up = 2.0 * halves[b, 2] - qz
             # The face from the hit point (the slab axis can tie at edges).
             px = abs(qx - halves[b, 0]) / halves[b, 0]
@@ -559,17 +564,17 @@ def _cast(
                 sgn = 1 if qz - halves[b, 2] > 0 else 0
             tex = box_tex[b]
             shade = box_shade[b, a, sgn]
-            cos_inc = abs(best_dl[a])
+            cos_inc = abs(bd0 if a == 0 else bd1 if a == 1 else bd2)
         for p in range(n_planes):
-            dd = d[2]
+            dd = d2
             above = origin[2] < plane_down[p]
             ok = (dd > 0.0 and above) if plane_floor[p] else (dd < 0.0 and not above)
             if ok:
                 t = (plane_down[p] - origin[2]) / dd
                 if 0.0 < t < t_best:
                     t_best = t
-                    u = origin[0] + t * d[0]
-                    v = origin[1] + t * d[1]
+                    u = origin[0] + t * d0
+                    v = origin[1] + t * d1
                     tex = plane_tex[p]
                     shade = plane_shade[p]
                     cos_inc = abs(dd)
