@@ -494,6 +494,9 @@ def _foe_line_pixels(
     ys = np.empty(n_max)
     g2_min = texture_g2[0]
     wx, wy, wz = omega[0], omega[1], omega[2]
+    x_of = np.empty(w)
+    for j in range(w):
+        x_of[j] = (j - cx) / fx
     n = 0
     for i in range(h):
         y = (i - cy) / fy
@@ -502,13 +505,15 @@ def _foe_line_pixels(
             fu = np.float64(u[i, j]) / dt_s
             fv = np.float64(v[i, j]) / dt_s
             if derotate:
-                x = (j - cx) / fx
+                x = x_of[j]
                 fu = fu - fx * (x * y * wx - (1.0 + x * x) * wy + y * wz)
                 fv = fv - fy * ((1.0 + y * y) * wx - x * y * wy - x * wz)
-            if g2 >= g2_min and fu * fu + fv * fv >= min_flow2_px2_s2:
-                fu_out[n] = fu
-                fv_out[n] = fv
-                xs[n] = j
-                ys[n] = i
-                n += 1
+            # Written whether or not the pixel qualifies, kept by advancing n only if it does:
+            # no branch on the (noisy) texture test to mispredict.
+            fu_out[n] = fu
+            fv_out[n] = fv
+            xs[n] = j
+            ys[n] = i
+            keep = (g2 >= g2_min) & (fu * fu + fv * fv >= min_flow2_px2_s2)
+            n += 1 if keep else 0
     return fu_out[:n], fv_out[:n], xs[:n], ys[:n]
