@@ -111,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
         }
     factors = [w["real_time_factor"] for w in report["worlds"].values()]
     report["real_time_factor_min"] = min(factors)
-    report["target_real_time_factor"] = 20.0
+    # Sweeps fly thousands of seeded flights: the goal is a minute of flight a second per core.
+    report["target_real_time_factor"] = 60.0
     if args.json:
         print(json.dumps(report))
         return 0
