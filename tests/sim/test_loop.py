@@ -169,6 +169,9 @@ def test_sensor_effects_equal_the_numpy_passes_to_the_bit(
     image = np.random.default_rng(0).integers(0, 256, (120, 160), dtype=np.uint8)
     for seed in range(3):
         got = _sensor(image, np.random.default_rng(seed), noise_sd, brightness_sd)
+        scratch = np.full(image.shape, np.nan)
+        again = _sensor(image, np.random.default_rng(seed), noise_sd, brightness_sd, scratch)
+        assert np.array_equal(got, again)
         rng = np.random.default_rng(seed)
         gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
         out = image.astype(np.float32) * np.float32(gain)
