@@ -29,6 +29,7 @@ from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.flow.attitude import mean_body_rates_between
@@ -173,7 +174,7 @@ def _observed(state: TruthState, noise: NoiseSample) -> TruthState:
     """The state as the autopilot reports it and the camera sees it: the attitude jitter
     added (the position wander is already in ``state``: the vehicle tracks a wandering
     target)."""
-    return state if noise == NoiseSample() else noise.on_attitude(state)
+    return state if noise.is_zero() else noise.on_attitude(state)
 
 
 def _every(base_hz: float, hz: float) -> int:
@@ -230,6 +231,7 @@ def run_flight(
     intrinsics = cfg.intrinsics()
     mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
     renderer = Renderer(world, intrinsics=intrinsics, mount_pitch_rad=mount_pitch)
+    noise_scratch = np.empty((intrinsics.height_px, intrinsics.width_px))
     estimator = FlowEstimator(cfg.flow, intrinsics, mount_pitch_rad=mount_pitch)
     guidance = Guidance(cfg.guidance, world.waypoints, origin_down_m=0.0)
     goal = world.waypoints[-1]
@@ -278,7 +280,7 @@ def run_flight(
     for k in range(n_steps + 1):
         t = k * dt
         seen = _observed(state, noise)
-        vs = noise.estimated(seen).to_vehicle_state()
+        vs = noise.reported(seen)
         if position_velocity is not None:
             vs = position_velocity.update(vs)
         if distance < world.collision_radius_m:
@@ -306,7 +308,9 @@ def run_flight(
                 pitch_rad=seen.pitch_rad,
                 yaw_rad=seen.yaw_rad,
             )
-            image = _sensor(image, rng_noise, cfg.sim.noise_sd, cfg.sim.brightness_sd)
+            image = _sensor(
+                image, rng_noise, cfg.sim.noise_sd, cfg.sim.brightness_sd, noise_scratch
+            )
             frames += 1
             rot = rotation_ned_from_body(
                 roll_rad=seen.roll_rad, pitch_rad=seen.pitch_rad, yaw_rad=seen.yaw_rad
@@ -446,16 +450,55 @@ def run_flight(
 
 
 def _sensor(
-    image: np.ndarray, rng: np.random.Generator, noise_sd: float, brightness_sd: float
+    image: np.ndarray,
+    rng: np.random.Generator,
+    noise_sd: float,
+    brightness_sd: float,
+    scratch: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Sensor effects: a per-frame brightness gain and per-pixel Gaussian noise (uint8 out)."""
+    """Sensor effects: a per-frame brightness gain and per-pixel Gaussian noise (uint8 out).
+
+    ``scratch`` (float64, the image's shape) takes the standard normal draws when given: a
+    frame's 150 kB is then not allocated afresh (and faulted in) every frame. The draws are
+    those of ``rng.normal(0, noise_sd, image.shape)``, which scales the same standard normals.
+    """
     if noise_sd <= 0 and brightness_sd <= 0:
         return image
     gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
-    out = image.astype(np.float32) * np.float32(gain)
     if noise_sd > 0:
-        out += rng.normal(0.0, noise_sd, size=image.shape).astype(np.float32)
-    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        draws = scratch if scratch is not None else np.empty(image.shape)
+        rng.standard_normal(out=draws)
+    else:
+        draws = _NO_PIXEL_NOISE
+    return _gain_noise_u8(image, np.float32(gain), draws, float(noise_sd), noise_sd > 0)
+
+
+_NO_PIXEL_NOISE = np.zeros((1, 1))
+
+
+@njit(cache=True)
+def _gain_noise_u8(
+    image: np.ndarray, gain: np.float32, draws: np.ndarray, noise_sd: float, add_noise: bool
+) -> np.ndarray:  # pragma: no cover - compiled
+    """clip(image * gain + noise_sd * draws + 0.5, 0, 255) as uint8, in float32 as the NumPy
+    passes ``image.astype(float32) * gain``, ``+= (0 + noise_sd * draws).astype(float32)``,
+    ``np.clip(out + 0.5, 0, 255).astype(uint8)`` make it (the same pixels to the bit: adding
+    the 0 changes no product but a -0, which adds the same), in one pass."""
+    h, w = image.shape
+    out = np.empty((h, w), np.uint8)
+    half = np.float32(0.5)
+    for i in range(h):
+        for j in range(w):
+            x = np.float32(image[i, j]) * gain
+            if add_noise:
+                x = x + np.float32(noise_sd * draws[i, j])
+            x = x + half
+            if x < 0.0:
+                x = np.float32(0.0)
+            elif x > 255.0:
+                x = np.float32(255.0)
+            out[i, j] = np.uint8(x)
+    return out
 
 
 def _tick(out: GuidanceOutput) -> GuidanceTick:

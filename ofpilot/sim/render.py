@@ -11,11 +11,13 @@ precomputes the box arrays, the per-face shading and the texture atlas; per came
 directions. Per frame the kernel first leaves out, for each 16 x 12 pixel tile, the boxes that
 lie wholly outside the tile's cone of rays, then casts each ray against the tile's boxes in
 index order, leaving a box at the first axis that rules it out: the frame is the one the plain
-all-rays x all-boxes test gives, to the bit.
+all-rays x all-boxes test gives, to the bit. The texels are read in a second pass over the
+frame, from an atlas stored in 8 x 8 texel blocks (see ``atlas_in_blocks``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -24,7 +26,7 @@ from numba import njit
 from ofpilot.flow.attitude import rotation_ned_from_body
 from ofpilot.messages import CameraIntrinsics
 from ofpilot.sim.textures import MIP_LEVELS, TILE_PX, make_tile
-from ofpilot.sim.world import World
+from ofpilot.sim.world import TextureSpec, World
 
 _LIGHT = np.array([0.35, 0.55, 0.76])
 """Direction (NED) *towards* which faces are darkest; faces are shaded 0.7..1.0 by it."""
@@ -72,7 +74,8 @@ class Renderer:
         names = sorted(world.spec.textures)
         tex_index = {n: i for i, n in enumerate(names)}
         tiles = [make_tile(world.spec.textures[n]) for n in names]
-        self._atlas = np.stack([t.levels for t in tiles])  # (T, L, S, S) uint8
+        # (T, L, S, S) uint8 and the same in 8 x 8 blocks, made once per set of textures.
+        self._atlas, self._atlas_blocks = _atlases(tuple(world.spec.textures[n] for n in names))
         self._texels_per_m = np.array([TILE_PX / t.tile_m for t in tiles], dtype=np.float64)
         self._texel_m = np.array([t.texel_m for t in tiles], dtype=np.float64)
 
@@ -159,7 +162,7 @@ class Renderer:
             self._plane_floor,
             self._plane_tex,
             self._plane_shade,
-            self._atlas,
+            self._atlas_blocks,
             self._texels_per_m,
             self._texel_m,
             self._pixel_rad,
@@ -265,6 +268,32 @@ class Renderer:
         return np.clip(img, 0, 255).astype(np.uint8).reshape(k.height_px, k.width_px)
 
 
+ATLAS_BLOCK_PX = 8
+"""Side of the square texel blocks the ray caster reads the atlas in (64 texels: a cache line)."""
+
+
+@functools.lru_cache(maxsize=8)
+def _atlases(specs: tuple[TextureSpec, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The texture atlas of ``specs`` (T, L, S, S) and ``atlas_in_blocks`` of it, read-only
+    (cached: every flight in a world renders from the same 6.5 MB)."""
+    atlas = np.stack([make_tile(spec).levels for spec in specs])
+    blocks = atlas_in_blocks(atlas)
+    atlas.flags.writeable = False
+    blocks.flags.writeable = False
+    return atlas, blocks
+
+
+def atlas_in_blocks(atlas: np.ndarray) -> np.ndarray:
+    """(T, L, S, S) texels -> (T, L, S/8, S/8, 8, 8): the same texels with every 8 x 8 block
+    contiguous. A pixel's texel is a few texels from its neighbours' in both directions, so
+    rows of the frame then share cache lines instead of each row of texels being 512 B apart
+    (the 6.5 MB atlas does not fit in cache; the values read are the same)."""
+    t, lv, sv, su = atlas.shape
+    b = ATLAS_BLOCK_PX
+    blocks = atlas.reshape(t, lv, sv // b, b, su // b, b).transpose(0, 1, 2, 4, 3, 5)
+    return np.ascontiguousarray(blocks)
+
+
 TILE_W = 16
 TILE_H = 12
 """Pixels per tile of the ray caster's culling (160x120 frames: 10 x 10 tiles)."""
@@ -365,6 +394,50 @@ def _tile_candidates(
     return cand, count
 
 
+_HALF_WAY_TOLERANCE = 1e-9
+"""Relative distance from a half-way ratio 2**(k + 1/2) within which ``_mip_level`` asks the
+logarithm: far above its rounding error (1e-16), so outside it a comparison gives the same
+level."""
+
+
+@njit(cache=True, inline="always")
+def _mip_level(ratio: float, n_levels: int, top_ratio: float) -> int:  # pragma: no cover
+    """The texture level of a footprint of ``ratio`` texels: rint(log2(ratio)) clipped to
+    [0, n_levels - 1], by comparing with the half-way ratios 2**(k + 1/2) instead of taking
+    the logarithm of every pixel; within ``_HALF_WAY_TOLERANCE`` of one the logarithm decides,
+    so the level is the one the logarithm gives, to the bit."""
+    if ratio >= top_ratio:
+        return n_levels - 1
+    if not ratio > 1.0:  # log2 <= 0 (and NaN: the level 0 the logarithm gave)
+        return 0
+    level = 0
+    half_way = math.sqrt(2.0)
+    while level < n_levels - 1:
+        if ratio < half_way * (1.0 - _HALF_WAY_TOLERANCE):
+            return level
+        if ratio <= half_way * (1.0 + _HALF_WAY_TOLERANCE):
+            lf = np.rint(np.log2(ratio))
+            exact = int(lf) if lf > 0 else 0
+            return exact if exact < n_levels - 1 else n_levels - 1
+        level += 1
+        half_way *= 2.0
+    return level
+
+
+@njit(cache=True, inline="always")
+def _slab_m(o: float, dl: float, h: float) -> tuple[float, float]:  # pragma: no cover
+    """Where a ray at ``o`` moving ``dl`` per metre along one axis of a box's local frame is
+    inside the slab [-h, h] of that axis: (entry, exit), m; parallel to it, (-inf, inf)
+    inside and (inf, -inf) outside."""
+    if dl != 0.0:
+        ta = (-h - o) / dl
+        tb = (h - o) / dl
+        return (ta, tb) if ta < tb else (tb, ta)
+    if -h <= o <= h:
+        return -np.inf, np.inf
+    return np.inf, -np.inf
+
+
 @njit(cache=True)
 def _cast(
     dirs_cam: np.ndarray,
@@ -388,7 +461,7 @@ def _cast(
 ) -> None:  # pragma: no cover - compiled
     nb = centres.shape[0]
     n_planes = plane_down.shape[0]
-    mask = atlas.shape[2] - 1
+    mask = atlas.shape[2] * atlas.shape[4] - 1
     n_levels = atlas.shape[1]
     # log2(ratio) <= 0 for ratio <= 1 and >= n_levels - 1 from 2 ** (n_levels - 1) on, both
     # exactly: the level is known there without the logarithm.
@@ -404,57 +477,58 @@ def _cast(
     corners = _box_corners_camera(r_wc, origin, centres, rots, halves)
     cand, n_cand = _tile_candidates(dirs_cam, width, corners)
     tiles_x = (width + TILE_W - 1) // TILE_W
-    d = np.empty(3)
-    dl = np.empty(3)
-    best_dl = np.empty(3)
+    # Pass 1 (geometry) leaves each pixel's texel (a flat index into the atlas, -1: nothing
+    # seen) and shade; pass 2 reads the texels. Apart, the texel reads (mostly cache misses:
+    # the atlas is 6.5 MB) are independent loads the CPU overlaps, instead of each waiting
+    # behind the next pixel's box tests (measured 1.2-1.5x the one-pass kernel; per row, or
+    # with the level and index in pass 2 too, was slower).
+    atlas_flat = atlas.reshape(-1)
+    blocks_v = atlas.shape[2]
+    blocks_u = atlas.shape[3]
+    texel_of = np.empty(dirs_cam.shape[0], np.int64)
+    shade_of = np.empty(dirs_cam.shape[0])
     for n in range(dirs_cam.shape[0]):
         tile = (n // width) // TILE_H * tiles_x + (n % width) // TILE_W
-        for i in range(3):
-            d[i] = (
-                r_wc[i, 0] * dirs_cam[n, 0]
-                + r_wc[i, 1] * dirs_cam[n, 1]
-                + r_wc[i, 2] * dirs_cam[n, 2]
-            )
+        d0 = r_wc[0, 0] * dirs_cam[n, 0] + r_wc[0, 1] * dirs_cam[n, 1] + r_wc[0, 2] * dirs_cam[n, 2]
+        d1 = r_wc[1, 0] * dirs_cam[n, 0] + r_wc[1, 1] * dirs_cam[n, 1] + r_wc[1, 2] * dirs_cam[n, 2]
+        d2 = r_wc[2, 0] * dirs_cam[n, 0] + r_wc[2, 1] * dirs_cam[n, 1] + r_wc[2, 2] * dirs_cam[n, 2]
         t_best = np.inf
         best_b = -1
+        bd0 = 0.0
+        bd1 = 0.0
+        bd2 = 0.0
         for ci in range(n_cand[tile]):  # in index order: equal distances go to the lower
             b = cand[tile, ci]
-            t_near = -np.inf
-            t_far = np.inf
-            missed = False
-            for i in range(3):
-                dl[i] = rots[b, 0, i] * d[0] + rots[b, 1, i] * d[1] + rots[b, 2, i] * d[2]
-                h = halves[b, i]
-                o = o_loc[b, i]
-                if dl[i] != 0.0:
-                    ta = (-h - o) / dl[i]
-                    tb = (h - o) / dl[i]
-                    lo = ta if ta < tb else tb
-                    hi = tb if ta < tb else ta
-                elif -h <= o <= h:
-                    lo = -np.inf
-                    hi = np.inf
-                else:
-                    lo = np.inf
-                    hi = -np.inf
-                if lo > t_near:
-                    t_near = lo
-                if hi < t_far:
-                    t_far = hi
-                # t_near only grows and t_far only falls from axis to axis: once the slabs are
-                # disjoint, behind the camera or no nearer than the best hit so far, the box
-                # is missed whatever the other axes say (the frame is the same to the bit).
-                if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
-                    missed = True
-                    break
-            if not missed:
-                t = t_near if t_near > 0.0 else 0.0
-                if t < t_best:
-                    t_best = t
-                    best_b = b
-                    best_dl[0] = dl[0]
-                    best_dl[1] = dl[1]
-                    best_dl[2] = dl[2]
+            # Axis by axis; t_near only grows and t_far only falls from axis to axis: once the
+            # slabs are disjoint, behind the camera or no nearer than the best hit so far, the
+            # box is missed whatever the other axes say (the frame is the same to the bit).
+            dl0 = rots[b, 0, 0] * d0 + rots[b, 1, 0] * d1 + rots[b, 2, 0] * d2
+            t_near, t_far = _slab_m(o_loc[b, 0], dl0, halves[b, 0])
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            dl1 = rots[b, 0, 1] * d0 + rots[b, 1, 1] * d1 + rots[b, 2, 1] * d2
+            lo, hi = _slab_m(o_loc[b, 1], dl1, halves[b, 1])
+            if lo > t_near:
+                t_near = lo
+            if hi < t_far:
+                t_far = hi
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            dl2 = rots[b, 0, 2] * d0 + rots[b, 1, 2] * d1 + rots[b, 2, 2] * d2
+            lo, hi = _slab_m(o_loc[b, 2], dl2, halves[b, 2])
+            if lo > t_near:
+                t_near = lo
+            if hi < t_far:
+                t_far = hi
+            if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
+                continue
+            t = t_near if t_near > 0.0 else 0.0
+            if t < t_best:
+                t_best = t
+                best_b = b
+                bd0 = dl0
+                bd1 = dl1
+                bd2 = dl2
         u = 0.0
         v = 0.0
         tex = 0
@@ -462,9 +536,9 @@ def _cast(
         cos_inc = 1.0
         if best_b >= 0:
             b = best_b
-            qx = o_loc[b, 0] + t_best * best_dl[0] + halves[b, 0]
-            qy = o_loc[b, 1] + t_best * best_dl[1] + halves[b, 1]
-            qz = o_loc[b, 2] + t_best * best_dl[2] + halves[b, 2]
+            qx = o_loc[b, 0] + t_best * bd0 + halves[b, 0]
+            qy = o_loc[b, 1] + t_best * bd1 + halves[b, 1]
+            qz = o_loc[b, 2] + t_best * bd2 + halves[b, 2]
             up = 2.0 * halves[b, 2] - qz
             # The face from the hit point (the slab axis can tie at edges).
             px = abs(qx - halves[b, 0]) / halves[b, 0]
@@ -490,39 +564,40 @@ def _cast(
                 sgn = 1 if qz - halves[b, 2] > 0 else 0
             tex = box_tex[b]
             shade = box_shade[b, a, sgn]
-            cos_inc = abs(best_dl[a])
+            cos_inc = abs(bd0 if a == 0 else bd1 if a == 1 else bd2)
         for p in range(n_planes):
-            dd = d[2]
+            dd = d2
             above = origin[2] < plane_down[p]
             ok = (dd > 0.0 and above) if plane_floor[p] else (dd < 0.0 and not above)
             if ok:
                 t = (plane_down[p] - origin[2]) / dd
                 if 0.0 < t < t_best:
                     t_best = t
-                    u = origin[0] + t * d[0]
-                    v = origin[1] + t * d[1]
+                    u = origin[0] + t * d0
+                    v = origin[1] + t * d1
                     tex = plane_tex[p]
                     shade = plane_shade[p]
                     cos_inc = abs(dd)
         if t_best == np.inf:
-            out[n] = 0
+            texel_of[n] = -1
             continue
         if cos_inc < 0.15:
             cos_inc = 0.15
         footprint = t_best * pixel_rad / cos_inc
         ratio = footprint / texel_m[tex]
-        level = 0
-        if ratio >= top_ratio:
-            level = n_levels - 1
-        elif ratio > 1.0:
-            lf = np.rint(np.log2(ratio))
-            level = int(lf) if lf > 0 else 0
-            if level > n_levels - 1:
-                level = n_levels - 1
+        level = _mip_level(ratio, n_levels, top_ratio)
         scale = texels_per_m[tex]
         iu = int(np.floor(u * scale)) & mask
         iv = int(np.floor(v * scale)) & mask
-        val = atlas[tex, level, iv, iu] * shade
+        # atlas[tex, level, iv >> 3, iu >> 3, iv & 7, iu & 7], flat
+        block = ((tex * n_levels + level) * blocks_v + (iv >> 3)) * blocks_u + (iu >> 3)
+        texel_of[n] = block * 64 + (iv & 7) * 8 + (iu & 7)
+        shade_of[n] = shade
+    for n in range(dirs_cam.shape[0]):
+        if texel_of[n] < 0:
+            out[n] = BACKGROUND
+            continue
+        val = atlas_flat[texel_of[n]] * shade_of[n]
         if val > 255.0:
             val = 255.0
         out[n] = np.uint8(val)
