@@ -8,10 +8,13 @@ hold-here target as its last act (ArduPilot keeps flying to a position target fo
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections import deque
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 
+import numpy as np
 import structlog
 
 from ofpilot.link.config import LinkConfig
@@ -62,6 +65,43 @@ def engage_settings(
     )
 
 
+PHASE_LOCK_MARGIN_S = 0.003
+"""Where the phase lock puts a slot: this long after guidance's decision, s (the decision's own
+jitter from tick to tick is a few ms)."""
+PHASE_LOCK_STEP_S = 0.002
+"""The most one period is stretched or shortened while the slots drift into phase, s: the
+stream's period stays within this of 1/rate (the jitter target)."""
+PHASE_LOCK_QUANTILE = 0.75
+"""Which of the recent decisions' phases the slots follow: a late one (the tick waits for a
+flow sample, whose arrival jitters by ms to tens of ms)."""
+PHASE_LOCK_DECISIONS = 8
+"""How many recent decisions the lock follows (8 s at guidance's 1 Hz)."""
+
+
+def phase_correction_s(
+    *,
+    next_slot_s: float,
+    decided_s: Sequence[float],
+    period_s: float,
+    margin_s: float = PHASE_LOCK_MARGIN_S,
+    max_step_s: float = PHASE_LOCK_STEP_S,
+    quantile: float = PHASE_LOCK_QUANTILE,
+) -> float:
+    """How much to move the next slot (s, + later) toward ``margin_s`` after the recent
+    decisions ``decided_s``: each one's phase error wrapped into (-period/2, period/2], their
+    ``quantile`` (so that most decisions, late ones included, land before a slot), at most
+    ``max_step_s`` either way; 0 with no decision yet. Decisions come at guidance's rate on the
+    camera's cadence, so their phase is steady and the slots settle just after them."""
+    if not decided_s:
+        return 0.0
+    errors = []
+    for d in decided_s:
+        e = (d + margin_s - next_slot_s) % period_s
+        errors.append(e - period_s if e > period_s / 2 else e)
+    error = float(np.quantile(errors, quantile))
+    return max(-max_step_s, min(max_step_s, error))
+
+
 class SetpointStreamer:
     """Streams setpoints to ``link`` and reports engage events.
 
@@ -102,6 +142,8 @@ class SetpointStreamer:
         self._unsent_logged_s = -math.inf
         self._stream_up = asyncio.Event()
         self._refusal: str | None = None  # the last engage_refused message
+        self._decided_loop_s: deque[float] = deque(maxlen=PHASE_LOCK_DECISIONS)
+        """The event loop's times of guidance's recent decisions (the phase lock's reference)."""
         self.auto_engage_failed: LinkError | None = None
         """Why the auto policy gave up (None: it did not, or is not in use)."""
         self.auto_climbing = False
@@ -113,6 +155,8 @@ class SetpointStreamer:
     def write(self, value: GuidanceInput) -> None:
         """Guidance's latest decision (Command, Hold or Setpoint, in the guidance frame)."""
         self.machine.on_guidance(value, time_s=self._clock())
+        with contextlib.suppress(RuntimeError):  # no running loop: nothing to lock to
+            self._decided_loop_s.append(asyncio.get_running_loop().time())
 
     def flow_sample(self, sample: FlowSample) -> None:
         """A flow sample arrived (its sideslip leads re-projected setpoints)."""
@@ -203,6 +247,10 @@ class SetpointStreamer:
         while True:
             await self._send(self._clock())
             next_t += period
+            if self.config.setpoint_phase_lock:
+                next_t += phase_correction_s(
+                    next_slot_s=next_t, decided_s=self._decided_loop_s, period_s=period
+                )
             delay = next_t - loop.time()
             if delay < -period:  # fell more than a period behind: re-phase, never burst
                 next_t = loop.time()
