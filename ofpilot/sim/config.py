@@ -110,11 +110,12 @@ class SimSettings(BaseModel):
         None, gt=0, description="Flight time limit, s (None = the world's)."
     )
     command_latency_s: float = Field(
-        0.0,
+        0.04,
         ge=0,
-        description="How long after a guidance tick its decision reaches the autopilot, s: "
-        "the daemon's exposure -> flow sample -> tick -> first setpoint carrying it "
-        "(docs/realloop.md, 'The daemon's timing'); 0 = at the tick, as the paper's loop.",
+        description="How long after a guidance tick (at the newest frame's exposure) its "
+        "decision reaches the autopilot, s: the daemon's exposure -> flow sample -> tick -> "
+        "first setpoint carrying it, 25-45 ms at p50 (docs/realloop.md, 'The daemon's "
+        "timing'); 0 = at the tick, as the paper's loop.",
     )
     autopilot: Literal["kinematic", "px4-sih"] = Field(
         "px4-sih",
