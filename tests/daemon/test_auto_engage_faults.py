@@ -6,36 +6,17 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any
 
-import pytest
 from structlog.testing import capture_logs
 
 from ofpilot.camera.capture import CameraError, Frame
 from ofpilot.daemon.supervisor import Daemon
-from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
+from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.link import open_link
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
-from ofpilot.sim.vehicle import VehicleParams
 from tests.daemon.test_daemon import daemon_config, start_daemon
-from tests.link.conftest import free_udp_port, wait_until
-
-
-@pytest.fixture
-async def px4() -> Any:
-    port = free_udp_port()
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            vehicle=VehicleParams(),
-        )
-    )
-    async with ap:
-        yield ap, port
+from tests.link.conftest import wait_until
 
 
 async def test_a_mode_request_denied_for_good_holds_and_the_daemon_runs_on(

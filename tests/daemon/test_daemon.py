@@ -21,7 +21,6 @@ from ofpilot.messages import Setpoint
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import replay_log
-from ofpilot.sim.vehicle import VehicleParams
 from tests.link.conftest import Operator, free_udp_port, wait_until
 
 
@@ -70,24 +69,6 @@ def start_daemon(
         clock=clock,
     )
     return daemon, asyncio.create_task(daemon.run(stop.wait()))
-
-
-@pytest.fixture
-async def px4() -> Any:
-    port = free_udp_port()
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            # These check the daemon's logic: a vehicle that flies its setpoints cleanly (the
-            # PX4-like one, with SIH's hold wander, is flown by tests/sitl and sitl table).
-            vehicle=VehicleParams(),
-        )
-    )
-    async with ap:
-        yield ap, port
 
 
 async def test_flies_on_engage_and_sends_no_guidance_after_takeover(

@@ -16,32 +16,14 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
-from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
+from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.record import LogReader
 from ofpilot.record.summary import summarize
 from ofpilot.record.writer import recorded_topics
-from ofpilot.sim.vehicle import VehicleParams
-from tests.link.conftest import free_udp_port
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 LAYOUT = Path(__file__).resolve().parents[2] / "foxglove" / "ofpilot-layout.json"
 WATCHED = ("/vehicle/state", "/guidance/output", "/camera/image", "/flow/sample", "/setpoint")
-
-
-@pytest.fixture
-async def px4() -> Any:
-    port = free_udp_port()
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            vehicle=VehicleParams(),
-        )
-    )
-    async with ap:
-        yield ap, port
 
 
 def _config(tmp_path: Path, port: int) -> Path:

@@ -16,7 +16,8 @@ from ofpilot.pose.config import PoseConfig, UdpJsonConfig
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.reader import Event
-from tests.daemon.test_daemon import daemon_config, px4, start_daemon
+from tests.daemon.conftest import px4
+from tests.daemon.test_daemon import daemon_config, start_daemon
 from tests.link.conftest import free_udp_port, wait_until
 from tests.pose.helpers import Sender
 
