@@ -11,14 +11,13 @@ import numpy as np
 
 from ofpilot.camera.capture import Frame
 from ofpilot.daemon.supervisor import run_daemon
-from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.messages import VehicleState
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.reader import GuidanceRecord
 from ofpilot.sim.render import Renderer
-from ofpilot.sim.vehicle import VehicleParams
 from ofpilot.sim.world import load_world
+from tests.daemon.conftest import fake_px4
 from tests.daemon.test_daemon import daemon_config
 from tests.link.conftest import free_udp_port, wait_until
 
@@ -32,17 +31,7 @@ def _nearest(states: list[VehicleState], t_s: float) -> VehicleState:
 
 async def test_frames_show_the_truth_and_guidance_flies_the_estimate(tmp_path: Path) -> None:
     port = free_udp_port()
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            vehicle=VehicleParams(),
-            estimate_offset_m=OFFSET,
-            z_wander_m=0.0,
-        )
-    )
+    ap = fake_px4(port, estimate_offset_m=OFFSET, z_wander_m=0.0)
     # The local frame (as the real-flight rig flies): guidance's pose is the reported one as is.
     base = daemon_config(port, engage="auto", start_altitude_m=1.5, setpoint_frame="local")
     config = base.model_copy(

@@ -14,9 +14,8 @@ import pytest
 
 from ofpilot.daemon.notify import ServiceNotifier
 from ofpilot.daemon.supervisor import run_daemon
-from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.link import AutopilotLink, open_link
-from ofpilot.sim.vehicle import VehicleParams
+from tests.daemon.conftest import fake_px4
 from tests.daemon.test_daemon import daemon_config
 from tests.link.conftest import free_udp_port
 
@@ -100,15 +99,7 @@ async def test_ready_once_the_link_is_up_then_watchdog_pings_then_stopping(
     path, sock = notify_socket
     port = free_udp_port()
     config = daemon_config(port)
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            vehicle=VehicleParams(),
-        )
-    )
+    ap = fake_px4(port)
     loop = asyncio.get_running_loop()
     gate = asyncio.Event()
     linked = asyncio.Event()

@@ -8,11 +8,10 @@ from pathlib import Path
 from structlog.testing import capture_logs
 
 from ofpilot.daemon.supervisor import run_daemon
-from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.record import LogReader, Recorder
 from ofpilot.record.config import RecordConfig
-from ofpilot.sim.vehicle import VehicleParams
 from tests.camera.test_capture import damage_frame, write_video
+from tests.daemon.conftest import fake_px4
 from tests.daemon.test_daemon import daemon_config
 from tests.link.conftest import free_udp_port
 
@@ -30,15 +29,7 @@ async def test_a_video_is_read_at_its_rate_and_its_end_ends_the_flight_as_a_lost
     )
     path = tmp_path / "flight.mcap"
     recorder = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump())
-    ap = FakeAutopilot(
-        FakeAutopilotConfig(
-            personality="px4",
-            offboard_local=("127.0.0.1", 0),
-            offboard_remote=("127.0.0.1", port),
-            gcs_local=None,
-            vehicle=VehicleParams(),
-        )
-    )
+    ap = fake_px4(port)
     loop = asyncio.get_running_loop()
     async with ap:
         with capture_logs() as logs:
