@@ -30,7 +30,8 @@ PX4 v1.16 SIH"; ``PX4_SIH_VEHICLE`` holds the fitted values):
 * the airframe accelerates with its tilt, g*tan(tilt), against a linear drag (SIH_KDV /
   SIH_MASS), vertically through a thrust lag ``tau_thrust_s``;
 * yaw: P loop -> yaw rate (``MC_YAWRATE_MAX``), the yaw acceleration limited and lagging (a
-  quadrotor's weak yaw authority: PX4 overshoots a 90 deg step by about 10 deg).
+  quadrotor's weak yaw authority: PX4 overshoots a 90 deg step by about 11 deg, the model
+  by 15, and a few-degree heading step by ~10 %).
 
 Signs (both responses): accelerating forward pitches the nose down (pitch < 0), accelerating
 to the right rolls right (roll > 0), as PX4 reports them in ATTITUDE.
@@ -132,12 +133,17 @@ class VehicleParams:
     """Linear drag per unit mass, 1/s (SIH_KDV 1 N s/m over SIH_MASS 1 kg; fitted: 1.0)."""
     mc_yawrate_max_rad_s: float = math.radians(200.0)
     """MC_YAWRATE_MAX: yaw-rate limit, rad/s (PX4 default 200 deg/s)."""
-    yaw_rate_gain_per_s: float = 3.34
+    yaw_rate_gain_per_s: float = 3.28
     """Yaw acceleration per unit yaw-rate error, 1/s (rate loop and airframe; fitted)."""
-    yaw_acc_max_rad_s2: float = 6.7
+    yaw_acc_max_rad_s2: float = 5.06
     """Yaw acceleration limit, rad/s^2 (the airframe's yaw authority; fitted)."""
-    tau_yaw_acc_s: float = 0.21
-    """How the yaw acceleration lags, s (fitted)."""
+    tau_yaw_acc_s: float = 0.136
+    """How the yaw acceleration lags, s (fitted).
+
+    The yaw fields and ``PX4_SIH_VEHICLE.mc_yaw_p`` are fitted together to PX4 SIH's 90 deg
+    offboard step and to the yaw it flew under two 75 s daemon flights' 1 Hz heading steps
+    (``../shared/real-px4``; tests/fakeap/test_px4_yaw_in_flight.py): there PX4 answers 0.55 s
+    late and overshoots the small steps (1.1 x), which a fit to the step alone missed."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -457,7 +463,7 @@ PX4_SIH_VEHICLE = VehicleParams(
     mpc_xy_vel_max_m_s=12.0,  # PX4 defaults: the recorded 3 m step asked for 2.75 m/s
     mpc_z_vel_max_up_m_s=3.0,
     mpc_z_vel_max_dn_m_s=1.5,
-    mc_yaw_p=1.75,  # effective (MC_YAW_P 2.8 through MC_YAW_WEIGHT and the rate loop; fitted)
+    mc_yaw_p=2.30,  # effective (MC_YAW_P 2.8 through MC_YAW_WEIGHT and the rate loop; fitted)
 )
 """PX4 v1.16 SIH at its defaults, as recorded (``../shared/real-px4``)."""
 
