@@ -12,6 +12,13 @@ at ``GROUND_TRUTH_RATE_HZ``, and the local frame's origin, GPS_GLOBAL_ORIGIN) an
 Each sender address gets its own parser, and only frames from the address the autopilot's
 first heartbeat came from count (``SourceLatch``): a second sender claiming its system id is
 dropped, counted (``spoofed_frames``) and never answered.
+
+Parsing is pymavlink's pure Python, on the event loop: the bytes a transport delivers are
+queued (stamped with their arrival) and parsed ``PARSE_SLICE_BYTES`` at a time, the loop free
+between two slices. A 64 KiB read of garbage parsed in one go stalled the loop for a quarter of
+a second on a busy machine (the setpoint stream, the watchdog pings and the telemetry stamps
+with it); in slices the stream and the stale checks go on while it drains. Frames that fail
+to parse are counted (``bad_frames``) and said in one ``bad_frames`` line per burst.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any
@@ -95,6 +103,12 @@ ORIGIN_REQUEST_PERIOD_S = 2.0
 """Ground truth without a known origin: ask for GPS_GLOBAL_ORIGIN again at most this often, s."""
 _MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
 _SPOOF_LOG_PERIOD_S = 5.0
+PARSE_SLICE_BYTES = 2048
+"""At most this many received bytes are parsed in one go before the event loop runs its other
+tasks (about 0.2 ms of pymavlink on an idle core, a few ms on a busy one)."""
+MAX_BACKLOG_BYTES = 1 << 20
+"""Received bytes waiting to be parsed beyond this are dropped, the oldest first (counted in
+``bytes_dropped``): a flood the parser cannot keep up with must not grow without bound."""
 
 
 def autopilot_kind_of(autopilot: int) -> AutopilotKind | None:
@@ -146,6 +160,14 @@ class MavlinkLink(TelemetryTopics):
         self._remote_clock = RemoteClock()
         self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self.bad_frames = 0
+        self._backlog: deque[tuple[float, str | None, bytes, int]] = deque()
+        """Received, not yet parsed: (arrival time, sender, bytes, offset parsed up to)."""
+        self._backlog_bytes = 0
+        self._bytes_waiting = asyncio.Event()
+        self.parse_slices = 0
+        """How many slices of received bytes have been parsed (each one loop step)."""
+        self.bytes_dropped = 0
+        """Received bytes dropped unparsed (``MAX_BACKLOG_BYTES``)."""
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
         self._want_global_position = False  # asked for GLOBAL_POSITION_INT (origin checks)
@@ -196,6 +218,7 @@ class MavlinkLink(TelemetryTopics):
         except (OSError, ConnectionError) as e:
             raise LinkError("CONNECTION_ERROR", "connect", f"{self._endpoint}: {e}") from e
         self._tasks = [
+            self._spawn(self._parse_loop(), name="link-parse"),
             self._spawn(self._heartbeat_loop(), name="link-heartbeat"),
             self._spawn(self._health_loop(), name="link-health"),
         ]
@@ -322,7 +345,36 @@ class MavlinkLink(TelemetryTopics):
         return p
 
     def _on_bytes(self, data: bytes) -> None:
+        """The transport's callback: queue ``data`` for ``_parse_loop``, stamped now."""
+        if not data:
+            return
         sender = self._transport.sender if self._transport is not None else None
+        self._backlog.append((self._clock(), sender, data, 0))
+        self._backlog_bytes += len(data)
+        while self._backlog_bytes > MAX_BACKLOG_BYTES and len(self._backlog) > 1:
+            _, _, old, done = self._backlog.popleft()
+            self._backlog_bytes -= len(old) - done
+            self.bytes_dropped += len(old) - done
+        self._bytes_waiting.set()
+
+    async def _parse_loop(self) -> None:
+        """Parse the queued bytes a slice (``PARSE_SLICE_BYTES``) per loop step."""
+        while True:
+            await self._bytes_waiting.wait()
+            self._bytes_waiting.clear()
+            while self._backlog:
+                received_s, sender, data, done = self._backlog[0]
+                end = min(len(data), done + PARSE_SLICE_BYTES)
+                if end < len(data):
+                    self._backlog[0] = (received_s, sender, data, end)
+                else:
+                    self._backlog.popleft()
+                self._backlog_bytes -= end - done
+                self._parse(data[done:end], sender, received_s)
+                self.parse_slices += 1
+                await asyncio.sleep(0)  # the loop's other tasks run between two slices
+
+    def _parse(self, data: bytes, sender: str | None, received_s: float) -> None:
         try:
             msgs = self._parser(sender).parse_buffer(data) or []
         except Exception as e:  # a malformed frame pymavlink chokes on: count it, go on
@@ -334,7 +386,7 @@ class MavlinkLink(TelemetryTopics):
                 self.bad_frames += 1
                 continue
             try:
-                self._dispatch(msg, sender)
+                self._dispatch(msg, sender, received_s)
             except Exception as e:  # e.g. a field pymavlink decoded into something odd
                 self.bad_frames += 1
                 log.warning("mavlink_message_rejected", type=msg.get_type(), error=str(e))
@@ -353,7 +405,10 @@ class MavlinkLink(TelemetryTopics):
                 type=msg.get_type(),
             )
 
-    def _dispatch(self, msg: Any, sender: str | None = None) -> None:
+    def _dispatch(
+        self, msg: Any, sender: str | None = None, received_s: float | None = None
+    ) -> None:
+        """One parsed frame from ``sender``, which reached us at ``received_s`` (None: now)."""
         mtype = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self._target is None:
@@ -370,7 +425,7 @@ class MavlinkLink(TelemetryTopics):
                 self._reports = ModeReports(resolved)
                 self._latch.latch(sender, src[0])
                 if self._transport is not None:
-                    self._transport.adopt_sender()  # udpin: reply to the autopilot only
+                    self._transport.adopt_sender(sender)  # udpin: answer the autopilot only
                 self._heard.set()
             else:
                 return
@@ -379,7 +434,7 @@ class MavlinkLink(TelemetryTopics):
             return
         if src != self._target:
             return
-        now = self._clock()
+        now = self._clock() if received_s is None else received_s
         reports = self._reports
         assert reports is not None
         if mtype == "HEARTBEAT":
@@ -455,7 +510,7 @@ class MavlinkLink(TelemetryTopics):
                     alt_m=origin.alt_m,
                 )
         elif mtype == "TIMESYNC":
-            self._answer_timesync(msg, now)
+            self._answer_timesync(msg, self._clock())  # answered now, not when it came
         elif mtype == "HIL_STATE_QUATERNION":
             if self.ground_truth:
                 self._on_ground_truth(msg, now)

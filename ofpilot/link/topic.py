@@ -19,6 +19,11 @@ log = structlog.get_logger("ofpilot.link")
 
 T = TypeVar("T")
 
+BAD_FRAMES_LOG_PERIOD_S = 5.0
+"""Frames that fail to parse are said in one ``bad_frames`` line when their burst ends, and
+during a longer one at most once per this long, s (garbage on the wire comes by the
+thousand)."""
+
 
 class Topic(Generic[T]):
     """Each subscriber gets its own bounded queue; when a slow one falls ``depth`` behind, its
@@ -94,6 +99,10 @@ class TelemetryTopics:
         self._truths: Topic[VehicleState] = Topic("ground_truth", depth=128)
         self._velocity: PositionVelocity | None = None
         self._velocity_source = "autopilot"
+        self._bad_frames_seen = 0
+        self._bad_frames_logged = 0
+        self._bad_frames_logged_s = -math.inf
+        self._bad_burst_since_s: float | None = None
 
     @property
     def kind(self) -> str:
@@ -136,10 +145,29 @@ class TelemetryTopics:
         """A ``LinkHealth`` at ``now``; a connected spell's start is remembered across samples."""
         from ofpilot.link.types import LinkHealth
 
+        self._note_bad_frames(now, bad_frames)
         if connected and not self._link_connected:
             self._link_since_s = now
         since = self._link_since_s if connected else math.nan
         return LinkHealth(now, connected, heartbeat_age_s, since, bad_frames)
+
+    def _note_bad_frames(self, now: float, total: int) -> None:
+        """Say the frames that failed to parse, ``total`` of them so far at ``now``: one
+        ``bad_frames`` line with the count once a burst is over (no new ones since the last
+        call), and at most one per ``BAD_FRAMES_LOG_PERIOD_S`` while it lasts."""
+        growing = total > self._bad_frames_seen
+        self._bad_frames_seen = total
+        if growing:
+            if self._bad_burst_since_s is None:
+                self._bad_burst_since_s = now
+            since = max(self._bad_burst_since_s, self._bad_frames_logged_s)
+            if now - since < BAD_FRAMES_LOG_PERIOD_S:
+                return
+        elif total <= self._bad_frames_logged:
+            return
+        log.warning("bad_frames", count=total - self._bad_frames_logged, total=total)
+        self._bad_frames_logged, self._bad_frames_logged_s = total, now
+        self._bad_burst_since_s = now if growing else None
 
     def _publish_health(self, h: LinkHealth) -> bool:
         """Publish ``h`` when the link comes up or goes down, else at most once a second;

@@ -5,7 +5,8 @@ While bytes are delivered, ``Transport.sender`` names where they came from (the 
 ``host:port``, a ``tcpin`` client's; None on a link with one fixed peer). The backend keeps a
 ``SourceLatch``: the first address a heartbeat from the autopilot came from is the autopilot's
 for the life of the link, frames claiming its system id from anywhere else are spoofed, and
-the transport is told once which sender to answer (``adopt_sender``), never again.
+the transport is told once which sender to answer (``adopt_sender``, naming it as ``sender``
+did: the backend may parse the bytes after the delivery), never again.
 """
 
 from __future__ import annotations
@@ -78,10 +79,11 @@ class Transport:
     def send(self, data: bytes) -> None:
         raise NotImplementedError
 
-    def adopt_sender(self) -> None:
-        """Called from ``on_bytes`` once those bytes proved to come from the autopilot (the
-        first valid heartbeat from it): reply to that sender from now on. Only ``udpin`` and
-        ``tcpin`` have a peer to learn, once: a later call for another sender is ignored."""
+    def adopt_sender(self, sender: str | None) -> None:
+        """Called once bytes from ``sender`` (as ``sender`` named it while they were
+        delivered) proved to come from the autopilot (the first valid heartbeat from it):
+        reply to that sender from now on. Only ``udpin`` and ``tcpin`` have a peer to learn,
+        once: a later call for another sender is ignored."""
 
     async def start(self) -> None:
         raise NotImplementedError
@@ -122,7 +124,6 @@ class UdpTransport(Transport):
         self._tr: asyncio.DatagramTransport | None = None
         self._proto: _Datagram
         self._peer: tuple[str, int] | None = None
-        self._sender: tuple[str, int] | None = None  # of the datagram being delivered
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -145,24 +146,20 @@ class UdpTransport(Transport):
         return int(self._tr.get_extra_info("sockname")[1])
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        self._sender = addr
-        try:
-            self._deliver(data, f"{addr[0]}:{addr[1]}")
-        finally:
-            self._sender = None
+        self._deliver(data, f"{addr[0]}:{addr[1]}")
 
-    def adopt_sender(self) -> None:
-        if self.endpoint.kind != "udpin" or self._sender is None or self._sender == self._peer:
+    def adopt_sender(self, sender: str | None) -> None:
+        if self.endpoint.kind != "udpin" or sender is None:
+            return
+        host, _, port = sender.rpartition(":")
+        addr = (host, int(port))
+        if addr == self._peer:
             return
         if self._peer is not None:
-            log.warning(
-                "udp_peer_kept",
-                peer=f"{self._peer[0]}:{self._peer[1]}",
-                ignored=f"{self._sender[0]}:{self._sender[1]}",
-            )
+            log.warning("udp_peer_kept", peer=f"{self._peer[0]}:{self._peer[1]}", ignored=sender)
             return
-        log.info("udp_peer", address=f"{self._sender[0]}:{self._sender[1]}")
-        self._peer = self._sender
+        log.info("udp_peer", address=sender)
+        self._peer = addr
 
     def send(self, data: bytes) -> None:
         if self._tr is None or self._peer is None:
@@ -269,8 +266,7 @@ class TcpServerTransport(Transport):
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
         self._server: asyncio.Server | None = None
-        self._writers: set[asyncio.StreamWriter] = set()
-        self._current: asyncio.StreamWriter | None = None  # the client being delivered
+        self._writers: dict[str, asyncio.StreamWriter] = {}  # by the name ``sender`` gives
         self._adopted: asyncio.StreamWriter | None = None
 
     async def start(self) -> None:
@@ -279,35 +275,32 @@ class TcpServerTransport(Transport):
         )
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        self._writers.add(writer)
         peer = writer.get_extra_info("peername")
         name = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
+        self._writers[name] = writer
         try:
             while data := await reader.read(65536):
-                self._current = writer
-                try:
-                    self._deliver(data, name)
-                finally:
-                    self._current = None
+                self._deliver(data, name)
         except OSError:
             pass
         finally:
-            self._writers.discard(writer)
+            if self._writers.get(name) is writer:
+                del self._writers[name]
             writer.close()
 
-    def adopt_sender(self) -> None:
-        if self._adopted is None and self._current is not None:
-            self._adopted = self._current
+    def adopt_sender(self, sender: str | None) -> None:
+        if self._adopted is None and sender is not None and sender in self._writers:
+            self._adopted = self._writers[sender]
 
     def send(self, data: bytes) -> None:
-        targets = list(self._writers) if self._adopted is None else [self._adopted]
+        targets = list(self._writers.values()) if self._adopted is None else [self._adopted]
         for w in targets:
             if not w.is_closing():
                 w.write(data)
                 self.bytes_out += len(data)
 
     async def close(self) -> None:
-        for w in list(self._writers):
+        for w in list(self._writers.values()):
             w.close()
         if self._server is not None:
             self._server.close()

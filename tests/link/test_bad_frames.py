@@ -1,0 +1,105 @@
+"""Malformed MAVLink: parsed in slices with the event loop free between them, counted, and
+said in one line per burst (SPEC §6)."""
+
+from __future__ import annotations
+
+import asyncio
+import random
+
+from pymavlink.dialects.v20 import all as mavlink
+from structlog.testing import capture_logs
+
+from ofpilot.link import LinkConfig
+from ofpilot.link.mavlink_backend import MavlinkLink
+from ofpilot.messages import Setpoint
+
+from .conftest import flying, start_rig, wait_until
+from .test_faults import FAST, keep_writing
+
+
+def _heartbeat() -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    return mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 4
+    ).pack(mav)
+
+
+async def test_a_garbage_burst_is_parsed_in_slices_and_the_loop_runs_between() -> None:
+    now = [5.0]
+    link = MavlinkLink(
+        LinkConfig(url="tcp://127.0.0.1:5760", autopilot="ardupilot"), clock=lambda: now[0]
+    )
+    rng = random.Random(5)
+    burst = bytes(rng.getrandbits(8) for _ in range(100_000)) + _heartbeat()
+    steps = 0
+
+    async def other_task() -> None:
+        nonlocal steps
+        while True:
+            steps += 1
+            await asyncio.sleep(0)
+
+    parser = link._spawn(link._parse_loop(), name="link-parse")
+    other = asyncio.create_task(other_task())
+    try:
+        await asyncio.sleep(0)
+        link._on_bytes(burst)  # one read off the socket: 100 KB of garbage, then a heartbeat
+        steps = 0
+        now[0] = 9.0  # parsed later than it came
+        await asyncio.wait_for(link._heard.wait(), 30.0)
+    finally:
+        for t in (parser, other):
+            t.cancel()
+        await asyncio.gather(parser, other, return_exceptions=True)
+    # The other task ran between the slices: at least once per 5 KB parsed (in one go it
+    # would not have run at all until the heartbeat was in).
+    assert steps >= len(burst) // 5_000
+    assert link.bad_frames > 0
+    assert link._last_heartbeat_s == 5.0, "stamped when it came, not when it was parsed"
+
+
+def test_bad_frames_are_said_once_per_burst_with_their_count() -> None:
+    link = MavlinkLink(LinkConfig(url="tcp://127.0.0.1:5760", autopilot="ardupilot"))
+    with capture_logs() as logs:
+        link._note_bad_frames(0.0, 0)
+        for k, total in enumerate((40, 90, 120)):  # a burst over three health samples
+            link._note_bad_frames(0.1 * (k + 1), total)
+        assert logs == []
+        link._note_bad_frames(0.4, 120)  # over: said
+        link._note_bad_frames(0.5, 120)
+        assert [(e["event"], e["count"], e["total"]) for e in logs] == [("bad_frames", 120, 120)]
+        logs.clear()
+        # A flood that goes on: at most one line per period while it lasts, then the rest.
+        t, total = 10.0, 120
+        while t < 22.0:
+            total += 10
+            link._note_bad_frames(t, total)
+            t += 0.1
+        link._note_bad_frames(t, total)
+    said = [e["count"] for e in logs if e["event"] == "bad_frames"]
+    assert len(said) == 3  # at 15 s, 20 s and at its end
+    assert sum(said) == total - 120
+
+
+async def test_garbage_on_the_ardupilot_link_is_counted_said_and_ends_nothing() -> None:
+    ap, rig = await start_rig("ardupilot", vehicle=FAST)
+    try:
+        cfg = rig.link_config(backend="pymavlink")
+        async with flying(rig, cfg) as f:
+            writer = asyncio.create_task(keep_writing(f.st, Setpoint(0.0, 0.5, 0.2, 0.0, 0.3)))
+            await asyncio.sleep(0.5)
+            with capture_logs() as logs:
+                ap.send_garbage(n_bytes=100_000, seed=11)
+                await wait_until(
+                    lambda: any(e["event"] == "bad_frames" for e in logs), 10.0, "bad_frames"
+                )
+                sent = len(ap.setpoints)
+                await wait_until(lambda: len(ap.setpoints) > sent + 5, 5.0, "the stream on")
+            writer.cancel()
+            assert f.st.machine.engaged
+            assert not f.st.machine.faults, "a garbage burst is no telemetry fault"
+            said = [e["count"] for e in logs if e["event"] == "bad_frames"]
+            assert sum(said) == f.link.bad_frames > 0
+            assert len(said) < f.link.bad_frames / 50, "a line per burst, not per frame"
+    finally:
+        await ap.__aexit__(None, None, None)
