@@ -138,10 +138,12 @@ def hold_spans(s: _Series) -> list[tuple[float, float, str]]:
         (r.output.time_s, str(r.output.reason) if isinstance(r.output, Hold) else None)
         for r in s.guidance
     ]
+    seen = set(ticks)  # a veto is on /guidance/output too (logs written before: events only)
     ticks += [
-        (e.time_s, str(e.fields.get("reason", "held")))
+        tick
         for e in s.events
         if e.name == "guidance.reset"
+        and (tick := (e.time_s, str(e.fields.get("reason", "held")))) not in seen
     ]
     ticks.sort(key=lambda t: t[0])
     spans = []

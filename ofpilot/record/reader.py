@@ -73,6 +73,8 @@ class GuidanceRecord:
     vehicle_time_s: float | None = None
     vehicle: VehicleState | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    veto: bool = False
+    """A hold the daemon decided before guidance saw the tick (fence, stale telemetry)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +137,7 @@ def _decode_json(topic: str, data: bytes) -> Any:
                 else None
             ),
             raw=d,
+            veto=bool(d.get("veto", False)),
         )
     if topic == codec.TOPIC_RELAYED_POSE:
         return codec.from_dict(RelayedPose, d)

@@ -13,7 +13,8 @@ otherwise every sample with ``t_curr_s`` in (previous tick, tick] and the latest
 or before the tick. A ``Waypoints`` record starts a new ``Guidance`` (without one, the route is
 the recorded world's waypoints, else empty); an event named ``guidance.reset`` (field
 ``origin_down_m`` optional) calls ``Guidance.reset``; one named ``flow.reset`` starts a fresh
-``FlowEstimator`` (record it whenever the loop makes a new one).
+``FlowEstimator`` (record it whenever the loop makes a new one). A hold the daemon decided
+before guidance saw the tick (``veto``: fence, stale telemetry) is taken as recorded.
 """
 
 from __future__ import annotations
@@ -452,6 +453,12 @@ def replay_log(
         elif isinstance(v, Event) and v.name == RESET_EVENT and guidance is not None:
             origin = v.fields.get("origin_down_m")
             guidance.reset(origin_down_m=None if origin is None else float(origin))
+        elif isinstance(v, GuidanceRecord) and v.veto:
+            # The daemon held before guidance saw the tick (its ``guidance.reset`` event
+            # resets guidance): its decision, as recorded; the samples were consumed.
+            ticks += 1
+            prev_tick = v.output.time_s
+            outputs.append(v.output)
         elif isinstance(v, GuidanceRecord):
             if guidance is None:
                 route, why = _fallback_route(meta)

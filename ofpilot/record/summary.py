@@ -120,6 +120,8 @@ def summarize(reader: LogReader) -> LogInfo:
         truncated_at=None,
         chunks=0,
     )
+    resets: list[tuple[float, str]] = []  # the daemon's holds, as guidance.reset events said
+    vetoes: set[tuple[float, str]] = set()  # ... and as /guidance/output records them
     for schema, ch, msg in reader.messages():
         c = info.channels.get(ch.topic)
         t = msg.log_time * 1e-9
@@ -136,14 +138,19 @@ def summarize(reader: LogReader) -> LogInfo:
                 info.events.append(e)
                 if e.name == "guidance.reset" and e.fields.get("reason"):
                     # A tick the daemon held before guidance saw it (fence, telemetry).
-                    info.decisions[str(e.fields["reason"])] += 1
+                    resets.append((e.time_s, str(e.fields["reason"])))
             elif isinstance(e, GuidanceRecord):
                 d = e.raw
                 info.decisions["command" if d["kind"] == "command" else str(d["reason"])] += 1
+                if e.veto:
+                    vetoes.add((e.output.time_s, str(d["reason"])))
         c.count += 1
         c.first_s = min(c.first_s, t)
         c.last_s = max(c.last_s, t)
         c.bytes += len(msg.data)
+    for t, reason in resets:  # a log written before the vetoes were on /guidance/output
+        if (t, reason) not in vetoes:
+            info.decisions[reason] += 1
     info.chunks = reader.chunks
     info.truncated_at = reader.truncated_at
     info.metadata = reader.metadata()

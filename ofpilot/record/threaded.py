@@ -313,9 +313,11 @@ class ThreadedRecorder:
         *,
         samples: Iterable[FlowSample] | None = None,
         vehicle: VehicleState | None = None,
+        veto: bool = False,
     ) -> None:
         s = tuple(samples) if samples is not None else None
-        self._submit("guidance", (output,), {"samples": s, "vehicle": vehicle})
+        extra = {"veto": True} if veto else {}
+        self._submit("guidance", (output,), {"samples": s, "vehicle": vehicle, **extra})
 
     def telemetry(self, state: VehicleState) -> None:
         self._submit("telemetry", (state,), {})

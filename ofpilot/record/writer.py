@@ -560,14 +560,19 @@ class Recorder:
         *,
         samples: Iterable[FlowSample] | None = None,
         vehicle: VehicleState | None = None,
+        veto: bool = False,
         log_time_s: float | None = None,
     ) -> None:
         """A guidance tick (``Command`` or ``Hold``, every term) on ``/guidance/output``.
 
         Pass the tick's inputs (the flow samples and the vehicle state it consumed) so replay
         feeds guidance exactly the same ones: the samples by their ``t_curr_s``, the vehicle
-        state whole."""
+        state whole. ``veto``: a hold the daemon decided before guidance saw the tick (fence,
+        stale telemetry); recorded as ``"veto": true``, and replay does not step guidance on
+        it."""
         d = codec.guidance_to_dict(output)
+        if veto:
+            d["veto"] = True
         if samples is not None or vehicle is not None:
             d["inputs"] = {
                 "sample_t_curr_s": [s.t_curr_s for s in samples or ()],
