@@ -175,7 +175,12 @@ class Daemon:
         self.link = link
         self.recorder = recorder
         self.clock = clock
-        self.streamer = SetpointStreamer(link, config.link, clock=clock)
+        self.streamer = SetpointStreamer(
+            link,
+            config.link,
+            clock=clock,
+            on_sent=recorder.setpoint if recorder is not None else None,
+        )
         self.mission = mission_waypoints(config)
         self.guidance = Guidance(config.guidance, self.mission, origin_down_m=0.0)
         self.stats = DaemonStats()
@@ -360,12 +365,6 @@ class Daemon:
         async for e in self.streamer.subscribe_events():
             if self.recorder is not None:
                 self.recorder.event(e.time_s, f"engage.{e.name}", **e.detail)
-
-    async def _sent(self) -> None:
-        if self.recorder is None:
-            return
-        async for sp in self.streamer.sent.subscribe():
-            self.recorder.setpoint(sp)
 
     def _start_mission(self, now: float, origin: VehicleState | None) -> None:
         """A fresh engage: the mission starts over relative to this pose, and the derivatives
@@ -629,7 +628,6 @@ class Daemon:
                 tg.create_task(self._camera(), name="camera")
                 tg.create_task(self._guidance(), name="guidance")
                 tg.create_task(self._events(), name="events")
-                tg.create_task(self._sent(), name="setpoints-log")
                 tg.create_task(self._link_health(), name="link-health")
                 if self.status_display is not None:
                     tg.create_task(self._status(self.status_display), name="status-line")

@@ -113,6 +113,10 @@ class SetpointStreamer:
         The ``[link]`` section (rate, engage policy, switches, timeouts).
     clock
         Monotonic clock, s; must be the one the link stamps telemetry with.
+    on_sent
+        Called with every setpoint that went out, the final hold's included, as it goes
+        out (the recorder's ``/setpoint``): the ``sent`` topic's subscribers are cancelled
+        with the rest of the task tree before the final hold is sent.
     """
 
     def __init__(
@@ -121,10 +125,12 @@ class SetpointStreamer:
         config: LinkConfig,
         *,
         clock: Callable[[], float] = time.monotonic,
+        on_sent: Callable[[Setpoint], None] | None = None,
     ) -> None:
         self.link = link
         self.config = config
         self._clock = clock
+        self._on_sent = on_sent
         self.machine = EngageMachine(
             engage_settings(
                 config,
@@ -196,6 +202,10 @@ class SetpointStreamer:
             self.events.publish(e)
 
     async def _send(self, now: float) -> None:
+        # Decided here, from the engage state as it is at this slot, not when guidance wrote
+        # the cell: a takeover seen in between turns the decision into hold-here. Both links
+        # put the setpoint on the wire before their first await, so nothing can change the
+        # state between this decision and the transmit.
         sp, events = self.machine.tick(time_s=now)
         self._handle(events)
         if sp is None:
@@ -213,8 +223,13 @@ class SetpointStreamer:
         self.send_times_s.append(now)
         if len(self.send_times_s) > 100_000:
             del self.send_times_s[:50_000]
-        self.sent.publish(sp)
+        self._published(sp)
         self._stream_up.set()
+
+    def _published(self, sp: Setpoint) -> None:
+        self.sent.publish(sp)
+        if self._on_sent is not None:
+            self._on_sent(sp)
 
     async def _poses(self) -> None:
         async for s in self.link.vehicle_states():
@@ -283,7 +298,8 @@ class SetpointStreamer:
             except (LinkError, OSError) as e:
                 log.warning("final_hold_failed", error=str(e))
                 return
-        self.sent_counts["hold"] += self.config.final_hold_count
+            self.sent_counts["hold"] += 1
+            self._published(sp)  # recorded like every other setpoint sent
         log.info(
             "final_hold_sent",
             north_m=sp.north_m,
