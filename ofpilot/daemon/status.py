@@ -50,6 +50,8 @@ class Status:
     waypoint_index: int
     waypoint_count: int
     waypoint_distance_m: float
+    bad_frames: int = 0
+    """Frames from the autopilot that failed to parse, since the link came up."""
 
 
 def _state(s: Status) -> str:
@@ -79,6 +81,8 @@ def _link(s: Status) -> str:
         link = f"link late {_age(s.heartbeat_age_s)}"
     else:
         link = "link ok"
+    if s.bad_frames:
+        link += f" ({s.bad_frames} bad frames)"
     if not math.isfinite(s.telemetry_age_s):
         return f"{link}, no pose"
     if s.telemetry_age_s > 0.5:

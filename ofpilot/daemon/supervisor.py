@@ -52,6 +52,7 @@ from ofpilot.messages import (
     GuidanceOutput,
     Hold,
     RelayedPose,
+    Setpoint,
     VehicleState,
     Waypoint,
 )
@@ -66,6 +67,10 @@ ATTITUDE_WAIT_S = 0.1
 
 STATUS_PERIOD_S = 1.0
 """How often the status line is redrawn, s."""
+
+BAD_FRAMES_EVENT_PERIOD_S = 5.0
+"""Frames from the autopilot that failed to parse are recorded as a ``link.bad_frames`` event
+(with the count since the last one) at most this often, s."""
 
 HOLD_LOG_REPEAT_S = 10.0
 """A hold for the same reason within this long, s, of the last one logged is counted, not
@@ -179,7 +184,7 @@ class Daemon:
             link,
             config.link,
             clock=clock,
-            on_sent=recorder.setpoint if recorder is not None else None,
+            on_sent=self._record_setpoint,
         )
         self.mission = mission_waypoints(config)
         self.guidance = Guidance(config.guidance, self.mission, origin_down_m=0.0)
@@ -238,6 +243,11 @@ class Daemon:
             del self._samples[:500]
         if self.recorder is not None:
             self.recorder.flow_sample(sample)
+
+    def _record_setpoint(self, sp: Setpoint) -> None:
+        """Each setpoint sent, the final hold's included (``SetpointStreamer.on_sent``)."""
+        if self.recorder is not None:
+            self.recorder.setpoint(sp)
 
     def _on_arrows(self, sample: FlowSample, arrows: FlowArrows) -> None:
         if self.recorder is not None:
@@ -552,8 +562,14 @@ class Daemon:
     # -- status --------------------------------------------------------------------------
 
     async def _link_health(self) -> None:
+        recorded, recorded_s = 0, -math.inf
         async for h in self.link.link_healths():
             self.health = h
+            new = h.bad_frames - recorded
+            if new > 0 and h.time_s - recorded_s >= BAD_FRAMES_EVENT_PERIOD_S:
+                if self.recorder is not None:  # into the log: ``log info`` counts the events
+                    self.recorder.event(h.time_s, "link.bad_frames", count=new, total=h.bad_frames)
+                recorded, recorded_s = h.bad_frames, h.time_s
 
     def status(self, now: float, *, flow_hz: float) -> Status:
         """What the status line shows, from the daemon's state at ``now``."""
@@ -582,6 +598,7 @@ class Daemon:
             waypoint_index=self.guidance.active_waypoint_index,
             waypoint_count=len(self.mission),
             waypoint_distance_m=distance,
+            bad_frames=0 if h is None else h.bad_frames,
         )
 
     async def _status(self, display: StatusDisplay) -> None:
@@ -660,6 +677,7 @@ class Daemon:
             holds={str(k): v for k, v in self.stats.holds.items()},
             dropped_frames=self.flow.frames_dropped,
             setpoints=dict(self.streamer.sent_counts),
+            bad_frames=None if self.health is None else self.health.bad_frames,
             poses_relayed=self.pose_relay.sent if self.pose_relay is not None else None,
         )
         return rc
