@@ -44,6 +44,9 @@ def test_unit_waits_for_ready_and_watches_the_event_loop() -> None:
     assert service["NotifyAccess"] == "main"
     watchdog_s = float(service["WatchdogSec"])
     assert 0 < watchdog_s <= float(service["TimeoutStopSec"])
+    # A stall that ends within TimeoutStopSec still gets the ordered shutdown (final hold):
+    # systemd's default SIGABRT would end the process at once.
+    assert service["WatchdogSignal"] == "SIGTERM"
     connect_s = load_config(ROOT / "systemd" / "ofpilot.toml", use_environment=False)
     assert float(service["TimeoutStartSec"]) > connect_s.link.connect_timeout_s
 
