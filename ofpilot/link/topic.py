@@ -185,10 +185,20 @@ class TelemetryTopics:
             self._health_published_s = h.time_s
         return changed
 
+    def _topics(self) -> tuple[Topic[Any], ...]:
+        """Every topic the backend publishes on."""
+        return (
+            self._states,
+            self._attitudes,
+            self._truths,
+            self._modes,
+            self._landed,
+            self._health,
+        )
+
     def _close_topics(self) -> None:
         """End every subscription (the backend is closing)."""
-        topics = (self._states, self._attitudes, self._truths, self._modes, self._landed)
-        for topic in (*topics, self._health):
+        for topic in self._topics():
             topic.close()
 
     def _spawn(self, coro: Coroutine[Any, Any, None], *, name: str) -> asyncio.Task[None]:
@@ -211,8 +221,7 @@ class TelemetryTopics:
 
         log.error("link_task_failed", task=task.get_name(), error=repr(exc))
         error = LinkError("TASK_FAILED", task.get_name(), f"{type(exc).__name__}: {exc}")
-        topics = (self._states, self._attitudes, self._truths, self._modes, self._landed)
-        for topic in (*topics, self._health):
+        for topic in self._topics():
             topic.fail(error)
 
 
