@@ -316,8 +316,7 @@ class ThreadedRecorder:
         veto: bool = False,
     ) -> None:
         s = tuple(samples) if samples is not None else None
-        extra = {"veto": True} if veto else {}
-        self._submit("guidance", (output,), {"samples": s, "vehicle": vehicle, **extra})
+        self._submit("guidance", (output,), {"samples": s, "vehicle": vehicle, "veto": veto})
 
     def telemetry(self, state: VehicleState) -> None:
         self._submit("telemetry", (state,), {})

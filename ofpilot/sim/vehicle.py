@@ -605,27 +605,8 @@ class NoiseSample:
         )
 
     def reported(self, tr: TruthState) -> VehicleState:
-        """``estimated(tr).to_vehicle_state()`` built at once (one record less per physics
-        step; the same figures)."""
-        pn, pe = self.position_error_ned(tr.yaw_rad)
-        vn, ve = self.velocity_error_ned(tr.yaw_rad)
-        if pn == pe == vn == ve == 0.0:
-            return tr.to_vehicle_state()
-        return VehicleState(
-            time_s=tr.time_s,
-            north_m=tr.north_m - pn,
-            east_m=tr.east_m - pe,
-            down_m=tr.down_m,
-            vn_m_s=tr.vn_m_s - vn,
-            ve_m_s=tr.ve_m_s - ve,
-            vd_m_s=tr.vd_m_s,
-            roll_rad=tr.roll_rad,
-            pitch_rad=tr.pitch_rad,
-            yaw_rad=tr.yaw_rad,
-            roll_rate_rad_s=tr.roll_rate_rad_s,
-            pitch_rate_rad_s=tr.pitch_rate_rad_s,
-            yaw_rate_rad_s=tr.yaw_rate_rad_s,
-        )
+        """``tr`` as the autopilot reports it (``estimated``), as a ``VehicleState``."""
+        return self.estimated(tr).to_vehicle_state()
 
     def on_attitude(self, tr: TruthState) -> TruthState:
         """``tr`` with the attitude jitter added: the attitude and body rates as the
