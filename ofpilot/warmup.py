@@ -14,24 +14,31 @@ import numpy as np
 
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.hs import solve
-from ofpilot.flow.windows import window_statistics
-from ofpilot.messages import CameraIntrinsics
+from ofpilot.flow.sample import FlowEstimator
+from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics
 
 
 def compile_kernels() -> float:
-    """Run every flow kernel once on a small frame pair; the seconds it took."""
+    """Run every flow kernel once on small frame pairs; the seconds it took.
+
+    A whole flow step of the shipped configuration (pyramid, derotation, the focus of
+    expansion found in the flow, the windows) on a forward-moving pair, so that nothing is
+    left to compile in a flight's flow step; then the single-sweep and blocked solvers other
+    settings choose."""
     start = time.perf_counter()
     rng = np.random.default_rng(0)
     prev = rng.uniform(0.0, 255.0, (48, 64)).astype(np.float32)
     curr = np.roll(prev, 1, axis=1)
     zero = np.zeros_like(prev)
-    for block in (1, 16):  # the single-sweep kernel and the blocked one
-        u, v, ix, iy = solve(prev, curr, alpha=10.0, iterations=2, u0=zero, v0=zero, block=block)
-    solve(prev, curr, alpha=10.0, iterations=2, u0=zero, v0=zero, levels=2)  # the warp
+    for block in (1, 16):
+        solve(prev, curr, alpha=10.0, iterations=2, u0=zero, v0=zero, block=block)
     intrinsics = CameraIntrinsics.from_hfov(width_px=64, height_px=48, hfov_rad=math.radians(60))
-    window_statistics(
-        u, v, ix, iy, dt_s=0.125, config=FlowConfig(), intrinsics=intrinsics, omega_cam_rad_s=None
-    )
+    estimator = FlowEstimator(FlowConfig(), intrinsics)
+    rates, forward = BodyRates(0.0, 0.0, 0.01), BodyVelocity(1.0, 0.0, 0.0)
+    for i, frame in enumerate((prev, curr)):  # as prepare_frame makes them: uint8 gray
+        estimator.update(
+            frame.astype(np.uint8), t_s=0.125 * i, body_rates=rates, body_velocity=forward
+        )
     return time.perf_counter() - start
 
 
