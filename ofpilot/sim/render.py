@@ -438,6 +438,13 @@ def _slab_m(o: float, dl: float, h: float) -> tuple[float, float]:  # pragma: no
     return np.inf, -np.inf
 
 
+@njit(cache=True, inline="always")
+def _narrowed(t_near: float, t_far: float, slab: tuple[float, float]) -> tuple[float, float]:
+    """The ray's interval inside the slabs so far, (t_near, t_far), cut by one more slab."""
+    lo, hi = slab
+    return (lo if lo > t_near else t_near), (hi if hi < t_far else t_far)
+
+
 @njit(cache=True)
 def _cast(
     dirs_cam: np.ndarray,
@@ -507,19 +514,11 @@ def _cast(
             if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
                 continue
             dl1 = rots[b, 0, 1] * d0 + rots[b, 1, 1] * d1 + rots[b, 2, 1] * d2
-            lo, hi = _slab_m(o_loc[b, 1], dl1, halves[b, 1])
-            if lo > t_near:
-                t_near = lo
-            if hi < t_far:
-                t_far = hi
+            t_near, t_far = _narrowed(t_near, t_far, _slab_m(o_loc[b, 1], dl1, halves[b, 1]))
             if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
                 continue
             dl2 = rots[b, 0, 2] * d0 + rots[b, 1, 2] * d1 + rots[b, 2, 2] * d2
-            lo, hi = _slab_m(o_loc[b, 2], dl2, halves[b, 2])
-            if lo > t_near:
-                t_near = lo
-            if hi < t_far:
-                t_far = hi
+            t_near, t_far = _narrowed(t_near, t_far, _slab_m(o_loc[b, 2], dl2, halves[b, 2]))
             if t_near > t_far or t_far <= 0.0 or t_near >= t_best:
                 continue
             t = t_near if t_near > 0.0 else 0.0
