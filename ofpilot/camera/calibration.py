@@ -42,6 +42,12 @@ SIZE_BINS = (0.35, 0.6)
 TILTS = ("left", "right", "up", "down")
 
 
+def _outline(grid: np.ndarray) -> np.ndarray:
+    """(4, 3) the corners of a (rows, columns, 3) grid of board points: top-left, top-right,
+    bottom-right, bottom-left."""
+    return np.array([grid[0, 0], grid[0, -1], grid[-1, -1], grid[-1, 0]], grid.dtype)
+
+
 @dataclass(frozen=True, slots=True)
 class View:
     """The corners of one image of a board: where each is on the board and in the image.
@@ -108,8 +114,7 @@ class Chessboard:
         return f"{self.columns}x{self.rows} chessboard"
 
     def outline_mm(self) -> np.ndarray:
-        pts = self.object_points().reshape(self.rows, self.columns, 3)
-        return np.array([pts[0, 0], pts[0, -1], pts[-1, -1], pts[-1, 0]])
+        return _outline(self.object_points().reshape(self.rows, self.columns, 3))
 
     def view(self, corners: np.ndarray) -> View:
         """The ``View`` of every inner corner, ``corners`` (columns*rows, 2) in OpenCV's
@@ -157,7 +162,7 @@ class CharucoBoard:
                 + ", ".join(charuco_dictionaries())
             )
         markers = self.squares_x * self.squares_y // 2
-        codes = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList
+        codes = self._aruco_dictionary.bytesList
         if markers > len(codes):
             raise ValueError(
                 f"a {self.squares_x}x{self.squares_y} board has {markers} markers, "
@@ -165,10 +170,13 @@ class CharucoBoard:
             )
 
     @cached_property
+    def _aruco_dictionary(self) -> cv2.aruco.Dictionary:
+        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+
+    @cached_property
     def cv_board(self) -> cv2.aruco.CharucoBoard:
-        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         board = cv2.aruco.CharucoBoard(
-            (self.squares_x, self.squares_y), self.square_mm, self.marker_mm, dictionary
+            (self.squares_x, self.squares_y), self.square_mm, self.marker_mm, self._aruco_dictionary
         )
         board.setLegacyPattern(self.legacy)
         return board
@@ -182,10 +190,8 @@ class CharucoBoard:
         return f"{self.squares_x}x{self.squares_y} ChArUco board ({self.dictionary})"
 
     def outline_mm(self) -> np.ndarray:
-        pts = np.asarray(self.cv_board.getChessboardCorners(), np.float32).reshape(
-            self.squares_y - 1, self.squares_x - 1, 3
-        )
-        return np.array([pts[0, 0], pts[0, -1], pts[-1, -1], pts[-1, 0]], np.float32)
+        corners = np.asarray(self.cv_board.getChessboardCorners(), np.float32)
+        return _outline(corners.reshape(self.squares_y - 1, self.squares_x - 1, 3))
 
     def find(self, gray: np.ndarray) -> View | None:
         corners, ids, _markers, _marker_ids = self._detector.detectBoard(gray)
