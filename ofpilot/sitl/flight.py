@@ -505,7 +505,10 @@ class Flight:
                 raise GroundStationError(f"the daemon exited with {self.daemon.returncode}")
             with contextlib.suppress(GroundStationError):
                 gcs.set_mode(offboard)
-            gcs.poll(1.0)
+            # The next heartbeat says whether it took; a refusal is asked again a second on.
+            asked = time.monotonic()
+            while gcs.mode != offboard and time.monotonic() - asked < 1.0:
+                gcs.poll(0.05)
         self.engaged_s = time.monotonic()
         self.engage_altitude_m = -gcs.pose.down_m
 
