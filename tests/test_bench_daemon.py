@@ -10,7 +10,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from ofpilot.bench.daemon import _load, _log_line_time_s, _stop, format_report
+from ofpilot.bench.daemon import UNIT_NICE, _load, _log_line_time_s, _nice_of, _stop, format_report
 
 
 def test_the_first_line_naming_an_event_gives_its_time(tmp_path: Path) -> None:
@@ -69,3 +69,19 @@ def test_the_report_says_which_targets_are_met() -> None:
     assert rows["peak RSS, together [MB]"].count("NOT met") == 2
     assert rows["process start -> first flow sample [s]"].count("NOT met") == 0
     assert "loaded: 2 workers" in text
+
+
+def test_the_daemon_is_benchmarked_at_the_units_priority() -> None:
+    unit = (Path(__file__).parents[1] / "systemd" / "ofpilot.service").read_text()
+    assert f"Nice={UNIT_NICE}" in unit.splitlines()
+
+
+def test_a_priority_that_could_not_be_raised_is_reported_as_the_normal_one(
+    tmp_path: Path,
+) -> None:
+    log = tmp_path / "daemon.log"
+    log.write_text("nice: cannot set niceness: Permission denied\n2026-12-21T19:13:27Z [info] x\n")
+    assert _nice_of(log, -5) == 0
+    log.write_text("2026-12-21T19:13:27Z [info] recording\n")
+    assert _nice_of(log, -5) == -5
+    assert _nice_of(tmp_path / "missing.log", -5) == -5

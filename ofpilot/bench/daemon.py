@@ -47,6 +47,10 @@ TARGETS: dict[str, float] = {
 }
 """The most each figure may be (the jitter target is for the loaded phase)."""
 
+UNIT_NICE = -5
+"""The priority the shipped systemd unit runs the daemon at (``Nice=-5``): the benchmark flies
+it so by default, beside a load at the normal priority, as a vehicle's unit would."""
+
 LABELS: dict[str, str] = {
     "stream_jitter_p99_ms": "setpoint-stream jitter p99 [ms]",
     "tick_sample_age_p99_ms": "newest sample's age at the tick p99 [ms]",
@@ -84,6 +88,13 @@ def register(sub: Any) -> None:
         choices=["idle", "loaded"],
         default=["idle", "loaded"],
         help="which phases to fly (default both)",
+    )
+    p.add_argument(
+        "--nice",
+        type=int,
+        default=UNIT_NICE,
+        help=f"the daemon's nice value, as the systemd unit sets it (default {UNIT_NICE}; "
+        "0 = the load's own priority)",
     )
     p.add_argument("--out", type=Path, default=None, help="keep each flight's logs here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -132,6 +143,16 @@ def _log_line_time_s(path: Path, event: str) -> float:
     return math.nan
 
 
+def _nice_of(daemon_log: Path, asked: int) -> int:
+    """The priority the daemon ran at: ``asked``, or 0 where ``nice`` could not set it (it
+    says so first thing in the daemon's output)."""
+    with contextlib.suppress(OSError):
+        head = daemon_log.read_text(encoding="utf-8", errors="replace")[:2000]
+        if asked and "nice: cannot set niceness" in head:
+            return 0
+    return asked
+
+
 def _load(n: int) -> list[subprocess.Popen[bytes]]:
     """``n`` busy workers: stress-ng when installed, else plain Python loops."""
     if n <= 0:
@@ -166,8 +187,11 @@ def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
             p.wait(5.0)
 
 
-def fly_phase(*, world: str, seed: int, cpu: int, workdir: Path) -> dict[str, Any]:
-    """One flight with ``cpu`` busy workers beside it (0: idle); its figures by name."""
+def fly_phase(
+    *, world: str, seed: int, cpu: int, workdir: Path, nice: int = 0
+) -> dict[str, Any]:
+    """One flight with ``cpu`` busy workers beside it (0: idle), the daemon at ``nice``; its
+    figures by name."""
     from ofpilot.record import LogReader
     from ofpilot.record.timing import log_timing
     from ofpilot.sitl.flight import Flight, FlightSpec
@@ -175,7 +199,8 @@ def fly_phase(*, world: str, seed: int, cpu: int, workdir: Path) -> dict[str, An
 
     load = _load(cpu)
     memory = _Memory()
-    flight = Flight(FlightSpec(world=world, seed=seed, autopilot="fake", out_dir=workdir), workdir)
+    spec = FlightSpec(world=world, seed=seed, autopilot="fake", out_dir=workdir, daemon_nice=nice)
+    flight = Flight(spec, workdir)
     sampler = threading.Thread(target=memory.watch, args=(flight,), daemon=True)
     sampler.start()
     error: str | None = None
@@ -195,6 +220,7 @@ def fly_phase(*, world: str, seed: int, cpu: int, workdir: Path) -> dict[str, An
         _stop(load)
     out: dict[str, Any] = {
         "cpu_load_workers": cpu,
+        "daemon_nice": _nice_of(workdir / "daemon.log", nice),
         "status": flight.judge.status,
         "min_distance_m": flight.judge.min_distance_m,
         "error": error,
@@ -253,7 +279,10 @@ def format_report(report: dict[str, Any]) -> str:
     loaded = phases.get("loaded")
     if loaded is not None:
         tool = "stress-ng" if shutil.which("stress-ng") else "busy Python processes"
-        lines.append(f"loaded: {loaded['cpu_load_workers']} workers of {tool} beside the flight")
+        lines.append(
+            f"loaded: {loaded['cpu_load_workers']} workers of {tool} at nice 0 beside the "
+            f"flight, the daemon at nice {loaded.get('daemon_nice', 0)}"
+        )
     return "\n".join(lines)
 
 
@@ -275,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 cpu=args.cpu if phase == "loaded" else 0,
                 workdir=workdir,
+                nice=args.nice,
             )
     finally:
         if keep is None:

@@ -107,6 +107,10 @@ class FlightSpec:
     boot_timeout_s: float = 90.0
     pose: PoseSourceName = "gps"
     """What the autopilot estimates its pose from (``PoseSourceName``; ``truth``: PX4 only)."""
+    daemon_nice: int = 0
+    """The daemon's scheduling priority (nice; its flow worker inherits it). The systemd unit
+    runs it at ``Nice=-5``; where raising it is not permitted ``nice`` says so in the daemon's
+    output and it runs at the normal priority."""
 
 
 @dataclass
@@ -268,8 +272,11 @@ class Flight:
         path = self.workdir / "ofpilot.toml"
         write_toml(cfg, path)
         out = (self.workdir / "daemon.log").open("wb")
+        argv = [sys.executable, "-m", "ofpilot", "run", "--config", str(path)]
+        if self.spec.daemon_nice:
+            argv = ["nice", "-n", str(self.spec.daemon_nice), *argv]
         self.daemon = subprocess.Popen(
-            [sys.executable, "-m", "ofpilot", "run", "--config", str(path)],
+            argv,
             cwd=self.workdir,
             env=_daemon_env(),
             stdin=subprocess.DEVNULL,
