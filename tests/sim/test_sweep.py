@@ -3,6 +3,7 @@ resumable runs, and the same table on one process, a local pool and a Dask clust
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 from pathlib import Path
@@ -416,6 +417,27 @@ def test_bench_sweep_reports_rates_and_the_same_table(capsys: pytest.CaptureFixt
         assert r["flights_per_s"] > 0
         assert r["sim_s_per_wall_s"] > 0
     assert report["runs"][0]["speedup_vs_one"] == 1.0
+    model = report["cluster_model"]
+    if importlib.util.find_spec("distributed") is None:
+        assert model is None
+        return
+    assert 0.0 < model["task_overhead_ms"] < 1000.0
+    assert model["half_efficiency_workers"] == pytest.approx(
+        model["flight_wall_s"] / (model["task_overhead_ms"] * 1e-3)
+    )
+    speedups = [model["speedup"][k] for k in sorted(model["speedup"], key=int)]
+    assert speedups == sorted(speedups), "more workers never fly fewer flights a second"
+
+
+def test_the_cluster_model_saturates_at_the_schedulers_rate() -> None:
+    from ofpilot.bench.sweep import modelled_speedup
+
+    # 1 s flights, 1 ms a task: linear while N tau << T, half efficiency at N = 1000,
+    # never more than T / tau = 1000 flights per flight-time.
+    assert modelled_speedup(1, flight_s=1.0, task_overhead_s=0.0) == 1.0
+    assert modelled_speedup(10, flight_s=1.0, task_overhead_s=1e-3) == pytest.approx(9.90, abs=0.01)
+    assert modelled_speedup(1000, flight_s=1.0, task_overhead_s=1e-3) == pytest.approx(500.0)
+    assert modelled_speedup(10**6, flight_s=1.0, task_overhead_s=1e-3) < 1000.0
 
 
 def test_a_killed_sweep_keeps_its_finished_points_and_resumes(tmp_path: Path) -> None:
