@@ -127,6 +127,48 @@ class BodyVelocity:
 
 
 @dataclass(frozen=True, slots=True)
+class WindowFigures:
+    """The figures of the two calculation windows (docs/design.md §2, ``ofpilot.flow.windows``)
+    for one frame pair, or their mean over several. Every field is a float; a log stores them
+    flat, beside the fields of the message that carries them.
+    """
+
+    m_left_rad_s: float
+    """Balance magnitude M_left of the horizontal window's left half: the mean over its pixels
+    of |pixel flow| x frame rate / focal length, rad/s."""
+    m_right_rad_s: float
+    """M_right, of the horizontal window's right half, rad/s."""
+    m_up_rad_s: float
+    """M_up, of the vertical window's upper half, rad/s."""
+    m_down_rad_s: float
+    """M_down, of the vertical window's lower half, rad/s."""
+    eta_left_1_s: float
+    """EOF (inverse time-to-contact) of the horizontal window's left half: the mean over its
+    pixels of (F·r)/|r|^2 (eq 18), F in px/s, r in px from the principal point (or the focus of
+    expansion), pixels closer than the exclusion radius left out, 1/s."""
+    eta_right_1_s: float
+    """EOF of the horizontal window's right half, 1/s."""
+    eta_sum_1_s: float
+    """EOF η_sum over the whole horizontal window (eq 20), 1/s."""
+    texture_left: float
+    """Fraction (0..1) of the left half's pixels whose gradient energy passes the texture
+    threshold."""
+    texture_right: float
+    """Textured fraction of the right half, 0..1."""
+    texture_up: float
+    """Textured fraction of the upper half, 0..1."""
+    texture_down: float
+    """Textured fraction of the lower half, 0..1."""
+    quality: float
+    """How far the figures can be trusted, 0..1: the smallest of the four texture fractions
+    for one pair, the mean of the samples' qualities for a mean."""
+    eta_up_1_s: float = 0.0
+    """EOF of the vertical window's upper half, 1/s (logs written before it existed read 0)."""
+    eta_down_1_s: float = 0.0
+    """EOF of the vertical window's lower half, 1/s (logs written before it existed read 0)."""
+
+
+@dataclass(frozen=True, slots=True)
 class FlowSample:
     """What the flow step reports for one frame pair (docs/design.md §2 units).
 

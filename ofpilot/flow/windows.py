@@ -40,7 +40,7 @@ import numpy as np
 
 from ofpilot.flow import _kernels
 from ofpilot.flow.config import FlowConfig
-from ofpilot.messages import CameraIntrinsics
+from ofpilot.messages import CameraIntrinsics, WindowFigures
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,29 +90,6 @@ class WindowSplit:
         return cls((k.width_px - 1) / 2.0, (k.height_px - 1) / 2.0, k.cx_px, k.cy_px)
 
 
-@dataclass(frozen=True, slots=True)
-class WindowStats:
-    """Per-window figures of one flow field (units as in the module docstring)."""
-
-    m_left_rad_s: float
-    m_right_rad_s: float
-    m_up_rad_s: float
-    m_down_rad_s: float
-    eta_left_1_s: float
-    eta_right_1_s: float
-    eta_sum_1_s: float
-    texture_left: float
-    texture_right: float
-    texture_up: float
-    texture_down: float
-    eta_up_1_s: float = 0.0
-    eta_down_1_s: float = 0.0
-
-    @property
-    def quality(self) -> float:
-        return min(self.texture_left, self.texture_right, self.texture_up, self.texture_down)
-
-
 def _mean(total: float, count: float) -> float:
     return total / count if count > 0 else 0.0
 
@@ -128,7 +105,7 @@ def window_statistics(
     intrinsics: CameraIntrinsics,
     omega_cam_rad_s: np.ndarray | None,
     split: WindowSplit | None = None,
-) -> WindowStats:
+) -> WindowFigures:
     """Balance means, EOF and texture of a flow field (u, v) in px/frame over ``dt_s`` seconds.
 
     ``ix``, ``iy`` are the image gradients (intensity/px) for the texture figure;
@@ -161,7 +138,8 @@ def window_statistics(
             np.float64,
         ),
     )
-    return WindowStats(
+    texture = (_mean(s[16], s[4]), _mean(s[17], s[5]), _mean(s[18], s[6]), _mean(s[19], s[7]))
+    return WindowFigures(
         m_left_rad_s=_mean(s[0], s[4]),
         m_right_rad_s=_mean(s[1], s[5]),
         m_up_rad_s=_mean(s[2], s[6]),
@@ -169,10 +147,11 @@ def window_statistics(
         eta_left_1_s=_mean(s[8], s[11]),
         eta_right_1_s=_mean(s[9], s[12]),
         eta_sum_1_s=_mean(s[10], s[13]),
-        texture_left=_mean(s[16], s[4]),
-        texture_right=_mean(s[17], s[5]),
-        texture_up=_mean(s[18], s[6]),
-        texture_down=_mean(s[19], s[7]),
+        texture_left=texture[0],
+        texture_right=texture[1],
+        texture_up=texture[2],
+        texture_down=texture[3],
+        quality=min(texture),
         eta_up_1_s=_mean(s[20], s[22]),
         eta_down_1_s=_mean(s[21], s[23]),
     )
