@@ -9,7 +9,7 @@ reads a clock.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 
@@ -167,17 +167,17 @@ class WindowFigures:
     eta_down_1_s: float = 0.0
     """EOF of the vertical window's lower half, 1/s (logs written before it existed read 0)."""
 
+    @classmethod
+    def zero(cls) -> WindowFigures:
+        """Every figure 0: what a sample that carries only a reason reports."""
+        return cls(*(0.0 for _ in fields(cls)))
+
 
 @dataclass(frozen=True, slots=True)
 class FlowSample:
     """What the flow step reports for one frame pair (docs/design.md §2 units).
 
-    Balance magnitudes are angular rates (rad/s): mean over the half-window's pixels of
-    |pixel flow| x frame rate / focal length. EOF values are inverse time-to-contact (1/s):
-    mean over the half-window's pixels of (F·r)/|r|^2 (eq 18), F in px/s, r in px from the
-    principal point, pixels closer than the exclusion radius left out. ``texture_*`` is the
-    fraction (0..1) of the half-window's pixels whose gradient energy passes the texture
-    threshold. ``quality`` is 0..1; ``valid`` False means the numbers must not be trusted and
+    ``figures`` are the window figures; ``valid`` False means they must not be trusted and
     ``reason`` says why. ``foe_x_px``, ``foe_y_px``: the focus of expansion the windows were
     split at and r measured from (``flow.foe_split``), pixels at the flow's processing size;
     NaN when they split at the image centre.
@@ -185,18 +185,7 @@ class FlowSample:
 
     t_prev_s: float
     t_curr_s: float
-    m_left_rad_s: float
-    m_right_rad_s: float
-    m_up_rad_s: float
-    m_down_rad_s: float
-    eta_left_1_s: float
-    eta_right_1_s: float
-    eta_sum_1_s: float
-    texture_left: float
-    texture_right: float
-    texture_up: float
-    texture_down: float
-    quality: float
+    figures: WindowFigures
     valid: bool = True
     reason: str | None = None
     derotated: bool = False
@@ -204,10 +193,6 @@ class FlowSample:
     compute_time_s: float = 0.0
     foe_x_px: float = math.nan
     foe_y_px: float = math.nan
-    eta_up_1_s: float = 0.0
-    eta_down_1_s: float = 0.0
-    """Mean EOF of the vertical window's upper and lower halves, 1/s (logs written before
-    they existed read as 0)."""
     foe_sideslip_rad: float = math.nan
     """Where the vehicle truly moves, as the flow's own focus of expansion shows it: the
     angle of the FOE column off the principal point, atan((x - cx) / fx), rad, positive right

@@ -36,6 +36,7 @@ from ofpilot.messages import (
     FlowSample,
     Setpoint,
     VehicleState,
+    WindowFigures,
 )
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.threaded import ThreadedRecorder
@@ -101,9 +102,8 @@ class _Inputs:
     @staticmethod
     def sample(t: float, dt: float) -> FlowSample:
         s = math.sin(t)
-        return FlowSample(
-            t - dt, t, 0.1 + s, 0.2, 0.3, 0.4, 0.5, 0.6, 0.55, 0.9, 0.8, 0.7, 0.6, 1.0
-        )
+        figures = WindowFigures(0.1 + s, 0.2, 0.3, 0.4, 0.5, 0.6, 0.55, 0.9, 0.8, 0.7, 0.6, 1.0)
+        return FlowSample(t - dt, t, figures)
 
     @staticmethod
     def state(t: float) -> VehicleState:

@@ -22,7 +22,14 @@ from ofpilot.flow.foe import focus_of_expansion_from_flow_px, window_split_for
 from ofpilot.flow.hs import solve
 from ofpilot.flow.validation import check_field, check_gray
 from ofpilot.flow.windows import window_statistics
-from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
+from ofpilot.messages import (
+    Attitude,
+    BodyRates,
+    BodyVelocity,
+    CameraIntrinsics,
+    FlowSample,
+    WindowFigures,
+)
 
 
 def _rates_finite(body_rates: BodyRates) -> bool:
@@ -43,18 +50,7 @@ def invalid_sample(
     return FlowSample(
         t_prev_s=t_prev_s,
         t_curr_s=t_curr_s,
-        m_left_rad_s=0.0,
-        m_right_rad_s=0.0,
-        m_up_rad_s=0.0,
-        m_down_rad_s=0.0,
-        eta_left_1_s=0.0,
-        eta_right_1_s=0.0,
-        eta_sum_1_s=0.0,
-        texture_left=0.0,
-        texture_right=0.0,
-        texture_up=0.0,
-        texture_down=0.0,
-        quality=0.0,
+        figures=WindowFigures.zero(),
         valid=False,
         reason=reason,
         derotated=derotated,
@@ -122,7 +118,7 @@ def _compute(
         mount_pitch_rad=mount_pitch_rad,
         flow_foe_px=flow_foe,
     )
-    st = window_statistics(
+    figures = window_statistics(
         u,
         v,
         ix,
@@ -136,26 +132,13 @@ def _compute(
     sample = FlowSample(
         t_prev_s=t_prev_s,
         t_curr_s=t_curr_s,
-        m_left_rad_s=st.m_left_rad_s,
-        m_right_rad_s=st.m_right_rad_s,
-        m_up_rad_s=st.m_up_rad_s,
-        m_down_rad_s=st.m_down_rad_s,
-        eta_left_1_s=st.eta_left_1_s,
-        eta_right_1_s=st.eta_right_1_s,
-        eta_sum_1_s=st.eta_sum_1_s,
-        texture_left=st.texture_left,
-        texture_right=st.texture_right,
-        texture_up=st.texture_up,
-        texture_down=st.texture_down,
-        quality=st.quality,
+        figures=figures,
         valid=True,
         reason=None,
         derotated=derotate,
         method=config.method,
         foe_x_px=foe[0] if foe is not None else math.nan,
         foe_y_px=foe[1] if foe is not None else math.nan,
-        eta_up_1_s=st.eta_up_1_s,
-        eta_down_1_s=st.eta_down_1_s,
         foe_sideslip_rad=(
             math.atan((foe[0] - intrinsics.cx_px) / intrinsics.fx_px)
             if foe is not None and flow_foe is not None

@@ -121,13 +121,13 @@ def _is_finite_number(value: object) -> bool:
 def _rejection(sample: FlowSample, *, t_s: float, config: GuidanceConfig) -> HoldReason | None:
     if not sample.valid:
         return HoldReason.FLOW_INVALID
-    numbers = [getattr(sample, f) for f in _FIGURES]
+    numbers = [getattr(sample.figures, f) for f in _FIGURES]
     numbers += [sample.t_prev_s, sample.t_curr_s, sample.compute_time_s]
     if not all(_is_finite_number(v) for v in numbers):
         return HoldReason.FLOW_NON_FINITE
     if t_s - sample.t_curr_s > config.max_sample_age_s:
         return HoldReason.FLOW_STALE
-    if sample.quality < config.min_quality:
+    if sample.figures.quality < config.min_quality:
         return HoldReason.FLOW_LOW_QUALITY
     return None
 
@@ -166,7 +166,7 @@ def aggregate_samples(
         reason = last_reason
     else:
         n = len(used)
-        means = {f: sum(float(getattr(s, f)) for s in used) / n for f in _FIGURES}
+        means = {f: sum(float(getattr(s.figures, f)) for s in used) / n for f in _FIGURES}
         newest = max(s.t_curr_s for s in used)
         aggregate = FlowAggregate(**means, newest_age_s=t_s - newest)
     return AggregateResult(

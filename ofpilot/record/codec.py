@@ -28,6 +28,7 @@ from ofpilot.messages import (
     Setpoint,
     VehicleState,
     Waypoint,
+    WindowFigures,
 )
 
 # Topics. One channel per topic; the names are what Foxglove and `ofpilot log` show.
@@ -57,6 +58,10 @@ FRAME_CAMERA = "camera"
 
 T = TypeVar("T")
 
+_FLAT = (WindowFigures,)
+"""Message parts stored flat: their fields sit beside the fields of the message that holds
+them, as they did before they were one type (old logs read the same, CSV columns stay)."""
+
 
 def time_ns(t_s: float) -> int:
     """Seconds on the injected clock -> MCAP nanoseconds (uint64)."""
@@ -72,7 +77,11 @@ def _clean(value: Any) -> Any:
     if isinstance(value, bool | int | str) or value is None:
         return value
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _clean(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(value):
+            v = getattr(value, f.name)
+            out.update(_clean(v) if isinstance(v, _FLAT) else {f.name: _clean(v)})
+        return out
     if isinstance(value, Mapping):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -109,6 +118,9 @@ def from_dict(cls: type[T], data: Mapping[str, Any]) -> T:
     hints = _hints(cls)
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if hints[f.name] in _FLAT:
+            kwargs[f.name] = from_dict(hints[f.name], data)
+            continue
         if f.name not in data:
             continue
         v = data[f.name]
@@ -196,7 +208,12 @@ def _json_type(tp: Any) -> dict[str, Any]:
 def dataclass_schema(cls: type, *, title: str | None = None) -> dict[str, Any]:
     """JSON Schema of a flat message dataclass, with each field's unit-bearing name."""
     hints = _hints(cls)
-    props = {f.name: _json_type(hints[f.name]) for f in dataclasses.fields(cls)}
+    props: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        props.update(
+            dataclass_schema(hint)["properties"] if hint in _FLAT else {f.name: _json_type(hint)}
+        )
     schema: dict[str, Any] = {"type": "object", "properties": props}
     if title:
         schema["title"] = title

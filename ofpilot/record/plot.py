@@ -348,10 +348,11 @@ def _timeseries(s: _Series, path: Path) -> Path:
     t0 = time_origin(s)
     gt = [r.output.time_s - t0 for r in g]
     ft = [f.t_curr_s - t0 for f in s.flow]
+    fw = [f.figures for f in s.flow]
     gcfg = s.config.get("guidance", {}) if isinstance(s.config, dict) else {}
 
     ax_eta.plot(
-        ft, [f.eta_sum_1_s for f in s.flow], "-", color="0.6", lw=0.8, label="η_sum per flow sample"
+        ft, [w.eta_sum_1_s for w in fw], "-", color="0.6", lw=0.8, label="η_sum per flow sample"
     )
     ax_eta.plot(
         gt,
@@ -374,9 +375,9 @@ def _timeseries(s: _Series, path: Path) -> Path:
     ax_w.set_title("strategy weights (eqs 25-27)")
 
     ax_m.plot(
-        ft, [f.m_left_rad_s - f.m_right_rad_s for f in s.flow], "-", lw=1, label="M_left − M_right"
+        ft, [w.m_left_rad_s - w.m_right_rad_s for w in fw], "-", lw=1, label="M_left − M_right"
     )
-    ax_m.plot(ft, [f.m_down_rad_s - f.m_up_rad_s for f in s.flow], "-", lw=1, label="M_down − M_up")
+    ax_m.plot(ft, [w.m_down_rad_s - w.m_up_rad_s for w in fw], "-", lw=1, label="M_down − M_up")
     ax_m.axhline(0.0, color="0.3", lw=0.5)
     ax_m.set_ylabel("flow (rad/s)")
     ax_m.set_title("balance differences")

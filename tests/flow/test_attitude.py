@@ -162,7 +162,8 @@ def _hover_samples(*, use_attitude: bool) -> list[float]:
         if s is not None:
             assert s.valid
             assert s.derotated
-            m.append(s.m_left_rad_s + s.m_right_rad_s + s.m_up_rad_s + s.m_down_rad_s)
+            f = s.figures
+            m.append(f.m_left_rad_s + f.m_right_rad_s + f.m_up_rad_s + f.m_down_rad_s)
     return m
 
 

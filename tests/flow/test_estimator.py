@@ -81,7 +81,7 @@ def test_warm_start_switch_changes_the_result() -> None:
         for i, f in enumerate(fs):
             s = est.update(f, t_s=0.125 * i)
         assert s is not None
-        res[warm] = s.m_left_rad_s
+        res[warm] = s.figures.m_left_rad_s
     # a warm start from the previous (equal) motion gets closer to the truth in 5 iterations
     truth = 0.6 * 8.0 / CAPTURE.scaled(160, 120).fx_px
     assert abs(res[True] - truth) < abs(res[False] - truth)

@@ -57,7 +57,8 @@ def test_translation_magnitudes_are_angular_rates() -> None:
     prev, curr = synth.pair_translate(160, 120, 0.5, 0.0)
     s = run(prev, curr, flow_config(iterations=100))
     expected = 0.5 * synth.FPS_HZ / K160.fx_px  # px/frame * frames/s / px = rad/s
-    for m in (s.m_left_rad_s, s.m_right_rad_s, s.m_up_rad_s, s.m_down_rad_s):
+    f = s.figures
+    for m in (f.m_left_rad_s, f.m_right_rad_s, f.m_up_rad_s, f.m_down_rad_s):
         assert m == pytest.approx(expected, rel=0.1)
     assert s.valid
     assert s.reason is None
@@ -65,15 +66,16 @@ def test_translation_magnitudes_are_angular_rates() -> None:
     assert s.dt_s == pytest.approx(synth.DT_S)
     assert s.compute_time_s == 0.0
     # a uniform translation has no net expansion
-    assert abs(s.eta_sum_1_s) < 0.02
+    assert abs(s.figures.eta_sum_1_s) < 0.02
 
 
 def test_identical_frames_give_zero_everything_but_texture() -> None:
     img = synth.texture(160, 120)
     s = run(img, img, flow_config())
-    assert (s.m_left_rad_s, s.m_right_rad_s, s.m_up_rad_s, s.m_down_rad_s) == (0, 0, 0, 0)
-    assert (s.eta_left_1_s, s.eta_right_1_s, s.eta_sum_1_s) == (0, 0, 0)
-    assert s.quality > 0.5
+    f = s.figures
+    assert (f.m_left_rad_s, f.m_right_rad_s, f.m_up_rad_s, f.m_down_rad_s) == (0, 0, 0, 0)
+    assert (f.eta_left_1_s, f.eta_right_1_s, f.eta_sum_1_s) == (0, 0, 0)
+    assert f.quality > 0.5
 
 
 @pytest.mark.parametrize("scale", [1.01, 1.02])
@@ -81,9 +83,9 @@ def test_eof_recovers_the_zoom_rate_single_scale_160x120(scale: float) -> None:
     prev, curr = synth.pair_zoom(160, 120, scale, cx_px=K160.cx_px, cy_px=K160.cy_px)
     s = run(prev, curr, flow_config(iterations=100))
     truth = (scale - 1.0) * synth.FPS_HZ  # 1/s
-    assert s.eta_sum_1_s == pytest.approx(truth, rel=0.10)
-    assert s.eta_left_1_s == pytest.approx(truth, rel=0.10)
-    assert s.eta_right_1_s == pytest.approx(truth, rel=0.10)
+    assert s.figures.eta_sum_1_s == pytest.approx(truth, rel=0.10)
+    assert s.figures.eta_left_1_s == pytest.approx(truth, rel=0.10)
+    assert s.figures.eta_right_1_s == pytest.approx(truth, rel=0.10)
 
 
 @pytest.mark.parametrize(("w", "h", "levels"), [(320, 240, 3), (640, 480, 4)])
@@ -93,7 +95,7 @@ def test_pyramid_eof_recovers_90_percent_of_a_2_percent_zoom(w: int, h: int, lev
     cfg = flow_config(width_px=w, height_px=h, iterations=100, pyramid_levels=levels)
     s = run(prev, curr, cfg, k)
     truth = 0.02 * synth.FPS_HZ
-    assert 0.9 * truth <= s.eta_sum_1_s <= 1.1 * truth
+    assert 0.9 * truth <= s.figures.eta_sum_1_s <= 1.1 * truth
 
 
 def test_expansion_in_the_right_half_reads_on_the_right() -> None:
@@ -101,9 +103,9 @@ def test_expansion_in_the_right_half_reads_on_the_right() -> None:
         160, 120, 1.015, cx_px=K160.cx_px, cy_px=K160.cy_px, right_half_only=True
     )
     s = run(prev, curr, flow_config(iterations=100))
-    assert s.eta_right_1_s > 0.1
-    assert s.eta_right_1_s > 5 * abs(s.eta_left_1_s)
-    assert s.m_right_rad_s > 2 * s.m_left_rad_s
+    assert s.figures.eta_right_1_s > 0.1
+    assert s.figures.eta_right_1_s > 5 * abs(s.figures.eta_left_1_s)
+    assert s.figures.m_right_rad_s > 2 * s.figures.m_left_rad_s
 
 
 def test_more_flow_on_the_left_reads_on_the_left_and_below_reads_below() -> None:
@@ -113,11 +115,11 @@ def test_more_flow_on_the_left_reads_on_the_left_and_below_reads_below() -> None
     left = curr.copy()
     left[:, :80] = faster_curr[:, :80]
     s = run(prev, left, flow_config(iterations=100))
-    assert s.m_left_rad_s > 2 * s.m_right_rad_s
+    assert s.figures.m_left_rad_s > 2 * s.figures.m_right_rad_s
     low = curr.copy()
     low[60:, :] = faster_curr[60:, :]
     s = run(prev, low, flow_config(iterations=100))
-    assert s.m_down_rad_s > 2 * s.m_up_rad_s
+    assert s.figures.m_down_rad_s > 2 * s.figures.m_up_rad_s
     assert faster.shape == prev.shape
 
 
@@ -129,14 +131,15 @@ def test_texture_and_quality_follow_the_gradient_threshold() -> None:
     s_tex = run(img, img, flow_config())
     s_flat = run(flat, flat, flow_config())
     s_half = run(half, half, flow_config())
-    assert s_tex.texture_left > 0.8
-    assert s_tex.texture_right > 0.8
-    assert (s_flat.texture_left, s_flat.texture_up, s_flat.quality) == (0.0, 0.0, 0.0)
-    assert s_half.texture_left < 0.05
-    assert s_half.texture_right > 0.8
-    assert s_half.quality == pytest.approx(s_half.texture_left)
+    assert s_tex.figures.texture_left > 0.8
+    assert s_tex.figures.texture_right > 0.8
+    f_flat = s_flat.figures
+    assert (f_flat.texture_left, f_flat.texture_up, f_flat.quality) == (0.0, 0.0, 0.0)
+    assert s_half.figures.texture_left < 0.05
+    assert s_half.figures.texture_right > 0.8
+    assert s_half.figures.quality == pytest.approx(s_half.figures.texture_left)
     strict = run(img, img, flow_config(texture_threshold=1e6))
-    assert strict.quality == 0.0
+    assert strict.figures.quality == 0.0
 
 
 def test_rotational_field_matches_the_rendered_homography() -> None:
@@ -192,13 +195,13 @@ def test_pure_yaw_is_removed_by_derotation_and_doubled_by_the_wrong_sign() -> No
     wrong = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, -r))
     assert not raw.derotated
     assert der.derotated
-    assert raw.m_left_rad_s == pytest.approx(r, rel=0.25)  # yaw flow ~ r near the axis
-    for m_raw, m_der in ((raw.m_left_rad_s, der.m_left_rad_s), (raw.m_up_rad_s, der.m_up_rad_s)):
-        assert m_der < 0.1 * m_raw
-    assert wrong.m_left_rad_s > 1.8 * raw.m_left_rad_s
+    assert raw.figures.m_left_rad_s == pytest.approx(r, rel=0.25)  # yaw flow ~ r near the axis
+    for name in ("m_left_rad_s", "m_up_rad_s"):
+        assert getattr(der.figures, name) < 0.1 * getattr(raw.figures, name)
+    assert wrong.figures.m_left_rad_s > 1.8 * raw.figures.m_left_rad_s
     off = run(prev, curr, flow_config(iterations=100), body_rates=BodyRates(0.0, 0.0, r))
     assert not off.derotated
-    assert off.m_left_rad_s == raw.m_left_rad_s
+    assert off.figures.m_left_rad_s == raw.figures.m_left_rad_s
 
 
 def test_yaw_while_approaching_unbalances_without_derotation_only() -> None:
@@ -207,13 +210,13 @@ def test_yaw_while_approaching_unbalances_without_derotation_only() -> None:
     cfg = flow_config(iterations=100, derotate=True)
     raw = run(prev, curr, cfg)
     der = run(prev, curr, cfg, body_rates=BodyRates(0.0, 0.0, r))
-    e_raw = raw.m_left_rad_s - raw.m_right_rad_s
-    e_der = der.m_left_rad_s - der.m_right_rad_s
+    e_raw = raw.figures.m_left_rad_s - raw.figures.m_right_rad_s
+    e_der = der.figures.m_left_rad_s - der.figures.m_right_rad_s
     # turning right adds leftward flow: more on the left (docs/design.md §2: a positive feedback)
-    assert e_raw > 0.5 * raw.m_right_rad_s
+    assert e_raw > 0.5 * raw.figures.m_right_rad_s
     assert abs(e_der) < 0.2 * abs(e_raw)
     # and the expansion survives derotation
-    assert der.eta_sum_1_s == pytest.approx(0.01 * synth.FPS_HZ, rel=0.15)
+    assert der.figures.eta_sum_1_s == pytest.approx(0.01 * synth.FPS_HZ, rel=0.15)
 
 
 def test_pitched_mount_needs_the_mount_pitch() -> None:
@@ -229,9 +232,9 @@ def test_pitched_mount_needs_the_mount_pitch() -> None:
     raw = run(prev, curr, cfg)
     right = run(prev, curr, cfg, body_rates=rates, mount_pitch_rad=th)
     level = run(prev, curr, cfg, body_rates=rates, mount_pitch_rad=0.0)
-    assert right.m_left_rad_s < 0.1 * raw.m_left_rad_s
-    assert right.m_up_rad_s < 0.1 * raw.m_up_rad_s
-    assert level.m_up_rad_s > 2 * right.m_up_rad_s
+    assert right.figures.m_left_rad_s < 0.1 * raw.figures.m_left_rad_s
+    assert right.figures.m_up_rad_s < 0.1 * raw.figures.m_up_rad_s
+    assert level.figures.m_up_rad_s > 2 * right.figures.m_up_rad_s
 
 
 def test_dis_method_behind_the_same_interface() -> None:
@@ -245,10 +248,10 @@ def test_dis_method_behind_the_same_interface() -> None:
     assert sample.valid
     assert float(np.median(u)) == pytest.approx(1.0, abs=0.2)
     assert abs(float(np.median(v))) < 0.2
-    assert sample.m_left_rad_s == pytest.approx(synth.FPS_HZ / K160.fx_px, rel=0.25)
+    assert sample.figures.m_left_rad_s == pytest.approx(synth.FPS_HZ / K160.fx_px, rel=0.25)
     zp, zc = synth.pair_zoom(160, 120, 1.03, cx_px=K160.cx_px, cy_px=K160.cy_px)
     z = run(np.rint(zp).astype(np.uint8), np.rint(zc).astype(np.uint8), cfg)
-    assert z.eta_sum_1_s > 0.5 * 0.03 * synth.FPS_HZ
+    assert z.figures.eta_sum_1_s > 0.5 * 0.03 * synth.FPS_HZ
 
 
 def test_sample_is_frozen_and_compute_time_is_filled_by_the_caller() -> None:
@@ -256,7 +259,7 @@ def test_sample_is_frozen_and_compute_time_is_filled_by_the_caller() -> None:
     k = synth.intrinsics(64, 48)
     s, _, _ = flow_sample(img, img, t_prev_s=0.0, t_curr_s=0.1, config=flow_config(), intrinsics=k)
     with pytest.raises(dataclasses.FrozenInstanceError):
-        s.quality = 1.0  # type: ignore[misc]
+        s.figures.quality = 1.0  # type: ignore[misc]
     assert dataclasses.replace(s, compute_time_s=0.002).compute_time_s == 0.002
 
 

@@ -80,14 +80,14 @@ def test_an_off_centre_zoom_reads_as_a_turn_with_the_centre_split_but_not_at_the
     centre = run(prev, curr, flow_config(iterations=100, foe_split=False), velocity)
     foe = run(prev, curr, flow_config(iterations=100, foe_split=True, foe_source=source), velocity)
     # r from the principal point: η = k (1 - d·r/|r|²) reads more expansion on the left
-    assert centre.eta_left_1_s - centre.eta_right_1_s > 0.5 * truth
+    assert centre.figures.eta_left_1_s - centre.figures.eta_right_1_s > 0.5 * truth
     assert math.isnan(centre.foe_x_px)
     # r from the FOE: the same expansion on both sides, as a frontal plane should give
     assert foe.foe_x_px == pytest.approx(K160.cx_px + FOE_OFFSET_PX, abs=tol_px)
     assert foe.foe_y_px == pytest.approx(K160.cy_px, abs=tol_px)
-    assert abs(foe.eta_left_1_s - foe.eta_right_1_s) < tie * truth
-    assert foe.eta_left_1_s == pytest.approx(truth, rel=0.15)
-    assert foe.eta_right_1_s == pytest.approx(truth, rel=0.15)
+    assert abs(foe.figures.eta_left_1_s - foe.figures.eta_right_1_s) < tie * truth
+    assert foe.figures.eta_left_1_s == pytest.approx(truth, rel=0.15)
+    assert foe.figures.eta_right_1_s == pytest.approx(truth, rel=0.15)
     assert foe.valid
     # Where the flow says the vehicle goes: only from the flow's own FOE.
     assert math.isnan(centre.foe_sideslip_rad)
@@ -220,8 +220,9 @@ def test_a_foe_far_off_the_image_is_clamped_and_both_halves_keep_pixels() -> Non
     prev, curr = synth.pair_translate(160, 120, 0.5, 0.3)
     s = run(prev, curr, cfg, v)
     assert s.valid
-    assert min(s.texture_left, s.texture_right, s.texture_up, s.texture_down) > 0.5
-    assert min(s.m_left_rad_s, s.m_right_rad_s, s.m_up_rad_s, s.m_down_rad_s) > 0.0
+    f = s.figures
+    assert min(f.texture_left, f.texture_right, f.texture_up, f.texture_down) > 0.5
+    assert min(f.m_left_rad_s, f.m_right_rad_s, f.m_up_rad_s, f.m_down_rad_s) > 0.0
 
 
 def test_without_the_switch_the_velocity_changes_nothing(
@@ -331,7 +332,7 @@ def test_eof_origin_off_moves_only_the_halves(
     assert (split.eof_x_px, split.eof_y_px) == (K160.cx_px, K160.cy_px)
     s = run(prev, curr, cfg, velocity)
     # r from the principal point: the halves at the FOE still read the spurious imbalance
-    assert s.eta_left_1_s - s.eta_right_1_s > 0.25 * 0.02 * synth.FPS_HZ
+    assert s.figures.eta_left_1_s - s.figures.eta_right_1_s > 0.25 * 0.02 * synth.FPS_HZ
 
 
 def _radial(x0: float, y0: float, *, scale: float = 0.05, w: int = 80, h: int = 60):  # type: ignore[no-untyped-def]

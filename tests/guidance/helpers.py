@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 from ofpilot.guidance import GuidanceConfig
-from ofpilot.messages import FlowSample, VehicleState, Waypoint
+from ofpilot.messages import FlowSample, VehicleState, Waypoint, WindowFigures
 
 FLOW_RATE_HZ = 8.0
 
@@ -30,9 +31,7 @@ def sample(
     valid: bool = True,
 ) -> FlowSample:
     """One flow sample whose newer frame is at ``t_s``; η_sum defaults to the halves' mean."""
-    return FlowSample(
-        t_prev_s=t_s - 1.0 / FLOW_RATE_HZ,
-        t_curr_s=t_s,
+    figures = WindowFigures(
         m_left_rad_s=m_left,
         m_right_rad_s=m_right,
         m_up_rad_s=m_up,
@@ -45,11 +44,16 @@ def sample(
         texture_up=texture if texture_up is None else texture_up,
         texture_down=texture if texture_down is None else texture_down,
         quality=quality,
-        valid=valid,
-        reason=None if valid else "test: marked invalid",
         eta_up_1_s=eta_up,
         eta_down_1_s=eta_down,
     )
+    reason = None if valid else "test: marked invalid"
+    return FlowSample(t_s - 1.0 / FLOW_RATE_HZ, t_s, figures, valid=valid, reason=reason)
+
+
+def with_figures(s: FlowSample, **changes: float) -> FlowSample:
+    """``s`` with some of its window figures changed."""
+    return dataclasses.replace(s, figures=dataclasses.replace(s.figures, **changes))
 
 
 def samples(t_s: float, *, n: int = 8, **kwargs: Any) -> list[FlowSample]:

@@ -9,7 +9,7 @@ import pytest
 
 from ofpilot.guidance import TERMS, Guidance, GuidanceConfig, HoldReason, aggregate_samples
 from ofpilot.messages import Command, Hold
-from tests.guidance.helpers import FAR_NORTH, avoidance_only, sample, samples, state
+from tests.guidance.helpers import FAR_NORTH, avoidance_only, sample, samples, state, with_figures
 
 
 def hold_reason(result: Command | Hold) -> str:
@@ -53,7 +53,7 @@ def test_texture_gate_holds_and_its_switch_lets_it_through() -> None:
 
 
 def test_one_bare_half_is_enough_to_hold() -> None:
-    bare_left = dataclasses.replace(sample(1.0), texture_left=0.0)
+    bare_left = with_figures(sample(1.0), texture_left=0.0)
     assert (
         hold_reason(tick(Guidance(GuidanceConfig(), []), flow=[bare_left])) == "texture below gate"
     )
@@ -90,15 +90,19 @@ def test_when_all_are_left_out_the_newest_decides_the_reason() -> None:
 )
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_a_non_finite_valid_sample_holds_the_tick(field: str, bad: float) -> None:
-    poisoned: dict[str, float] = {field: bad}
-    flow = [*samples(0.9, n=4), dataclasses.replace(sample(1.0), **poisoned)]  # type: ignore[arg-type]
+    good = sample(1.0)
+    if field == "t_curr_s":
+        bad_sample = dataclasses.replace(good, t_curr_s=bad)
+    else:
+        bad_sample = with_figures(good, **{field: bad})
+    flow = [*samples(0.9, n=4), bad_sample]
     assert hold_reason(tick(Guidance(GuidanceConfig(), []), flow=flow)) == "flow samples non-finite"
 
 
 def test_an_invalid_sample_may_carry_nan() -> None:
     flow = [
         *samples(1.0, n=3),
-        dataclasses.replace(sample(1.0, valid=False), m_left_rad_s=math.nan),
+        with_figures(sample(1.0, valid=False), m_left_rad_s=math.nan),
     ]
     assert isinstance(tick(Guidance(GuidanceConfig(), []), flow=flow), Command)
 

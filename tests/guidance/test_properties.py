@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ofpilot.guidance import TERMS, Guidance, GuidanceConfig, HoldReason
-from ofpilot.messages import Command, FlowSample, Hold, VehicleState, Waypoint
+from ofpilot.messages import Command, FlowSample, Hold, VehicleState, Waypoint, WindowFigures
+from tests.guidance.helpers import with_figures
 
 
 def real(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -51,9 +52,7 @@ def configs(draw: st.DrawFn) -> GuidanceConfig:
 @st.composite
 def flow_samples(draw: st.DrawFn, t_s: float) -> FlowSample:
     t_curr = t_s - draw(real(0.0, 1.0))
-    return FlowSample(
-        t_prev_s=t_curr - 0.125,
-        t_curr_s=t_curr,
+    figures = WindowFigures(
         m_left_rad_s=draw(real(0.0, 20.0)),
         m_right_rad_s=draw(real(0.0, 20.0)),
         m_up_rad_s=draw(real(0.0, 20.0)),
@@ -67,6 +66,7 @@ def flow_samples(draw: st.DrawFn, t_s: float) -> FlowSample:
         texture_down=draw(real(0.0, 1.0)),
         quality=draw(real(0.0, 1.0)),
     )
+    return FlowSample(t_curr - 0.125, t_curr, figures)
 
 
 @st.composite
@@ -178,6 +178,7 @@ SAMPLE_FIELDS = [
     for f in dataclasses.fields(FlowSample)
     if f.type in ("float", float) and f.name not in ("foe_x_px", "foe_y_px", "foe_sideslip_rad")
 ]
+FIGURE_FIELDS = [f.name for f in dataclasses.fields(WindowFigures)]
 VEHICLE_FIELDS = [f.name for f in dataclasses.fields(VehicleState)]
 
 
@@ -194,8 +195,11 @@ def poisoned(draw: st.DrawFn) -> tuple[str, float, list[FlowSample], VehicleStat
         vehicle = dataclasses.replace(vehicle, **{name: bad})
     elif where == "sample":
         i = draw(st.integers(0, len(flow) - 1))
-        name = draw(st.sampled_from(SAMPLE_FIELDS))
-        flow[i] = dataclasses.replace(flow[i], **{name: bad})  # type: ignore[arg-type]
+        name = draw(st.sampled_from(SAMPLE_FIELDS + FIGURE_FIELDS))
+        if name in FIGURE_FIELDS:
+            flow[i] = with_figures(flow[i], **{name: bad})
+        else:
+            flow[i] = dataclasses.replace(flow[i], **{name: bad})  # type: ignore[arg-type]
     else:
         t = bad
     return where, t, flow, vehicle, name

@@ -25,6 +25,7 @@ from ofpilot.messages import (
     Setpoint,
     VehicleState,
     Waypoint,
+    WindowFigures,
 )
 from ofpilot.record import Recorder
 from ofpilot.record.config import RecordConfig
@@ -87,9 +88,7 @@ class FakeEstimator:
         up, down = float(np.abs(d[: h // 2]).mean()), float(np.abs(d[h // 2 :]).mean())
         yaw = body_rates.yaw_rate_rad_s if body_rates is not None else 0.0
         sideways = body_velocity.right_m_s if body_velocity is not None else 0.0
-        return FlowSample(
-            t_prev_s=prev_t,
-            t_curr_s=t_s,
+        figures = WindowFigures(
             m_left_rad_s=left + yaw,
             m_right_rad_s=right + sideways,
             m_up_rad_s=up,
@@ -102,8 +101,9 @@ class FakeEstimator:
             texture_up=1.0,
             texture_down=1.0,
             quality=1.0,
-            compute_time_s=0.001 * (t_s % 0.01),  # a "wall time" replay must ignore
         )
+        # compute_time_s stands for a "wall time": replay must ignore it
+        return FlowSample(prev_t, t_s, figures, compute_time_s=0.001 * (t_s % 0.01))
 
 
 def gray(frame: np.ndarray, size: tuple[int, int] = (160, 120)) -> np.ndarray:

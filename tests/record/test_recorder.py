@@ -11,7 +11,15 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from ofpilot.messages import BodyRates, CameraIntrinsics, Command, FlowSample, Hold, Setpoint
+from ofpilot.messages import (
+    BodyRates,
+    CameraIntrinsics,
+    Command,
+    FlowSample,
+    Hold,
+    Setpoint,
+    WindowFigures,
+)
 from ofpilot.record import LogReader, Recorder, codec
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.reader import Event, Frame, GuidanceRecord, Waypoints
@@ -21,9 +29,7 @@ RESOLVED = {"flow": {"alpha": 8.0}, "guidance": {"rate_hz": 1.0}}
 
 
 def sample(t: float, **kw: float) -> FlowSample:
-    base = dict(
-        t_prev_s=t - 0.125,
-        t_curr_s=t,
+    figures = dict(
         m_left_rad_s=0.1,
         m_right_rad_s=0.2,
         m_up_rad_s=0.3,
@@ -37,8 +43,8 @@ def sample(t: float, **kw: float) -> FlowSample:
         texture_down=0.6,
         quality=0.95,
     )
-    base.update(kw)
-    return FlowSample(**base)  # type: ignore[arg-type]
+    figures.update(kw)
+    return FlowSample(t - 0.125, t, WindowFigures(**figures))
 
 
 def write_to(path: Path, config: RecordConfig | None = None, **kw: object) -> Recorder:
@@ -95,8 +101,8 @@ def test_every_record_type_round_trips_through_bytesio(tmp_path: Path) -> None:
     np.testing.assert_array_equal(png.image(), prepared)  # bit exact
     (flow,) = by_topic[codec.TOPIC_FLOW]
     assert isinstance(flow, FlowSample)
-    assert math.isnan(flow.eta_sum_1_s)
-    assert flow == sample(10.0, eta_sum_1_s=flow.eta_sum_1_s)
+    assert math.isnan(flow.figures.eta_sum_1_s)
+    assert flow == sample(10.0, eta_sum_1_s=flow.figures.eta_sum_1_s)
     (tel,) = by_topic[codec.TOPIC_TELEMETRY]
     assert tel == vs
     (tru,) = by_topic[codec.TOPIC_TRUTH]

@@ -58,7 +58,7 @@ def _texture_fractions(
         prepared = prepare_frame(image, config=CFG.flow)
         sample = estimator.update(prepared, t_s=k * dt, body_rates=BodyRates(0.0, 0.0, 0.0))
     assert sample is not None
-    return sample.texture_left, sample.texture_right
+    return sample.figures.texture_left, sample.figures.texture_right
 
 
 def _from_start(world: World) -> tuple[float, float]:
