@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import StrEnum
 
 from ofpilot.guidance.config import GuidanceConfig
-from ofpilot.messages import FlowSample
+from ofpilot.messages import FlowSample, WindowFigures
 
 
 class HoldReason(StrEnum):
@@ -59,24 +59,11 @@ class HoldReason(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class FlowAggregate:
-    """The mean of the used samples' window figures (units as in ``FlowSample``)."""
+    """The mean of the used samples' window figures, and how old the newest of them is."""
 
-    m_left_rad_s: float
-    m_right_rad_s: float
-    m_up_rad_s: float
-    m_down_rad_s: float
-    eta_left_1_s: float
-    eta_right_1_s: float
-    eta_sum_1_s: float
-    texture_left: float
-    texture_right: float
-    texture_up: float
-    texture_down: float
-    quality: float
+    figures: WindowFigures
     newest_age_s: float
     """Age of the newest used sample's newer frame at the tick, s."""
-    eta_up_1_s: float = 0.0
-    eta_down_1_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,24 +80,6 @@ class AggregateResult:
     n_low_quality: int
 
 
-_FIGURES = (
-    "m_left_rad_s",
-    "m_right_rad_s",
-    "m_up_rad_s",
-    "m_down_rad_s",
-    "eta_left_1_s",
-    "eta_right_1_s",
-    "eta_sum_1_s",
-    "texture_left",
-    "texture_right",
-    "texture_up",
-    "texture_down",
-    "quality",
-    "eta_up_1_s",
-    "eta_down_1_s",
-)
-
-
 def _is_finite_number(value: object) -> bool:
     try:
         return math.isfinite(float(value))  # type: ignore[arg-type]
@@ -121,7 +90,7 @@ def _is_finite_number(value: object) -> bool:
 def _rejection(sample: FlowSample, *, t_s: float, config: GuidanceConfig) -> HoldReason | None:
     if not sample.valid:
         return HoldReason.FLOW_INVALID
-    numbers = [getattr(sample.figures, f) for f in _FIGURES]
+    numbers = [getattr(sample.figures, f.name) for f in fields(WindowFigures)]
     numbers += [sample.t_prev_s, sample.t_curr_s, sample.compute_time_s]
     if not all(_is_finite_number(v) for v in numbers):
         return HoldReason.FLOW_NON_FINITE
@@ -130,6 +99,14 @@ def _rejection(sample: FlowSample, *, t_s: float, config: GuidanceConfig) -> Hol
     if sample.figures.quality < config.min_quality:
         return HoldReason.FLOW_LOW_QUALITY
     return None
+
+
+def mean_figures(figures: Sequence[WindowFigures]) -> WindowFigures:
+    """The field-by-field arithmetic mean of one or more sets of window figures."""
+    n = len(figures)
+    return WindowFigures(
+        *(sum(float(getattr(x, f.name)) for x in figures) / n for f in fields(WindowFigures))
+    )
 
 
 def aggregate_samples(
@@ -165,10 +142,8 @@ def aggregate_samples(
     elif not used:
         reason = last_reason
     else:
-        n = len(used)
-        means = {f: sum(float(getattr(s.figures, f)) for s in used) / n for f in _FIGURES}
         newest = max(s.t_curr_s for s in used)
-        aggregate = FlowAggregate(**means, newest_age_s=t_s - newest)
+        aggregate = FlowAggregate(mean_figures([s.figures for s in used]), t_s - newest)
     return AggregateResult(
         aggregate=aggregate,
         reason=reason,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import asdict, fields, replace
 
 from ofpilot.guidance.aggregate import AggregateResult, HoldReason, aggregate_samples
 from ofpilot.guidance.config import GuidanceConfig
@@ -228,25 +228,12 @@ class Guidance:
 
         result = aggregate_samples(samples, t_s=t_s, config=cfg)
         terms.update(_count_terms(result))
-        flow = result.aggregate
-        if flow is None:
+        if result.aggregate is None:
             return self._hold(t_s, result.reason or HoldReason.NO_FLOW, terms)
+        flow = result.aggregate.figures
         terms.update(
-            m_left_rad_s=flow.m_left_rad_s,
-            m_right_rad_s=flow.m_right_rad_s,
-            m_up_rad_s=flow.m_up_rad_s,
-            m_down_rad_s=flow.m_down_rad_s,
-            eta_left_1_s=flow.eta_left_1_s,
-            eta_right_1_s=flow.eta_right_1_s,
-            eta_sum_1_s=flow.eta_sum_1_s,
-            eta_up_1_s=flow.eta_up_1_s,
-            eta_down_1_s=flow.eta_down_1_s,
-            texture_left=flow.texture_left,
-            texture_right=flow.texture_right,
-            texture_up=flow.texture_up,
-            texture_down=flow.texture_down,
-            quality=flow.quality,
-            flow_age_s=flow.newest_age_s,
+            asdict(flow),
+            flow_age_s=result.aggregate.newest_age_s,
             texture_horizontal_min=min(flow.texture_left, flow.texture_right),
             texture_vertical_min=min(flow.texture_up, flow.texture_down),
         )
@@ -256,14 +243,9 @@ class Guidance:
         if cfg.eta_per_speed:
             forward = vehicle.body_velocity.forward_m_s
             eta_scale = cfg.cruise_speed_m_s / max(forward, 0.5 * cfg.cruise_speed_m_s)
-            flow = replace(
-                flow,
-                eta_left_1_s=flow.eta_left_1_s * eta_scale,
-                eta_right_1_s=flow.eta_right_1_s * eta_scale,
-                eta_sum_1_s=flow.eta_sum_1_s * eta_scale,
-                eta_up_1_s=flow.eta_up_1_s * eta_scale,
-                eta_down_1_s=flow.eta_down_1_s * eta_scale,
-            )
+            # Every EOF figure (unit 1/s) is an inverse time-to-contact: per speed, all scale.
+            eof = {f.name: getattr(flow, f.name) for f in fields(flow) if f.name.endswith("_1_s")}
+            flow = replace(flow, **{name: v * eta_scale for name, v in eof.items()})
         terms["eta_speed_scale"] = eta_scale
 
         # Derivatives difference against the previous tick over the measured dt; a fresh start

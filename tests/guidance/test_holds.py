@@ -75,7 +75,7 @@ def test_the_mean_of_the_used_samples_is_what_steers() -> None:
     flow = [sample(0.75, m_left=0.2), sample(0.875, m_left=0.4), sample(1.0, m_left=0.9)]
     result = aggregate_samples(flow, t_s=1.0, config=GuidanceConfig())
     assert result.aggregate is not None
-    assert result.aggregate.m_left_rad_s == pytest.approx(0.5)
+    assert result.aggregate.figures.m_left_rad_s == pytest.approx(0.5)
     assert result.aggregate.newest_age_s == pytest.approx(0.0)
 
 
