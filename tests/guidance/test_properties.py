@@ -49,24 +49,23 @@ def configs(draw: st.DrawFn) -> GuidanceConfig:
     )
 
 
+# Ranges by unit: balance magnitudes (rad/s), EOF (1/s), texture fractions and quality (0..1).
+FIGURE_RANGES = {"_rad_s": (0.0, 20.0), "_1_s": (-5.0, 5.0), "": (0.0, 1.0)}
+
+
+@st.composite
+def window_figures(draw: st.DrawFn) -> WindowFigures:
+    def drawn(name: str) -> float:
+        unit = next(u for u in FIGURE_RANGES if name.endswith(u))
+        return draw(real(*FIGURE_RANGES[unit]))
+
+    return WindowFigures(**{f.name: drawn(f.name) for f in dataclasses.fields(WindowFigures)})
+
+
 @st.composite
 def flow_samples(draw: st.DrawFn, t_s: float) -> FlowSample:
     t_curr = t_s - draw(real(0.0, 1.0))
-    figures = WindowFigures(
-        m_left_rad_s=draw(real(0.0, 20.0)),
-        m_right_rad_s=draw(real(0.0, 20.0)),
-        m_up_rad_s=draw(real(0.0, 20.0)),
-        m_down_rad_s=draw(real(0.0, 20.0)),
-        eta_left_1_s=draw(real(-5.0, 5.0)),
-        eta_right_1_s=draw(real(-5.0, 5.0)),
-        eta_sum_1_s=draw(real(-5.0, 5.0)),
-        texture_left=draw(real(0.0, 1.0)),
-        texture_right=draw(real(0.0, 1.0)),
-        texture_up=draw(real(0.0, 1.0)),
-        texture_down=draw(real(0.0, 1.0)),
-        quality=draw(real(0.0, 1.0)),
-    )
-    return FlowSample(t_curr - 0.125, t_curr, figures)
+    return FlowSample(t_curr - 0.125, t_curr, draw(window_figures()))
 
 
 @st.composite
