@@ -494,6 +494,7 @@ def replay_log(
                     detail = f"{_decision(a)} -> {_decision(b)}"
                 else:
                     detail = _guidance_diff(a, b)
+                if a["kind"] == b["kind"] == "command":  # a hold has no rates to compare
                     yaw_deltas.append((abs(b["yaw_rate_rad_s"] - a["yaw_rate_rad_s"]), t))
                     climb_deltas.append((abs(b["climb_rate_m_s"] - a["climb_rate_m_s"]), t))
                 note_diff(Difference(t, "guidance", detail))

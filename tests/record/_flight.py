@@ -167,21 +167,23 @@ def record_flight(
     *,
     inputs: bool = True,
     tamper: bool = False,
+    tamper_holds: bool = False,
     metadata: dict[str, dict[str, str]] | None = None,
+    config: OfpilotConfig = CONFIG,
 ) -> list[Any]:
     """Fly the synthetic flight with the real flow and guidance core into ``path``."""
-    rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
+    rec = Recorder.open(path, config=RecordConfig(), resolved_config=config.model_dump(mode="json"))
     rec.intrinsics(INTRINSICS)
     for name, data in (metadata or {}).items():
         rec.metadata(name, data)
     target: Any = rec
-    if not inputs or tamper:
-        target = _Filter(rec, inputs=inputs, tamper=tamper)
+    if not inputs or tamper or tamper_holds:
+        target = _Filter(rec, inputs=inputs, tamper=tamper, tamper_holds=tamper_holds)
     outputs = fly(
         target,
-        estimator=FlowEstimator(CONFIG.flow, INTRINSICS),
-        guidance=Guidance(CONFIG.guidance, WAYPOINTS),
-        prepare=lambda f: prepare_frame(f, config=CONFIG.flow),
+        estimator=FlowEstimator(config.flow, INTRINSICS),
+        guidance=Guidance(config.guidance, WAYPOINTS),
+        prepare=lambda f: prepare_frame(f, config=config.flow),
         seconds=4.0,
     )
     rec.close()
@@ -189,10 +191,12 @@ def record_flight(
 
 
 class _Filter:
-    """Passes everything to the recorder; can drop the tick inputs or falsify commands."""
+    """Passes everything to the recorder; can drop the tick inputs, falsify commands, or add a
+    term to each hold (the same decision, other figures)."""
 
-    def __init__(self, rec: Recorder, *, inputs: bool, tamper: bool) -> None:
+    def __init__(self, rec: Recorder, *, inputs: bool, tamper: bool, tamper_holds: bool) -> None:
         self._rec, self._inputs, self._tamper = rec, inputs, tamper
+        self._tamper_holds = tamper_holds
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._rec, name)
@@ -200,4 +204,6 @@ class _Filter:
     def guidance(self, out: Command | Hold, **kw: Any) -> None:
         if self._tamper and isinstance(out, Command):
             out = dataclasses.replace(out, yaw_rate_rad_s=out.yaw_rate_rad_s + 1e-9)
+        if self._tamper_holds and isinstance(out, Hold):
+            out = dataclasses.replace(out, terms={**out.terms, "tampered": 1.0})
         self._rec.guidance(out, **(kw if self._inputs else {}))

@@ -12,7 +12,7 @@ import pytest
 from ofpilot.errors import ConfigError
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance import Guidance, GuidanceConfig
-from ofpilot.messages import Command
+from ofpilot.messages import Command, Hold
 from ofpilot.record import LogReader, Recorder, codec
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import ReplayConfig, ReplayError, replay_log
@@ -84,6 +84,18 @@ def test_replay_detects_a_recorded_command_that_the_code_does_not_give(tmp_path:
     assert n_commands > 0
     assert report.flow_mismatches == 0
     assert report.guidance_mismatches == n_commands
+
+
+def test_a_hold_recorded_with_other_figures_is_a_difference_not_a_crash(tmp_path: Path) -> None:
+    """Same decision (hold, same reason), other terms: reported, with no rates to compare."""
+    # No sample is good enough: every tick holds.
+    holding = CONFIG.model_copy(update={"guidance": GuidanceConfig(min_quality=1.0)})
+    outputs = record_flight(tmp_path / "holds.mcap", tamper_holds=True, config=holding)
+    n_holds = sum(isinstance(o, Hold) for o in outputs)
+    assert n_holds > 0
+    report = replay_log(LogReader(tmp_path / "holds.mcap"))
+    assert report.guidance_mismatches == n_holds
+    assert report.decision_changes == 0
 
 
 def test_replay_without_recorded_inputs_matches_by_time(tmp_path: Path) -> None:
