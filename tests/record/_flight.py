@@ -16,8 +16,6 @@ from ofpilot.config import OfpilotConfig
 from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.guidance import Guidance
 from ofpilot.messages import (
-    BodyRates,
-    BodyVelocity,
     CameraIntrinsics,
     Command,
     FlowSample,
@@ -60,50 +58,9 @@ def vehicle_state(t_s: float) -> VehicleState:
     )
 
 
-class FakeEstimator:
-    """Deterministic stand-in with the FlowEstimator interface: statistics of the frame pair."""
-
-    def __init__(self, config: Any = None, intrinsics: Any = None, *, gain: float = 1.0) -> None:
-        self._prev: np.ndarray | None = None
-        self._prev_t = 0.0
-        self.gain = gain
-
-    def update(
-        self,
-        prepared: np.ndarray,
-        *,
-        t_s: float,
-        body_rates: BodyRates | None = None,
-        body_velocity: BodyVelocity | None = None,
-        attitude: Any = None,
-    ) -> FlowSample | None:
-        prev, prev_t = self._prev, self._prev_t
-        self._prev, self._prev_t = prepared.astype(np.float64), t_s
-        if prev is None:
-            return None
-        d = (self._prev - prev) * self.gain / 255.0
-        h, w = d.shape
-        left, right = float(np.abs(d[:, : w // 2]).mean()), float(np.abs(d[:, w // 2 :]).mean())
-        up, down = float(np.abs(d[: h // 2]).mean()), float(np.abs(d[h // 2 :]).mean())
-        yaw = body_rates.yaw_rate_rad_s if body_rates is not None else 0.0
-        sideways = body_velocity.right_m_s if body_velocity is not None else 0.0
-        return FlowSample(
-            t_prev_s=prev_t,
-            t_curr_s=t_s,
-            m_left_rad_s=left + yaw,
-            m_right_rad_s=right + sideways,
-            m_up_rad_s=up,
-            m_down_rad_s=down,
-            eta_left_1_s=left * 2,
-            eta_right_1_s=right * 2,
-            eta_sum_1_s=left + right,
-            texture_left=1.0,
-            texture_right=1.0,
-            texture_up=1.0,
-            texture_down=1.0,
-            quality=1.0,
-            compute_time_s=0.001 * (t_s % 0.01),  # a "wall time" replay must ignore
-        )
+def estimator() -> FlowEstimator:
+    """The real flow step on the synthetic flight's camera."""
+    return FlowEstimator(CONFIG.flow, INTRINSICS)
 
 
 def gray(frame: np.ndarray, size: tuple[int, int] = (160, 120)) -> np.ndarray:
@@ -179,7 +136,7 @@ def record_flight(
         target = _Filter(rec, inputs=inputs, tamper=tamper)
     outputs = fly(
         target,
-        estimator=FlowEstimator(CONFIG.flow, INTRINSICS),
+        estimator=estimator(),
         guidance=Guidance(CONFIG.guidance, WAYPOINTS),
         prepare=lambda f: prepare_frame(f, config=CONFIG.flow),
         seconds=4.0,

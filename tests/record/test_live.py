@@ -26,7 +26,7 @@ from ofpilot.record.config import RecordConfig
 from ofpilot.record.live import LiveView, LiveViewError, parse_address
 from ofpilot.record.summary import summarize
 from ofpilot.record.writer import channel_spec, recorded_topics
-from tests.record._flight import CONFIG, WAYPOINTS, FakeEstimator, fly
+from tests.record._flight import CONFIG, WAYPOINTS, estimator, fly
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 
@@ -77,7 +77,7 @@ async def test_a_viewer_sees_every_channel_the_log_has_with_its_schema(
     rec = ThreadedRecorder.open(
         path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"), live=live
     )
-    fly(rec, estimator=FakeEstimator(), guidance=Guidance(CONFIG.guidance, WAYPOINTS), seconds=2)
+    fly(rec, estimator=estimator(), guidance=Guidance(CONFIG.guidance, WAYPOINTS), seconds=2)
     rec.close()
     logged = summarize(LogReader(path)).channels
     channels = await _advertised(ws, set(logged))
@@ -110,7 +110,7 @@ async def test_a_viewer_subscribing_as_channels_appear_gets_every_one_of_them(
             path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"), live=view
         )
         guidance = Guidance(CONFIG.guidance, WAYPOINTS)
-        fly(rec, estimator=FakeEstimator(), guidance=guidance, seconds=2)
+        fly(rec, estimator=estimator(), guidance=guidance, seconds=2)
         rec.close()
         logged = set(summarize(LogReader(path)).channels)
         topic_of = {ch["id"]: topic for topic, ch in channels.items()}

@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from ofpilot.errors import ConfigError
+from ofpilot.flow import FlowEstimator
 from ofpilot.flow.config import FlowConfig
 from ofpilot.guidance import Guidance, GuidanceConfig
 from ofpilot.messages import Command
 from ofpilot.record import LogReader, Recorder, codec
 from ofpilot.record.config import RecordConfig
 from ofpilot.record.replay import ReplayConfig, ReplayError, replay_log
-from tests.record._flight import CONFIG, WAYPOINTS, FakeEstimator, fly, record_flight
+from tests.record._flight import CONFIG, INTRINSICS, WAYPOINTS, estimator, fly, record_flight
 
 
 @pytest.fixture(scope="module")
@@ -94,29 +95,23 @@ def test_replay_without_recorded_inputs_matches_by_time(tmp_path: Path) -> None:
 
 
 def test_replay_feeds_the_recorded_body_rates_and_velocity_to_the_estimator(
-    tmp_path: Path,
+    flight: tuple[Path, list[Any]],
 ) -> None:
-    # FakeEstimator adds the yaw rate to M_left and the sideways velocity to M_right: replay
-    # without either would differ.
-    rec = Recorder.open(
-        tmp_path / "r.mcap", config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json")
-    )
-    fly(rec, estimator=FakeEstimator(), guidance=Guidance(CONFIG.guidance, WAYPOINTS))
-    rec.close()
-    report = replay_log(LogReader(tmp_path / "r.mcap"), estimator_factory=FakeEstimator)
-    assert report.identical, report.summary()
-    lossy = replay_log(
-        LogReader(tmp_path / "r.mcap"),
-        estimator_factory=lambda c, i: FakeEstimator(gain=1.01),
-    )
-    assert lossy.flow_mismatches == lossy.flow_compared > 0
+    # The flow derotates with the body rates and splits at the focus of expansion with the
+    # velocity: a replay that lost either would differ.
+    path, _ = flight
 
-    class NoVelocity(FakeEstimator):
-        def update(self, prepared: Any, *, t_s: float, **inputs: Any) -> Any:
-            return super().update(prepared, t_s=t_s, body_rates=inputs.get("body_rates"))
+    def without(dropped: str) -> Any:
+        class Blind(FlowEstimator):
+            def update(self, prepared: Any, *, t_s: float, **inputs: Any) -> Any:
+                inputs.pop(dropped)
+                return super().update(prepared, t_s=t_s, **inputs)
 
-    blind = replay_log(LogReader(tmp_path / "r.mcap"), estimator_factory=lambda c, i: NoVelocity())
-    assert blind.flow_mismatches == blind.flow_compared > 0
+        return Blind
+
+    for dropped in ("body_rates", "body_velocity"):
+        blind = replay_log(LogReader(path), estimator_factory=without(dropped))
+        assert blind.flow_mismatches == blind.flow_compared > 0, dropped
 
 
 def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> None:
@@ -124,29 +119,20 @@ def test_a_flow_reset_event_restarts_the_replayed_estimator(tmp_path: Path) -> N
         """The loop makes a new estimator at t = 12 s and says so in the log."""
 
         def __init__(self, rec: Recorder) -> None:
-            self.rec, self.est = rec, FakeEstimator()
+            self.rec, self.est = rec, estimator()
 
-        def update(
-            self,
-            prepared: Any,
-            *,
-            t_s: float,
-            body_rates: Any = None,
-            body_velocity: Any = None,
-            attitude: Any = None,
-        ) -> Any:
+        def update(self, prepared: Any, *, t_s: float, **inputs: Any) -> Any:
             if t_s == 12.0:
-                self.est = FakeEstimator()
+                self.est = estimator()
                 self.rec.event(t_s, "flow.reset")
-            return self.est.update(
-                prepared, t_s=t_s, body_rates=body_rates, body_velocity=body_velocity
-            )
+            return self.est.update(prepared, t_s=t_s, **inputs)
 
     path = tmp_path / "restart.mcap"
     rec = Recorder.open(path, config=RecordConfig(), resolved_config=CONFIG.model_dump(mode="json"))
+    rec.intrinsics(INTRINSICS)
     fly(rec, estimator=Restarting(rec), guidance=Guidance(CONFIG.guidance, WAYPOINTS))
     rec.close()
-    report = replay_log(LogReader(path), estimator_factory=FakeEstimator)
+    report = replay_log(LogReader(path))
     assert report.identical, report.summary()
     assert report.flow_compared == 31  # 33 frames, two of them first frames
 

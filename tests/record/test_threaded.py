@@ -13,7 +13,7 @@ import pytest
 from ofpilot.messages import Hold, Setpoint
 from ofpilot.record import LogReader, Recorder, ThreadedRecorder, codec
 from ofpilot.record.config import RecordConfig
-from tests.record._flight import FakeEstimator, texture
+from tests.record._flight import estimator, texture
 
 
 class _Guidance:
@@ -28,7 +28,7 @@ class _Guidance:
 def _flight(rec: Any) -> None:
     from tests.record._flight import fly, vehicle_state
 
-    fly(rec, estimator=FakeEstimator(), guidance=_Guidance(), seconds=2.0)
+    fly(rec, estimator=estimator(), guidance=_Guidance(), seconds=2.0)
     for k in range(5):
         rec.truth(vehicle_state(2.0 + 0.02 * k))
 
