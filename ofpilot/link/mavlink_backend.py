@@ -28,7 +28,6 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from types import TracebackType
 from typing import Any
 
 import structlog
@@ -150,7 +149,6 @@ class MavlinkLink(TelemetryTopics):
         self._spoof_logged_s = -math.inf
         self._reports: ModeReports | None = None
         self._transport: Transport | None = None
-        self._tasks: list[asyncio.Task[None]] = []
         self._kind: AutopilotKind | None = None if config.autopilot == "auto" else config.autopilot
         self._target: tuple[int, int] | None = None
         self._heard = asyncio.Event()
@@ -217,11 +215,9 @@ class MavlinkLink(TelemetryTopics):
             await self._transport.start()
         except (OSError, ConnectionError) as e:
             raise LinkError("CONNECTION_ERROR", "connect", f"{self._endpoint}: {e}") from e
-        self._tasks = [
-            self._spawn(self._parse_loop(), name="link-parse"),
-            self._spawn(self._heartbeat_loop(), name="link-heartbeat"),
-            self._spawn(self._health_loop(), name="link-health"),
-        ]
+        self._spawn(self._parse_loop(), name="link-parse")
+        self._spawn(self._heartbeat_loop(), name="link-heartbeat")
+        self._spawn(self._health_loop(), name="link-health")
         try:
             await asyncio.wait_for(self._heard.wait(), self.config.connect_timeout_s)
         except TimeoutError:
@@ -248,22 +244,8 @@ class MavlinkLink(TelemetryTopics):
         self._streams_requested = True
         return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self._shutdown()
-
     async def _shutdown(self) -> None:
-        tasks = [t for t in (self._rerequest, self._origin_task, *self._tasks) if t is not None]
-        for t in tasks:
-            t.cancel()
-        # A task that crashed has said so (``_spawn``): the link closes all the same.
-        await asyncio.gather(*tasks, return_exceptions=True)
-        self._tasks = []
-        self._close_topics()
+        await super()._shutdown()
         if self._transport is not None:
             await self._transport.close()
             self._transport = None

@@ -26,7 +26,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from types import TracebackType
 from typing import Any
 
 import structlog
@@ -170,7 +169,6 @@ class MavsdkLink(TelemetryTopics):
         self._direct: Any = None  # MavlinkDirect, where available
         self._reports = ModeReports("px4")
         self._subs: list[tuple[Callable[[Any], None], Any]] = []
-        self._tasks: list[asyncio.Task[None]] = []
         self._attitude: Any = None
         self._remote_clock = RemoteClock()
         self._rates: Any = None
@@ -246,7 +244,7 @@ class MavsdkLink(TelemetryTopics):
         self._subscribe()
         # The health loop also asks for CURRENT_MODE (and the ground truth), each time the
         # link comes up (a rebooted PX4 is back at its defaults).
-        self._tasks.append(self._spawn(self._health_loop(), name="mavsdk-health"))
+        self._spawn(self._health_loop(), name="mavsdk-health")
         log.info(
             "link_connected",
             autopilot="px4",
@@ -410,21 +408,11 @@ class MavsdkLink(TelemetryTopics):
                 handle = direct.subscribe_message(message, cb)
                 self._subs.append((direct.unsubscribe_message, handle))
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        for t in self._tasks:
-            t.cancel()
-        # A task that crashed has said so (``_spawn``): the link closes all the same.
-        await asyncio.gather(*self._tasks, return_exceptions=True)
-        self._tasks = []
+    async def _shutdown(self) -> None:
+        await super()._shutdown()
         for unsubscribe, handle in self._subs:
             unsubscribe(handle)
         self._subs = []
-        self._close_topics()
         self._destroy()
 
     def _destroy(self) -> None:
@@ -569,10 +557,7 @@ class MavsdkLink(TelemetryTopics):
         if track.origin is None:
             if received_s - self._origin_asked_s >= ORIGIN_REQUEST_PERIOD_S:
                 self._origin_asked_s = received_s
-                self._tasks = [t for t in self._tasks if not t.done()]
-                self._tasks.append(
-                    self._spawn(self._request_origin(), name="mavsdk-origin-request")
-                )
+                self._spawn(self._request_origin(), name="mavsdk-origin-request")
             return
         try:
             state = track.update_from_fields(f, received_s=received_s)
@@ -597,8 +582,7 @@ class MavsdkLink(TelemetryTopics):
             )
             came_up = self._publish_health(h) and h.connected
             if came_up and self._direct is not None:
-                self._tasks = [t for t in self._tasks if not t.done()]
-                self._tasks.append(self._spawn(self._request_streams(), name="mavsdk-streams"))
+                self._spawn(self._request_streams(), name="mavsdk-streams")
             await asyncio.sleep(0.1)
 
     # -- commands --------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import AsyncIterator, Coroutine
+from types import TracebackType
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import structlog
@@ -84,8 +85,9 @@ class Topic(Generic[T]):
 
 
 class TelemetryTopics:
-    """The telemetry streams every backend publishes, and the subscriptions the
-    ``AutopilotLink`` protocol promises on them (a base class of both backends)."""
+    """The telemetry streams every backend publishes, the subscriptions the ``AutopilotLink``
+    protocol promises on them, and the backend's own tasks with their teardown (a base class
+    of both backends)."""
 
     def __init__(self) -> None:
         self._link_connected = False
@@ -103,6 +105,7 @@ class TelemetryTopics:
         self._bad_frames_logged = 0
         self._bad_frames_logged_s = -math.inf
         self._bad_burst_since_s: float | None = None
+        self._tasks: list[asyncio.Task[None]] = []
 
     @property
     def kind(self) -> str:
@@ -209,7 +212,27 @@ class TelemetryTopics:
         heartbeats or health stopped silently would fly on, unwatched."""
         task = asyncio.create_task(coro, name=name)
         task.add_done_callback(self._background_done)
+        self._tasks = [t for t in self._tasks if not t.done()]
+        self._tasks.append(task)
         return task
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self._shutdown()
+
+    async def _shutdown(self) -> None:
+        """Cancel the backend's own tasks and wait them out, then end every subscription;
+        a backend extends it to let go of its connection."""
+        tasks, self._tasks = self._tasks, []
+        for t in tasks:
+            t.cancel()
+        # A task that crashed has said so (``_spawn``): the link closes all the same.
+        await asyncio.gather(*tasks, return_exceptions=True)
+        self._close_topics()
 
     def _background_done(self, task: asyncio.Task[None]) -> None:
         if task.cancelled():
