@@ -1,4 +1,5 @@
-"""From commanded rates to a position + yaw setpoint (eqs 30-31), and its re-projection."""
+"""From commanded rates to a position + yaw setpoint (eqs 30-31), and its re-projection at the
+current pose between guidance ticks."""
 
 from __future__ import annotations
 
@@ -257,3 +258,49 @@ def project_setpoint(
         yaw_rad=sp.yaw_rad,
         kind="guidance",
     )
+
+
+def reproject_command(
+    command: Command,
+    vehicle: VehicleState | None,
+    *,
+    written_at: VehicleState | None,
+    t_s: float,
+    lookahead_s: float | None,
+    cruise_speed_m_s: float | None,
+    sideslip_rad: float | None,
+) -> Setpoint:
+    """``command`` (its setpoint in the vehicle's frame, stamped ``t_s``) re-anchored at the
+    current pose ``vehicle`` by ``project_setpoint`` (docs/design.md §2 "re-projecting the
+    setpoint"): the decided heading, a point ``cruise × lookahead`` ahead of the current
+    position, the height capped at the decided one. Nothing is accumulated from tick to tick,
+    so the heading and height cannot drift.
+
+    ``lookahead_s`` None (or 0): the guidance period the command was decided for
+    (``terms["period_s"]``); ``cruise_speed_m_s`` None: the command's own lead -- the
+    horizontal distance from ``written_at`` (the pose when the command was written) to its
+    point -- over that period. Without the numbers it needs, or on any non-finite input, the
+    command's setpoint unchanged.
+    """
+    local = command.setpoint
+    period = command.terms.get("period_s", math.nan)
+    lookahead = lookahead_s or period
+    cruise = cruise_speed_m_s
+    if cruise is None:
+        if written_at is None or not (math.isfinite(period) and period > 0.0):
+            return local
+        cruise = math.hypot(local.north_m - written_at.north_m, local.east_m - written_at.east_m)
+        cruise /= period
+    if vehicle is None or not (math.isfinite(lookahead) and lookahead > 0.0):
+        return local
+    try:
+        return project_setpoint(
+            command,
+            vehicle,
+            t_s=t_s,
+            lookahead_s=lookahead,
+            cruise_speed_m_s=cruise,
+            sideslip_rad=sideslip_rad,
+        )
+    except ValueError:
+        return local

@@ -40,8 +40,9 @@ Rules (docs/design.md §4, SPEC §4 "what the engage rule must use"):
   ``on_fault``, e.g. the external pose going stale) disengage and latch: hold until a fresh
   engage, i.e. an operator's switch whose both sides were seen after the fault.
 * While engaged: the guidance cell's command (relative to the pose at engage, unless
-  ``setpoint_frame == "local"``), optionally re-projected from the current pose; a stale cell or
-  a ``Hold`` holds position at the point where the hold began.
+  ``setpoint_frame == "local"``), optionally re-projected from the current pose
+  (``guidance.reproject_command``); a stale cell or a ``Hold`` holds position at the point
+  where the hold began.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from ofpilot.guidance import FlowSideslip, project_setpoint, wrap_angle_rad
+from ofpilot.guidance import FlowSideslip, reproject_command, wrap_angle_rad
 from ofpilot.link.types import LandedStatus, ModeStatus
 from ofpilot.messages import Command, FlowSample, Hold, Setpoint, VehicleState
 
@@ -642,44 +643,18 @@ class EngageMachine:
         self._nonfinite_reported = False
         self._hold_point = None
         local = self.to_local(replace(target, time_s=now, kind="guidance"))
-        if self.settings.reproject_setpoint and isinstance(value, Command):
-            local = self._reproject(value, local, cell, now)
-        return local, events
-
-    def _reproject(self, command: Command, local: Setpoint, cell: _Cell, now: float) -> Setpoint:
-        """The command re-anchored at the current pose (``project_setpoint``, docs/design.md
-        §2 "re-projecting the setpoint"): the decided heading, a point ``cruise × lookahead``
-        ahead of the current position, the height capped at the decided one. Nothing is
-        accumulated from tick to tick, so the heading and height cannot drift.
-
-        ``lookahead`` is ``reproject_lookahead_s`` or else the guidance period the command
-        was decided for (``terms["period_s"]``); ``cruise`` is ``reproject_cruise_speed_m_s``
-        or else the command's own lead (horizontal distance from the pose at the write to its
-        point) divided by that period. Without the numbers it needs, or on any non-finite
-        input, the command is sent unchanged.
-        """
-        p = self.pose
-        period = command.terms.get("period_s", math.nan)
-        lookahead = self.settings.reproject_lookahead_s or period
-        cruise = self.settings.reproject_cruise_speed_m_s
-        if cruise is None:
-            p0 = cell.pose
-            if p0 is None or not (math.isfinite(period) and period > 0.0):
-                return local
-            cruise = math.hypot(local.north_m - p0.north_m, local.east_m - p0.east_m) / period
-        if p is None or not (math.isfinite(lookahead) and lookahead > 0.0):
-            return local
-        try:
-            return project_setpoint(
-                replace(command, setpoint=local),
-                p,
+        s = self.settings
+        if s.reproject_setpoint and isinstance(value, Command):
+            local = reproject_command(
+                replace(value, setpoint=local),
+                self.pose,
+                written_at=cell.pose,
                 t_s=now,
-                lookahead_s=lookahead,
-                cruise_speed_m_s=cruise,
-                sideslip_rad=self.sideslip.for_command(command, now),
+                lookahead_s=s.reproject_lookahead_s,
+                cruise_speed_m_s=s.reproject_cruise_speed_m_s,
+                sideslip_rad=self.sideslip.for_command(value, now),
             )
-        except ValueError:
-            return local
+        return local, events
 
     def tick(self, *, time_s: float) -> tuple[Setpoint | None, list[EngageEvent]]:
         """What to send at ``time_s`` (None: nothing) and the events of this step."""

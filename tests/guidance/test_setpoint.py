@@ -7,8 +7,14 @@ import math
 
 import pytest
 
-from ofpilot.guidance import Guidance, GuidanceConfig, guidance_setpoint, project_setpoint
-from ofpilot.messages import Command
+from ofpilot.guidance import (
+    Guidance,
+    GuidanceConfig,
+    guidance_setpoint,
+    project_setpoint,
+    reproject_command,
+)
+from ofpilot.messages import Command, Setpoint
 from tests.guidance.helpers import avoidance_only, samples, state
 
 
@@ -125,6 +131,41 @@ def test_projection_rejects_a_non_finite_vehicle_state() -> None:
             lookahead_s=1.0,
             cruise_speed_m_s=1.0,
         )
+
+
+def test_reprojection_takes_the_lookahead_and_cruise_from_the_command() -> None:
+    # A command 2 m ahead of the pose it was written from, decided for a 0.5 s period: a
+    # 4 m/s cruise; the next point is 4 m/s x 0.5 s ahead of where the vehicle is now.
+    c = Command(1.0, 0.0, 0.0, Setpoint(1.0, 2.0, 0.0, -1.5, 0.0), terms={"period_s": 0.5})
+    written, now = state(1.0), state(1.2, north=0.5)
+    kw = {"written_at": written, "t_s": 1.2, "sideslip_rad": None}
+    sp = reproject_command(c, now, lookahead_s=None, cruise_speed_m_s=None, **kw)
+    assert sp.north_m == pytest.approx(now.north_m + 2.0)
+    assert sp.time_s == 1.2
+    set_ = reproject_command(c, now, lookahead_s=1.0, cruise_speed_m_s=1.5, **kw)
+    assert set_.north_m == pytest.approx(now.north_m + 1.5)
+
+
+@pytest.mark.parametrize(
+    "missing", ["period", "pose_at_write", "pose_now", "non_finite_pose"], ids=str
+)
+def test_reprojection_without_what_it_needs_sends_the_command_unchanged(missing: str) -> None:
+    c = a_command(0.0)
+    if missing == "period":
+        c = dataclasses.replace(c, terms={})
+    now = state(1.2, north=0.3)
+    if missing == "non_finite_pose":
+        now = dataclasses.replace(now, east_m=math.nan)
+    sp = reproject_command(
+        c,
+        None if missing == "pose_now" else now,
+        written_at=None if missing == "pose_at_write" else state(1.0),
+        t_s=1.2,
+        lookahead_s=None,
+        cruise_speed_m_s=None,
+        sideslip_rad=None,
+    )
+    assert sp is c.setpoint
 
 
 def test_command_setpoint_uses_the_config_period_and_cruise_speed() -> None:
