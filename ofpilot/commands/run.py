@@ -96,8 +96,8 @@ def _live_only_recorder(config: OfpilotConfig, live: LiveView) -> ThreadedRecord
 def _start_live(config: OfpilotConfig, cli: str | None) -> LiveView | None:
     """The live view, if asked for (``record.live`` or ``--live [HOST:PORT]``). One that
     cannot start is one warning line, and the daemon flies without it."""
+    from ofpilot.record.encode import channel_spec, recorded_topics
     from ofpilot.record.live import LiveView, LiveViewError, parse_address
-    from ofpilot.record.writer import channel_spec, recorded_topics
 
     rc = config.record
     if cli is None and not rc.live:

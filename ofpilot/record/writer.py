@@ -1,10 +1,11 @@
-"""``Recorder``: one flight to MCAP, readable in Foxglove and by ``ofpilot log``.
+"""``Recorder``: one flight to MCAP, readable in Foxglove and by ``ofpilot log``: the file's
+lifecycle (open, chunk, rotate, finish). How each record becomes bytes is
+``ofpilot.record.encode``.
 
-Written with the ``mcap`` library; Foxglove's well-known types (CompressedImage, ImageAnnotations,
-PoseInFrame, FrameTransform) are encoded by foxglove-sdk as protobuf, ofpilot's own messages as
-JSON with a JSON Schema. Every message carries two ns stamps: ``publish_time`` is the time the
-data was sampled (the message's own ``*_s`` field, on the injected clock), ``log_time`` the time
-the recorder received it (the injected ``clock`` if one is given, else the sample time).
+Written with the ``mcap`` library. Every message carries two ns stamps: ``publish_time`` is the
+time the data was sampled (the message's own ``*_s`` field, on the injected clock),
+``log_time`` the time the recorder received it (the injected ``clock`` if one is given, else the
+sample time).
 
 Crash safety: chunks are small (``chunk_size_kib``) and closed at least every
 ``max_chunk_age_s`` of log time, so a killed writer loses at most the open chunk; the file is
@@ -17,8 +18,6 @@ the same topic and schema (``ofpilot.record.live``).
 
 from __future__ import annotations
 
-import functools
-import math
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from datetime import UTC, datetime
@@ -26,26 +25,11 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-import cv2
 import numpy as np
-from foxglove.messages import (
-    Color,
-    CompressedImage,
-    FrameTransform,
-    ImageAnnotations,
-    Point2,
-    PointsAnnotation,
-    PointsAnnotationType,
-    Pose,
-    PoseInFrame,
-    Quaternion,
-    Timestamp,
-    Vector3,
-)
 from mcap.writer import CompressionType, Writer
 
 from ofpilot import __version__
-from ofpilot.flow.arrows import FlowArrows, flow_arrows
+from ofpilot.flow.arrows import FlowArrows
 from ofpilot.messages import (
     Attitude,
     BodyRates,
@@ -57,11 +41,10 @@ from ofpilot.messages import (
     Setpoint,
     VehicleState,
     Waypoint,
-    quaternion_wxyz_from_euler,
 )
-from ofpilot.record import codec
+from ofpilot.record import codec, encode
 from ofpilot.record.config import RecordConfig
-from ofpilot.record.live import ChannelSpec, LiveView
+from ofpilot.record.live import LiveView
 
 PROFILE = ""  # no ROS profile: Foxglove reads the schema encodings directly
 LIBRARY = f"ofpilot {__version__}"
@@ -71,91 +54,6 @@ _COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
-
-_FOXGLOVE_TYPES: dict[str, Any] = {
-    codec.TOPIC_FRAME: CompressedImage,
-    codec.TOPIC_PREPARED: CompressedImage,
-    codec.TOPIC_OVERLAY: ImageAnnotations,
-    codec.TOPIC_POSE: PoseInFrame,
-    codec.TOPIC_TF: FrameTransform,
-    codec.TOPIC_EXTERNAL_POSE: PoseInFrame,
-}
-
-# NED (child) expressed in ENU "world" (parent): 180 deg about (1, 1, 0)/sqrt(2).
-_NED_IN_ENU = Quaternion(x=math.sqrt(0.5), y=math.sqrt(0.5), z=0.0, w=0.0)
-_OVERLAY_COLOR = Color(r=0.1, g=1.0, b=0.2, a=1.0)
-
-
-@functools.cache
-def channel_spec(topic: str) -> ChannelSpec:
-    """How ``topic`` is written: protobuf for Foxglove's well-known types, else JSON with a
-    JSON Schema."""
-    if topic in _FOXGLOVE_TYPES:
-        s = _FOXGLOVE_TYPES[topic].get_schema()
-        return ChannelSpec(topic, "protobuf", s.name, s.encoding, bytes(s.data))
-    name, schema = codec.JSON_CHANNELS[topic]
-    return ChannelSpec(topic, "json", name, "jsonschema", codec.dumps(schema))
-
-
-def recorded_topics() -> tuple[str, ...]:
-    """Every topic the recorder can write."""
-    return (*_FOXGLOVE_TYPES, *codec.JSON_CHANNELS)
-
-
-def _stamp(t_ns: int) -> Timestamp:
-    return Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
-
-
-def quaternion_from_euler(*, roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quaternion:
-    """Body (FRD) orientation in NED from ZYX Euler angles, as a Foxglove quaternion."""
-    w, x, y, z = quaternion_wxyz_from_euler(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
-    return Quaternion(x=x, y=y, z=z, w=w)
-
-
-def _check_image(image: np.ndarray, *, name: str, gray_only: bool = False) -> np.ndarray:
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-        raise ValueError(
-            f"{name} must be a uint8 numpy array, got {getattr(image, 'dtype', image)}"
-        )
-    ok_color = image.ndim == 3 and image.shape[2] in (1, 3) and not gray_only
-    if not (image.ndim == 2 or ok_color) or image.size == 0:
-        want = "(H, W)" if gray_only else "(H, W) gray or (H, W, 3) BGR"
-        raise ValueError(f"{name} must be a non-empty {want} array, got shape {image.shape}")
-    return image
-
-
-def flow_overlay(
-    field: tuple[np.ndarray, np.ndarray], *, t_ns: int, step_px: int, scale: float
-) -> ImageAnnotations:
-    """The flow field ``(u, v)`` (px/frame, shape (H, W)) as arrow segments on a grid.
-
-    Drawn in the processing image's pixel coordinates: view it over ``/flow/prepared``.
-    """
-    return arrows_overlay(flow_arrows(*field, step_px=step_px), t_ns=t_ns, scale=scale)
-
-
-def arrows_overlay(arrows: FlowArrows, *, t_ns: int, scale: float) -> ImageAnnotations:
-    """``FlowArrows`` as line segments, each ``scale`` times its flow long."""
-    xs, ys = arrows.x_px, arrows.y_px
-    du, dv = arrows.u_px * scale, arrows.v_px * scale
-    seg = np.stack([xs, ys, xs + du, ys + dv], axis=-1).reshape(-1, 4).astype(float)
-    points = []
-    for x0, y0, x1, y1 in seg.tolist():
-        points.append(Point2(x=x0, y=y0))
-        points.append(Point2(x=x1, y=y1))
-    stamp = _stamp(t_ns)
-    return ImageAnnotations(
-        timestamp=stamp,
-        points=[
-            PointsAnnotation(
-                timestamp=stamp,
-                type=PointsAnnotationType.LineList,
-                points=points,
-                outline_color=_OVERLAY_COLOR,
-                thickness=1.0,
-            )
-        ],
-    )
 
 
 class _Target:
@@ -267,9 +165,6 @@ class Recorder:
         self._frame_count = 0
         self._metadata: dict[str, dict[str, str]] = {}
         self._waypoints: bytes | None = None
-        self._jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), config.jpeg_quality]
-        # PNG level 1: lossless like every level, and the cheapest to encode.
-        self._png_params = [int(cv2.IMWRITE_PNG_COMPRESSION), 1]
         self._start_file()
 
     # --- file lifecycle ---------------------------------------------------------------------
@@ -334,7 +229,7 @@ class Recorder:
         cid = self._channels.get(topic)
         if cid is not None:
             return cid
-        spec = channel_spec(topic)
+        spec = encode.channel_spec(topic)
         sid = self._writer.register_schema(
             name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
         )
@@ -345,18 +240,21 @@ class Recorder:
         self._sequence[cid] = 0
         return cid
 
-    def _log_ns(self, publish_ns: int, log_time_s: float | None) -> int:
+    def _stamps(self, t_s: float, log_time_s: float | None) -> tuple[int, int]:
+        """(publish, log) stamps, ns, of a record sampled at ``t_s``."""
+        publish_ns = codec.time_ns(t_s)
         if log_time_s is not None:
-            return codec.time_ns(log_time_s)
+            return publish_ns, codec.time_ns(log_time_s)
         if self._clock is not None:
-            return codec.time_ns(self._clock())
-        return publish_ns
+            return publish_ns, codec.time_ns(self._clock())
+        return publish_ns, publish_ns
 
     def _write(
-        self, topic: str, data: bytes, *, publish_ns: int, log_ns: int, latch: str | None = None
+        self, topic: str, data: bytes, stamps: tuple[int, int], *, latch: str | None = None
     ) -> None:
         if self._closed:
             raise RuntimeError("recorder is closed")
+        publish_ns, log_ns = stamps
         self._maybe_rotate(log_ns)
         self._ensure_started(log_ns)
         self._add(topic, data, publish_ns, log_ns, latch=latch)
@@ -379,7 +277,7 @@ class Recorder:
         self._sequence[cid] = seq
         self._writer.add_message(cid, log_ns, data, publish_ns, seq)
         if self._live is not None:
-            self._live.publish(channel_spec(topic), data, log_ns=log_ns, latch=latch)
+            self._live.publish(encode.channel_spec(topic), data, log_ns=log_ns, latch=latch)
         if self._chunk_start_ns is None:
             self._chunk_start_ns = log_ns
         age_ns = self._cfg.max_chunk_age_s * 1e9
@@ -420,7 +318,7 @@ class Recorder:
     def intrinsics(self, intrinsics: CameraIntrinsics) -> None:
         """The camera intrinsics the flow ran with (metadata ``"ofpilot.camera"``); replay uses
         them instead of re-deriving them from the configuration."""
-        self.metadata("ofpilot.camera", {k: repr(v) for k, v in codec.to_dict(intrinsics).items()})
+        self.metadata("ofpilot.camera", encode.intrinsics_metadata(intrinsics))
 
     def waypoints(
         self,
@@ -435,15 +333,9 @@ class Recorder:
         start of every rotated file. ``frame_origin_ned_m``: the point of the autopilot's
         local frame (north, east, down, m) the waypoints are relative to -- the pose at
         engage; None: they are in the local frame."""
-        record: dict[str, Any] = {
-            "time_s": t_s,
-            "origin_down_m": origin_down_m,
-            "waypoints": [codec.to_dict(w) for w in waypoints],
-        }
-        if frame_origin_ned_m is not None:
-            n, e, d = frame_origin_ned_m
-            record["frame_origin"] = {"north_m": n, "east_m": e, "down_m": d}
-        data = codec.dumps(record)
+        data = encode.waypoints_record(
+            t_s, waypoints, origin_down_m=origin_down_m, frame_origin_ned_m=frame_origin_ned_m
+        )
         self._waypoints = data
         if self._closed:
             raise RuntimeError("recorder is closed")
@@ -465,15 +357,13 @@ class Recorder:
         """A camera frame (uint8 (H, W) gray or (H, W, 3) BGR) as JPEG ``foxglove.CompressedImage``
         on ``/camera/image``; only every ``frame_decimation``-th call is recorded (``decimate``
         False: this one is, the caller decimated). Returns whether this frame was recorded."""
-        _check_image(image, name="frame")
+        encode.check_image(image, name="frame")
         n = self._frame_count
         self._frame_count += 1
         if decimate and n % self._cfg.frame_decimation:
             return False
-        ok, buf = cv2.imencode(".jpg", image, self._jpeg_params)
-        if not ok:
-            raise ValueError(f"JPEG encoding failed for a frame of shape {image.shape}")
-        self._image(codec.TOPIC_FRAME, t_s, buf.tobytes(), "jpeg", log_time_s)
+        data = encode.jpeg_image(image, t_ns=codec.time_ns(t_s), quality=self._cfg.jpeg_quality)
+        self._write(codec.TOPIC_FRAME, data, self._stamps(t_s, log_time_s))
         return True
 
     def prepared_frame(
@@ -491,33 +381,14 @@ class Recorder:
         the flow step with it on ``/flow/body_rates`` (replay feeds them back bit for bit)."""
         if not self._cfg.prepared_frames:
             return
-        _check_image(gray, name="prepared frame", gray_only=True)
-        ok, buf = cv2.imencode(".png", gray, self._png_params)
-        if not ok:
-            raise ValueError(f"PNG encoding failed for a frame of shape {gray.shape}")
-        self._image(codec.TOPIC_PREPARED, t_s, buf.tobytes(), "png", log_time_s)
-        if body_rates is not None or body_velocity is not None or attitude is not None:
-            ns = codec.time_ns(t_s)
-            record: dict[str, object] = {"t_s": t_s}
-            if body_rates is not None:
-                record["body_rates"] = codec.to_dict(body_rates)
-            if body_velocity is not None:
-                record["body_velocity"] = codec.to_dict(body_velocity)
-            if attitude is not None:
-                record["attitude"] = codec.to_dict(attitude)
-            data = codec.dumps(record)
-            self._write(
-                codec.TOPIC_BODY_RATES, data, publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
-            )
-
-    def _image(
-        self, topic: str, t_s: float, data: bytes, fmt: str, log_time_s: float | None
-    ) -> None:
-        ns = codec.time_ns(t_s)
-        msg = CompressedImage(
-            timestamp=_stamp(ns), frame_id=codec.FRAME_CAMERA, data=data, format=fmt
+        encode.check_image(gray, name="prepared frame", gray_only=True)
+        data = encode.png_image(gray, t_ns=codec.time_ns(t_s))
+        self._write(codec.TOPIC_PREPARED, data, self._stamps(t_s, log_time_s))
+        inputs = encode.flow_inputs_record(
+            t_s, body_rates=body_rates, body_velocity=body_velocity, attitude=attitude
         )
-        self._write(topic, msg.encode(), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s))
+        if inputs is not None:
+            self._write(codec.TOPIC_BODY_RATES, inputs, self._stamps(t_s, log_time_s))
 
     def flow_sample(
         self,
@@ -530,17 +401,16 @@ class Recorder:
         ``field`` = (u, v) and ``flow_overlay`` on, the field as arrows on ``/flow/overlay``."""
         if not isinstance(sample, FlowSample):
             raise TypeError(f"flow_sample expects a FlowSample, got {type(sample).__name__}")
-        ns = codec.time_ns(sample.t_curr_s)
-        log_ns = self._log_ns(ns, log_time_s)
-        self._write(codec.TOPIC_FLOW, codec.dumps(sample), publish_ns=ns, log_ns=log_ns)
+        stamps = self._stamps(sample.t_curr_s, log_time_s)
+        self._write(codec.TOPIC_FLOW, codec.dumps(sample), stamps)
         if field is not None and self._cfg.flow_overlay:
-            ann = flow_overlay(
+            ann = encode.flow_overlay(
                 field,
-                t_ns=ns,
+                t_ns=stamps[0],
                 step_px=self._cfg.flow_overlay_step_px,
                 scale=self._cfg.flow_overlay_scale,
             )
-            self._write(codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=log_ns)
+            self._write(codec.TOPIC_OVERLAY, ann.encode(), stamps)
 
     def overlay(self, t_s: float, arrows: FlowArrows, *, log_time_s: float | None = None) -> None:
         """The flow field of the sample at ``t_s`` as arrows on ``/flow/overlay`` (with
@@ -549,10 +419,8 @@ class Recorder:
         if not self._cfg.flow_overlay:
             return
         ns = codec.time_ns(t_s)
-        ann = arrows_overlay(arrows, t_ns=ns, scale=self._cfg.flow_overlay_scale)
-        self._write(
-            codec.TOPIC_OVERLAY, ann.encode(), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
-        )
+        ann = encode.arrows_overlay(arrows, t_ns=ns, scale=self._cfg.flow_overlay_scale)
+        self._write(codec.TOPIC_OVERLAY, ann.encode(), self._stamps(t_s, log_time_s))
 
     def guidance(
         self,
@@ -570,83 +438,37 @@ class Recorder:
         state whole. ``veto``: a hold the daemon decided before guidance saw the tick (fence,
         stale telemetry); recorded as ``"veto": true``, and replay does not step guidance on
         it."""
-        d = codec.guidance_to_dict(output)
-        if veto:
-            d["veto"] = True
-        if samples is not None or vehicle is not None:
-            d["inputs"] = {
-                "sample_t_curr_s": [s.t_curr_s for s in samples or ()],
-                "vehicle_time_s": vehicle.time_s if vehicle is not None else None,
-                "vehicle": codec.to_dict(vehicle) if vehicle is not None else None,
-            }
-        ns = codec.time_ns(output.time_s)
-        self._write(
-            codec.TOPIC_GUIDANCE, codec.dumps(d), publish_ns=ns, log_ns=self._log_ns(ns, log_time_s)
-        )
+        data = encode.guidance_record(output, samples=samples, vehicle=vehicle, veto=veto)
+        self._write(codec.TOPIC_GUIDANCE, data, self._stamps(output.time_s, log_time_s))
 
     def telemetry(self, state: VehicleState, *, log_time_s: float | None = None) -> None:
         """Vehicle state on ``/vehicle/state`` (JSON), plus ``foxglove.PoseInFrame`` on
         ``/vehicle/pose`` and the ``local_ned -> base_link`` ``FrameTransform`` on ``/tf``."""
         if not isinstance(state, VehicleState):
             raise TypeError(f"telemetry expects a VehicleState, got {type(state).__name__}")
-        ns = codec.time_ns(state.time_s)
-        log_ns = self._log_ns(ns, log_time_s)
-        self._write(codec.TOPIC_TELEMETRY, codec.dumps(state), publish_ns=ns, log_ns=log_ns)
-        stamp = _stamp(ns)
-        position = Vector3(x=state.north_m, y=state.east_m, z=state.down_m)
-        q = quaternion_from_euler(
-            roll_rad=state.roll_rad, pitch_rad=state.pitch_rad, yaw_rad=state.yaw_rad
-        )
-        pose = PoseInFrame(
-            timestamp=stamp, frame_id=codec.FRAME_NED, pose=Pose(position=position, orientation=q)
-        )
-        self._write(codec.TOPIC_POSE, pose.encode(), publish_ns=ns, log_ns=log_ns)
+        stamps = self._stamps(state.time_s, log_time_s)
+        self._write(codec.TOPIC_TELEMETRY, codec.dumps(state), stamps)
+        pose, tf = encode.vehicle_pose(state, t_ns=stamps[0])
+        self._write(codec.TOPIC_POSE, pose, stamps)
         if not self._tf_written:
             self._tf_written = True
-            static = FrameTransform(
-                timestamp=stamp,
-                parent_frame_id=codec.FRAME_WORLD,
-                child_frame_id=codec.FRAME_NED,
-                translation=Vector3(x=0.0, y=0.0, z=0.0),
-                rotation=_NED_IN_ENU,
-            )
-            self._write(
-                codec.TOPIC_TF, static.encode(), publish_ns=ns, log_ns=log_ns, latch="static"
-            )
-        tf = FrameTransform(
-            timestamp=stamp,
-            parent_frame_id=codec.FRAME_NED,
-            child_frame_id=codec.FRAME_BODY,
-            translation=position,
-            rotation=q,
-        )
-        self._write(codec.TOPIC_TF, tf.encode(), publish_ns=ns, log_ns=log_ns)
+            static = encode.ned_in_world(t_ns=stamps[0])
+            self._write(codec.TOPIC_TF, static, stamps, latch="static")
+        self._write(codec.TOPIC_TF, tf, stamps)
 
     def truth(self, state: VehicleState, *, log_time_s: float | None = None) -> None:
         """A simulator's ground truth in the local frame (``AutopilotLink.ground_truths``) on
         ``/vehicle/truth`` (JSON): what a flight is judged from afterwards."""
         if not isinstance(state, VehicleState):
             raise TypeError(f"truth expects a VehicleState, got {type(state).__name__}")
-        ns = codec.time_ns(state.time_s)
-        self._write(
-            codec.TOPIC_TRUTH,
-            codec.dumps(state),
-            publish_ns=ns,
-            log_ns=self._log_ns(ns, log_time_s),
-        )
+        self._write(codec.TOPIC_TRUTH, codec.dumps(state), self._stamps(state.time_s, log_time_s))
 
     def setpoint(self, sp: Setpoint, *, log_time_s: float | None = None) -> None:
         """A setpoint as sent to the autopilot, on ``/setpoint`` (``kind`` says guidance or
         hold-here)."""
         if not isinstance(sp, Setpoint):
             raise TypeError(f"setpoint expects a Setpoint, got {type(sp).__name__}")
-        ns = codec.time_ns(sp.time_s)
-        self._write(
-            codec.TOPIC_SETPOINT,
-            codec.dumps(sp),
-            publish_ns=ns,
-            log_ns=self._log_ns(ns, log_time_s),
-        )
+        self._write(codec.TOPIC_SETPOINT, codec.dumps(sp), self._stamps(sp.time_s, log_time_s))
 
     def relayed_pose(self, pose: RelayedPose, *, log_time_s: float | None = None) -> None:
         """An external pose as relayed to the autopilot, on ``/pose/relayed`` (JSON, stamped
@@ -654,18 +476,9 @@ class Recorder:
         local NED frame, beside the autopilot's own estimate on ``/vehicle/pose``."""
         if not isinstance(pose, RelayedPose):
             raise TypeError(f"relayed_pose expects a RelayedPose, got {type(pose).__name__}")
-        ns = codec.time_ns(pose.time_s)
-        log_ns = self._log_ns(ns, log_time_s)
-        self._write(codec.TOPIC_RELAYED_POSE, codec.dumps(pose), publish_ns=ns, log_ns=log_ns)
-        msg = PoseInFrame(
-            timestamp=_stamp(ns),
-            frame_id=codec.FRAME_NED,
-            pose=Pose(
-                position=Vector3(x=pose.north_m, y=pose.east_m, z=pose.down_m),
-                orientation=Quaternion(x=pose.q_x, y=pose.q_y, z=pose.q_z, w=pose.q_w),
-            ),
-        )
-        self._write(codec.TOPIC_EXTERNAL_POSE, msg.encode(), publish_ns=ns, log_ns=log_ns)
+        stamps = self._stamps(pose.time_s, log_time_s)
+        self._write(codec.TOPIC_RELAYED_POSE, codec.dumps(pose), stamps)
+        self._write(codec.TOPIC_EXTERNAL_POSE, encode.external_pose(pose, t_ns=stamps[0]), stamps)
 
     def event(
         self, t_s: float, name: str, *, log_time_s: float | None = None, **fields: Any
@@ -674,10 +487,5 @@ class Recorder:
         ``/events``. Fault events are named ``fault.<what>`` by convention."""
         if not isinstance(name, str) or not name:
             raise ValueError(f"event name must be a non-empty string, got {name!r}")
-        ns = codec.time_ns(t_s)
-        data = codec.dumps(_event(t_s, name, fields))
-        self._write(codec.TOPIC_EVENT, data, publish_ns=ns, log_ns=self._log_ns(ns, log_time_s))
-
-
-def _event(t_s: float, name: str, fields: Mapping[str, Any]) -> dict[str, Any]:
-    return {"time_s": t_s, "name": name, "fields": dict(fields)}
+        data = encode.event_record(t_s, name, fields)
+        self._write(codec.TOPIC_EVENT, data, self._stamps(t_s, log_time_s))

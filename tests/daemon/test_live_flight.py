@@ -18,8 +18,8 @@ from websockets.exceptions import ConnectionClosed
 
 from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.record import LogReader
+from ofpilot.record.encode import recorded_topics
 from ofpilot.record.summary import summarize
-from ofpilot.record.writer import recorded_topics
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 LAYOUT = Path(__file__).resolve().parents[2] / "foxglove" / "ofpilot-layout.json"

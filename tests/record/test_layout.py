@@ -12,7 +12,7 @@ import pytest
 
 from ofpilot.guidance.terms import TERMS
 from ofpilot.record import codec
-from ofpilot.record.writer import channel_spec, recorded_topics
+from ofpilot.record.encode import channel_spec, recorded_topics
 
 LAYOUT = Path(__file__).resolve().parents[2] / "foxglove" / "ofpilot-layout.json"
 

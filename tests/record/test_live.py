@@ -23,9 +23,9 @@ from ofpilot.config import OfpilotConfig
 from ofpilot.guidance import Guidance
 from ofpilot.record import LogReader, Recorder, ThreadedRecorder
 from ofpilot.record.config import RecordConfig
+from ofpilot.record.encode import channel_spec, recorded_topics
 from ofpilot.record.live import LiveView, LiveViewError, parse_address
 from ofpilot.record.summary import summarize
-from ofpilot.record.writer import channel_spec, recorded_topics
 from tests.record._flight import CONFIG, WAYPOINTS, estimator, fly
 
 SUBPROTOCOL = "foxglove.sdk.v1"
