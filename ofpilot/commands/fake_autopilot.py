@@ -255,7 +255,8 @@ async def serve(cfg: FakeAutopilotConfig, *, duration_s: float) -> None:
                 await faults
         judged = {}
         if cfg.judge_world is not None:
-            judged = {"collisions": ap.collisions, "min_distance_m": round(ap.min_distance_m, 3)}
+            r = ap.referee
+            judged = {"collisions": r.collisions, "min_distance_m": round(r.min_distance_m, 3)}
     log.info("fake_autopilot_stopped", **judged)
 
 

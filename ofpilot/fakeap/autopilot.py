@@ -11,15 +11,9 @@ SIH by tests/fakeap/test_px4_recordings.py, numbers in docs/design.md):
   ``intended_custom_mode``) every 2 s or at the interval SET_MESSAGE_INTERVAL asks -- but, as
   PX4 sends it only on a fresh vehicle_status (2 Hz, and on every change), never faster than
   that: asked for 5 Hz, PX4 sent 2 Hz and showed a change up to one interval late;
-* OFFBOARD: switching while disarmed is accepted with no setpoints, arming in OFFBOARD (or
-  switching while armed) is refused unless setpoints arrived within COM_OF_LOSS_T; every
-  accepted setpoint counts as offboard signal in any mode; DO_SET_MODE is acknowledged twice;
-* offboard loss: COM_OF_LOSS_T (+ PX4's ~0.07 s) after the last setpoint -> hold (AUTO.LOITER),
-  then after COM_FAIL_ACT_T the COM_OBL_RC_ACT action (4 = land; 5 = stay in hold; 0, PX4's
-  default "Position", descends to the ground with no RC: modelled as land). While the failsafe
-  lasts HEARTBEAT.system_status is CRITICAL and CURRENT_MODE keeps the intended mode OFFBOARD;
-  when setpoints resume it returns to OFFBOARD by itself. A commanded (or operator) switch
-  changes the intended mode too and ends the failsafe;
+* OFFBOARD and the offboard-loss failsafe as ``ofpilot.fakeap.commander`` says; DO_SET_MODE is
+  acknowledged twice; while the failsafe lasts HEARTBEAT.system_status is CRITICAL and
+  CURRENT_MODE keeps the intended mode OFFBOARD;
 * the vehicle is ``PX4_SIH_VEHICLE`` (PX4's cascade as recorded: lag, overshoot, tilt) with
   ``PX4_SIH_NOISE`` (the hold wanders ~0.3 m, the attitude jitters) unless the config names
   another; AUTO.TAKEOFF climbs at MPC_TKO_SPEED and AUTO.LAND descends at MPC_LAND_SPEED;
@@ -47,8 +41,10 @@ one after it sets the origin for good (answered with GPS_GLOBAL_ORIGIN) and GLOB
 (streamed when asked) shows latitude and longitude 0 until then. PX4 sends TIMESYNC requests
 at 10 Hz, as on its onboard link, and keeps the answers (``timesync_answers``).
 
-The vehicle is ``ofpilot.sim.vehicle.step``; this module adds what an autopilot adds around it:
-arming, modes, ground contact, land detection and the estimate's z drift.
+Three layers: ``FakeAutopilot`` here owns the endpoints and translates MAVLink to calls on the
+pure models and their state back to MAVLink; ``ofpilot.fakeap.commander`` decides arming, modes
+and failsafes; ``ofpilot.fakeap.vehicle`` flies (``ofpilot.sim.vehicle.step`` with what an
+autopilot adds around it: targets, ground contact, land detection, the estimate's error).
 
 The clock is injectable and ``attach`` / ``tick`` drive the fake without sockets or asyncio
 (``ofpilot.fakeap.lockstep``: faster than real time, same MAVLink bytes).
@@ -64,38 +60,36 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Any
 
 import structlog
 from pymavlink.dialects.v20 import all as mavlink  # "all": ardupilotmega + CURRENT_MODE (436)
 
+from ofpilot.fakeap.commander import LANDING_MODES, Commander, Personality, Result, SwitchBy
 from ofpilot.fakeap.endpoints import Endpoint, TcpServerEndpoint, UdpEndpoint
+from ofpilot.fakeap.referee import Referee
+from ofpilot.fakeap.vehicle import EstimateError, Vehicle
 from ofpilot.link.modes import (
     COPTER_MODES,
-    PX4_MODES,
     copter_mode_name,
+    mode_name,
     px4_custom_mode,
-    px4_mode_name,
     px4_mode_of,
 )
 from ofpilot.link.truth import GlobalOrigin, global_from_local, local_ned_m
-from ofpilot.messages import Setpoint, quaternion_wxyz_from_euler
+from ofpilot.messages import quaternion_wxyz_from_euler
 from ofpilot.sim.vehicle import (
     PX4_SIH_NOISE,
     PX4_SIH_VEHICLE,
     HoverNoise,
     HoverNoiseParams,
-    NoiseSample,
     TruthState,
     VehicleParams,
-    step,
     wrap_pi,
 )
 from ofpilot.sim.world import load_world
 
 log = structlog.get_logger("ofpilot.fakeap")
-
-Personality = Literal["px4", "ardupilot"]
 
 PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     # name: (value, MAV_PARAM_TYPE)
@@ -130,13 +124,6 @@ _PX4_STREAM_INTERVALS_S = {
     mavlink.MAVLINK_MSG_ID_TIMESYNC: 0.1,  # requests, 10 Hz on PX4's onboard link
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.02,  # 48 Hz in the recorded onboard link
 }
-_PX4_STATUS_PERIOD_S = 0.5
-"""PX4 publishes vehicle_status at 2 Hz (and on every change); CURRENT_MODE follows it."""
-_PX4_FAILSAFE_LATENCY_S = 0.07
-"""PX4 declares offboard loss ~1.07 s after the last setpoint with COM_OF_LOSS_T = 1.0."""
-_PX4_LAND_DETECT_S = 3.5
-"""PX4 SIH's land detector reported ON_GROUND ~3.5 s after touchdown (recorded); the
-COM_DISARM_LAND delay starts then."""
 # CURRENT_MODE.standard_mode of PX4 modes (MAV_STANDARD_MODE; LOITER and OFFBOARD report 0).
 _PX4_STANDARD_MODES = {
     "POSCTL": mavlink.MAV_STANDARD_MODE_POSITION_HOLD,
@@ -183,8 +170,7 @@ class FakeAutopilotConfig:
     judge_world: str | None = None
     """A world (built-in name or file) to judge collisions against: the fake's true pose
     within the world's collision radius of an obstacle is logged and sent as a STATUSTEXT
-    (once per contact); ``FakeAutopilot.collisions`` and ``min_distance_m`` keep count. A
-    flight is judged from when it is first clear of every obstacle, armed, until it lands."""
+    (once per contact); ``FakeAutopilot.referee`` keeps count (``ofpilot.fakeap.referee``)."""
     hover_noise: HoverNoiseParams | None = None
     """None: ``PX4_SIH_NOISE`` when the vehicle is the PX4 personality's own, else none (a
     named vehicle flies clean unless noise is named too)."""
@@ -260,7 +246,11 @@ class ReceivedPose:
 
 
 class FakeAutopilot:
-    """Run with ``async with FakeAutopilot(cfg) as ap:``; faults are methods."""
+    """Run with ``async with FakeAutopilot(cfg) as ap:``; faults are methods.
+
+    The MAVLink edge of the fake: it owns the endpoints, turns what arrives into calls on its
+    ``commander`` (arming, modes, failsafe) and ``vehicle`` (targets, physics), and sends their
+    state back as PX4 or ArduCopter would."""
 
     def __init__(
         self,
@@ -273,33 +263,34 @@ class FakeAutopilot:
         self.config = cfg = config or FakeAutopilotConfig()
         self.personality = cfg.personality
         self._clock = clock or time.monotonic
-        self._rng = random.Random(cfg.seed)
-        self._estimate_rng = random.Random(cfg.seed + 2)
         self._local_origin = GlobalOrigin(*cfg.local_origin)
         self._origin_sent = False
-        self._wander_phase = self._rng.uniform(0.0, 2.0 * math.pi)
-        self.vehicle = cfg.vehicle_params()
-        noise = cfg.hover_noise_params()
-        self._noise = HoverNoise(noise, seed=cfg.seed + 1) if noise is not None else None
-        self._noise_now = NoiseSample()
         self._t0 = self._clock()
-        self.truth = TruthState(
-            0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad
+        self.params = dict(
+            PX4_DEFAULT_PARAMS if cfg.personality == "px4" else COPTER_DEFAULT_PARAMS
         )
-        self.ground_down_m = 0.0
-        self._judged = load_world(cfg.judge_world) if cfg.judge_world is not None else None
-        self._in_contact = False
-        self._judging = False
-        self.collisions = 0
-        """Contacts with the judged world (each counted once, until the vehicle is clear)."""
-        self.min_distance_m = math.inf
-        """Smallest distance of the true pose to the judged world's obstacles, m."""
-        self.armed = False
-        self.mode = "POSCTL" if cfg.personality == "px4" else "STABILIZE"
-        self.intended_mode = self.mode
-        """The mode the user asked for (PX4's ``nav_state_user_intention``): a failsafe
-        changes ``mode`` and leaves this."""
-        self.mode_history: list[tuple[float, str]] = [(0.0, self.mode)]
+        self._param_names = list(self.params)
+        self.commander = Commander(
+            cfg.personality, self.params, arm_refused_for_s=cfg.arm_refused_for_s
+        )
+        noise = cfg.hover_noise_params()
+        self.vehicle = Vehicle(
+            cfg.vehicle_params(),
+            personality=cfg.personality,
+            autopilot_params=self.params,
+            start=TruthState(
+                0.0, cfg.start_north_m, cfg.start_east_m, 0.0, yaw_rad=cfg.start_yaw_rad
+            ),
+            estimate=EstimateError(
+                seed=cfg.seed,
+                offset_m=cfg.estimate_offset_m,
+                z_wander_m=cfg.z_wander_m,
+                z_wander_period_s=cfg.z_wander_period_s,
+                noise_m=cfg.estimate_noise_m,
+            ),
+            hover_noise=HoverNoise(noise, seed=cfg.seed + 1) if noise is not None else None,
+        )
+        self.referee = Referee(load_world(cfg.judge_world) if cfg.judge_world is not None else None)
         self.setpoints: list[ReceivedSetpoint] = []
         self.external_poses: list[ReceivedPose] = []
         self.origin: tuple[float, float, float] | None = None
@@ -309,69 +300,54 @@ class FakeAutopilot:
         self.timesync_answers: list[tuple[float, float]] = []
         """(fake's time when the answer arrived, the answer's tc1 as s): PX4 personality."""
         self.heartbeats_from_companion = 0
-        self.arm_refusals = 0
         self.heartbeat_log: list[tuple[float, str, bool]] = []
         """(time_s, mode, armed) of every heartbeat that went out."""
-        self.params = dict(
-            PX4_DEFAULT_PARAMS if cfg.personality == "px4" else COPTER_DEFAULT_PARAMS
-        )
-        self._param_names = list(self.params)
         self._sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self._endpoints: list[Endpoint] = []
         self._tasks: list[asyncio.Task[None]] = []
-        self._target: Setpoint | None = None  # in the reported (estimate) frame
-        self._hold_truth: TruthState | None = None
-        self._last_sp_s = -math.inf
-        self._failsafe_since: float | None = None
-        self._landed_since: float | None = 0.0
-        self._land_detected_at: float | None = 0.0  # PX4's land detector (ESS, auto-disarm)
-        self._takeoff_down_m: float | None = None
-        self._face_travel = False
         self._intervals: dict[int, float] = (
             dict(_PX4_STREAM_INTERVALS_S) if cfg.personality == "px4" else {}
         )
         self._next_send: dict[int, float] = {}
         self._next_heartbeat = 0.0
-        self._status_fresh = True  # a vehicle_status not yet streamed as CURRENT_MODE
-        self._next_status_s = 0.0
-        # injected faults
-        self._drop_until = -math.inf
-        self._stall_until = -math.inf
-        self._truth_stall_until = -math.inf
-        self._drop_setpoints_until = -math.inf
-        self._nan_until = -math.inf
-        self._reject_modes: dict[str, int] = {}
+        self._fault_until: dict[str, float] = {}  # injected faults: until when they last
 
-    # -- lifecycle -------------------------------------------------------------------------
+    # -- state (the commander's, the vehicle's) -------------------------------------------
 
     @property
     def now_s(self) -> float:
         return self._clock() - self._t0
 
     @property
-    def failsafe_active(self) -> bool:
-        """An offboard-loss failsafe holds (or lands) the vehicle (PX4)."""
-        return self._failsafe_since is not None
+    def mode(self) -> str:
+        return self.commander.mode
+
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def truth(self) -> TruthState:
+        return self.vehicle.truth
+
+    def reported_pose(self) -> tuple[float, float, float, float]:
+        """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them
+        (without the white noise of ``estimate_noise_m``, and the attitude jitter)."""
+        return self.vehicle.reported_pose(self.now_s)
+
+    # -- lifecycle -------------------------------------------------------------------------
 
     def attach(self, endpoint: Endpoint) -> None:
         """Serve ``endpoint`` too (it hands messages to ``on_message``); for lockstep drivers,
         whose endpoints need no start."""
         self._endpoints.append(endpoint)
 
-    def on_message(self, msg: Any, ep: Endpoint) -> None:
-        """A parsed MAVLink message from ``ep``."""
-        self._on_message(msg, ep)
-
-    def tick(self, dt_s: float) -> None:
-        """One physics step of ``dt_s`` at the clock's now: failsafes, vehicle, streams."""
-        self._tick(dt_s)
-
     async def __aenter__(self) -> FakeAutopilot:
         cfg = self.config
         if cfg.personality == "px4":
             self._endpoints.append(
                 UdpEndpoint(
-                    self._on_message,
+                    self.on_message,
                     local=cfg.offboard_local,
                     remote=cfg.offboard_remote,
                     name="offboard",
@@ -380,12 +356,12 @@ class FakeAutopilot:
             if cfg.gcs_local is not None:
                 self._endpoints.append(
                     UdpEndpoint(
-                        self._on_message, local=cfg.gcs_local, remote=cfg.gcs_remote, name="gcs"
+                        self.on_message, local=cfg.gcs_local, remote=cfg.gcs_remote, name="gcs"
                     )
                 )
         else:
             self._endpoints.append(
-                TcpServerEndpoint(self._on_message, local=cfg.tcp_local, name="serial0")
+                TcpServerEndpoint(self.on_message, local=cfg.tcp_local, name="serial0")
             )
         for ep in self._endpoints:
             await ep.start()
@@ -417,37 +393,39 @@ class FakeAutopilot:
 
     # -- faults (for tests and the CLI) ----------------------------------------------------
 
+    def _fault(self, name: str, duration_s: float) -> None:
+        self._fault_until[name] = self.now_s + duration_s
+        log.warning(f"fault_{name}", duration_s=duration_s)
+
+    def _faulted(self, name: str, now: float) -> bool:
+        return now < self._fault_until.get(name, -math.inf)
+
     def drop_link(self, duration_s: float) -> None:
         """Nothing in or out on any endpoint for ``duration_s`` (a radio dropout)."""
-        self._drop_until = self.now_s + duration_s
         for ep in self._endpoints:
             ep.enabled = False
-        log.warning("fault_link_drop", duration_s=duration_s)
+        self._fault("link_drop", duration_s)
 
     def drop_setpoints(self, duration_s: float) -> None:
         """Lose every incoming SET_POSITION_TARGET_LOCAL_NED for ``duration_s`` while all else
         flows (one-way packet loss: the sender's sends still succeed)."""
-        self._drop_setpoints_until = self.now_s + duration_s
-        log.warning("fault_setpoint_loss", duration_s=duration_s)
+        self._fault("setpoint_loss", duration_s)
 
     def stall_telemetry(self, duration_s: float) -> None:
         """Stop ATTITUDE / LOCAL_POSITION_NED / ODOMETRY; heartbeats go on."""
-        self._stall_until = self.now_s + duration_s
-        log.warning("fault_telemetry_stall", duration_s=duration_s)
+        self._fault("telemetry_stall", duration_s)
 
     def stall_ground_truth(self, duration_s: float) -> None:
         """Stop HIL_STATE_QUATERNION for ``duration_s``; all else flows."""
-        self._truth_stall_until = self.now_s + duration_s
-        log.warning("fault_ground_truth_stall", duration_s=duration_s)
+        self._fault("ground_truth_stall", duration_s)
 
     def inject_nan(self, duration_s: float) -> None:
         """Report NaN position and attitude for ``duration_s``."""
-        self._nan_until = self.now_s + duration_s
-        log.warning("fault_nan_telemetry", duration_s=duration_s)
+        self._fault("nan_telemetry", duration_s)
 
     def reject_mode(self, mode: str, times: int = 1) -> None:
         """Deny the next ``times`` requests to switch into ``mode``."""
-        self._reject_modes[mode] = times
+        self.commander.reject_modes[mode] = times
 
     def send_garbage(self, *, n_bytes: int = 100_000, seed: int = 1) -> int:
         """Send ``n_bytes`` random bytes and a set of malformed frames to every peer.
@@ -477,7 +455,7 @@ class FakeAutopilot:
 
     def operator_set_mode(self, mode: str) -> None:
         """Switch mode as the operator's RC switch would (always accepted)."""
-        if not self._known_mode(mode):
+        if not self.commander.known_mode(mode):
             raise ValueError(f"unknown {self.personality} mode {mode!r}")
         self._set_mode(mode, by="operator")
 
@@ -489,244 +467,71 @@ class FakeAutopilot:
         next_t = loop.time()
         while True:
             next_t += dt
-            self._tick(dt)
+            self.tick(dt)
             delay = next_t - loop.time()
             if delay < -0.25:  # starved (a busy machine): don't try to catch up in a burst
                 next_t = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(0.0, delay))
 
-    def _z_bias_m(self, t: float) -> float:
-        cfg = self.config
-        return cfg.z_wander_m * math.sin(
-            2.0 * math.pi * t / cfg.z_wander_period_s + self._wander_phase
-        )
-
-    def _estimate_error_m(self, t: float) -> tuple[float, float, float]:
-        """Reported minus true position (north, east, down) at ``t``, m, without the white
-        noise: the configured offset and the z wander."""
-        n, e, d = self.config.estimate_offset_m
-        return n, e, d + self._z_bias_m(t)
-
-    def _judge(self, now: float) -> None:
-        """The referee: the true pose against the judged world (docs: ``judge_world``)."""
-        w = self._judged
-        if w is None:
-            return
-        tr = self.truth
-        d = w.distance_m(tr.north_m, tr.east_m, tr.down_m)
-        # A flight is judged from the moment it is clear of everything (the takeoff leaves
-        # the floor) until it lands or disarms: standing on the floor is no collision.
-        if not self.armed or self.mode in ("AUTO.LAND", "LAND"):
-            self._judging = False
-            return
-        if not self._judging:
-            self._judging = d >= w.collision_radius_m
-            if not self._judging:
-                return
-        self.min_distance_m = min(self.min_distance_m, d)
-        touching = d < w.collision_radius_m
-        if touching and not self._in_contact:
-            self.collisions += 1
-            log.warning(
-                "collision",
-                world=w.name,
-                distance_m=round(d, 3),
-                north_m=round(tr.north_m, 2),
-                east_m=round(tr.east_m, 2),
-                down_m=round(tr.down_m, 2),
-                t_s=round(now, 2),
-            )
-            self._broadcast(
-                self._sender.statustext_encode(
-                    mavlink.MAV_SEVERITY_CRITICAL,
-                    f"collision: {d:.2f} m from {w.name}"[:50].encode(),
-                )
-            )
-        self._in_contact = touching
-
-    def _tick(self, dt: float) -> None:
+    def tick(self, dt_s: float) -> None:
+        """One physics step of ``dt_s`` at the clock's now: failsafes, vehicle, streams."""
         now = self.now_s
-        if now >= self._drop_until and not all(ep.enabled for ep in self._endpoints):
+        c, v = self.commander, self.vehicle
+        if not self._faulted("link_drop", now) and not all(ep.enabled for ep in self._endpoints):
             for ep in self._endpoints:
                 ep.enabled = True
             log.warning("fault_link_restored")
-        if now >= self._next_status_s:
-            self._next_status_s = now + _PX4_STATUS_PERIOD_S
-            self._status_fresh = True
-        self._failsafe_logic(now)
-        if self._noise is not None:
-            self._noise_now = self._noise.step(dt)
-        self._fly(dt, now)
+        if c.tick(now):
+            v.mode_entered(c.mode)
+        if v.step(dt_s, now, armed=c.armed, mode=c.mode):
+            if c.mode == "AUTO.TAKEOFF":
+                self._set_mode("AUTO.LOITER", by="takeoff_done")
+            # The landed state leaves TAKEOFF now: report it on this tick (one phase of PX4's
+            # 5 Hz stream), not after the mode change a heartbeat may already carry.
+            ess = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+            if ess in self._next_send:
+                self._next_send[ess] = now
+            log.info("takeoff_done")
+        if c.landed(now_s=now, land_detected_s=v.land_detected_s):
+            v.takeoff_down_m = None
         self._judge(now)
         self._stream(now)
 
-    def _failsafe_logic(self, now: float) -> None:
-        if self.personality != "px4":
+    def _judge(self, now: float) -> None:
+        """The referee's verdict on this step, told as a log line and a STATUSTEXT."""
+        tr, w = self.truth, self.referee.world
+        d = self.referee.judge(tr, flying=self.armed and self.mode not in LANDING_MODES)
+        if d is None or w is None:
             return
-        loss_t = float(self.params["COM_OF_LOSS_T"][0]) + _PX4_FAILSAFE_LATENCY_S
-        if self.mode == "OFFBOARD" and self.armed and now - self._last_sp_s > loss_t:
-            self._set_mode("AUTO.LOITER", by="failsafe")
-            self._failsafe_since = now
-            self._status_fresh = True
-            log.warning("offboard_loss_failsafe", after_s=now - self._last_sp_s)
-        if self._failsafe_since is not None and self.mode == "AUTO.LOITER":
-            action = int(self.params["COM_OBL_RC_ACT"][0])
-            if now - self._failsafe_since > float(self.params["COM_FAIL_ACT_T"][0]) and action in (
-                0,
-                4,
-            ):
-                self._set_mode("AUTO.LAND", by="failsafe")
-                self._failsafe_since = now
-
-    # -- vehicle ---------------------------------------------------------------------------
-
-    def _on_ground(self) -> bool:
-        return self.truth.down_m >= self.ground_down_m - 0.02 and abs(self.truth.vd_m_s) < 0.1
-
-    def _fly(self, dt: float, now: float) -> None:
-        tr = self.truth
-        err_n, err_e, bias = self._estimate_error_m(now)
-        sp: Setpoint | None
-        if not self.armed:
-            self.truth = _at_rest(tr, now)
-            return
-        mode = self.mode
-        px4_like = self.vehicle.response == "px4"
-        z_noise = True  # the hold wanders vertically too (not while landing or taking off)
-        if mode in ("OFFBOARD", "GUIDED") and self._target is not None:
-            t = self._target
-            yaw = t.yaw_rad
-            if self._face_travel:
-                dn, de = t.north_m - tr.north_m, t.east_m - tr.east_m
-                yaw = math.atan2(de, dn) if math.hypot(dn, de) > 0.2 else tr.yaw_rad
-            sp = Setpoint(now, t.north_m - err_n, t.east_m - err_e, t.down_m - bias, yaw)
-        elif mode in ("AUTO.LAND", "LAND"):
-            h = self._hold_here(tr)
-            down = self.ground_down_m + 1.0
-            if px4_like:  # PX4 descends at MPC_LAND_SPEED (recorded: 0.7-0.9 m/s)
-                down = tr.down_m + float(self.params["MPC_LAND_SPEED"][0]) / self.vehicle.mpc_z_p
-            sp = Setpoint(now, h.north_m, h.east_m, down, h.yaw_rad)
-            z_noise = False
-        elif self._takeoff_down_m is not None and mode in ("AUTO.TAKEOFF", "GUIDED"):
-            h = self._hold_here(tr)
-            down = self._takeoff_down_m
-            if px4_like and self.personality == "px4":  # climbs at MPC_TKO_SPEED
-                tko = float(self.params["MPC_TKO_SPEED"][0]) / self.vehicle.mpc_z_p
-                down = max(down, tr.down_m - tko)
-            sp = Setpoint(now, h.north_m, h.east_m, down, h.yaw_rad)
-            z_noise = False
-            if abs(tr.down_m - self._takeoff_down_m) < 0.1:
-                if mode == "AUTO.TAKEOFF":
-                    self._set_mode("AUTO.LOITER", by="takeoff_done")
-                else:  # ArduCopter GUIDED takeoff done: hold there as the guided target
-                    self._target = Setpoint(
-                        now,
-                        h.north_m + err_n,
-                        h.east_m + err_e,
-                        self._takeoff_down_m + bias,
-                        h.yaw_rad,
-                    )
-                self._takeoff_down_m = None
-                # The landed state leaves TAKEOFF now: report it on this tick (one phase of
-                # PX4's 5 Hz stream), not after the mode change a heartbeat may already carry.
-                ess = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-                if ess in self._next_send:
-                    self._next_send[ess] = now
-                log.info("takeoff_done")
-        else:
-            h = self._hold_here(tr)
-            sp = Setpoint(now, h.north_m, h.east_m, h.down_m, h.yaw_rad)
-        on_ground = self._on_ground()
-        # ArduCopter in GUIDED on the ground ignores position targets until a takeoff command.
-        copter_idle = self.personality == "ardupilot" and on_ground and self._takeoff_down_m is None
-        if copter_idle or (on_ground and sp.down_m >= self.ground_down_m - 0.05):
-            # Sitting on the ground with nowhere to climb to: the motors idle.
-            self.truth = _at_rest(tr, now, down_m=self.ground_down_m)
-        else:
-            if self._noise is not None and not on_ground:
-                # Where a real vehicle holds wanders (PX4 SIH: ~0.3 m from its target).
-                sp = self._noise_now.held_target(sp, tr.yaw_rad, height=z_noise)
-            v_err = (
-                self._noise_now.velocity_error_ned(tr.yaw_rad)
-                if self._noise is not None and not on_ground
-                else (0.0, 0.0)
+        log.warning(
+            "collision",
+            world=w.name,
+            distance_m=round(d, 3),
+            north_m=round(tr.north_m, 2),
+            east_m=round(tr.east_m, 2),
+            down_m=round(tr.down_m, 2),
+            t_s=round(now, 2),
+        )
+        self._broadcast(
+            self._sender.statustext_encode(
+                mavlink.MAV_SEVERITY_CRITICAL,
+                f"collision: {d:.2f} m from {w.name}"[:50].encode(),
             )
-            nxt = step(tr, sp, dt, self.vehicle, velocity_error=v_err)
-            if nxt.down_m > self.ground_down_m:  # ground contact
-                nxt = replace(nxt, down_m=self.ground_down_m, vd_m_s=0.0)
-            self.truth = replace(nxt, time_s=now)
-        if self._on_ground():
-            self._landed_since = now if self._landed_since is None else self._landed_since
-            if self._land_detected_at is None and (
-                self.personality != "px4" or now - self._landed_since >= _PX4_LAND_DETECT_S
-            ):
-                self._land_detected_at = now
-            if (
-                mode in ("AUTO.LAND", "LAND")
-                and self._land_detected_at is not None
-                and now - self._land_detected_at
-                > float(self.params.get("COM_DISARM_LAND", (2.0, 0))[0])
-            ):
-                self.armed = False
-                self._takeoff_down_m = None
-                self._failsafe_since = None
-                log.info("landed_disarmed")
-        else:
-            self._landed_since = None
-            self._land_detected_at = None
+        )
 
-    def _hold_here(self, tr: TruthState) -> TruthState:
-        if self._hold_truth is None:
-            # Hold where the mode began; the position controller brakes back to it.
-            self._hold_truth = tr
-        return self._hold_truth
+    # -- commands to the model -------------------------------------------------------------
 
-    # -- modes -----------------------------------------------------------------------------
-
-    def _known_mode(self, mode: str) -> bool:
-        return mode in (PX4_MODES if self.personality == "px4" else COPTER_MODES)
-
-    def _set_mode(self, mode: str, *, by: str) -> None:
-        """``by``: operator / command / takeoff_done (the user's intention follows), failsafe /
-        offboard_resume (it stays)."""
-        if by in ("operator", "command", "takeoff_done") and mode != self.intended_mode:
-            self.intended_mode = mode
-            self._status_fresh = True
-        if mode == self.mode:
-            return
-        if by in ("operator", "command"):
-            self._failsafe_since = None
-        self._status_fresh = True
-        self.mode = mode
-        self._hold_truth = None
-        if mode not in ("OFFBOARD", "GUIDED"):
-            self._face_travel = False
-        if self.personality == "px4" and mode == "OFFBOARD":
-            self._failsafe_since = None
-        if mode == "GUIDED" and self.personality == "ardupilot":
-            # ArduPilot keeps no old target across mode changes; PX4 uses the newest setpoint.
-            self._target = None
-        self.mode_history.append((self.now_s, mode))
-        log.info("mode_changed", mode=mode, by=by)
-
-    def _no_signal(self) -> bool:
-        """No accepted setpoint within COM_OF_LOSS_T (PX4's offboard signal)."""
-        return self.now_s - self._last_sp_s > float(self.params["COM_OF_LOSS_T"][0])
+    def _set_mode(self, mode: str, *, by: SwitchBy) -> None:
+        if self.commander.set_mode(mode, now_s=self.now_s, by=by):
+            self.vehicle.mode_entered(mode)
 
     def _request_mode(self, mode: str) -> int:
         """A DO_SET_MODE / SET_MODE request: returns the MAV_RESULT."""
-        if not self._known_mode(mode):
-            return mavlink.MAV_RESULT_DENIED
-        left = self._reject_modes.get(mode, 0)
-        if left > 0:
-            self._reject_modes[mode] = left - 1
-            log.warning("mode_rejected_injected", mode=mode)
-            return mavlink.MAV_RESULT_DENIED
-        if self.personality == "px4" and mode == "OFFBOARD" and self.armed and self._no_signal():
-            return mavlink.MAV_RESULT_DENIED  # armed: OFFBOARD needs setpoints flowing
-        self._set_mode(mode, by="command")
-        return mavlink.MAV_RESULT_ACCEPTED
+        result, changed = self.commander.request_mode(mode, now_s=self.now_s)
+        if changed:
+            self.vehicle.mode_entered(mode)
+        return result
 
     def _decode_mode(self, p2: float, p3: float) -> str:
         """The mode a DO_SET_MODE asks for (param2/param3: PX4 main/sub, or Copter number)."""
@@ -737,6 +542,64 @@ class FakeAutopilot:
             return px4_mode_of(main, sub) or f"UNKNOWN({main},{sub})"
         return copter_mode_name(int(p2))
 
+    def _arm(self, arm: bool, *, force: bool) -> int:
+        c, v = self.commander, self.vehicle
+        if not arm:
+            result = c.disarm(on_ground=v.on_ground(), force=force)
+            if result == Result.ACCEPTED:
+                v.takeoff_down_m = None
+            return result
+        was_armed = c.armed
+        result = c.arm(now_s=self.now_s)
+        if c.armed and not was_armed:
+            v.armed_here()
+        return result
+
+    def _takeoff(self, altitude_param: float) -> int:
+        v = self.vehicle
+        if not self.armed or not v.on_ground():
+            return mavlink.MAV_RESULT_DENIED
+        if self.personality == "px4":
+            v.takeoff_down_m = v.ground_down_m - float(self.params["MIS_TAKEOFF_ALT"][0])
+            self._set_mode("AUTO.TAKEOFF", by="command")
+            return mavlink.MAV_RESULT_ACCEPTED
+        if self.mode != "GUIDED" or not (math.isfinite(altitude_param) and altitude_param > 0):
+            return mavlink.MAV_RESULT_DENIED
+        v.takeoff_down_m = v.ground_down_m - altitude_param
+        v.target = None
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _reposition(self, msg: Any) -> int:
+        """PX4 v1.16's MAV_CMD_DO_REPOSITION (COMMAND_INT, global frame, altitude AMSL), as its
+        commander and navigator take it: unsupported unless param2 is exactly
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE; then Hold (AUTO.LOITER), and -- armed only -- Hold
+        holds the point given, in the estimate's frame (a NaN altitude or yaw keeps the
+        current one)."""
+        if msg.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(msg.param2) or int(msg.param2) != (
+            mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        ):
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        self._set_mode("AUTO.LOITER", by="command")
+        if not self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED  # the navigator keeps no point while disarmed
+        tr = self.truth
+        err_n, err_e, bias = self.vehicle.estimate.at(self.now_s)
+        north, east, down = local_ned_m(
+            self._local_origin,
+            lat_deg=msg.x / 1e7,
+            lon_deg=msg.y / 1e7,
+            alt_m=msg.z if math.isfinite(msg.z) else self._local_origin.alt_m - tr.down_m - bias,
+        )
+        yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else tr.yaw_rad
+        # The hold in the true frame, as an OFFBOARD target is (the estimate's error off).
+        self.vehicle.hold(
+            replace(tr, north_m=north - err_n, east_m=east - err_e, down_m=down - bias, yaw_rad=yaw)
+        )
+        log.info("reposition", north_m=north, east_m=east, down_m=down, yaw_rad=yaw)
+        return mavlink.MAV_RESULT_ACCEPTED
+
     # -- MAVLink in ------------------------------------------------------------------------
 
     def _reply(self, ep: Endpoint, msg: Any) -> None:
@@ -745,14 +608,15 @@ class FakeAutopilot:
     def _ack(self, ep: Endpoint, command: int, result: int, src: tuple[int, int]) -> None:
         self._reply(ep, self._sender.command_ack_encode(command, result, 0, 0, src[0], src[1]))
 
-    def _on_message(self, msg: Any, ep: Endpoint) -> None:
+    def on_message(self, msg: Any, ep: Endpoint) -> None:
+        """A parsed MAVLink message from ``ep``."""
         mtype = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if mtype == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
                 self.heartbeats_from_companion += 1
         elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
-            if self.now_s >= self._drop_setpoints_until:
+            if not self._faulted("setpoint_loss", self.now_s):
                 self._on_position_target(msg)
         elif mtype == "COMMAND_LONG":
             if msg.target_system in (0, 1) and msg.target_component in (0, 1):
@@ -765,24 +629,13 @@ class FakeAutopilot:
                 self._ack(ep, msg.command, result, src)
         elif mtype == "SET_MODE":
             if msg.target_system in (0, 1):
-                if self.personality == "px4":
-                    name = px4_mode_name(msg.custom_mode)
-                else:
-                    name = copter_mode_name(msg.custom_mode)
-                self._request_mode(name)
+                self._request_mode(mode_name(self.personality, msg.custom_mode))
         elif mtype == "PARAM_REQUEST_LIST":
             for i, name in enumerate(self._param_names):
                 self._send_param(ep, name, i)
         elif mtype == "PARAM_REQUEST_READ":
-            name = (
-                msg.param_id
-                if msg.param_index < 0
-                else (
-                    self._param_names[msg.param_index]
-                    if msg.param_index < len(self._param_names)
-                    else ""
-                )
-            )
+            i, names = msg.param_index, self._param_names
+            name = msg.param_id if i < 0 else (names[i] if i < len(names) else "")
             if name in self.params:
                 self._send_param(ep, name, self._param_names.index(name))
         elif mtype == "PARAM_SET":
@@ -793,49 +646,11 @@ class FakeAutopilot:
             if self.personality == "px4":
                 self.timesync_answers.append((self.now_s, msg.tc1 / 1e9))
         elif mtype in ("ODOMETRY", "VISION_POSITION_ESTIMATE"):
-            self._on_external_pose(msg)
+            self.external_poses.append(_received_pose(msg, self.now_s))
         elif mtype == "SET_GPS_GLOBAL_ORIGIN":
             self._on_origin(msg, ep)
         elif mtype == "PING" and msg.target_system == 0:
             self._reply(ep, self._sender.ping_encode(msg.time_usec, msg.seq, src[0], src[1]))
-
-    def _on_external_pose(self, msg: Any) -> None:
-        if msg.get_type() == "ODOMETRY":
-            w, x, y, z = (float(v) for v in msg.q)
-            roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-            pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-            pose = ReceivedPose(
-                self.now_s,
-                "ODOMETRY",
-                int(msg.time_usec),
-                msg.x,
-                msg.y,
-                msg.z,
-                roll,
-                pitch,
-                yaw,
-                (w, x, y, z),
-                int(msg.frame_id),
-                int(msg.child_frame_id),
-                int(msg.estimator_type),
-                (float(msg.vx), float(msg.vy), float(msg.vz)),
-                float(msg.pose_covariance[0]),
-            )
-        else:
-            pose = ReceivedPose(
-                self.now_s,
-                "VISION_POSITION_ESTIMATE",
-                int(msg.usec),
-                msg.x,
-                msg.y,
-                msg.z,
-                msg.roll,
-                msg.pitch,
-                msg.yaw,
-                covariance0=float(msg.covariance[0]),
-            )
-        self.external_poses.append(pose)
 
     def _on_origin(self, msg: Any, ep: Endpoint) -> None:
         self.origin_messages += 1
@@ -851,53 +666,6 @@ class FakeAutopilot:
             self._sender.gps_global_origin_encode(
                 msg.latitude, msg.longitude, msg.altitude, int(self.now_s * 1e6)
             ),
-        )
-
-    def _global_position(self, ms: int) -> Any:
-        """GLOBAL_POSITION_INT: PX4's from its estimate at the local frame's origin; 0, 0
-        until ArduPilot has an origin (as ArduCopter SITL)."""
-        tr = self.truth
-        if self.personality == "px4":
-            est = self._estimated(tr)
-            x, y, z = self._reported_position(tr, self.now_s)
-            lat_deg, lon_deg, alt_m = global_from_local(
-                self._local_origin,
-                north_m=x + est.north_m - tr.north_m,
-                east_m=y + est.east_m - tr.east_m,
-                down_m=z,
-            )
-            return self._sender.global_position_int_encode(
-                ms,
-                round(lat_deg * 1e7),
-                round(lon_deg * 1e7),
-                round(alt_m * 1000.0),
-                round(-(z - self.ground_down_m) * 1000.0),
-                round(est.vn_m_s * 100),
-                round(est.ve_m_s * 100),
-                round(est.vd_m_s * 100),
-                round(math.degrees(wrap_pi(tr.yaw_rad)) % 360.0 * 100),
-            )
-        lat = lon = 0
-        alt_mm = 0
-        if self.origin is not None:
-            lat0, lon0, alt0 = self.origin
-            lat_deg = lat0 + math.degrees(tr.north_m / 6_378_137.0)
-            lon_deg = lon0 + math.degrees(
-                tr.east_m / (6_378_137.0 * max(math.cos(math.radians(lat0)), 1e-6))
-            )
-            lat, lon = round(lat_deg * 1e7), round(lon_deg * 1e7)
-            alt_mm = round((alt0 - tr.down_m) * 1000.0)
-        rel_mm = round(-(tr.down_m - self.ground_down_m) * 1000.0)
-        return self._sender.global_position_int_encode(
-            ms,
-            lat,
-            lon,
-            alt_mm,
-            rel_mm,
-            round(tr.vn_m_s * 100),
-            round(tr.ve_m_s * 100),
-            round(tr.vd_m_s * 100),
-            round(math.degrees(wrap_pi(tr.yaw_rad)) % 360 * 100),
         )
 
     def _on_position_target(self, msg: Any) -> None:
@@ -923,41 +691,28 @@ class FakeAutopilot:
         pos_ok = not (msg.type_mask & _IGNORE_POS) and all(
             math.isfinite(v) for v in (msg.x, msg.y, msg.z)
         )
+        v = self.vehicle
         if self.personality == "px4":
             if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED or not pos_ok:
                 return  # not a position setpoint this fake understands: no offboard signal
-            self._last_sp_s = now
-            yaw = (
-                msg.yaw
-                if not (msg.type_mask & _IGNORE_YAW) and math.isfinite(msg.yaw)
-                else (self._target.yaw_rad if self._target else self.truth.yaw_rad)
-            )
-            self._target = Setpoint(now, msg.x, msg.y, msg.z, yaw)
-            if (
-                self._failsafe_since is not None
-                and self.mode in ("AUTO.LOITER", "AUTO.LAND")
-                and self.intended_mode == "OFFBOARD"
-            ):
-                # PX4 goes back to OFFBOARD by itself once setpoints resume (the user's
-                # intention never left it).
-                self._set_mode("OFFBOARD", by="offboard_resume")
-                log.warning("offboard_resumed_by_autopilot")
+            yaw_ok = not (msg.type_mask & _IGNORE_YAW) and math.isfinite(msg.yaw)
+            v.px4_setpoint(now, msg.x, msg.y, msg.z, msg.yaw if yaw_ok else None)
+            if self.commander.offboard_setpoint(now):
+                v.mode_entered(self.mode)
             return
         # ArduCopter: ignored outside GUIDED; frames 1, 7, 8, 9 only; bad -> stop and hold.
         if self.mode != "GUIDED":
             return
         if msg.coordinate_frame not in (1, 7, 8, 9) or not pos_ok:
-            self._target = None
-            self._hold_truth = None
+            v.stop()
             return
-        n, e, d = msg.x, msg.y, msg.z
-        if msg.coordinate_frame in (7, 9):  # offsets from the current position
-            err_n, err_e, err_d = self._estimate_error_m(now)
-            tr = self.truth
-            n, e, d = tr.north_m + err_n + n, tr.east_m + err_e + e, tr.down_m + err_d + d
-        self._face_travel = bool(msg.type_mask & _IGNORE_YAW)
-        self._target = Setpoint(now, n, e, d, msg.yaw if math.isfinite(msg.yaw) else 0.0)
-        self._takeoff_down_m = None
+        v.guided_target(
+            now,
+            (msg.x, msg.y, msg.z),
+            msg.yaw if math.isfinite(msg.yaw) else 0.0,
+            relative=msg.coordinate_frame in (7, 9),  # offsets from the current position
+            face_travel=bool(msg.type_mask & _IGNORE_YAW),
+        )
 
     def _on_command(self, msg: Any, ep: Endpoint, src: tuple[int, int]) -> None:
         cmd = msg.command
@@ -1007,75 +762,6 @@ class FakeAutopilot:
         else:
             self._ack(ep, cmd, mavlink.MAV_RESULT_UNSUPPORTED, src)
 
-    def _reposition(self, msg: Any) -> int:
-        """PX4 v1.16's MAV_CMD_DO_REPOSITION (COMMAND_INT, global frame, altitude AMSL), as its
-        commander and navigator take it: unsupported unless param2 is exactly
-        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE; then Hold (AUTO.LOITER), and -- armed only -- Hold
-        holds the point given, in the estimate's frame (a NaN altitude or yaw keeps the
-        current one)."""
-        if msg.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-            return mavlink.MAV_RESULT_UNSUPPORTED
-        if not math.isfinite(msg.param2) or int(msg.param2) != (
-            mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-        ):
-            return mavlink.MAV_RESULT_UNSUPPORTED
-        self._set_mode("AUTO.LOITER", by="command")
-        if not self.armed:
-            return mavlink.MAV_RESULT_ACCEPTED  # the navigator keeps no point while disarmed
-        tr = self.truth
-        err_n, err_e, bias = self._estimate_error_m(self.now_s)
-        north, east, down = local_ned_m(
-            self._local_origin,
-            lat_deg=msg.x / 1e7,
-            lon_deg=msg.y / 1e7,
-            alt_m=msg.z if math.isfinite(msg.z) else self._local_origin.alt_m - tr.down_m - bias,
-        )
-        yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else tr.yaw_rad
-        # The hold in the true frame, as an OFFBOARD target is (the estimate's error off).
-        self._hold_truth = replace(
-            tr, north_m=north - err_n, east_m=east - err_e, down_m=down - bias, yaw_rad=yaw
-        )
-        log.info("reposition", north_m=north, east_m=east, down_m=down, yaw_rad=yaw)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _arm(self, arm: bool, *, force: bool) -> int:
-        if not arm:
-            if self._on_ground() or force:
-                self.armed = False
-                self._takeoff_down_m = None
-                self._failsafe_since = None
-                return mavlink.MAV_RESULT_ACCEPTED
-            return mavlink.MAV_RESULT_DENIED
-        if self.armed:
-            return mavlink.MAV_RESULT_ACCEPTED
-        if self.personality == "px4":
-            if self.mode == "OFFBOARD" and self.now_s - self._last_sp_s > float(
-                self.params["COM_OF_LOSS_T"][0]
-            ):
-                return mavlink.MAV_RESULT_DENIED
-        elif self.now_s < self.config.arm_refused_for_s:
-            self.arm_refusals += 1
-            return mavlink.MAV_RESULT_FAILED  # pre-arm checks still failing
-        self.armed = True
-        self.ground_down_m = self.truth.down_m
-        self._hold_truth = None
-        log.info("armed", mode=self.mode)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _takeoff(self, altitude_param: float) -> int:
-        if not self.armed or not self._on_ground():
-            return mavlink.MAV_RESULT_DENIED
-        if self.personality == "px4":
-            alt = float(self.params["MIS_TAKEOFF_ALT"][0])
-            self._takeoff_down_m = self.ground_down_m - alt
-            self._set_mode("AUTO.TAKEOFF", by="command")
-            return mavlink.MAV_RESULT_ACCEPTED
-        if self.mode != "GUIDED" or not (math.isfinite(altitude_param) and altitude_param > 0):
-            return mavlink.MAV_RESULT_DENIED
-        self._takeoff_down_m = self.ground_down_m - altitude_param
-        self._target = None
-        return mavlink.MAV_RESULT_ACCEPTED
-
     # -- parameters ------------------------------------------------------------------------
 
     def _param_wire(self, name: str) -> tuple[float, int]:
@@ -1116,7 +802,7 @@ class FakeAutopilot:
     def _system_status(self) -> int:
         if not self.armed:
             return int(mavlink.MAV_STATE_STANDBY)
-        if self.personality == "px4" and self._failsafe_since is not None:
+        if self.personality == "px4" and self.commander.failsafe_active:
             return int(mavlink.MAV_STATE_CRITICAL)  # PX4 while a failsafe is active
         return int(mavlink.MAV_STATE_ACTIVE)
 
@@ -1142,35 +828,42 @@ class FakeAutopilot:
         )
 
     def _landed_state(self) -> int:
-        if self.armed and self._takeoff_down_m is not None:
+        v = self.vehicle
+        if self.armed and v.takeoff_down_m is not None:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if not self.armed or (self._on_ground() and self._land_detected_at is not None):
+        if not self.armed or (v.on_ground() and v.land_detected_s is not None):
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.mode in ("AUTO.LAND", "LAND"):
+        if self.mode in LANDING_MODES:
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
+    def _reported(self, tr: TruthState, now: float) -> tuple[float, float, float, TruthState]:
+        """The reported position (a fresh draw of the estimate's error) with what the
+        velocity estimate's error leaves in it (``Vehicle.estimated`` of ``tr``), and that
+        estimate."""
+        x, y, z = self.vehicle.reported_position(now)
+        est = self.vehicle.estimated(tr, armed=self.armed)
+        return x + (est.north_m - tr.north_m), y + (est.east_m - tr.east_m), z, est
+
     def _message(self, msg_id: int, now: float) -> Any:
         s = self._sender
+        v = self.vehicle
         tr = self.truth
         ms = int(now * 1000) & 0xFFFFFFFF
-        nan = now < self._nan_until
+        nan = self._faulted("nan_telemetry", now)
         if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.personality == "px4":
             # The airframe truly jitters: SIH's truth carries the jitter its estimate reports
             # (corr 1.00, 0.003 rad apart); the position stays the true one.
-            return self._ground_truth_message(self._attitude_jittered(tr))
+            return self._ground_truth_message(v.attitude_jittered(tr, armed=self.armed))
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.personality == "px4":
             o = self._local_origin
             return s.gps_global_origin_encode(
                 round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1e3), 0
             )
-        if msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY):
-            x, y, z = self._reported_position(tr, now)
-        if msg_id in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ODOMETRY):
-            tr = self._attitude_jittered(tr)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             if nan:
                 return s.attitude_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
+            tr = v.attitude_jittered(tr, armed=self.armed)
             return s.attitude_encode(
                 ms,
                 tr.roll_rad,
@@ -1181,22 +874,15 @@ class FakeAutopilot:
                 tr.yaw_rate_rad_s,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            x, y, z, est = self._reported(tr, now)
             if nan:
                 return s.local_position_ned_encode(ms, math.nan, math.nan, math.nan, 0, 0, 0)
-            est = self._estimated(tr)
-            x += est.north_m - tr.north_m
-            y += est.east_m - tr.east_m
             return s.local_position_ned_encode(ms, x, y, z, est.vn_m_s, est.ve_m_s, est.vd_m_s)
         if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-            q = list(
-                quaternion_wxyz_from_euler(
-                    roll_rad=tr.roll_rad, pitch_rad=tr.pitch_rad, yaw_rad=tr.yaw_rad
-                )
-            )
+            tr = v.attitude_jittered(tr, armed=self.armed)
+            x, y, z, est = self._reported(tr, now)
+            q = _quaternion(tr)
             # PX4 reports the velocity in the body (FRD) frame: rotate NED by yaw (small tilt).
-            est = self._estimated(tr)
-            x += est.north_m - tr.north_m
-            y += est.east_m - tr.east_m
             c, sn = math.cos(tr.yaw_rad), math.sin(tr.yaw_rad)
             vx, vy = c * est.vn_m_s + sn * est.ve_m_s, -sn * est.vn_m_s + c * est.ve_m_s
             cov = [math.nan] + [0.0] * 20
@@ -1235,7 +921,7 @@ class FakeAutopilot:
             return s.current_mode_encode(
                 _PX4_STANDARD_MODES.get(self.mode, mavlink.MAV_STANDARD_MODE_NON_STANDARD),
                 px4_custom_mode(self.mode),
-                px4_custom_mode(self.intended_mode),
+                px4_custom_mode(self.commander.intended_mode),
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
@@ -1250,15 +936,49 @@ class FakeAutopilot:
             )
         return None
 
-    def _reported_position(self, tr: TruthState, now: float) -> tuple[float, float, float]:
-        """The position LOCAL_POSITION_NED / ODOMETRY report: the truth plus the estimate's
-        error and, when configured, a fresh draw of its white noise."""
-        err_n, err_e, err_d = self._estimate_error_m(now)
-        sd = self.config.estimate_noise_m
-        if sd > 0.0:
-            g = self._estimate_rng.gauss
-            err_n, err_e, err_d = err_n + g(0.0, sd), err_e + g(0.0, sd), err_d + g(0.0, sd)
-        return tr.north_m + err_n, tr.east_m + err_e, tr.down_m + err_d
+    def _global_position(self, ms: int) -> Any:
+        """GLOBAL_POSITION_INT: PX4's from its estimate at the local frame's origin; 0, 0
+        until ArduPilot has an origin (as ArduCopter SITL)."""
+        tr = self.truth
+        ground = self.vehicle.ground_down_m
+        hdg = round(math.degrees(wrap_pi(tr.yaw_rad)) % 360.0 * 100)
+        if self.personality == "px4":
+            x, y, z, est = self._reported(tr, self.now_s)
+            lat_deg, lon_deg, alt_m = global_from_local(
+                self._local_origin, north_m=x, east_m=y, down_m=z
+            )
+            return self._sender.global_position_int_encode(
+                ms,
+                round(lat_deg * 1e7),
+                round(lon_deg * 1e7),
+                round(alt_m * 1000.0),
+                round(-(z - ground) * 1000.0),
+                round(est.vn_m_s * 100),
+                round(est.ve_m_s * 100),
+                round(est.vd_m_s * 100),
+                hdg,
+            )
+        lat = lon = 0
+        alt_mm = 0
+        if self.origin is not None:
+            lat0, lon0, alt0 = self.origin
+            lat_deg = lat0 + math.degrees(tr.north_m / 6_378_137.0)
+            lon_deg = lon0 + math.degrees(
+                tr.east_m / (6_378_137.0 * max(math.cos(math.radians(lat0)), 1e-6))
+            )
+            lat, lon = round(lat_deg * 1e7), round(lon_deg * 1e7)
+            alt_mm = round((alt0 - tr.down_m) * 1000.0)
+        return self._sender.global_position_int_encode(
+            ms,
+            lat,
+            lon,
+            alt_mm,
+            round(-(tr.down_m - ground) * 1000.0),
+            round(tr.vn_m_s * 100),
+            round(tr.ve_m_s * 100),
+            round(tr.vd_m_s * 100),
+            hdg,
+        )
 
     def _ground_truth_message(self, tr: TruthState) -> Any:
         """HIL_STATE_QUATERNION from the true state, with PX4's scalings and its empty
@@ -1266,18 +986,13 @@ class FakeAutopilot:
         lat, lon, alt = global_from_local(
             self._local_origin, north_m=tr.north_m, east_m=tr.east_m, down_m=tr.down_m
         )
-        q = list(
-            quaternion_wxyz_from_euler(
-                roll_rad=tr.roll_rad, pitch_rad=tr.pitch_rad, yaw_rad=tr.yaw_rad
-            )
-        )
 
         def cm_s(v: float) -> int:
             return max(-32768, min(32767, round(v * 100.0)))
 
         return self._sender.hil_state_quaternion_encode(
             0,
-            q,
+            _quaternion(tr),
             tr.roll_rate_rad_s,
             tr.pitch_rate_rad_s,
             tr.yaw_rate_rad_s,
@@ -1311,67 +1026,64 @@ class FakeAutopilot:
             # PX4 sends the origin once it has one, and again only when it moves.
             self._origin_sent = True
             self._broadcast(self._message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, now))
-        stalled = now < self._stall_until
-        truth_stalled = now < self._truth_stall_until
+        stalled = self._faulted("telemetry_stall", now)
+        truth_stalled = self._faulted("ground_truth_stall", now)
         for msg_id, interval in list(self._intervals.items()):
             if stalled and msg_id in _TELEMETRY_IDS:
                 continue
             if truth_stalled and msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 continue
             if now >= self._next_send.get(msg_id, 0.0):
-                if msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
-                    if not self._status_fresh:
-                        continue  # PX4 sends it on a fresh vehicle_status only
-                    self._status_fresh = False
+                if (
+                    msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE
+                    and not self.commander.take_status()
+                ):
+                    continue  # PX4 sends it on a fresh vehicle_status only
                 self._next_send[msg_id] = now + interval
                 msg = self._message(msg_id, now)
                 if msg is not None:
                     self._broadcast(msg)
 
-    def _estimated(self, tr: TruthState) -> TruthState:
-        """Position and velocity as the estimate has them in the air (``NoiseSample.estimated``:
-        the velocity estimate's error and what it leaves in the position)."""
-        if self._noise is None or not self.armed or self._on_ground():
-            return tr
-        return self._noise_now.estimated(tr)
 
-    def _attitude_jittered(self, tr: TruthState) -> TruthState:
-        """``tr`` with the airframe's hover jitter in the air, as ATTITUDE / ODOMETRY report it
-        and HIL_STATE_QUATERNION carries it."""
-        if self._noise is None or not self.armed or self._on_ground():
-            return tr
-        return self._noise_now.on_attitude(tr)
-
-    # -- observation helpers (tests) -------------------------------------------------------
-
-    def reported_pose(self) -> tuple[float, float, float, float]:
-        """(north_m, east_m, down_m, yaw_rad) as LOCAL_POSITION_NED / ATTITUDE report them
-        (without the white noise of ``estimate_noise_m``, and the attitude jitter)."""
-        tr = self.truth
-        err_n, err_e, err_d = self._estimate_error_m(self.now_s)
-        return tr.north_m + err_n, tr.east_m + err_e, tr.down_m + err_d, wrap_pi(tr.yaw_rad)
+def _quaternion(tr: TruthState) -> list[float]:
+    """``tr``'s attitude as MAVLink's (w, x, y, z)."""
+    return list(
+        quaternion_wxyz_from_euler(roll_rad=tr.roll_rad, pitch_rad=tr.pitch_rad, yaw_rad=tr.yaw_rad)
+    )
 
 
-def _at_rest(tr: TruthState, now: float, **kw: float) -> TruthState:
-    """``tr`` standing still, level, its controller state reset (PX4 resets its integrators
-    on the ground)."""
-    return replace(
-        tr,
-        time_s=now,
-        vn_m_s=0.0,
-        ve_m_s=0.0,
-        vd_m_s=0.0,
-        yaw_rate_rad_s=0.0,
-        roll_rad=0.0,
-        pitch_rad=0.0,
-        roll_rate_rad_s=0.0,
-        pitch_rate_rad_s=0.0,
-        vel_int_n_m_s2=0.0,
-        vel_int_e_m_s2=0.0,
-        vel_int_d_m_s2=0.0,
-        accel_d_m_s2=0.0,
-        yaw_acc_rad_s2=0.0,
-        **kw,
+def _received_pose(msg: Any, now_s: float) -> ReceivedPose:
+    """An ODOMETRY or VISION_POSITION_ESTIMATE as the fake keeps it."""
+    if msg.get_type() == "VISION_POSITION_ESTIMATE":
+        return ReceivedPose(
+            now_s,
+            "VISION_POSITION_ESTIMATE",
+            int(msg.usec),
+            msg.x,
+            msg.y,
+            msg.z,
+            msg.roll,
+            msg.pitch,
+            msg.yaw,
+            covariance0=float(msg.covariance[0]),
+        )
+    w, x, y, z = (float(v) for v in msg.q)
+    return ReceivedPose(
+        now_s,
+        "ODOMETRY",
+        int(msg.time_usec),
+        msg.x,
+        msg.y,
+        msg.z,
+        math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+        math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+        math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+        (w, x, y, z),
+        int(msg.frame_id),
+        int(msg.child_frame_id),
+        int(msg.estimator_type),
+        (float(msg.vx), float(msg.vy), float(msg.vz)),
+        float(msg.pose_covariance[0]),
     )
 
 

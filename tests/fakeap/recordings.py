@@ -209,7 +209,7 @@ def replay(sent: Sent, *, seed: int = 0, **config: Any) -> Flight:
         fake.send(msg)
     fake.advance_to(t_end)
     flight = flight_from(fake.received)
-    flight.mode_history = list(fake.ap.mode_history)
+    flight.mode_history = list(fake.ap.commander.mode_history)
     return flight
 
 

@@ -146,11 +146,11 @@ def test_a_land_failsafe_keeps_the_intention_and_is_critical_until_disarmed() ->
     assert ap.mode == "OFFBOARD"
     fake.advance_to(5.0 + 1.07 + 1.0 + 0.1)
     assert ap.mode == "AUTO.LAND"
-    assert ap.intended_mode == "OFFBOARD"
-    assert ap.failsafe_active
+    assert ap.commander.intended_mode == "OFFBOARD"
+    assert ap.commander.failsafe_active
     fake.advance_to(20.0)
     assert not ap.armed
-    assert not ap.failsafe_active
+    assert not ap.commander.failsafe_active
     assert modes_seen(fake, 6.0)[-1] == (px4_custom_mode("AUTO.LAND"), px4_custom_mode("OFFBOARD"))
     statuses = [m.system_status for t, m in fake.of_type("HEARTBEAT") if t > 6.2]
     assert statuses[0] == mavlink.MAV_STATE_CRITICAL

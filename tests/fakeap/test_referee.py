@@ -46,8 +46,8 @@ def _statustexts(fake: LockstepFake) -> list[str]:
 def test_flying_into_the_wall_is_judged_a_collision_once() -> None:
     fake = LockstepFake(FakeAutopilotConfig(judge_world="l-shape", **CLEAN))
     _fly_east(fake, 1.4, 14.0)
-    assert fake.ap.collisions == 1
-    assert fake.ap.min_distance_m < 0.499
+    assert fake.ap.referee.collisions == 1
+    assert fake.ap.referee.min_distance_m < 0.499
     texts = _statustexts(fake)
     assert len(texts) == 1
     assert texts[0].startswith("collision: ")
@@ -56,14 +56,14 @@ def test_flying_into_the_wall_is_judged_a_collision_once() -> None:
 def test_a_flight_inside_the_corridor_is_no_collision() -> None:
     fake = LockstepFake(FakeAutopilotConfig(judge_world="l-shape", **CLEAN))
     _fly_east(fake, 0.5, 14.0)
-    assert fake.ap.collisions == 0
+    assert fake.ap.referee.collisions == 0
     # Judged from the moment the climb cleared the floor by the collision radius.
-    assert 0.499 <= fake.ap.min_distance_m < 0.6
+    assert 0.499 <= fake.ap.referee.min_distance_m < 0.6
     assert _statustexts(fake) == []
 
 
 def test_without_a_world_nothing_is_judged() -> None:
     fake = LockstepFake(FakeAutopilotConfig(**CLEAN))
     _fly_east(fake, 1.4, 14.0)
-    assert fake.ap.collisions == 0
-    assert math.isinf(fake.ap.min_distance_m)
+    assert fake.ap.referee.collisions == 0
+    assert math.isinf(fake.ap.referee.min_distance_m)

@@ -45,7 +45,7 @@ def _reposition(fake: LockstepFake, north: float, east: float, up: float, *, fla
 def test_reposition_flies_to_the_point_and_holds_there() -> None:
     fake = LockstepFake(FakeAutopilotConfig(**CLEAN))
     _airborne(fake)
-    ground_up = -fake.ap.ground_down_m
+    ground_up = -fake.ap.vehicle.ground_down_m
     flag = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
     assert _reposition(fake, 1.0, -0.6, ground_up + 1.5, flags=flag) == mavlink.MAV_RESULT_ACCEPTED
     fake.advance_to(fake.now_s + 10.0)

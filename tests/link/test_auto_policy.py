@@ -35,7 +35,7 @@ async def test_auto_policy_takes_off_and_engages(personality: str) -> None:
                 assert o is not None
                 assert o.down_m > -0.5  # engaged on the ground (auto policy only)
                 if personality == "ardupilot":
-                    assert ap.arm_refusals >= 1  # pre-arm checks failed first: it retried
+                    assert ap.commander.arm_refusals >= 1  # pre-arm checks failed first: it retried
             finally:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)

@@ -86,7 +86,7 @@ def test_start_pose_is_seeded_and_scattered() -> None:
 def test_fault_console_commands() -> None:
     ap = FakeAutopilot()  # not started: the fault methods only set state
     apply_fault(ap, "reject OFFBOARD 2")
-    assert ap._reject_modes["OFFBOARD"] == 2
+    assert ap.commander.reject_modes["OFFBOARD"] == 2
     apply_fault(ap, "mode AUTO.LOITER")
     assert ap.mode == "AUTO.LOITER"
     with pytest.raises(ValueError, match="unknown fault"):

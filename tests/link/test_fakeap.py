@@ -106,7 +106,7 @@ async def test_px4_offboard_loss_hold_then_land(px4_rig: Rig) -> None:
         op.send(hold_target(op, px4_rig))
         t_last = ap.now_s
         await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.0, "hold failsafe")
-        t_fs = ap.mode_history[-1][0]
+        t_fs = ap.commander.mode_history[-1][0]
         assert 1.0 <= t_fs - t_last < 1.3  # COM_OF_LOSS_T = 1.0 (PX4: ~1.07 s)
         await wait_until(lambda: ap.mode == "AUTO.LAND", 1.5, "land after COM_FAIL_ACT_T")
         # Setpoints resume: PX4 returns to OFFBOARD by itself.
@@ -262,7 +262,7 @@ async def test_ardupilot_streams_only_when_asked_and_ignores_targets_outside_gui
             )
         )
         await asyncio.sleep(0.2)
-        assert ap._target is None
+        assert ap.vehicle.target is None
         assert not [
             a for a in op.acks if a[0] == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
         ]

@@ -53,7 +53,9 @@ async def test_link_drop_and_reconnect_holds_until_fresh_engage() -> None:
             assert f.st.machine.state == "faulted"
             # The fake's offboard-loss failsafe fires ~COM_OF_LOSS_T after the drop ...
             await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.5, "offboard-loss failsafe")
-            t_fs = next(t for t, m in ap.mode_history if m == "AUTO.LOITER" and t >= t_drop)
+            t_fs = next(
+                t for t, m in ap.commander.mode_history if m == "AUTO.LOITER" and t >= t_drop
+            )
             assert 0.9 < t_fs - t_drop < 1.5
             # ... and when our stream reaches it again it re-enters OFFBOARD by itself.
             await wait_until(lambda: ap.mode == "OFFBOARD", 3.0, "PX4 back in OFFBOARD")
