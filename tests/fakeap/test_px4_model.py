@@ -112,6 +112,42 @@ def modes_seen(fake: LockstepFake, since: float) -> list[tuple[int, int]]:
     ]
 
 
+def test_px4_offboard_rules_as_acknowledged() -> None:
+    """The commander's OFFBOARD rules (test_commander.py) as the MAVLink answers carry them."""
+    fake = LockstepFake()
+    c = fake.companion
+
+    def command(t: float, cmd: int, *params: float) -> list[int]:
+        n = len(fake.of_type("COMMAND_ACK"))
+        fake.send(c.command_long_encode(1, 1, cmd, 0, *params, *[0.0] * (7 - len(params))))
+        fake.advance_to(t)
+        return [m.result for _, m in fake.of_type("COMMAND_ACK")[n:] if m.command == cmd]
+
+    def hold(t: float) -> None:
+        n, e, d, yaw = fake.ap.reported_pose()
+        fake.send(c.set_position_target_local_ned_encode(0, 1, 1, 1, 0x9F8, n, e, d, 0, 0, 0,
+                                                         0, 0, 0, yaw, 0))  # fmt: skip
+        fake.advance_to(t)
+
+    set_mode, arm = mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    ok, denied = [mavlink.MAV_RESULT_ACCEPTED], [mavlink.MAV_RESULT_DENIED]
+    # Disarmed: OFFBOARD accepted with no setpoints, and acknowledged twice ...
+    assert command(0.2, set_mode, 1, 6, 0) == ok * 2
+    # ... but arming in OFFBOARD is refused until setpoints flow.
+    assert command(0.25, arm, 1) == denied
+    for k in range(5):
+        hold(0.3 + 0.05 * k)
+    assert command(0.6, arm, 1) == ok
+    # Armed in POSCTL: switching to OFFBOARD needs recent setpoints.
+    assert command(0.65, set_mode, 1, 3, 0) == ok * 2
+    fake.advance_to(1.9)
+    assert command(1.95, set_mode, 1, 6, 0) == denied * 2
+    # Setpoints count as offboard signal even outside OFFBOARD.
+    hold(2.0)
+    assert fake.ap.mode == "POSCTL"
+    assert command(2.05, set_mode, 1, 6, 0) == ok * 2
+
+
 def test_current_mode_interval_default_off_and_as_asked() -> None:
     fake = LockstepFake()
     c, cm = fake.companion, mavlink.MAVLINK_MSG_ID_CURRENT_MODE

@@ -66,55 +66,6 @@ async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -
         assert hb.custom_mode == 196608  # POSCTL
 
 
-async def test_px4_offboard_rules(px4_rig: Rig) -> None:
-    ap = px4_rig.ap
-    async with px4_rig.operator() as op:
-        # Disarmed: OFFBOARD accepted with no setpoints, and acknowledged twice.
-        n = len(op.acks)
-        assert await op.set_mode("OFFBOARD") == ACCEPTED
-        await asyncio.sleep(0.2)
-        assert [a for a in op.acks[n:] if a[0] == mavlink.MAV_CMD_DO_SET_MODE] == [
-            (mavlink.MAV_CMD_DO_SET_MODE, ACCEPTED)
-        ] * 2
-        # ... but arming in OFFBOARD is refused until setpoints flow.
-        assert await op.arm() == DENIED
-        for _ in range(5):
-            op.send(hold_target(op, px4_rig))
-            await asyncio.sleep(0.05)
-        assert await op.arm() == ACCEPTED
-        # Armed in POSCTL: switching to OFFBOARD needs recent setpoints.
-        assert await op.set_mode("POSCTL") == ACCEPTED
-        await asyncio.sleep(1.2)
-        assert await op.set_mode("OFFBOARD") == DENIED
-        # Setpoints count as offboard signal even outside OFFBOARD.
-        for _ in range(3):
-            op.send(hold_target(op, px4_rig))
-            await asyncio.sleep(0.05)
-        assert ap.mode == "POSCTL"
-        assert await op.set_mode("OFFBOARD") == ACCEPTED
-
-
-async def test_px4_offboard_loss_hold_then_land(px4_rig: Rig) -> None:
-    ap = px4_rig.ap
-    ap.params["COM_FAIL_ACT_T"] = (0.5, mavlink.MAV_PARAM_TYPE_REAL32)
-    async with px4_rig.operator() as op:
-        for _ in range(4):
-            op.send(hold_target(op, px4_rig))
-            await asyncio.sleep(0.05)
-        assert await op.set_mode("OFFBOARD") == ACCEPTED
-        assert await op.arm() == ACCEPTED
-        op.send(hold_target(op, px4_rig))
-        t_last = ap.now_s
-        await wait_until(lambda: ap.mode == "AUTO.LOITER", 2.0, "hold failsafe")
-        t_fs = ap.commander.mode_history[-1][0]
-        assert 1.0 <= t_fs - t_last < 1.3  # COM_OF_LOSS_T = 1.0 (PX4: ~1.07 s)
-        await wait_until(lambda: ap.mode == "AUTO.LAND", 1.5, "land after COM_FAIL_ACT_T")
-        # Setpoints resume: PX4 returns to OFFBOARD by itself.
-        op.send(hold_target(op, px4_rig))
-        await asyncio.sleep(0.05)
-        assert ap.mode == "OFFBOARD"
-
-
 class Px4Operator(Operator):
     """An operator whose parser knows CURRENT_MODE (436: the "all" dialect)."""
 
