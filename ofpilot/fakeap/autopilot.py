@@ -939,28 +939,16 @@ class FakeAutopilot:
     def _global_position(self, ms: int) -> Any:
         """GLOBAL_POSITION_INT: PX4's from its estimate at the local frame's origin; 0, 0
         until ArduPilot has an origin (as ArduCopter SITL)."""
-        tr = self.truth
-        ground = self.vehicle.ground_down_m
-        hdg = round(math.degrees(wrap_pi(tr.yaw_rad)) % 360.0 * 100)
+        tr = vel = self.truth
+        down = tr.down_m
+        lat = lon = alt_mm = 0
         if self.personality == "px4":
-            x, y, z, est = self._reported(tr, self.now_s)
+            x, y, down, vel = self._reported(tr, self.now_s)
             lat_deg, lon_deg, alt_m = global_from_local(
-                self._local_origin, north_m=x, east_m=y, down_m=z
+                self._local_origin, north_m=x, east_m=y, down_m=down
             )
-            return self._sender.global_position_int_encode(
-                ms,
-                round(lat_deg * 1e7),
-                round(lon_deg * 1e7),
-                round(alt_m * 1000.0),
-                round(-(z - ground) * 1000.0),
-                round(est.vn_m_s * 100),
-                round(est.ve_m_s * 100),
-                round(est.vd_m_s * 100),
-                hdg,
-            )
-        lat = lon = 0
-        alt_mm = 0
-        if self.origin is not None:
+            lat, lon, alt_mm = round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0)
+        elif self.origin is not None:
             lat0, lon0, alt0 = self.origin
             lat_deg = lat0 + math.degrees(tr.north_m / 6_378_137.0)
             lon_deg = lon0 + math.degrees(
@@ -973,11 +961,11 @@ class FakeAutopilot:
             lat,
             lon,
             alt_mm,
-            round(-(tr.down_m - ground) * 1000.0),
-            round(tr.vn_m_s * 100),
-            round(tr.ve_m_s * 100),
-            round(tr.vd_m_s * 100),
-            hdg,
+            round(-(down - self.vehicle.ground_down_m) * 1000.0),
+            round(vel.vn_m_s * 100),
+            round(vel.ve_m_s * 100),
+            round(vel.vd_m_s * 100),
+            round(math.degrees(wrap_pi(tr.yaw_rad)) % 360.0 * 100),
         )
 
     def _ground_truth_message(self, tr: TruthState) -> Any:
