@@ -101,6 +101,9 @@ PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MPC_XY_VEL_MAX": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_TKO_SPEED": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
+    "NAV_RCL_ACT": (2, mavlink.MAV_PARAM_TYPE_INT32),
+    "NAV_DLL_ACT": (0, mavlink.MAV_PARAM_TYPE_INT32),
+    "COM_RCL_EXCEPT": (0, mavlink.MAV_PARAM_TYPE_INT32),
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10040, mavlink.MAV_PARAM_TYPE_INT32),
 }

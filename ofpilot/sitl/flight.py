@@ -72,6 +72,15 @@ EV_PARAMS: dict[str, float] = {
 """PX4 parameters of a flight on external vision (README "Motion-capture pose")."""
 
 
+PX4_RIG_PARAMS: tuple[tuple[str, int], ...] = (
+    ("COM_OBL_RC_ACT", 5),  # offboard loss: Hold
+    ("NAV_RCL_ACT", 0),  # no RC in SITL: no RC-loss failsafe
+    ("NAV_DLL_ACT", 0),
+    ("COM_RCL_EXCEPT", 4),
+)
+"""The integer parameters the rig sets on PX4 before its takeoff (and MIS_TAKEOFF_ALT)."""
+
+
 def _f32(v: float) -> float:
     return float(np.float32(v))
 
@@ -331,14 +340,9 @@ class Flight:
 
     def take_off(self, gcs: GroundStation, altitude_m: float) -> None:
         if gcs.kind == "px4":
-            for name, value, integer in (
-                ("COM_OBL_RC_ACT", 5, True),  # offboard loss: Hold
-                ("NAV_RCL_ACT", 0, True),  # no RC in SITL: no RC-loss failsafe
-                ("NAV_DLL_ACT", 0, True),
-                ("COM_RCL_EXCEPT", 4, True),
-                ("MIS_TAKEOFF_ALT", altitude_m, False),
-            ):
-                gcs.set_param(name, value, integer=integer)
+            for name, value in PX4_RIG_PARAMS:
+                gcs.set_param(name, value, integer=True)
+            gcs.set_param("MIS_TAKEOFF_ALT", altitude_m, integer=False)
             gcs.wait("a local position", lambda: math.isfinite(gcs.pose.down_m), 60.0)
             if self.spec.pose == "truth":
                 # Without GPS PX4 arms in Takeoff mode (POSCTL needs RC), once the poses

@@ -437,3 +437,13 @@ def test_a_vehicle_that_never_clears_the_boundary_is_not_flown(
     monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: None)
     with pytest.raises(GroundStationError, match="clear of the walls"):
         flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+
+
+def test_the_fake_knows_every_parameter_the_rig_sets_on_px4() -> None:
+    """PX4 answers a PARAM_SET of a parameter it has at once; one the fake did not know went
+    unanswered, and the ground station waited out its three retries (1.5 s) for each."""
+    from ofpilot.fakeap.autopilot import PX4_DEFAULT_PARAMS
+    from ofpilot.sitl.flight import PX4_RIG_PARAMS
+
+    names = [name for name, _ in PX4_RIG_PARAMS] + ["MIS_TAKEOFF_ALT"]
+    assert [n for n in names if n not in PX4_DEFAULT_PARAMS] == []
