@@ -277,15 +277,19 @@ def reproject_command(
     so the heading and height cannot drift.
 
     ``lookahead_s`` None (or 0): the guidance period the command was decided for
-    (``terms["period_s"]``); ``cruise_speed_m_s`` None: the command's own lead -- the
-    horizontal distance from ``written_at`` (the pose when the command was written) to its
-    point -- over that period. Without the numbers it needs, or on any non-finite input, the
-    command's setpoint unchanged.
+    (``terms["period_s"]``); ``cruise_speed_m_s`` None: the speed the tick decided
+    (``terms["speed_cmd_m_s"]``), as the simulator re-projects; for a command without it, its
+    own lead -- the horizontal distance from ``written_at`` (the pose when the command was
+    written) to its point -- over that period (which counts the tick's centring step as
+    speed). Without the numbers it needs, or on any non-finite input, the command's setpoint
+    unchanged.
     """
     local = command.setpoint
     period = command.terms.get("period_s", math.nan)
     lookahead = lookahead_s or period
     cruise = cruise_speed_m_s
+    if cruise is None and math.isfinite(command.terms.get("speed_cmd_m_s", math.nan)):
+        cruise = command.terms["speed_cmd_m_s"]
     if cruise is None:
         if written_at is None or not (math.isfinite(period) and period > 0.0):
             return local

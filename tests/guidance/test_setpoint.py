@@ -146,6 +146,19 @@ def test_reprojection_takes_the_lookahead_and_cruise_from_the_command() -> None:
     assert set_.north_m == pytest.approx(now.north_m + 1.5)
 
 
+def test_reprojection_flies_the_ticks_decided_speed_as_the_simulator_does() -> None:
+    """A tick's setpoint also carries its sideways centring step: its distance over the period
+    is not the decided speed. The daemon re-projects at ``speed_cmd_m_s``, as ``sim`` does."""
+    terms = {"period_s": 1.0, "speed_cmd_m_s": 0.9}
+    c = Command(1.0, 0.0, 0.0, Setpoint(1.0, 0.9, 0.4, -1.5, 0.0), terms=terms)  # 0.4 m step
+    now = state(1.2, north=0.2)
+    kw = {"written_at": state(1.0), "t_s": 1.2, "sideslip_rad": None, "lookahead_s": None}
+    sp = reproject_command(c, now, cruise_speed_m_s=None, **kw)
+    ref = project_setpoint(c, now, t_s=1.2, lookahead_s=1.0, cruise_speed_m_s=0.9)
+    assert (sp.north_m, sp.east_m) == pytest.approx((ref.north_m, ref.east_m))
+    assert sp.north_m == pytest.approx(now.north_m + 0.9)
+
+
 @pytest.mark.parametrize(
     "missing", ["period", "pose_at_write", "pose_now", "non_finite_pose"], ids=str
 )
@@ -153,6 +166,10 @@ def test_reprojection_without_what_it_needs_sends_the_command_unchanged(missing:
     c = a_command(0.0)
     if missing == "period":
         c = dataclasses.replace(c, terms={})
+    if missing == "pose_at_write":  # needed only by a command without its decided speed
+        c = dataclasses.replace(
+            c, terms={k: v for k, v in c.terms.items() if k != "speed_cmd_m_s"}
+        )
     now = state(1.2, north=0.3)
     if missing == "non_finite_pose":
         now = dataclasses.replace(now, east_m=math.nan)
