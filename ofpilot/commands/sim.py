@@ -11,7 +11,7 @@ from typing import Any
 
 from ofpilot.errors import ConfigError
 from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config, nest_dotted
-from ofpilot.sim.world import WorldError, builtin_world_names, load_world, world_problems
+from ofpilot.sim.world import WorldError, expand_world_names, load_world, world_problems
 
 PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
 """What ``sim table`` flies by default: the paper's four maps, so that tables stay comparable."""
@@ -174,16 +174,7 @@ def register(sub: Any) -> None:
 def resolve_worlds(names: list[str]) -> list[str]:
     """``--worlds`` as flown: ``all`` becomes every built-in world (the paper's four first,
     then the rest by name); duplicates are dropped, the order kept."""
-    out: list[str] = []
-    for name in names:
-        if name == "all":
-            builtins = builtin_world_names()
-            expanded = [w for w in PAPER_WORLDS if w in builtins]
-            expanded += [w for w in builtins if w not in PAPER_WORLDS]
-        else:
-            expanded = [name]
-        out += [w for w in expanded if w not in out]
-    return out
+    return expand_world_names(names, first=PAPER_WORLDS)
 
 
 def worlds_cmd(args: argparse.Namespace) -> int:

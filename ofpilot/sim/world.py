@@ -673,6 +673,21 @@ def builtin_world_names() -> list[str]:
     return sorted(p.name[: -len(".toml")] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
+def expand_world_names(names: Sequence[str], *, first: Sequence[str] = ()) -> list[str]:
+    """World names as flown: ``all`` becomes every built-in world, those in ``first`` first
+    (in that order), then the rest by name; duplicates are dropped, the order kept."""
+    out: list[str] = []
+    for name in names:
+        if name == "all":
+            builtins = builtin_world_names()
+            expanded = [w for w in first if w in builtins]
+            expanded += [w for w in builtins if w not in first]
+        else:
+            expanded = [name]
+        out += [w for w in expanded if w not in out]
+    return out
+
+
 def load_world(name_or_path: str | Path) -> World:
     """A built-in world by name (``l-shape``) or a world file by path."""
     s = str(name_or_path)

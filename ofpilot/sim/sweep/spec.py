@@ -41,7 +41,7 @@ import hashlib
 import itertools
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -304,21 +304,29 @@ def _from_unit(spec: list[Any] | RangeSpec, u: float) -> Any:
 def read_sweep_file(path: Path | str) -> SweepFile:
     """Read and check a sweep file's shape; ``ConfigError`` names the file and every bad key."""
     p = Path(path)
-    data: dict[str, Any] = read_toml(p)
+    return parse_sweep(read_toml(p), origin=str(p))
+
+
+def parse_sweep(data: dict[str, Any], *, origin: str) -> SweepFile:
+    """A sweep file's tables (as ``tomllib`` reads them) checked for shape; ``ConfigError``
+    lines start with ``origin``."""
+    data = dict(data)
     if isinstance(data.get("parameters"), Mapping):
         data["parameters"] = _flatten_parameters(data["parameters"])
     if isinstance(data.get("base"), Mapping):
         data["base"] = _flatten(data["base"])
     protocol = data.get("protocol")
-    if isinstance(protocol, dict) and isinstance(protocol.get("conditions"), Mapping):
-        protocol["conditions"] = {
-            name: _flatten(c) if isinstance(c, Mapping) else c
-            for name, c in protocol["conditions"].items()
-        }
+    if isinstance(protocol, Mapping):
+        protocol = data["protocol"] = dict(protocol)
+        if isinstance(protocol.get("conditions"), Mapping):
+            protocol["conditions"] = {
+                name: _flatten(c) if isinstance(c, Mapping) else c
+                for name, c in protocol["conditions"].items()
+            }
     try:
         return SweepFile.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(format_validation_error(e, origin=str(p))) from None
+        raise ConfigError(format_validation_error(e, origin=origin)) from None
 
 
 def load_sweep(path: Path | str) -> Sweep:
@@ -326,17 +334,19 @@ def load_sweep(path: Path | str) -> Sweep:
     setting and condition must name a setting of the simulator configuration and every point's
     configuration must be valid, and every world must load. ``ConfigError`` otherwise, its
     lines naming the file, the table and the field."""
+    p = Path(path)
+    return resolve_sweep(read_sweep_file(p), path=p)
+
+
+def resolve_sweep(spec: SweepFile, *, path: Path, points: Sequence[Point] | None = None) -> Sweep:
+    """A sweep file already read (``path`` is where it lives: a relative ``sweep.config`` is
+    found from there and error lines start with it) resolved as ``load_sweep`` resolves it;
+    ``points`` flies those points instead of the file's (``expand_points``), each a set of
+    settings by dotted path, point ``i`` at index ``i``."""
     from ofpilot.sim.world import WorldError, load_world
 
-    p = Path(path)
-    spec = read_sweep_file(p)
-    config_file = None
-    if spec.sweep.config is not None:
-        config_file = Path(spec.sweep.config)
-        if not config_file.is_absolute():
-            config_file = p.parent / config_file
-    base = load_sim_config(preset=spec.sweep.preset, path=config_file)
-    base = base.with_overrides(nest_dotted(spec.base, origin=f"{p} [base]"), origin=f"{p} [base]")
+    p = path
+    base = base_config(spec, path=p)
 
     # Each parameter and condition on its own first, so that a misspelt name is one line.
     problems: list[str] = []
@@ -354,7 +364,9 @@ def load_sweep(path: Path | str) -> Sweep:
         except WorldError as e:
             raise ConfigError(f"{p} [protocol] worlds: {e}") from None
 
-    points = expand_points(spec)
+    points = list(expand_points(spec) if points is None else points)
+    if [pt.index for pt in points] != list(range(len(points))):
+        raise ValueError("points: point i must have index i")
     point_configs: list[SimConfig] = []
     configs: dict[str, SimConfig] = {}
     flights: list[Flight] = []
@@ -383,6 +395,19 @@ def load_sweep(path: Path | str) -> Sweep:
         flights=tuple(flights),
         configs=configs,
     )
+
+
+def base_config(spec: SweepFile, *, path: Path) -> SimConfig:
+    """The configuration every point of ``spec`` starts from: the shipped defaults, then
+    ``sweep.preset`` and ``sweep.config`` (relative to ``path``'s directory), then ``[base]``."""
+    config_file = None
+    if spec.sweep.config is not None:
+        config_file = Path(spec.sweep.config)
+        if not config_file.is_absolute():
+            config_file = path.parent / config_file
+    base = load_sim_config(preset=spec.sweep.preset, path=config_file)
+    origin = f"{path} [base]"
+    return base.with_overrides(nest_dotted(spec.base, origin=origin), origin=origin)
 
 
 def _problems(base: SimConfig, settings: Mapping[str, Any], *, origin: str) -> list[str]:
