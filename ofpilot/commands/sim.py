@@ -7,11 +7,14 @@ import json
 import sys
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ofpilot.errors import ConfigError
 from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config, nest_dotted
 from ofpilot.sim.world import WorldError, expand_world_names, load_world, world_problems
+
+if TYPE_CHECKING:
+    from ofpilot.sim.sweep import Sweep, SweepRun
 
 PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
 """What ``sim table`` flies by default: the paper's four maps, so that tables stay comparable."""
@@ -154,6 +157,67 @@ def register(sub: Any) -> None:
     )
     sw.add_argument("--json", action="store_true", help="print the ranked points as JSON")
     sw.set_defaults(func=sweep_cmd)
+
+    m = s.add_parser(
+        "matrix",
+        help="the robustness matrix: success per condition (speed, field of view, mount "
+        "pitch, gyro and image noise) on the world library",
+        description="Fly a matrix file (default: the shipped robustness matrix, "
+        "ofpilot/sim/sweep/robustness.toml): cruise speed, field of view, mount pitch, gyro "
+        "noise and image noise, each axis varied alone around the shipped defaults (--full: "
+        "every combination), each cell flown on the file's worlds x seeds through the sweep "
+        "engine. Prints success per cell per world group and overall with the status counts; "
+        "writes DIR/matrix.json, matrix.png (axis value x world) and the sweep's "
+        "flights.parquet. Resumes: flights DIR already holds are not flown again. Everything is "
+        "checked before anything flies (exit 2 naming the bad field or option).",
+    )
+    m.add_argument(
+        "file",
+        metavar="MATRIX.toml",
+        nargs="?",
+        help="a matrix file: a sweep file whose [parameters] are the axes, with a [matrix] "
+        "table (default: the shipped robustness matrix)",
+    )
+    m.add_argument(
+        "--worlds",
+        nargs="+",
+        metavar="WORLD",
+        help="fly these worlds instead of the file's ('all' = every built-in world)",
+    )
+    m.add_argument(
+        "--runs", type=int, metavar="N", help="seeds a world and cell (default: the file's)"
+    )
+    m.add_argument("--seed0", type=int, metavar="S", help="the first seed (default: the file's)")
+    m.add_argument(
+        "--axes",
+        nargs="+",
+        metavar="AXIS",
+        help="only these axes, by setting (camera.hfov_deg) or its last part (hfov_deg)",
+    )
+    m.add_argument(
+        "--full",
+        action="store_true",
+        help="a cell for every combination of the axes' values (the factorial: for a cluster) "
+        "instead of one axis at a time",
+    )
+    m.add_argument(
+        "--out",
+        metavar="DIR",
+        help="results directory; what it already holds is not flown again "
+        "(default: runs/matrix/<file name>)",
+    )
+    m.add_argument("--workers", type=int, help="local processes (default: available cores)")
+    m.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="fly on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786)",
+    )
+    m.add_argument("--no-plot", action="store_true", help="do not draw matrix.png")
+    m.add_argument(
+        "--dry-run", action="store_true", help="check the file, print its size, fly nothing"
+    )
+    m.add_argument("--json", action="store_true", help="print the matrix as one JSON object")
+    m.set_defaults(func=matrix_cmd)
 
     w = s.add_parser(
         "worlds",
@@ -307,37 +371,20 @@ def _count(n: int, what: str) -> str:
     return f"{n} {what}{'' if n == 1 else 's'}"
 
 
-def sweep_cmd(args: argparse.Namespace) -> int:
+def _fly_sweep(sweep: Any, *, out: Path, args: argparse.Namespace, what: str, unit: str) -> Any:
+    """``run_sweep`` with a progress bar (``args.workers``, ``args.cluster``); None when
+    interrupted, the finished ``unit``s (points, cells) kept."""
     from tqdm import tqdm
 
-    from ofpilot.sim.sweep import load_sweep, run_sweep
-    from ofpilot.sim.sweep.report import format_summary, plot_pareto, plot_success, point_stats
+    from ofpilot.sim.sweep import run_sweep
 
-    sweep = load_sweep(args.file)  # ConfigError (exit 2) before anything flies
-    out = Path(args.out) if args.out else Path("runs") / "sweeps" / Path(args.file).stem
-    p = sweep.spec.protocol
-    size = (
-        " x ".join(
-            _count(n, what)
-            for n, what in (
-                (len(sweep.points), "point"),
-                (len(p.conditions), "condition"),
-                (len(p.worlds), "world"),
-                (len(p.seed_list()), "seed"),
-            )
-        )
-        + f" = {_count(len(sweep.flights), 'flight')}"
-    )
-    if args.dry_run:
-        print(f"{args.file}: {sweep.spec.sweep.method}, {size}")
-        return 0
     bars: list[Any] = []  # made once the number of flights left to fly is known
 
     def started(n: int) -> None:
-        bars.append(tqdm(total=n, unit="flight", file=sys.stderr, desc="sim sweep"))
+        bars.append(tqdm(total=n, unit="flight", file=sys.stderr, desc=f"sim {what}"))
 
     try:
-        run = run_sweep(
+        return run_sweep(
             sweep,
             out=out,
             workers=args.workers,
@@ -350,15 +397,95 @@ def sweep_cmd(args: argparse.Namespace) -> int:
             bar.close()
         kept = len(list((out / "parts").glob("*.parquet")))
         print(
-            f"ofpilot sim sweep: interrupted; {_count(kept, 'finished point')} kept in "
+            f"ofpilot sim {what}: interrupted; {_count(kept, f'finished {unit}')} kept in "
             f"{out}/parts, "
             "the same command flies the rest",
             file=sys.stderr,
         )
-        return 130
+        return None
     finally:
         for bar in bars:
             bar.close()
+
+
+def _size(sweep: Sweep) -> str:
+    """``N points x N conditions x N worlds x N seeds = N flights``."""
+    p = sweep.spec.protocol
+    return (
+        " x ".join(
+            _count(n, what)
+            for n, what in (
+                (len(sweep.points), "point"),
+                (len(p.conditions), "condition"),
+                (len(p.worlds), "world"),
+                (len(p.seed_list()), "seed"),
+            )
+        )
+        + f" = {_count(len(sweep.flights), 'flight')}"
+    )
+
+
+def _ran(run: SweepRun, size: str, out: Path, table: str) -> str:
+    """The closing line: what was flown, at what rate, what was reused, where it went."""
+    rate = run.flown / run.seconds if run.seconds > 0 else 0.0
+    return (
+        f"{size}: {run.flown} flown"
+        + (f" ({rate:.2f} flights/s on {run.workers} workers)" if run.flown else "")
+        + f", {run.reused} already in {out}; {run.seconds:.0f} s -> {out}/{table}"
+    )
+
+
+def matrix_cmd(args: argparse.Namespace) -> int:
+    from ofpilot.sim.sweep.matrix import (
+        DEFAULT_MATRIX,
+        format_matrix,
+        load_matrix,
+        matrix_stats,
+        plot_matrix,
+    )
+
+    path = Path(args.file) if args.file else DEFAULT_MATRIX
+    # ConfigError (exit 2) before anything flies.
+    matrix = load_matrix(
+        path, worlds=args.worlds, runs=args.runs, seed0=args.seed0, axes=args.axes, full=args.full
+    )
+    out = Path(args.out) if args.out else Path("runs") / "matrix" / path.stem
+    sweep = matrix.sweep
+    size = f"{_count(len(sweep.points), 'cell')} ({_count(len(sweep.configs), 'configuration')}) x "
+    size += f"{_count(len(matrix.worlds), 'world')} x {_count(len(matrix.seeds), 'seed')}"
+    size += f" = {_count(len({f.key for f in sweep.flights}), 'flight')}"
+    if args.dry_run:
+        print(f"{path}: {'full' if matrix.full else 'one axis at a time'}, {size}")
+        return 0
+    run = _fly_sweep(sweep, out=out, args=args, what="matrix", unit="cell")
+    if run is None:
+        return 130
+    stats = matrix_stats(matrix, run.table)
+    stats["seconds"] = run.seconds
+    (out / "matrix.json").write_text(json.dumps(stats, indent=2))
+    if not args.no_plot:
+        plot_matrix(stats, out / "matrix.png")
+    if args.json:
+        print(json.dumps(stats))
+        return 0
+    print(format_matrix(stats))
+    print(_ran(run, size, out, "matrix.json" + ("" if args.no_plot else ", matrix.png")))
+    return 0
+
+
+def sweep_cmd(args: argparse.Namespace) -> int:
+    from ofpilot.sim.sweep import load_sweep
+    from ofpilot.sim.sweep.report import format_summary, plot_pareto, plot_success, point_stats
+
+    sweep = load_sweep(args.file)  # ConfigError (exit 2) before anything flies
+    out = Path(args.out) if args.out else Path("runs") / "sweeps" / Path(args.file).stem
+    size = _size(sweep)
+    if args.dry_run:
+        print(f"{args.file}: {sweep.spec.sweep.method}, {size}")
+        return 0
+    run = _fly_sweep(sweep, out=out, args=args, what="sweep", unit="point")
+    if run is None:
+        return 130
     stats = point_stats(sweep, run.table)
     (out / "summary.json").write_text(json.dumps(stats, indent=2))
     if not args.no_plots:
@@ -367,13 +494,8 @@ def sweep_cmd(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(stats))
         return 0
-    rate = run.flown / run.seconds if run.seconds > 0 else 0.0
     print(format_summary(stats, sweep.parameter_names, top=args.top))
-    print(
-        f"{size}: {run.flown} flown"
-        + (f" ({rate:.2f} flights/s on {run.workers} workers)" if run.flown else "")
-        + f", {run.reused} already in {out}; {run.seconds:.0f} s -> {out}/flights.parquet"
-    )
+    print(_ran(run, size, out, "flights.parquet"))
     return 0
 
 
