@@ -371,7 +371,9 @@ def _count(n: int, what: str) -> str:
     return f"{n} {what}{'' if n == 1 else 's'}"
 
 
-def _fly_sweep(sweep: Any, *, out: Path, args: argparse.Namespace, what: str, unit: str) -> Any:
+def _fly_sweep(
+    sweep: Sweep, *, out: Path, args: argparse.Namespace, what: str, unit: str
+) -> SweepRun | None:
     """``run_sweep`` with a progress bar (``args.workers``, ``args.cluster``); None when
     interrupted, the finished ``unit``s (points, cells) kept."""
     from tqdm import tqdm
@@ -425,13 +427,13 @@ def _size(sweep: Sweep) -> str:
     )
 
 
-def _ran(run: SweepRun, size: str, out: Path, table: str) -> str:
+def _ran(run: SweepRun, size: str, out: Path, table: str, *, reused: int) -> str:
     """The closing line: what was flown, at what rate, what was reused, where it went."""
     rate = run.flown / run.seconds if run.seconds > 0 else 0.0
     return (
         f"{size}: {run.flown} flown"
         + (f" ({rate:.2f} flights/s on {run.workers} workers)" if run.flown else "")
-        + f", {run.reused} already in {out}; {run.seconds:.0f} s -> {out}/{table}"
+        + f", {reused} already in {out}; {run.seconds:.0f} s -> {out}/{table}"
     )
 
 
@@ -453,7 +455,9 @@ def matrix_cmd(args: argparse.Namespace) -> int:
     sweep = matrix.sweep
     size = f"{_count(len(sweep.points), 'cell')} ({_count(len(sweep.configs), 'configuration')}) x "
     size += f"{_count(len(matrix.worlds), 'world')} x {_count(len(matrix.seeds), 'seed')}"
-    size += f" = {_count(len({f.key for f in sweep.flights}), 'flight')}"
+    # A flight two cells share (the base values', one at a time) is one flight.
+    flights = len({f.key for f in sweep.flights})
+    size += f" = {_count(flights, 'flight')}"
     if args.dry_run:
         print(f"{path}: {'full' if matrix.full else 'one axis at a time'}, {size}")
         return 0
@@ -469,7 +473,8 @@ def matrix_cmd(args: argparse.Namespace) -> int:
         print(json.dumps(stats))
         return 0
     print(format_matrix(stats))
-    print(_ran(run, size, out, "matrix.json" + ("" if args.no_plot else ", matrix.png")))
+    files = "matrix.json" + ("" if args.no_plot else ", matrix.png")
+    print(_ran(run, size, out, files, reused=flights - run.flown))
     return 0
 
 
@@ -495,7 +500,7 @@ def sweep_cmd(args: argparse.Namespace) -> int:
         print(json.dumps(stats))
         return 0
     print(format_summary(stats, sweep.parameter_names, top=args.top))
-    print(_ran(run, size, out, "flights.parquet"))
+    print(_ran(run, size, out, "flights.parquet", reused=run.reused))
     return 0
 
 

@@ -113,7 +113,7 @@ def test_the_options_replace_the_protocol_and_pick_axes(tmp_path: Path) -> None:
     assert len(m.cells) == 2
 
 
-def test_the_shipped_matrix_is_the_issue_s_axes_on_every_world() -> None:
+def test_the_shipped_matrix_flies_its_five_axes_on_every_world() -> None:
     m = load_matrix(DEFAULT_MATRIX)
     assert {a.setting: a.values for a in m.axes} == {
         "guidance.cruise_speed_m_s": (0.5, 1.0, 1.5, 2.0),
@@ -184,6 +184,19 @@ def test_a_second_run_flies_nothing(
     assert main(["sim", "matrix", str(tiny), "--out", str(out), "--workers", "1", "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert again["rows"] == before["rows"]
+    assert main(["sim", "matrix", str(tiny), "--out", str(out), "--no-plot"]) == 0
+    assert "= 4 flights: 0 flown, 4 already in" in capsys.readouterr().out
+
+
+def test_the_shared_base_cell_is_one_flight_a_world_and_seed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _write(tmp_path, TWO_AXES.replace("[50.0, 90.0]", "[50.0, 60.0, 90.0]"))
+    assert main(["sim", "matrix", str(path), "--dry-run", "--out", str(tmp_path / "o")]) == 0
+    # 6 cells, 2 of them the base configuration: 5 configurations x 2 worlds x 1 seed.
+    size = "6 cells (5 configurations) x 2 worlds x 1 seed = 10 flights"
+    assert capsys.readouterr().out.strip().endswith(f"one axis at a time, {size}")
+    assert not (tmp_path / "o").exists()
 
 
 def test_full_rows_sum_over_every_cell_with_the_value(tmp_path: Path) -> None:
