@@ -3,6 +3,10 @@
 The pairs are rendered like a camera sees them: the texture and the warp at ``UP`` times the
 resolution, then each frame area-averaged down (``cv2.INTER_AREA``) to the test size, so that
 the interpolation of the warp does not blur one frame of the pair more than the other.
+
+The ``exact_`` pairs have no interpolation at all: a periodic band-limited texture whose Fourier
+series is evaluated at the moved sample points (for comparing flow schemes, where the error of
+the warp would otherwise count against them).
 """
 
 from __future__ import annotations
@@ -196,3 +200,62 @@ def pair_rotate(
         mount_pitch_rad=mount_pitch_rad,
     )
     return _down(prev, w, h), _down(curr, w, h)
+
+
+def _exact_spectrum(width_px: int, height_px: int, seed: int, sigma_px: float) -> np.ndarray:
+    """Fourier coefficients (H, W) of seeded white noise low-passed by a Gaussian of
+    ``sigma_px``, scaled to unit variance; no Nyquist terms, so the series is real everywhere."""
+    rng = np.random.default_rng(seed)
+    ky = 2.0 * np.pi * np.fft.fftfreq(height_px)
+    kx = 2.0 * np.pi * np.fft.fftfreq(width_px)
+    f = np.fft.fft2(rng.standard_normal((height_px, width_px)))
+    f *= np.exp(-0.5 * sigma_px**2 * (ky[:, None] ** 2 + kx[None, :] ** 2))
+    f[height_px // 2, :] = 0.0
+    f[:, width_px // 2] = 0.0
+    return f / np.fft.ifft2(f).real.std()
+
+
+def _exact_render(f: np.ndarray, xs_px: np.ndarray, ys_px: np.ndarray) -> np.ndarray:
+    """128 + 40 t(y, x) at rows ``ys_px`` x columns ``xs_px``, float32: the series summed."""
+    h, w = f.shape
+    ky = 2.0 * np.pi * np.fft.fftfreq(h)
+    kx = 2.0 * np.pi * np.fft.fftfreq(w)
+    ey = np.exp(1j * np.outer(ys_px, ky)) / h
+    ex = np.exp(1j * np.outer(kx, xs_px)) / w
+    return (128.0 + 40.0 * (ey @ f @ ex).real).astype(np.float32)
+
+
+def exact_pair_translate(
+    width_px: int,
+    height_px: int,
+    dx_px: float,
+    dy_px: float,
+    *,
+    seed: int = 0,
+    sigma_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(prev, curr) float32 of the band-limited texture: curr(x) = prev(x - d), flow d."""
+    f = _exact_spectrum(width_px, height_px, seed, sigma_px)
+    x = np.arange(width_px, dtype=np.float64)
+    y = np.arange(height_px, dtype=np.float64)
+    return _exact_render(f, x, y), _exact_render(f, x - dx_px, y - dy_px)
+
+
+def exact_pair_zoom(
+    width_px: int,
+    height_px: int,
+    scale: float,
+    *,
+    cx_px: float,
+    cy_px: float,
+    seed: int = 0,
+    sigma_px: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(prev, curr) float32 of the band-limited texture expanding by ``scale`` about (cx, cy):
+    curr(x) = prev(c + (x - c) / scale), flow (scale - 1)(x - c)."""
+    f = _exact_spectrum(width_px, height_px, seed, sigma_px)
+    x = np.arange(width_px, dtype=np.float64)
+    y = np.arange(height_px, dtype=np.float64)
+    return _exact_render(f, x, y), _exact_render(
+        f, cx_px + (x - cx_px) / scale, cy_px + (y - cy_px) / scale
+    )
