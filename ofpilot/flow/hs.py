@@ -5,11 +5,23 @@ Scheme (shared with ``ofpilot.flow.reference``)
 - Derivatives: Ix, Iy are fourth-order central differences (1/12)[1, -8, 0, 8, -1] of the mean
   frame ½ (prev + curr), so all three derivatives sit on the pixel centres; It = curr - prev.
   Borders replicate. (The 3-point difference underestimates the gradient of fine texture and
-  so overestimates the flow: +17 % on the EOF of a 1 % zoom at 160x120; the 5-point one cuts
-  that to a few per cent for the same cost, the derivatives being computed once per pair.)
+  so overestimates the flow: +8 % on the EOF of a 1 % zoom at 160x120 on the test textures;
+  the 5-point one cuts that to +2-3 % for the same cost, the derivatives being computed once
+  per pair.)
 - Average ū, v̄: the classic HS kernel, 1/6 on the four edge neighbours and 1/12 on the four
   corners, borders replicated (the zero-normal-derivative boundary condition of HS).
 - Eqs 9-10, Jacobi iterations from the warm start (``initial``) or zero.
+- Optional second-order data term (``second_order_data_term``, off by default). Linearised at
+  the midpoint of the pair, the data term is exact only for vanishing displacements: for
+  prev = I(x), curr = I(x - d) the Taylor expansions of the mean frame m and of It give
+  ∇m·d + It = (d·∇)³I / 12, so the flow comes out too large by about (ω d)² / 12 of itself
+  for texture of wavenumber ω (+9 % at 1.5 px on the test texture; HS's own 2x2x2-cube
+  stencil underestimates the gradient by just as much at 1 px, so its error grows as d² - 1
+  instead). With the option, after half the iterations It becomes It + (r·∇)² It / 12 (the
+  same term, as It ≈ -(d·∇) m), r the HS average of the displacement found so far (of what
+  is left after the warp where the pyramid warps), and the second half iterates on from
+  there. Single scale, 100 iterations, 1.5 px: end-point error 0.074 ->
+  0.010 px at the best α of each (``docs/tuning.md``); the cost is one pass over the image.
 - Flow (u, v) is in pixels per frame, x to the right, y down: ``curr[y + v, x + u] ≈ prev[y, x]``.
 
 The kernel works in float32 with fastmath off (IEEE arithmetic in a fixed order, so results are
@@ -50,18 +62,33 @@ def _level_solve(
     v0: np.ndarray,
     warp: bool,
     block: int,
+    second_order_data_term: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One level: (optionally) warp curr by (u0, v0), linearise about it, iterate from it."""
+    """One level: (optionally) warp curr by (u0, v0), linearise about it, iterate from it; with
+    ``second_order_data_term`` the second half of the iterations on the corrected It."""
+    alpha2 = alpha * alpha
+    inside = None
     if warp:
         warped, inside = _kernels._warp_cubic(curr, u0, v0)
         ix, iy, it = _kernels._gradients(prev, warped)
         # linearised about (u0, v0): Ix (u - u0) + Iy (v - v0) + It_w = 0; samples from outside
         # the image carry no data (zero coefficients): smoothness alone fills them in
-        coef = _kernels._coefficients_warped(ix, iy, it, u0, v0, inside, alpha * alpha)
+        coef = _kernels._coefficients_warped(ix, iy, it, u0, v0, inside, alpha2)
     else:
         ix, iy, it = _kernels._gradients(prev, curr)
-        coef = _kernels._coefficients(ix, iy, it, alpha * alpha)
-    u, v = _kernels._iterate(coef, u0, v0, iterations, block)
+        coef = _kernels._coefficients(ix, iy, it, alpha2)
+    first = iterations // 2 if second_order_data_term else iterations
+    u, v = _kernels._iterate(coef, u0, v0, first, block) if first > 0 else (u0, v0)
+    if first == iterations:
+        return u, v, ix, iy
+    if inside is not None:
+        # the pair (prev, warped) moved by what is left after the warp
+        it = _kernels._second_order_it(it, u - u0, v - v0)
+        coef = _kernels._coefficients_warped(ix, iy, it, u0, v0, inside, alpha2)
+    else:
+        it = _kernels._second_order_it(it, u, v)
+        coef = _kernels._coefficients(ix, iy, it, alpha2)
+    u, v = _kernels._iterate(coef, u, v, iterations - first, block)
     return u, v, ix, iy
 
 
@@ -88,13 +115,22 @@ def solve(
     v0: np.ndarray,
     levels: int = 1,
     block: int | None = None,
+    second_order_data_term: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Validated float32 inputs -> (u, v, Ix, Iy) at full size. No checks here."""
     h, w = prev.shape
     sizes = pyramid_sizes(w, h, levels)
     if len(sizes) == 1:
         return _level_solve(
-            prev, curr, alpha, iterations, u0, v0, False, block or default_block(w, h)
+            prev,
+            curr,
+            alpha,
+            iterations,
+            u0,
+            v0,
+            False,
+            block or default_block(w, h),
+            second_order_data_term,
         )
     pp, cc = [prev], [curr]
     for _ in sizes[1:]:
@@ -120,6 +156,7 @@ def solve(
             np.ascontiguousarray(v, np.float32),
             True,
             block or default_block(lw, lh),
+            second_order_data_term,
         )
     return u, v, ix, iy
 
@@ -131,6 +168,7 @@ def horn_schunck(
     alpha: float,
     iterations: int,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
+    second_order_data_term: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Horn-Schunck optical flow from ``prev`` to ``curr`` (eqs 9-10), fast kernel.
 
@@ -145,6 +183,10 @@ def horn_schunck(
         Jacobi iterations (> 0).
     initial : (ndarray, ndarray), optional
         Warm start (u0, v0), each (H, W), pixels/frame. Default: zero flow.
+    second_order_data_term : bool, optional
+        After half the iterations, correct It to second order in the flow found so far (module
+        docstring): removes the overestimate that grows as the square of the displacement.
+        Default: off, the plain linearised data term.
 
     Returns
     -------
@@ -158,7 +200,15 @@ def horn_schunck(
         ``iterations``, a badly shaped warm start.
     """
     p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
-    u, v, _, _ = solve(p, c, alpha=float(alpha), iterations=int(iterations), u0=u0, v0=v0)
+    u, v, _, _ = solve(
+        p,
+        c,
+        alpha=float(alpha),
+        iterations=int(iterations),
+        u0=u0,
+        v0=v0,
+        second_order_data_term=bool(second_order_data_term),
+    )
     return u, v
 
 
@@ -170,12 +220,14 @@ def horn_schunck_pyramid(
     iterations: int,
     levels: int,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
+    second_order_data_term: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coarse-to-fine Horn-Schunck: a Gaussian pyramid (``cv2.pyrDown``), ``iterations`` HS
     iterations per level; at each finer level the flow is doubled up, ``curr`` is warped back by
     it (cubic convolution) and HS solves for the total flow linearised about it.
 
-    Parameters as ``horn_schunck``, plus ``levels`` (>= 1; 1 is ``horn_schunck``). The pyramid
+    Parameters as ``horn_schunck``, plus ``levels`` (>= 1; 1 is ``horn_schunck``); with
+    ``second_order_data_term`` each level corrects It for the flow left after its warp. The pyramid
     stops early when a side would drop below ``MIN_LEVEL_SIZE_PX``. Returns float32 (u, v) in
     pixels per frame at full size.
     """
@@ -183,6 +235,13 @@ def horn_schunck_pyramid(
         raise ValueError(f"levels must be an integer >= 1, got {levels!r}")
     p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
     u, v, _, _ = solve(
-        p, c, alpha=float(alpha), iterations=int(iterations), u0=u0, v0=v0, levels=int(levels)
+        p,
+        c,
+        alpha=float(alpha),
+        iterations=int(iterations),
+        u0=u0,
+        v0=v0,
+        levels=int(levels),
+        second_order_data_term=bool(second_order_data_term),
     )
     return u, v

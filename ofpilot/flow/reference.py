@@ -1,7 +1,7 @@
 """Plain-NumPy Horn-Schunck: the reference the fast kernel is tested and benchmarked against.
 
-Same scheme as the default kernel (see ``ofpilot.flow.hs``), written the obvious way with whole
-array operations in float64, eqs 9-10 as printed.
+Same scheme as the kernel (see ``ofpilot.flow.hs``), with or without its second-order data term,
+written the obvious way with whole array operations in float64, eqs 9-10 as printed.
 """
 
 from __future__ import annotations
@@ -40,6 +40,19 @@ def hs_average_numpy(f: np.ndarray) -> np.ndarray:
     ) / 12.0
 
 
+def second_order_it_numpy(it: np.ndarray, du: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """It + (r·∇)² It / 12, r the HS average of the displacement (du, dv): the temporal
+    derivative corrected to second order in the displacement (``ofpilot.flow.hs``). 3-point
+    second differences, borders replicated; float64."""
+    q = np.pad(it, 1, mode="edge")
+    txx = q[1:-1, 2:] + q[1:-1, :-2] - 2.0 * it
+    tyy = q[2:, 1:-1] + q[:-2, 1:-1] - 2.0 * it
+    txy = 0.25 * ((q[2:, 2:] - q[2:, :-2]) - (q[:-2, 2:] - q[:-2, :-2]))
+    ru = hs_average_numpy(du)
+    rv = hs_average_numpy(dv)
+    return it + (ru * ru * txx + 2.0 * ru * rv * txy + rv * rv * tyy) / 12.0
+
+
 def iterate_numpy(
     ix: np.ndarray,
     iy: np.ndarray,
@@ -70,6 +83,7 @@ def horn_schunck_numpy(
     alpha: float,
     iterations: int,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
+    second_order_data_term: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Horn-Schunck flow from ``prev`` to ``curr``, plain NumPy (reference implementation).
 
@@ -77,5 +91,9 @@ def horn_schunck_numpy(
     """
     p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
     ix, iy, it = gradients_numpy(p, c)
-    u, v = iterate_numpy(ix, iy, it, alpha=alpha, iterations=iterations, u0=u0, v0=v0)
+    first = iterations // 2 if second_order_data_term else iterations
+    u, v = iterate_numpy(ix, iy, it, alpha=alpha, iterations=first, u0=u0, v0=v0)
+    if first < iterations:
+        it = second_order_it_numpy(it, u, v)  # linearised about zero: u is the displacement
+        u, v = iterate_numpy(ix, iy, it, alpha=alpha, iterations=iterations - first, u0=u, v0=v)
     return u.astype(np.float32), v.astype(np.float32)

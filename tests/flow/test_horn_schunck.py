@@ -1,12 +1,16 @@
-"""Horn-Schunck: accuracy on warped textures, fast == reference, warm start, bad input."""
+"""Horn-Schunck: accuracy on warped textures and against pyoptflow, fast == reference, warm
+start, bad input."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
 from ofpilot.flow import _kernels, horn_schunck, horn_schunck_numpy, horn_schunck_pyramid
 from ofpilot.flow.hs import pyramid_sizes
+from ofpilot.flow.reference import second_order_it_numpy
 
 from . import synth
 
@@ -21,15 +25,19 @@ def epe(u: np.ndarray, v: np.ndarray, du: float, dv: float) -> float:
 def test_identical_frames_give_exactly_zero_flow(w: int, h: int) -> None:
     img = synth.texture(w, h, seed=3)
     for fn in (horn_schunck, horn_schunck_numpy):
-        u, v = fn(img, img, alpha=8.0, iterations=50)
-        assert u.dtype == np.float32
-        assert v.dtype == np.float32
-        assert u.shape == (h, w)
+        for second_order in (False, True):
+            u, v = fn(img, img, alpha=8.0, iterations=50, second_order_data_term=second_order)
+            assert u.dtype == np.float32
+            assert v.dtype == np.float32
+            assert u.shape == (h, w)
+            assert np.abs(u).max() == 0.0
+            assert np.abs(v).max() == 0.0
+    for second_order in (False, True):
+        u, v = horn_schunck_pyramid(
+            img, img, alpha=8.0, iterations=20, levels=3, second_order_data_term=second_order
+        )
         assert np.abs(u).max() == 0.0
         assert np.abs(v).max() == 0.0
-    u, v = horn_schunck_pyramid(img, img, alpha=8.0, iterations=20, levels=3)
-    assert np.abs(u).max() == 0.0
-    assert np.abs(v).max() == 0.0
 
 
 @pytest.mark.parametrize(
@@ -46,16 +54,64 @@ def test_subpixel_translation_end_point_error(dx: float, dy: float, bound: float
 
 
 @pytest.mark.parametrize(("dx", "dy"), [(1.5, 0.0), (1.5, 0.75), (3.0, -1.0)])
-def test_pyramid_recovers_larger_translations(dx: float, dy: float) -> None:
+@pytest.mark.parametrize("second_order", [False, True])
+def test_pyramid_recovers_larger_translations(dx: float, dy: float, second_order: bool) -> None:
     prev, curr = synth.pair_translate(160, 120, dx, dy)
-    u, v = horn_schunck_pyramid(prev, curr, alpha=8.0, iterations=100, levels=3)
+    u, v = horn_schunck_pyramid(
+        prev, curr, alpha=8.0, iterations=100, levels=3, second_order_data_term=second_order
+    )
     single = horn_schunck(prev, curr, alpha=8.0, iterations=100)
     assert epe(u, v, dx, dy) < 0.05
     assert epe(u, v, dx, dy) < 0.5 * epe(*single, dx, dy)
 
 
+def test_second_order_data_term_removes_the_overestimate_of_a_larger_shift() -> None:
+    # the plain data term, linearised at the midpoint, reads 1.5 px as ~1.63 px (about
+    # (ω d)^2 / 12 too much); corrected halfway through, the flow is within a few hundredths
+    prev, curr = synth.pair_translate(160, 120, 1.5, 0.0)
+    plain = horn_schunck(prev, curr, alpha=8.0, iterations=100)
+    fixed = horn_schunck(prev, curr, alpha=8.0, iterations=100, second_order_data_term=True)
+    assert float(np.median(plain[0][INTERIOR])) > 1.58
+    assert abs(float(np.median(fixed[0][INTERIOR])) - 1.5) < 0.02
+    assert epe(*fixed, 1.5, 0.0) < 0.2 * epe(*plain, 1.5, 0.0)
+    # at 0.5 px the correction is (1/3)^2 as large and still helps
+    prev, curr = synth.pair_translate(160, 120, 0.5, 0.0)
+    plain = horn_schunck(prev, curr, alpha=8.0, iterations=100)
+    fixed = horn_schunck(prev, curr, alpha=8.0, iterations=100, second_order_data_term=True)
+    assert epe(*fixed, 0.5, 0.0) < epe(*plain, 0.5, 0.0)
+
+
+PYOPTFLOW_ALPHAS = (8.0, 16.0, 25.0, 40.0)
+
+
+@pytest.mark.parametrize("shift_px", [0.5, 1.5])
+def test_at_least_as_accurate_as_pyoptflow_at_each_ones_best_alpha(shift_px: float) -> None:
+    """pyoptflow is an independent Horn-Schunck (HS's own 2x2x2-cube derivatives, on a grid
+    offset by half a pixel). Exactly shifted band-limited texture at 160x120, 100 iterations;
+    each at its best α of a grid (pyoptflow's: 16 at 0.5 px, 40 at 1.5 px)."""
+    pyoptflow = pytest.importorskip(
+        "pyoptflow", reason="pyoptflow (a dev dependency) is not installed"
+    )
+    prev, curr = synth.exact_pair_translate(160, 120, shift_px, 0.0)
+
+    def best(solve: Callable[[float], tuple[np.ndarray, np.ndarray]]) -> float:
+        return min(epe(*solve(a), shift_px, 0.0) for a in PYOPTFLOW_ALPHAS)
+
+    theirs = best(lambda a: pyoptflow.HornSchunck(prev, curr, alpha=a, Niter=100))
+    ours = best(
+        lambda a: horn_schunck(prev, curr, alpha=a, iterations=100, second_order_data_term=True)
+    )
+    assert ours <= theirs + 0.002
+    # the plain data term matches it at 0.5 px only: at 1.5 px it overestimates (see above)
+    plain = best(lambda a: horn_schunck(prev, curr, alpha=a, iterations=100))
+    assert (plain <= theirs + 0.002) == (shift_px < 1.0)
+
+
 @pytest.mark.parametrize(("w", "h", "iterations"), [(64, 48, 37), (160, 120, 100)])
-def test_fast_kernel_matches_numpy_reference(w: int, h: int, iterations: int) -> None:
+@pytest.mark.parametrize("second_order", [False, True])
+def test_fast_kernel_matches_numpy_reference(
+    w: int, h: int, iterations: int, second_order: bool
+) -> None:
     prev, curr = synth.pair_translate(w, h, 0.8, -0.4, seed=5)
     rng = np.random.default_rng(1)
     init = (
@@ -63,9 +119,30 @@ def test_fast_kernel_matches_numpy_reference(w: int, h: int, iterations: int) ->
         rng.normal(0, 0.5, (h, w)).astype(np.float32),
     )
     for initial in (None, init):
-        u, v = horn_schunck(prev, curr, alpha=6.0, iterations=iterations, initial=initial)
-        ur, vr = horn_schunck_numpy(prev, curr, alpha=6.0, iterations=iterations, initial=initial)
+        (u, v), (ur, vr) = (
+            fn(
+                prev,
+                curr,
+                alpha=6.0,
+                iterations=iterations,
+                initial=initial,
+                second_order_data_term=second_order,
+            )
+            for fn in (horn_schunck, horn_schunck_numpy)
+        )
         assert max(np.abs(u - ur).max(), np.abs(v - vr).max()) < 1e-4
+
+
+def test_second_order_it_kernel_matches_the_reference_at_the_borders() -> None:
+    rng = np.random.default_rng(3)
+    it = rng.normal(0, 20, (7, 9)).astype(np.float32)
+    du = rng.normal(0, 1, (7, 9)).astype(np.float32)
+    dv = rng.normal(0, 1, (7, 9)).astype(np.float32)
+    got = _kernels._second_order_it(it, du, dv)
+    want = second_order_it_numpy(it.astype(np.float64), du, dv)
+    assert got.dtype == np.float32
+    assert np.abs(got - want).max() < 1e-4
+    assert np.abs(got - it).max() > 1.0  # it does correct something
 
 
 def test_uint8_and_float_frames_give_the_same_flow() -> None:
