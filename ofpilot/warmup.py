@@ -23,8 +23,8 @@ def compile_kernels() -> float:
 
     A whole flow step of the shipped configuration (pyramid, derotation, the focus of
     expansion found in the flow, the windows) on a forward-moving pair, so that nothing is
-    left to compile in a flight's flow step; then the single-sweep and blocked solvers other
-    settings choose."""
+    left to compile in a flight's flow step; then the single-sweep and blocked solvers and the
+    second-order data term other settings choose."""
     start = time.perf_counter()
     rng = np.random.default_rng(0)
     prev = rng.uniform(0.0, 255.0, (48, 64)).astype(np.float32)
@@ -32,6 +32,7 @@ def compile_kernels() -> float:
     zero = np.zeros_like(prev)
     for block in (1, 16):
         solve(prev, curr, alpha=10.0, iterations=2, u0=zero, v0=zero, block=block)
+    solve(prev, curr, alpha=10.0, iterations=2, u0=zero, v0=zero, second_order_data_term=True)
     intrinsics = CameraIntrinsics.from_hfov(width_px=64, height_px=48, hfov_rad=math.radians(60))
     estimator = FlowEstimator(FlowConfig(), intrinsics)
     rates, forward = BodyRates(0.0, 0.0, 0.01), BodyVelocity(1.0, 0.0, 0.0)

@@ -94,6 +94,7 @@ def _compute(
             u0=u0,
             v0=v0,
             levels=config.pyramid_levels,
+            second_order_data_term=config.second_order_data_term,
         )
     derotate = config.derotate and body_rates is not None
     omega = (

@@ -68,6 +68,17 @@ def test_translation_magnitudes_are_angular_rates() -> None:
     assert abs(s.eta_sum_1_s) < 0.02
 
 
+def test_the_second_order_data_term_switch_reaches_the_solver() -> None:
+    # single scale the plain data term reads a 1.5 px shift ~8 % fast; corrected, within 1 %
+    prev, curr = synth.pair_translate(160, 120, 1.5, 0.0)
+    expected = 1.5 * synth.FPS_HZ / K160.fx_px
+    plain = run(prev, curr, flow_config(iterations=100))
+    fixed = run(prev, curr, flow_config(iterations=100, second_order_data_term=True))
+    assert plain.m_left_rad_s > 1.05 * expected
+    for m in (fixed.m_left_rad_s, fixed.m_right_rad_s, fixed.m_up_rad_s, fixed.m_down_rad_s):
+        assert m == pytest.approx(expected, rel=0.02)
+
+
 def test_identical_frames_give_zero_everything_but_texture() -> None:
     img = synth.texture(160, 120)
     s = run(img, img, flow_config())
@@ -77,9 +88,10 @@ def test_identical_frames_give_zero_everything_but_texture() -> None:
 
 
 @pytest.mark.parametrize("scale", [1.01, 1.02])
-def test_eof_recovers_the_zoom_rate_single_scale_160x120(scale: float) -> None:
+@pytest.mark.parametrize("second_order", [False, True])
+def test_eof_recovers_the_zoom_rate_single_scale_160x120(scale: float, second_order: bool) -> None:
     prev, curr = synth.pair_zoom(160, 120, scale, cx_px=K160.cx_px, cy_px=K160.cy_px)
-    s = run(prev, curr, flow_config(iterations=100))
+    s = run(prev, curr, flow_config(iterations=100, second_order_data_term=second_order))
     truth = (scale - 1.0) * synth.FPS_HZ  # 1/s
     assert s.eta_sum_1_s == pytest.approx(truth, rel=0.10)
     assert s.eta_left_1_s == pytest.approx(truth, rel=0.10)
