@@ -119,6 +119,12 @@ def bench_size(
     fast_ms = _best_ms(
         lambda: horn_schunck(prev, curr, alpha=alpha, iterations=iterations), repeats
     )
+    second_order_ms = _best_ms(
+        lambda: horn_schunck(
+            prev, curr, alpha=alpha, iterations=iterations, second_order_data_term=True
+        ),
+        repeats,
+    )
     # the two kernels the default picks between: whole-image single sweeps and 16 iterations
     # per sweep (temporal blocking); bit-identical results
     ix, iy, it = _kernels._gradients(prev.astype(np.float32), curr.astype(np.float32))
@@ -147,6 +153,8 @@ def bench_size(
     roofline_ms = max(memory_floor_ms, compute_floor_ms)
     return {
         "fast_ms": _sig(fast_ms),
+        "second_order_ms": _sig(second_order_ms),
+        "second_order_vs_fast": _sig(second_order_ms / fast_ms),
         "numpy_ms": _sig(numpy_ms),
         "pyoptflow_ms": None if pyoptflow_ms is None else _sig(pyoptflow_ms),
         "dis_ms": _sig(dis_ms),
@@ -263,6 +271,7 @@ def _print_table(res: dict[str, Any]) -> None:
     print(f"HS iteration needs {m['bytes_per_px_iter']} B and {m['flops_per_px_iter']} flop per px")
     cols = [
         ("fast_ms", "fast"),
+        ("second_order_ms", "2nd order"),
         ("numpy_ms", "numpy"),
         ("pyoptflow_ms", "pyoptflow"),
         ("dis_ms", "DIS"),

@@ -92,7 +92,15 @@ def test_bench_flow_json_has_every_figure(capsys: pytest.CaptureFixture[str]) ->
     assert res["machine"]["flop_rate_gflops"] > 0
     assert set(res["sizes"]) == {"32x24", "48x36"}
     for row in res["sizes"].values():
-        for key in ("fast_ms", "numpy_ms", "dis_ms", "roofline_ms", "fast_vs_numpy"):
+        for key in (
+            "fast_ms",
+            "second_order_ms",
+            "second_order_vs_fast",
+            "numpy_ms",
+            "dis_ms",
+            "roofline_ms",
+            "fast_vs_numpy",
+        ):
             assert row[key] > 0
         assert row["max_abs_diff_px"] < 1e-4
     assert res["step_ms_320x240"] > 0
