@@ -41,7 +41,7 @@ class FlowConfig(BaseModel):
         description="After half the HS iterations (of each level), correct the temporal "
         "derivative to second order in the flow found so far, It + (r·∇)² It / 12: the plain "
         "data term overestimates a displacement d by about (ω d)² / 12 of itself "
-        "(single scale, 1.5 px: end-point error 0.075 -> 0.010 px). Off: the plain linearised "
+        "(single scale, 1.5 px: end-point error 0.074 -> 0.010 px). Off: the plain linearised "
         "data term, the paper.",
     )
     pyramid_levels: int = Field(

@@ -20,8 +20,8 @@ Scheme (shared with ``ofpilot.flow.reference``)
   instead). With the option, after half the iterations It becomes It + (r·∇)² It / 12 (the
   same term, as It ≈ -(d·∇) m), r the HS average of the displacement found so far (of what
   is left after the warp where the pyramid warps), and the second half iterates on from
-  there. Single scale, 100 iterations, 1.5 px: end-point error 0.074 ->
-  0.010 px at the best α of each (``docs/tuning.md``); the cost is one pass over the image.
+  there. Single scale, 100 iterations, 1.5 px: end-point error 0.074 -> 0.010 px at the best
+  α of each (pyoptflow 0.048; ``docs/tuning.md``), for 3-10 % more time.
 - Flow (u, v) is in pixels per frame, x to the right, y down: ``curr[y + v, x + u] ≈ prev[y, x]``.
 
 The kernel works in float32 with fastmath off (IEEE arithmetic in a fixed order, so results are
