@@ -102,9 +102,8 @@ def test_at_least_as_accurate_as_pyoptflow_at_each_ones_best_alpha(shift_px: flo
         lambda a: horn_schunck(prev, curr, alpha=a, iterations=100, second_order_data_term=True)
     )
     assert ours <= theirs + 0.002
-    # the plain data term matches it at 0.5 px only: at 1.5 px it overestimates (see above)
-    plain = best(lambda a: horn_schunck(prev, curr, alpha=a, iterations=100))
-    assert (plain <= theirs + 0.002) == (shift_px < 1.0)
+    if shift_px < 1.0:  # the plain data term too, where its overestimate (see above) is small
+        assert best(lambda a: horn_schunck(prev, curr, alpha=a, iterations=100)) <= theirs
 
 
 @pytest.mark.parametrize(("w", "h", "iterations"), [(64, 48, 37), (160, 120, 100)])
