@@ -34,7 +34,7 @@ from typing import Any
 import structlog
 from pymavlink.dialects.v20 import all as mavlink
 
-from ofpilot.link.config import LinkConfig
+from ofpilot.link.config import LinkConfig, parse_url
 from ofpilot.link.modes import (
     PX4_MODES,
     AutopilotKind,
@@ -52,7 +52,6 @@ from ofpilot.link.types import (
     LinkHealth,
     ModeReports,
 )
-from ofpilot.link.url import parse_url
 from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavlink")

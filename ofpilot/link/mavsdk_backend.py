@@ -31,13 +31,12 @@ from typing import Any
 
 import structlog
 
-from ofpilot.link.config import LinkConfig
+from ofpilot.link.config import LinkConfig, mavsdk_url, parse_url
 from ofpilot.link.modes import AutopilotKind
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeReports, ModeStatus
-from ofpilot.link.url import mavsdk_url, parse_url
 from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavsdk")

@@ -19,7 +19,7 @@ from typing import Any
 
 import structlog
 
-from ofpilot.link.url import Endpoint
+from ofpilot.link.config import Endpoint
 
 log = structlog.get_logger("ofpilot.link.transport")
 

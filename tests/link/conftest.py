@@ -14,10 +14,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
-from ofpilot.link.config import LinkConfig
+from ofpilot.link.config import LinkConfig, parse_url
 from ofpilot.link.modes import PX4_MODES, copter_custom_mode
 from ofpilot.link.transport import make_transport
-from ofpilot.link.url import parse_url
 
 
 def free_udp_port() -> int:

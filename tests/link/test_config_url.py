@@ -9,8 +9,7 @@ from ofpilot.config import load_config
 from ofpilot.errors import ConfigError
 from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.fakeap.start import start_pose
-from ofpilot.link.config import LinkConfig
-from ofpilot.link.url import Endpoint, mavsdk_url, parse_url
+from ofpilot.link.config import Endpoint, LinkConfig, mavsdk_url, parse_url
 
 
 @pytest.mark.parametrize(

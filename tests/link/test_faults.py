@@ -10,8 +10,8 @@ import random
 import pytest
 
 from ofpilot.link import LinkConfig, LinkError, SetpointStreamer, open_link
+from ofpilot.link.config import parse_url
 from ofpilot.link.transport import make_transport
-from ofpilot.link.url import parse_url
 from ofpilot.messages import Setpoint
 from ofpilot.sim.vehicle import VehicleParams
 

@@ -12,9 +12,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ofpilot.link import LinkConfig
+from ofpilot.link.config import parse_url
 from ofpilot.link.mavlink_backend import MavlinkLink
 from ofpilot.link.transport import SerialTransport, TcpClientTransport
-from ofpilot.link.url import parse_url
 from ofpilot.messages import Setpoint
 
 from .conftest import free_udp_port, received_messages, udp_socket, wait_until
