@@ -15,9 +15,9 @@ def _numba_kernels_compiled() -> None:
     worker otherwise spends 10 s or more compiling while the test's budget runs (the daemon's
     own cold start is measured by ``ofpilot bench daemon``, not by these tests)."""
     from ofpilot.camera.config import CameraConfig
-    from ofpilot.flow import FlowEstimator
     from ofpilot.flow.config import FlowConfig
     from ofpilot.flow.frames import prepare_frame
+    from ofpilot.flow.sample import FlowEstimator
     from ofpilot.messages import Attitude, BodyRates, BodyVelocity
     from ofpilot.sim.render import Renderer
     from ofpilot.sim.world import load_world

@@ -41,7 +41,7 @@ def test_help_imports_nothing_heavy(argv: list[str]) -> None:
 
 
 def test_the_check_sees_a_heavy_import() -> None:
-    assert "numba" in heavy_modules_after("import ofpilot.commands.run")
+    assert "numba" in heavy_modules_after("import ofpilot.flow.hs")
 
 
 def test_every_command_is_listed_with_the_help_its_module_registers() -> None:

@@ -29,15 +29,13 @@ import numpy as np
 from numba import njit
 
 from ofpilot.bench.machine import cpu_name
-from ofpilot.flow import (
-    FlowConfig,
-    FlowEstimator,
-    _kernels,
-    horn_schunck,
-    horn_schunck_numpy,
-    prepare_frame,
-)
+from ofpilot.flow import _kernels
+from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.dis import create_dis, dis_flow
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.hs import horn_schunck
+from ofpilot.flow.reference import horn_schunck_numpy
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.flow.undistort import undistort, undistortion_maps
 from ofpilot.messages import CameraIntrinsics
 

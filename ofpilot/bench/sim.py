@@ -49,7 +49,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ofpilot.flow import FlowEstimator, prepare_frame
+    from ofpilot.flow.frames import prepare_frame
+    from ofpilot.flow.sample import FlowEstimator
     from ofpilot.sim.config import load_sim_config
     from ofpilot.sim.loop import run_flight
     from ofpilot.sim.render import Renderer

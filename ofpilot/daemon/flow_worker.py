@@ -31,9 +31,9 @@ import numpy as np
 import structlog
 
 from ofpilot.errors import OfpilotError
-from ofpilot.flow import FlowEstimator
 from ofpilot.flow.arrows import FlowArrows, flow_arrows
 from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
 
 log = structlog.get_logger("ofpilot.flow_worker")

@@ -36,9 +36,9 @@ from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
 from ofpilot.daemon.notify import ServiceNotifier
 from ofpilot.daemon.status import Status, format_status
 from ofpilot.errors import OfpilotError
-from ofpilot.flow import prepare_frame
 from ofpilot.flow.arrows import FlowArrows
 from ofpilot.flow.attitude import AttitudeHistory
+from ofpilot.flow.frames import prepare_frame
 from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
 from ofpilot.link.types import LinkHealth

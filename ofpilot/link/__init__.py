@@ -6,21 +6,32 @@
 
 from __future__ import annotations
 
+import importlib
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from typing import TYPE_CHECKING, Any
 
 from ofpilot.link.config import LinkConfig
-from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings
-from ofpilot.link.mavlink_backend import MavlinkLink
-from ofpilot.link.streamer import SetpointStreamer
-from ofpilot.link.types import (
-    AutopilotLink,
-    LandedStatus,
-    LinkError,
-    LinkHealth,
-    ModeStatus,
-)
+
+if TYPE_CHECKING:
+    from ofpilot.link.engage import EngageEvent, EngageMachine, EngageSettings
+    from ofpilot.link.streamer import SetpointStreamer
+    from ofpilot.link.types import AutopilotLink, LandedStatus, LinkError, LinkHealth, ModeStatus
+
+# Imported when first used, so that the configuration (``ofpilot.link.config``) does not load
+# pymavlink, NumPy and structlog.
+_EXPORTS = {
+    "AutopilotLink": "types",
+    "EngageEvent": "engage",
+    "EngageMachine": "engage",
+    "EngageSettings": "engage",
+    "LandedStatus": "types",
+    "LinkError": "types",
+    "LinkHealth": "types",
+    "ModeStatus": "types",
+    "SetpointStreamer": "streamer",
+}
 
 __all__ = [
     "AutopilotLink",
@@ -37,6 +48,12 @@ __all__ = [
 ]
 
 
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 @asynccontextmanager
 async def open_link(
     config: LinkConfig,
@@ -51,6 +68,8 @@ async def open_link(
     ``ground_truth`` the link asks a simulating autopilot for its ground truth and publishes
     it (``AutopilotLink.ground_truths``).
     """
+    from ofpilot.link.mavlink_backend import MavlinkLink
+
     backend = config.backend
     kind = config.autopilot
     if backend == "auto" and kind == "auto":

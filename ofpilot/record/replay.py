@@ -91,7 +91,7 @@ GuidanceFactory = Callable[[GuidanceConfig, Sequence[Waypoint], float], _Guidanc
 
 def _estimator_for(camera: CameraConfig) -> EstimatorFactory:
     """The real ``FlowEstimator``, derotating with the recorded camera's mount pitch."""
-    from ofpilot.flow import FlowEstimator
+    from ofpilot.flow.sample import FlowEstimator
 
     pitch_rad = math.radians(camera.mount_pitch_deg)
 

@@ -31,8 +31,9 @@ from typing import Any, Protocol
 import numpy as np
 from numba import njit
 
-from ofpilot.flow import FlowEstimator, prepare_frame
 from ofpilot.flow.attitude import mean_body_rates_between
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.guidance import FlowSideslip, Guidance, project_setpoint
 from ofpilot.guidance.aggregate import HoldReason
 from ofpilot.messages import (

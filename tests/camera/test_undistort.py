@@ -8,7 +8,8 @@ import pytest
 
 from ofpilot.camera.config import CameraConfig
 from ofpilot.camera.lens import undistortion_for
-from ofpilot.flow import FlowConfig, prepare_frame
+from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.frames import prepare_frame
 from ofpilot.flow.undistort import undistort, undistortion_maps
 from ofpilot.messages import CameraIntrinsics
 from tests.camera.boards import WEBCAM, Board, board_in_view, pixel_rays, render

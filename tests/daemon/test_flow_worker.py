@@ -141,7 +141,7 @@ async def test_crash_loop_ends_the_worker() -> None:
 _ORPHAN_SCRIPT = """
 import asyncio, sys
 from ofpilot.daemon.flow_worker import FlowWorker
-from ofpilot.flow import FlowConfig
+from ofpilot.flow.config import FlowConfig
 from ofpilot.messages import CameraIntrinsics
 
 async def main():

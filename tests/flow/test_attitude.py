@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ofpilot.flow import FlowConfig, FlowEstimator, prepare_frame
 from ofpilot.flow.attitude import (
     AttitudeHistory,
     extrapolate,
@@ -18,6 +17,9 @@ from ofpilot.flow.attitude import (
     mean_body_rates,
     rotation_ned_from_body,
 )
+from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.messages import Attitude, BodyRates, CameraIntrinsics
 from ofpilot.sim.render import Renderer
 from ofpilot.sim.world import load_world

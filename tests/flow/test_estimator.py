@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ofpilot.flow import FlowEstimator, flow_sample, prepare_frame
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.sample import FlowEstimator, flow_sample
 from ofpilot.messages import BodyRates
 from tests.flow._config import flow_config
 

@@ -8,14 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from ofpilot.flow import (
-    FlowConfig,
-    camera_rates_rad_s,
-    flow_sample,
-    rotational_flow_px_s,
-    windows_for,
-)
-from ofpilot.flow.windows import band
+from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.derotation import camera_rates_rad_s, rotational_flow_px_s
+from ofpilot.flow.sample import flow_sample
+from ofpilot.flow.windows import band, windows_for
 from ofpilot.messages import BodyRates, CameraIntrinsics, FlowSample
 from tests.flow._config import flow_config
 

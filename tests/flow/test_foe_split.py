@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ofpilot.flow import FlowEstimator, flow_sample
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.foe import (
     camera_velocity_m_s,
@@ -19,6 +18,7 @@ from ofpilot.flow.foe import (
     foe_window_split,
     window_split_for,
 )
+from ofpilot.flow.sample import FlowEstimator, flow_sample
 from ofpilot.flow.windows import WindowSplit, window_statistics
 from ofpilot.messages import BodyVelocity, CameraIntrinsics, FlowSample, VehicleState
 from tests.flow._config import flow_config

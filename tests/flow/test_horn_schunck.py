@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ofpilot.flow import _kernels, horn_schunck, horn_schunck_numpy, horn_schunck_pyramid
-from ofpilot.flow.hs import pyramid_sizes
+from ofpilot.flow import _kernels
+from ofpilot.flow.hs import horn_schunck, horn_schunck_pyramid, pyramid_sizes
+from ofpilot.flow.reference import horn_schunck_numpy
 
 from . import synth
 

@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 
 from ofpilot.config import OfpilotConfig
-from ofpilot.flow import FlowEstimator, prepare_frame
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.guidance import Guidance
 from ofpilot.messages import (
     BodyRates,

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from ofpilot.commands.sim import PAPER_WORLDS
-from ofpilot.flow import FlowEstimator, prepare_frame
+from ofpilot.flow.frames import prepare_frame
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.messages import BodyRates
 from ofpilot.sim.config import load_sim_config
 from ofpilot.sim.render import Renderer
