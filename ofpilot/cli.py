@@ -8,6 +8,7 @@ import sys
 from collections.abc import Collection, Sequence
 
 from ofpilot import __version__
+from ofpilot.cpu import prefer_512_bit_vectors
 from ofpilot.errors import ConfigError
 
 # Each module under ofpilot.commands adds its subcommand(s) with register(subparsers). Only the
@@ -73,6 +74,7 @@ def command_in(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    prefer_512_bit_vectors()  # before a command's modules create the first numba kernel
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = command_in(args_list)
     parser = build_parser(() if command is None else (command,))

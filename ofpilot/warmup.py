@@ -10,12 +10,7 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
-
-from ofpilot.flow.config import FlowConfig
-from ofpilot.flow.hs import solve
-from ofpilot.flow.sample import FlowEstimator
-from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics
+from ofpilot.cpu import prefer_512_bit_vectors
 
 
 def compile_kernels() -> float:
@@ -25,6 +20,13 @@ def compile_kernels() -> float:
     expansion found in the flow, the windows) on a forward-moving pair, so that nothing is
     left to compile in a flight's flow step; then the single-sweep and blocked solvers other
     settings choose."""
+    import numpy as np
+
+    from ofpilot.flow.config import FlowConfig
+    from ofpilot.flow.hs import solve
+    from ofpilot.flow.sample import FlowEstimator
+    from ofpilot.messages import BodyRates, BodyVelocity, CameraIntrinsics
+
     start = time.perf_counter()
     rng = np.random.default_rng(0)
     prev = rng.uniform(0.0, 255.0, (48, 64)).astype(np.float32)
@@ -43,6 +45,7 @@ def compile_kernels() -> float:
 
 
 def main() -> None:
+    prefer_512_bit_vectors()  # as the ofpilot command does: the cache is keyed by the features
     print(f"flow kernels compiled and cached in {compile_kernels():.1f} s")
 
 

@@ -6,6 +6,12 @@ import math
 
 import pytest
 
+from ofpilot.cpu import prefer_512_bit_vectors
+
+
+def pytest_configure() -> None:
+    prefer_512_bit_vectors()  # as the ofpilot command does, before any kernel module loads
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _numba_kernels_compiled() -> None:

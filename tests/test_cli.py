@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 
@@ -88,3 +89,23 @@ def test_unknown_command_is_an_argparse_error(capsys: pytest.CaptureFixture[str]
         main(["fly-me"])
     assert e.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_the_command_chooses_numbas_cpu_features_before_numba_loads() -> None:
+    # The flow kernels compile for what the command chose (512-bit vectors on an AVX-512 host),
+    # as the warm-up does: numba's cache is keyed by the features.
+    probe = (
+        "import contextlib, io\n"
+        "from ofpilot.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        "    main(['config', '--help'])\n"
+        "from llvmlite import binding\n"
+        "from numba.core import config\n"
+        "print(binding.get_host_cpu_features().get('avx512f', False), config.CPU_FEATURES or '')"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_CPU")}
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=env
+    )
+    avx512, _, features = out.stdout.strip().partition(" ")
+    assert features.endswith("-prefer-256-bit") if avx512 == "True" else not features

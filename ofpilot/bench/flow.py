@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from ofpilot.bench.machine import cpu_name
+from ofpilot.cpu import prefer_512_bit_vectors
 from ofpilot.flow import _kernels
 from ofpilot.flow.config import FlowConfig
 from ofpilot.flow.dis import create_dis, dis_flow
@@ -221,8 +222,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "read + write bytes",
         "flop_rate_gflops": _sig(fl),
         "flop_rate_method": "numba float32 multiply+add chains, L1-resident, no FMA, "
-        f"{512 if _kernels.WIDE_VECTORS else 256}-bit vectors as the kernel",
-        "vector_bits": 512 if _kernels.WIDE_VECTORS else 256,
+        f"{512 if prefer_512_bit_vectors() else 256}-bit vectors as the kernel",
+        "vector_bits": 512 if prefer_512_bit_vectors() else 256,
         "bytes_per_px_iter": BYTES_PER_PX_ITER,
         "flops_per_px_iter": FLOPS_PER_PX_ITER,
     }

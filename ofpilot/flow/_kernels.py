@@ -36,43 +36,8 @@ row, a third of a 160x120 row). Same arithmetic, same order: bit-identical to th
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
-from llvmlite import binding as _llvm  # type: ignore[import-untyped]
-from numba.core import config as _numba_config
-from numba.core import registry as _numba_registry
-
-
-def _prefer_512_bit_vectors() -> bool:
-    """Let LLVM vectorise with 512-bit registers on an AVX-512 host; True if it took effect.
-
-    LLVM's default tuning on AVX-512 Xeons ("prefer-256-bit") keeps auto-vectorised loops at
-    256 bits. The HS row loop is bound by instruction throughput (loads and flops of data in
-    L1): 16 lanes per instruction instead of 8 run it 1.9x as fast on L1-resident rows (0.73 ->
-    0.38 ns/px), 1.1x on whole 160x120 solves (unaligned loads then split cache lines). The
-    numba code generator is process-wide and fixes its CPU features when the first ``njit`` is
-    created, so this only takes effect if it runs first (this module is imported early by
-    ``ofpilot.flow``); otherwise the kernels still run, at 256 bits. An explicit
-    ``NUMBA_CPU_FEATURES`` in the environment always wins. Without fastmath the result of every
-    lane is IEEE arithmetic in a fixed order, so the vector width does not change a single bit
-    of the flow.
-    """
-    if os.environ.get("NUMBA_CPU_FEATURES") or getattr(_numba_config, "CPU_FEATURES", None):
-        return False
-    if "_toplevel_target_context" in _numba_registry.cpu_target.__dict__:
-        return False  # a numba code generator exists already: too late to change its features
-    features = _llvm.get_host_cpu_features()
-    if not features.get("avx512f", False):
-        return False
-    os.environ["NUMBA_CPU_FEATURES"] = features.flatten() + ",-prefer-256-bit"
-    _numba_config.reload_config()
-    return True
-
-
-WIDE_VECTORS = _prefer_512_bit_vectors()
-
-from numba import njit  # noqa: E402  (after the CPU features are chosen)
+from numba import njit
 
 # fastmath stays off: results must match the reference to < 1e-4 px and replay bit for bit.
 

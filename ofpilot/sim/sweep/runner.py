@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from ofpilot.cpu import prefer_512_bit_vectors
 from ofpilot.errors import ConfigError
 from ofpilot.sim.sweep.spec import Flight, Sweep
 from ofpilot.sim.sweep.store import FlightKey, ResultStore, missing
@@ -174,6 +175,7 @@ def _dask_executor(address: str) -> Iterator[tuple[Executor, int]]:
     except (OSError, TimeoutError, ValueError) as e:
         raise ConfigError(f"--cluster: no Dask scheduler answers at {address!r}: {e}") from None
     try:
+        client.run(prefer_512_bit_vectors)  # as this process did, before a flight loads numba
         n = sum(client.nthreads().values())
         # pure=False: two submissions of the same arguments are two tasks (a point that
         # repeats another's configuration is flown once anyway, by key).
