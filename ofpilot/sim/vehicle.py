@@ -3,7 +3,8 @@
 Pure and clock-free: ``step(state, setpoint, dt_s, params)`` returns the next state. The same
 model flies the simulator and the fake autopilot.
 
-Two responses, chosen by ``VehicleParams.response``:
+Two responses, chosen by ``VehicleParams.response`` (the parameters are configuration:
+``ofpilot.sim.config``):
 
 ``kinematic`` (the default; a sketch of PX4 ``mc_pos_control`` + ``mc_att_control``):
 
@@ -45,10 +46,10 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
-from typing import Literal
 
 from ofpilot.guidance.law import wrap_angle_rad as wrap_pi
 from ofpilot.messages import Setpoint, VehicleState
+from ofpilot.sim.config import Response, VehicleParams
 
 GRAVITY_M_S2 = 9.80665
 
@@ -65,85 +66,6 @@ __all__ = [
     "step",
     "wrap_pi",
 ]
-
-Response = Literal["kinematic", "px4"]
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleParams:
-    """Vehicle parameters, named after the PX4 parameters they mimic (indoor values)."""
-
-    mpc_xy_p: float = 0.95
-    """MPC_XY_P: horizontal position gain, 1/s (PX4 default 0.95)."""
-    mpc_z_p: float = 1.0
-    """MPC_Z_P: vertical position gain, 1/s (PX4 default 1.0)."""
-    mpc_xy_vel_max_m_s: float = 2.0
-    """MPC_XY_VEL_MAX: horizontal speed limit, m/s (PX4 default 12; indoor 2)."""
-    mpc_z_vel_max_up_m_s: float = 1.0
-    """MPC_Z_VEL_MAX_UP: climb-rate limit, m/s (PX4 default 3; indoor 1)."""
-    mpc_z_vel_max_dn_m_s: float = 1.0
-    """MPC_Z_VEL_MAX_DN: descent-rate limit, m/s (PX4 default 1.5; indoor 1)."""
-    mpc_acc_hor_m_s2: float = 3.0
-    """MPC_ACC_HOR: horizontal acceleration limit, m/s^2 (PX4 default 3)."""
-    mpc_acc_up_max_m_s2: float = 4.0
-    """MPC_ACC_UP_MAX: upward acceleration limit, m/s^2 (PX4 default 4)."""
-    mpc_acc_down_max_m_s2: float = 3.0
-    """MPC_ACC_DOWN_MAX: downward acceleration limit, m/s^2 (PX4 default 3)."""
-    mc_yaw_p: float = 2.8
-    """MC_YAW_P: yaw angle gain, 1/s (PX4 default 2.8)."""
-    mpc_yawrauto_max_rad_s: float = math.radians(45.0)
-    """MPC_YAWRAUTO_MAX: yaw-rate limit, rad/s (PX4 default 45 deg/s)."""
-    tau_vel_s: float = 0.25
-    """Velocity response time constant, s."""
-    tau_yaw_s: float = 0.15
-    """Yaw-rate response time constant, s."""
-    tilt_from_accel: bool = True
-    """Lean into horizontal acceleration (the camera sees the tilt)."""
-    size_x_m: float = 0.665
-    """Vehicle length, m (the paper's vehicle)."""
-    size_y_m: float = 0.665
-    """Vehicle width, m (the paper's vehicle: collision radius 1.5 x 0.665/2 = 0.499 m)."""
-    size_z_m: float = 0.165
-    """Vehicle height, m (the paper's vehicle: collision radius 1.5 x 0.165/2 = 0.124 m)."""
-    response: Response = "kinematic"
-    """``kinematic`` (the first-order sketch) or ``px4`` (PX4's cascade, see the module doc).
-    The fields below are used by ``px4`` only; ``tau_vel_s``, ``tau_yaw_s``, the ``mpc_acc_*``
-    limits, ``mpc_yawrauto_max_rad_s`` and ``tilt_from_accel`` by ``kinematic`` only."""
-    mpc_xy_vel_p_acc: float = 1.8
-    """MPC_XY_VEL_P_ACC: horizontal velocity P gain, 1/s (PX4 default 1.8)."""
-    mpc_xy_vel_i_acc: float = 0.4
-    """MPC_XY_VEL_I_ACC: horizontal velocity I gain, 1/s^2 (PX4 default 0.4)."""
-    mpc_xy_vel_d_acc: float = 0.2
-    """MPC_XY_VEL_D_ACC: horizontal velocity D gain, dimensionless (PX4 default 0.2)."""
-    mpc_z_vel_p_acc: float = 4.0
-    """MPC_Z_VEL_P_ACC: vertical velocity P gain, 1/s (PX4 default 4)."""
-    mpc_z_vel_i_acc: float = 2.0
-    """MPC_Z_VEL_I_ACC: vertical velocity I gain, 1/s^2 (PX4 default 2)."""
-    mpc_tiltmax_air_rad: float = math.radians(45.0)
-    """MPC_TILTMAX_AIR: tilt limit, rad (PX4 default 45 deg)."""
-    mc_att_p: float = 6.5
-    """MC_ROLL_P / MC_PITCH_P: roll and pitch angle gain, 1/s (PX4 default 6.5)."""
-    mc_rp_rate_max_rad_s: float = math.radians(220.0)
-    """MC_ROLLRATE_MAX / MC_PITCHRATE_MAX: roll and pitch rate limit, rad/s (PX4: 220 deg/s)."""
-    tau_rate_s: float = 0.10
-    """How the roll / pitch rate lags its setpoint (rate loop and airframe), s (fitted)."""
-    tau_thrust_s: float = 0.045
-    """How the vertical acceleration lags its setpoint, s (fitted)."""
-    drag_per_s: float = 1.0
-    """Linear drag per unit mass, 1/s (SIH_KDV 1 N s/m over SIH_MASS 1 kg; fitted: 1.0)."""
-    mc_yawrate_max_rad_s: float = math.radians(200.0)
-    """MC_YAWRATE_MAX: yaw-rate limit, rad/s (PX4 default 200 deg/s)."""
-    yaw_rate_gain_per_s: float = 3.28
-    """Yaw acceleration per unit yaw-rate error, 1/s (rate loop and airframe; fitted)."""
-    yaw_acc_max_rad_s2: float = 5.06
-    """Yaw acceleration limit, rad/s^2 (the airframe's yaw authority; fitted)."""
-    tau_yaw_acc_s: float = 0.136
-    """How the yaw acceleration lags, s (fitted).
-
-    The yaw fields and ``PX4_SIH_VEHICLE.mc_yaw_p`` are fitted together to PX4 SIH's 90 deg
-    offboard step and to the yaw it flew under two 75 s daemon flights' 1 Hz heading steps
-    (``../shared/real-px4``; tests/fakeap/test_px4_yaw_in_flight.py): there PX4 answers 0.55 s
-    late and overshoots the small steps (1.1 x), which a fit to the step alone missed."""
 
 
 @dataclass(frozen=True, slots=True)
