@@ -155,6 +155,7 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
     """Read, merge and validate the configuration; raise ``ConfigError`` naming every bad field.
 
     With ``use_environment`` the ``OFPILOT_*`` variables of ``os.environ`` override the file.
+    A ``sim:WORLD`` camera's world is the simulator's to check (``ofpilot.sim.world``).
     """
     data: dict[str, Any] = {}
     origin = "defaults"
@@ -168,10 +169,7 @@ def load_config(path: Path | str | None = None, *, use_environment: bool = True)
             config = OfpilotConfig.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(e, origin=origin)) from None
-    problem = _sim_world_problem(config.camera.source) or _capture_path_problem(
-        config.camera.source
-    )
-    if problem is not None:
+    if (problem := _capture_path_problem(config.camera.source)) is not None:
         raise ConfigError(f"{origin}: camera.source: {problem} (got {config.camera.source!r})")
     if config.pose.source == "motioncapture" and importlib.util.find_spec("motioncapture") is None:
         raise ConfigError(
@@ -211,27 +209,4 @@ def camera_device_problem(source: str) -> str | None:
             f"camera.source: {source!r} is not readable by this user "
             "(add the user to the 'video' group)"
         )
-    return None
-
-
-def _sim_world_problem(source: str) -> str | None:
-    """Why a ``sim:WORLD`` camera source cannot render (None: it can, or it is no ``sim:``
-    source). Checked here so that a bad world fails validation, not the daemon after it has
-    connected to the vehicle."""
-    if not source.startswith("sim:"):
-        return None
-    # Imported here: the world module uses this one's error formatting.
-    from ofpilot.sim.world import builtin_world_names, load_world
-
-    name = source.removeprefix("sim:")
-    builtin = builtin_world_names()
-    if name not in builtin and not Path(name).is_file():
-        return (
-            f"unknown world {name!r}: neither a built-in world ({', '.join(builtin)}) "
-            "nor a world file"
-        )
-    try:
-        load_world(name)
-    except (OSError, ValueError) as e:  # WorldError is a ValueError, as a decoding error is
-        return str(e)
     return None

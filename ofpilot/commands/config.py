@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from ofpilot.errors import ConfigError
 
 if TYPE_CHECKING:
     from pydantic import BaseModel
+
+    from ofpilot.config import OfpilotConfig
 
 
 def register(sub: Any) -> None:
@@ -62,12 +67,26 @@ def config_toml(config: BaseModel) -> str:
     return tomlkit.dumps(doc)
 
 
+def load_checked_config(path: Path | str | None) -> OfpilotConfig:
+    """``load_config(path)``, and a ``sim:WORLD`` camera's world loaded: ``ConfigError`` names
+    what is wrong, before anything connects to the vehicle."""
+    from ofpilot.config import load_config
+
+    config = load_config(path)
+    source = config.camera.source
+    if source.startswith("sim:"):
+        from ofpilot.sim.world import world_problem
+
+        if (problem := world_problem(source.removeprefix("sim:"))) is not None:
+            origin = "defaults" if path is None else str(path)
+            raise ConfigError(f"{origin}: camera.source: {problem} (got {source!r})")
+    return config
+
+
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from ofpilot.config import load_config
-
-    cfg = load_config(args.file)
+    cfg = load_checked_config(args.file)
     if args.json:
         print(json.dumps(cfg.model_dump(mode="json"), indent=2))
     else:

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import structlog
 
-from ofpilot.config import OfpilotConfig, load_config
+from ofpilot.commands.config import load_checked_config
+from ofpilot.config import OfpilotConfig
 from ofpilot.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -191,7 +192,7 @@ async def _serve(
 def run(args: argparse.Namespace) -> int:
     # Bad configuration fails here, before anything connects (ConfigError -> exit 2).
     # So does a log directory that cannot be written (opened first thing in _serve).
-    config = load_config(args.config)
+    config = load_checked_config(args.config)
     origin = "defaults" if args.config is None else str(args.config)
     return asyncio.run(
         _serve(

@@ -689,6 +689,22 @@ def load_world(name_or_path: str | Path) -> World:
     return parse_world_toml(p.read_text(encoding="utf-8"), origin=str(p))
 
 
+def world_problem(name_or_path: str) -> str | None:
+    """Why ``load_world(name_or_path)`` fails, as a sentence (None: it loads). Asked of a
+    ``sim:WORLD`` camera source before anything connects to the vehicle."""
+    builtin = builtin_world_names()
+    if name_or_path not in builtin and not Path(name_or_path).is_file():
+        return (
+            f"unknown world {name_or_path!r}: neither a built-in world ({', '.join(builtin)}) "
+            "nor a world file"
+        )
+    try:
+        load_world(name_or_path)
+    except (OSError, ValueError) as e:  # WorldError is a ValueError, as a decoding error is
+        return str(e)
+    return None
+
+
 @njit(cache=True)
 def _distance_to_surfaces_m(
     north_m: float,
