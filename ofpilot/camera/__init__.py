@@ -1,1 +1,1 @@
-"""Camera edge: frame sources (OpenCV capture, replayed video, the simulator's renderer)."""
+"""Camera edge: frame sources (OpenCV capture, replayed video), calibration and the lens."""

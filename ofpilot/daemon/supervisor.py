@@ -720,7 +720,7 @@ def default_camera(config: OfpilotConfig, link: AutopilotLink, clock: Clock) -> 
     simulator's ground truth (``camera.sim_pose``)."""
     cam = config.camera
     if cam.source.startswith("sim:"):
-        from ofpilot.camera.rendered import RenderedCamera
+        from ofpilot.sim.camera import RenderedCamera
 
         return RenderedCamera(
             cam.source.removeprefix("sim:"), config=config, link=link, clock=clock

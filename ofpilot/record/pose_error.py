@@ -8,7 +8,7 @@ A daemon log of a flight whose camera rendered from the ground truth (``camera.s
   east / down mean, SD and largest, m; and of the yaw, deg;
 * the frame jitter: at frame times ``1 / fps_hz`` apart, the position a camera rendered from
   the estimate would take (the newest sample, carried by its velocity to the frame time, as
-  ``ofpilot.camera.rendered`` does) -- how far its increment from frame to frame is from the
+  ``ofpilot.sim.camera`` does) -- how far its increment from frame to frame is from the
   truth's increment (the truth interpolated), rms and p99, cm: spurious motion in every frame.
 
 Pure apart from the reader; a log without a truth channel gives NaNs.

@@ -12,11 +12,11 @@ import pytest
 from structlog.testing import capture_logs
 
 from ofpilot.camera.capture import Frame
-from ofpilot.camera.rendered import RenderedCamera
 from ofpilot.config import OfpilotConfig
 from ofpilot.errors import ConfigError
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.link import open_link
+from ofpilot.sim.camera import RenderedCamera
 from tests.link.conftest import free_udp_port
 
 START = (0.5, 0.2, 0.3)  # north_m, east_m, yaw_rad: inside the L-shape's first leg
