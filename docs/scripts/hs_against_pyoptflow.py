@@ -29,7 +29,8 @@ from pyoptflow import HornSchunck
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # this checkout's ofpilot and tests
 
-from ofpilot.flow import FlowConfig, horn_schunck
+from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.hs import horn_schunck
 from ofpilot.flow.reference import (
     gradients_numpy,
     iterate_numpy,

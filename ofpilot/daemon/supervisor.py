@@ -36,9 +36,9 @@ from ofpilot.daemon.flow_worker import FlowJob, FlowWorker
 from ofpilot.daemon.notify import ServiceNotifier
 from ofpilot.daemon.status import Status, format_status
 from ofpilot.errors import OfpilotError
-from ofpilot.flow import prepare_frame
 from ofpilot.flow.arrows import FlowArrows
 from ofpilot.flow.attitude import AttitudeHistory
+from ofpilot.flow.frames import prepare_frame
 from ofpilot.guidance import Guidance
 from ofpilot.link import AutopilotLink, LinkError, SetpointStreamer, open_link
 from ofpilot.link.types import LinkHealth
@@ -720,7 +720,7 @@ def default_camera(config: OfpilotConfig, link: AutopilotLink, clock: Clock) -> 
     simulator's ground truth (``camera.sim_pose``)."""
     cam = config.camera
     if cam.source.startswith("sim:"):
-        from ofpilot.camera.rendered import RenderedCamera
+        from ofpilot.sim.camera import RenderedCamera
 
         return RenderedCamera(
             cam.source.removeprefix("sim:"), config=config, link=link, clock=clock

@@ -87,7 +87,7 @@ def horn_schunck_numpy(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Horn-Schunck flow from ``prev`` to ``curr``, plain NumPy (reference implementation).
 
-    Parameters and result as ``ofpilot.flow.horn_schunck``.
+    Parameters and result as ``ofpilot.flow.hs.horn_schunck``.
     """
     p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
     ix, iy, it = gradients_numpy(p, c)

@@ -91,7 +91,7 @@ GuidanceFactory = Callable[[GuidanceConfig, Sequence[Waypoint], float], _Guidanc
 
 def _estimator_for(camera: CameraConfig) -> EstimatorFactory:
     """The real ``FlowEstimator``, derotating with the recorded camera's mount pitch."""
-    from ofpilot.flow import FlowEstimator
+    from ofpilot.flow.sample import FlowEstimator
 
     pitch_rad = math.radians(camera.mount_pitch_deg)
 
@@ -302,7 +302,7 @@ def replay_log(
         Or: settings laid over the recorded configuration (a parsed TOML file: only the keys
         it names change). Neither: the recorded configuration.
     estimator_factory, guidance_factory
-        The flow and guidance implementations (default: ``ofpilot.flow.FlowEstimator`` and
+        The flow and guidance implementations (default: ``ofpilot.flow.sample.FlowEstimator`` and
         ``ofpilot.guidance.Guidance``).
     max_differences
         How many differences to keep for the report.

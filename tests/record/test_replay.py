@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from ofpilot.errors import ConfigError
-from ofpilot.flow import FlowEstimator
 from ofpilot.flow.config import FlowConfig
+from ofpilot.flow.sample import FlowEstimator
 from ofpilot.guidance import Guidance, GuidanceConfig
 from ofpilot.messages import Command, Hold
 from ofpilot.record import LogReader, Recorder, codec
