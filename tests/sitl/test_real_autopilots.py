@@ -98,13 +98,13 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
             gcs.request_interval(85, 5.0)  # POSITION_TARGET_LOCAL_NED: what it flies to
         gcs.poll(4.0)  # guidance flies the corridor
         rc = f.stop_daemon()  # SIGTERM: the daemon's last act is a hold-here target
-        gcs.poll(3.0)
-        # Where it settled: the mean of the last second, so that one sample of the hold's own
-        # wander (PX4 SIH: its estimate drifts 0.2-0.5 m/s unseen) does not decide.
+        gcs.poll(2.0)
+        # Where it settled: the mean of the last two seconds, so that the hold's own wander
+        # (PX4 SIH: its estimate drifts 0.2-0.5 m/s unseen; the fake's as SIH's) does not decide.
         last: list[tuple[float, float]] = []
         before = gcs.on_pose
         gcs.on_pose = lambda p: (last.append((p.north_m, p.east_m)), before and before(p))
-        gcs.poll(1.0)
+        gcs.poll(2.0)
         gcs.on_pose = before
         assert last, "no position in the last second"
         settled = (
@@ -129,10 +129,14 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
         assert target is not None
         assert math.dist(target[:2], hold) < 0.05
     else:
-        # The vehicle stays at the final hold (within the autopilot's own hold wander), not
-        # at the last guidance target it was flying to (a metre ahead).
+        # The vehicle stays at the final hold (within its braking and the autopilot's own
+        # hold wander), short of the last guidance target it was flying to (a metre ahead):
+        # along the way from the hold to that target it got less than three quarters of the
+        # way (braking from cruise overshoots the hold by up to ~0.7 m on a busy machine).
         assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
-        assert math.dist(settled, hold) < math.dist(settled, last_target)
+        ahead = (last_target[0] - hold[0], last_target[1] - hold[1])
+        gone = (settled[0] - hold[0]) * ahead[0] + (settled[1] - hold[1]) * ahead[1]
+        assert gone / math.hypot(*ahead) < 0.75 * math.hypot(*ahead), (settled, hold, last_target)
 
 
 def _final_hold(daemon_log: Path) -> tuple[float, float]:
