@@ -137,19 +137,7 @@ def register(sub: Any) -> None:
         "flies (exit 2 naming the bad field).",
     )
     sw.add_argument("file", metavar="SWEEP.toml", help="the sweep file")
-    sw.add_argument(
-        "--out",
-        metavar="DIR",
-        help="results directory; what it already holds is not flown again "
-        "(default: runs/sweeps/<file name>)",
-    )
-    sw.add_argument("--workers", type=int, help="local processes (default: available cores)")
-    sw.add_argument(
-        "--cluster",
-        metavar="ADDRESS",
-        help="fly on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786) instead "
-        "of local processes; its workers need the same ofpilot installed",
-    )
+    _add_run_options(sw, default_out="runs/sweeps/<file name>")
     sw.add_argument("--top", type=int, default=10, help="points printed (default 10)")
     sw.add_argument("--no-plots", action="store_true", help="do not draw the PNGs")
     sw.add_argument(
@@ -200,18 +188,7 @@ def register(sub: Any) -> None:
         help="a cell for every combination of the axes' values (the factorial: for a cluster) "
         "instead of one axis at a time",
     )
-    m.add_argument(
-        "--out",
-        metavar="DIR",
-        help="results directory; what it already holds is not flown again "
-        "(default: runs/matrix/<file name>)",
-    )
-    m.add_argument("--workers", type=int, help="local processes (default: available cores)")
-    m.add_argument(
-        "--cluster",
-        metavar="ADDRESS",
-        help="fly on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786)",
-    )
+    _add_run_options(m, default_out="runs/matrix/<file name>")
     m.add_argument("--no-plot", action="store_true", help="do not draw matrix.png")
     m.add_argument(
         "--dry-run", action="store_true", help="check the file, print its size, fly nothing"
@@ -233,6 +210,23 @@ def register(sub: Any) -> None:
         "collision radius, goal reachable through free space; exit 1 on a problem",
     )
     w.set_defaults(func=worlds_cmd)
+
+
+def _add_run_options(p: argparse.ArgumentParser, *, default_out: str) -> None:
+    """Where a sweep-engine command keeps its results and what it flies on."""
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="results directory; what it already holds is not flown again "
+        f"(default: {default_out})",
+    )
+    p.add_argument("--workers", type=int, help="local processes (default: available cores)")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="fly on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786) instead "
+        "of local processes; its workers need the same ofpilot installed",
+    )
 
 
 def resolve_worlds(names: list[str]) -> list[str]:
