@@ -16,6 +16,7 @@ from __future__ import annotations
 import bisect
 import math
 import os
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from ofpilot.messages import Setpoint, VehicleState
 from ofpilot.record.reader import Event, GuidanceRecord, LogReader
 from ofpilot.sitl.autopilots import available
 from ofpilot.sitl.flight import Flight, FlightSpec
-from ofpilot.sitl.ground import GroundStation
+from ofpilot.sitl.ground import GroundStation, GroundStationError
 
 pytestmark = pytest.mark.sitl
 
@@ -54,6 +55,30 @@ def _spec(autopilot: str, tmp_path: Path, **kw: object) -> FlightSpec:
         out_dir=tmp_path,
         **kw,  # type: ignore[arg-type]
     )
+
+
+def _begin(autopilot: str, tmp_path: Path) -> tuple[Flight, GroundStation]:
+    """The scripted set-up up to the operator's switch. An autopilot that fails its own
+    start-up before the daemon guides -- PX4 SIH starved of the CPU for a moment loses its
+    simulated sensors ("Preflight Fail: No valid data from Baro 0") and fails safe during the
+    takeoff -- is started once more, from scratch, and the test says so; a second failure
+    fails the test."""
+    for attempt in (1, 2):
+        f = Flight(_spec(autopilot, tmp_path), tmp_path)
+        try:
+            return f, f.begin()
+        except GroundStationError as e:
+            daemon_died = f.daemon is not None and f.daemon.poll() is not None
+            f.end()
+            if attempt == 2 or daemon_died:  # the daemon's own failure is never retried
+                raise
+            print(f"{autopilot}: the set-up failed ({e}); starting it once more")
+            for child in tmp_path.iterdir():
+                if child.is_dir():
+                    shutil.rmtree(child)
+                else:
+                    child.unlink()
+    raise AssertionError("unreachable")
 
 
 def _daemon_log(workdir: Path, index: int = -1) -> tuple[list[Event], list[Setpoint]]:
@@ -91,9 +116,8 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
     autopilot: str, tmp_path: Path
 ) -> None:
     _need(autopilot)
-    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    f, gcs = _begin(autopilot, tmp_path)
     try:
-        gcs = f.begin()
         if autopilot == "ardupilot":
             gcs.request_interval(85, 5.0)  # POSITION_TARGET_LOCAL_NED: what it flies to
         gcs.poll(4.0)  # guidance flies the corridor
@@ -153,9 +177,8 @@ def test_takeover_stops_guidance_and_the_operator_can_re_engage(
     autopilot: str, tmp_path: Path
 ) -> None:
     _need(autopilot)
-    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    f, gcs = _begin(autopilot, tmp_path)
     try:
-        gcs = f.begin()
         gcs.poll(3.0)  # guidance flies
         _switch(gcs, _hold_mode(gcs))  # the operator takes over
         taken_at = time.monotonic()
@@ -202,10 +225,9 @@ def test_the_fake_offboard_loss_answers_as_px4_did(tmp_path: Path) -> None:
 
 
 def _offboard_loss(tmp_path: Path, autopilot: str) -> None:
-    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    f, gcs = _begin(autopilot, tmp_path)
     modes: list[tuple[str, int]] = []
     try:
-        gcs = f.begin()
         gcs.poll(2.0)
         assert f.daemon is not None
         os.killpg(f.daemon.pid, signal.SIGSTOP)  # the companion falls silent
@@ -237,9 +259,8 @@ def test_a_restarted_daemon_never_guides_before_a_fresh_engage(
     autopilot: str, tmp_path: Path
 ) -> None:
     _need(autopilot)
-    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    f, gcs = _begin(autopilot, tmp_path)
     try:
-        gcs = f.begin()
         gcs.poll(2.0)
         assert f.daemon is not None
         assert f.ports is not None
@@ -263,9 +284,8 @@ def test_px4_sends_its_ground_truth_and_the_camera_and_the_referee_use_it(
     tmp_path: Path,
 ) -> None:
     _need("px4")
-    f = Flight(_spec("px4", tmp_path), tmp_path)
+    f, gcs = _begin("px4", tmp_path)
     try:
-        gcs = f.begin()
         assert f.judged_pose == "truth"
         n0 = gcs.truths
         fed: list[VehicleState] = []
@@ -341,9 +361,8 @@ def _nearest(states: list[VehicleState], t_s: float) -> tuple[float, float, floa
 
 
 def test_the_fake_sends_its_truth_and_is_judged_from_it_as_px4_sih(tmp_path: Path) -> None:
-    f = Flight(_spec("fake", tmp_path), tmp_path)
+    f, gcs = _begin("fake", tmp_path)
     try:
-        gcs = f.begin()
         gcs.poll(1.0)
     finally:
         rc = f.end()
