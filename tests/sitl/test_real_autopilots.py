@@ -154,13 +154,14 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
         assert math.dist(target[:2], hold) < 0.05
     else:
         # The vehicle stays at the final hold (within its braking and the autopilot's own
-        # hold wander), short of the last guidance target it was flying to (a metre ahead):
-        # along the way from the hold to that target it got less than three quarters of the
-        # way (braking from cruise overshoots the hold by up to ~0.7 m on a busy machine).
+        # hold wander), short of the last guidance target it was flying to (about a metre
+        # ahead): without the hold it would fly on to that target (and past it) until its
+        # offboard-loss failsafe held it there. Braking from cruise overshoots the hold by up
+        # to ~0.7 m (0.53 and 0.76 of the way measured), so the line is at 0.9 of the way.
         assert math.dist(settled, hold) < HOLD_TOLERANCE_M[autopilot]
         ahead = (last_target[0] - hold[0], last_target[1] - hold[1])
         gone = (settled[0] - hold[0]) * ahead[0] + (settled[1] - hold[1]) * ahead[1]
-        assert gone / math.hypot(*ahead) < 0.75 * math.hypot(*ahead), (settled, hold, last_target)
+        assert gone / math.hypot(*ahead) < 0.9 * math.hypot(*ahead), (settled, hold, last_target)
 
 
 def _final_hold(daemon_log: Path) -> tuple[float, float]:
