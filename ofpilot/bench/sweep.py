@@ -80,7 +80,9 @@ def modelled_speedup(workers: int, *, flight_s: float, task_overhead_s: float) -
 
 
 def _noop(index: int, config_json: str) -> int:
-    return index + 0 * len(config_json)
+    """A task as a flight's is shipped (its configuration travels with it), doing nothing."""
+    del config_json
+    return index
 
 
 def scheduler_overhead_s(config_json: str, *, tasks: int = 400) -> float | None:

@@ -63,22 +63,23 @@ def _begin(autopilot: str, tmp_path: Path) -> tuple[Flight, GroundStation]:
     simulated sensors ("Preflight Fail: No valid data from Baro 0") and fails safe during the
     takeoff -- is started once more, from scratch, and the test says so; a second failure
     fails the test."""
-    for attempt in (1, 2):
-        f = Flight(_spec(autopilot, tmp_path), tmp_path)
-        try:
-            return f, f.begin()
-        except GroundStationError as e:
-            daemon_died = f.daemon is not None and f.daemon.poll() is not None
-            f.end()
-            if attempt == 2 or daemon_died:  # the daemon's own failure is never retried
-                raise
-            print(f"{autopilot}: the set-up failed ({e}); starting it once more")
-            for child in tmp_path.iterdir():
-                if child.is_dir():
-                    shutil.rmtree(child)
-                else:
-                    child.unlink()
-    raise AssertionError("unreachable")
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    try:
+        return f, f.begin()
+    except GroundStationError as e:
+        daemon_died = f.daemon is not None and f.daemon.poll() is not None
+        f.end()
+        if daemon_died:  # the daemon's own failure is never retried
+            raise
+        print(f"{autopilot}: the set-up failed ({e}); starting it once more")
+    shutil.rmtree(tmp_path)
+    tmp_path.mkdir()
+    f = Flight(_spec(autopilot, tmp_path), tmp_path)
+    try:
+        return f, f.begin()
+    except BaseException:
+        f.end()
+        raise
 
 
 def _daemon_log(workdir: Path, index: int = -1) -> tuple[list[Event], list[Setpoint]]:
