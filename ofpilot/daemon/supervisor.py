@@ -480,17 +480,35 @@ class Daemon:
         period = 1.0 / self.config.guidance.rate_hz
         next_t = self.clock() + period
         while True:
-            await asyncio.sleep(max(0.0, next_t - self.clock()))
-            next_t = max(next_t + period, self.clock())
+            onset = await self._until(next_t)
+            next_t = self.clock() + period if onset else max(next_t + period, self.clock())
             machine = self.streamer.machine
             if not machine.engaged:
                 self._samples.clear()
                 continue
-            await self._next_sample()
-            self._tick(self.clock())
+            if not onset:
+                await self._next_sample()
+            self._tick(self.clock(), onset=onset)
 
-    def _tick(self, now: float) -> None:
-        """One guidance tick while engaged: a command or a hold into the setpoint cell."""
+    async def _until(self, t_s: float) -> bool:
+        """Wait until ``t_s``; with ``guidance.onset_tick``, return True early on the flow
+        sample that calls for an onset tick (``Guidance.onset``)."""
+        if not self.config.guidance.onset_tick:
+            await asyncio.sleep(max(0.0, t_s - self.clock()))
+            return False
+        while (left := t_s - self.clock()) > 0.0:
+            self._sample_arrived.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._sample_arrived.wait(), left)
+            if self.streamer.machine.engaged and self.guidance.onset(
+                t_s=self.clock(), samples=self._samples
+            ):
+                return True
+        return False
+
+    def _tick(self, now: float, *, onset: bool = False) -> None:
+        """One guidance tick while engaged: a command or a hold into the setpoint cell (an
+        onset tick decides on the samples that called for it)."""
         machine = self.streamer.machine
         if machine.origin is not self._engage_origin:
             self._start_mission(now, machine.origin)
@@ -500,6 +518,8 @@ class Daemon:
             self._samples.clear()
             return
         samples, self._samples = self._samples, []
+        if onset:
+            samples = self.guidance.onset_window(samples)
         self.stats.ticks += 1
         veto = self._vetoed(now, local)
         if veto is not None or pose is None:

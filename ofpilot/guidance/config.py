@@ -211,6 +211,21 @@ class GuidanceConfig(BaseModel):
         description="Switch: the frontal turn direction chosen when η_sum rises past "
         "eta_eta0_1_s is kept while it stays there (off = re-chosen every tick, the paper).",
     )
+    onset_tick: bool = Field(
+        True,
+        description="Beyond the paper: when each of the newest onset_samples flow samples "
+        "turns (its turning EOF reaches eta_eta0_1_s) and the previous tick did not, guidance "
+        "ticks at once on those samples and its 1/rate_hz period restarts there: the frontal "
+        "turn starts where the flow first sees the wall, not up to a period later (lockstep, "
+        "160 seeds: L 69 -> 83 %, T 79 -> 84 %; docs/tuning.md). Off = ticks at 1/rate_hz "
+        "only, the paper.",
+    )
+    onset_samples: int = Field(
+        3, ge=1, description="Consecutive turning flow samples that make an onset tick."
+    )
+    onset_min_interval_s: float = Field(
+        0.3, ge=0, description="Least time after a tick before an onset tick, s."
+    )
     frontal_tie_fraction: float = Field(
         0.2,
         ge=0,

@@ -27,7 +27,15 @@ from ofpilot.guidance.law import (
     wrap_angle_rad,
 )
 from ofpilot.guidance.setpoint import guidance_setpoint, path_anchor
-from ofpilot.messages import Command, FlowSample, Hold, Setpoint, VehicleState, Waypoint
+from ofpilot.messages import (
+    Command,
+    FlowSample,
+    Hold,
+    Setpoint,
+    VehicleState,
+    Waypoint,
+    WindowFigures,
+)
 
 
 def _validate_waypoints(waypoints: Sequence[Waypoint]) -> tuple[Waypoint, ...]:
@@ -56,6 +64,21 @@ def _count_terms(result: AggregateResult) -> dict[str, float]:
         "n_samples_stale": float(result.n_stale),
         "n_samples_low_quality": float(result.n_low_quality),
     }
+
+
+def _vertical_asymmetry(flow: WindowFigures, cfg: GuidanceConfig) -> float:
+    """The vertical window's EOF asymmetry; 0 where that window is too bare to trust (its
+    EOF is no signal)."""
+    if cfg.texture_gate and min(flow.texture_up, flow.texture_down) < cfg.min_texture_fraction:
+        return 0.0
+    return vertical_asymmetry(eta_up_1_s=flow.eta_up_1_s, eta_down_1_s=flow.eta_down_1_s)
+
+
+def _turning_eta(flow: WindowFigures, cfg: GuidanceConfig) -> float:
+    """The EOF that turns the vehicle (eqs 19, 26 on η_sum less what one vertical half
+    explains), 1/s."""
+    asym = _vertical_asymmetry(flow, cfg)
+    return turning_eta_1_s(eta_sum_1_s=flow.eta_sum_1_s, asymmetry=asym, config=cfg)
 
 
 class Guidance:
@@ -188,6 +211,27 @@ class Guidance:
             self._d_psi.reset()
             self._d_h.reset()
 
+    def onset(self, *, t_s: float, samples: Sequence[FlowSample]) -> bool:
+        """Whether the samples since the previous tick call for a tick now (``onset_tick``):
+        each of the newest ``onset_samples`` is usable and turns (its turning EOF reaches
+        η_eta,0), the previous tick did not turn, and it was at least
+        ``onset_min_interval_s`` ago. Decide the onset tick on those same samples
+        (:meth:`onset_window`)."""
+        cfg = self._config
+        last = self._last_tick_s
+        if not cfg.onset_tick or last is None or self._frontal_engaged:
+            return False
+        if t_s - last < cfg.onset_min_interval_s or len(samples) < cfg.onset_samples:
+            return False
+        window = self.onset_window(samples)
+        if aggregate_samples(window, t_s=t_s, config=cfg).n_used < cfg.onset_samples:
+            return False
+        return all(_turning_eta(s.figures, cfg) >= cfg.eta_eta0_1_s for s in window)
+
+    def onset_window(self, samples: Sequence[FlowSample]) -> list[FlowSample]:
+        """The newest ``onset_samples`` of ``samples``: what an onset tick decides on."""
+        return list(samples[-self._config.onset_samples :])
+
     # --- the tick ------------------------------------------------------------------------------
 
     def step(
@@ -313,11 +357,7 @@ class Guidance:
 
         # Frontal avoidance, eqs 19-20 with the eq 32 compensator, on the EOF that turns
         # (a bare vertical window's EOF is no signal: no asymmetry).
-        asym = (
-            0.0
-            if vertical_bare
-            else vertical_asymmetry(eta_up_1_s=flow.eta_up_1_s, eta_down_1_s=flow.eta_down_1_s)
-        )
+        asym = _vertical_asymmetry(flow, cfg)
         eta_turn = turning_eta_1_s(eta_sum_1_s=flow.eta_sum_1_s, asymmetry=asym, config=cfg)
         e_eta = flow.eta_left_1_s - flow.eta_right_1_s
         engaged = eta_turn >= cfg.eta_eta0_1_s

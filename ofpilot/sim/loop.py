@@ -278,6 +278,7 @@ def run_flight(
         )
 
     k = 0
+    next_tick = n_guid  # guidance ticks every n_guid steps, from an onset tick on too
     for k in range(n_steps + 1):
         t = k * dt
         seen = _observed(state, noise)
@@ -341,7 +342,11 @@ def run_flight(
                 pending.append(sample)
                 sideslip.add(sample)
 
-        if k % n_guid == 0 and k > 0:
+        onset = k % n_flow == 0 and guidance.onset(t_s=t, samples=pending)
+        if k == next_tick or onset:
+            if onset:
+                pending = guidance.onset_window(pending)
+            next_tick = k + n_guid
             out = guidance.step(t_s=t, samples=pending, vehicle=vs)
             if recorder is not None:
                 recorder.guidance(out, samples=list(pending), vehicle=vs)

@@ -107,6 +107,23 @@ def test_wall_ahead_hands_over_to_the_frontal_strategy_before_the_collision_boun
     assert np.abs(after[:, 4]).max() > 0.3
 
 
+def test_the_wall_ahead_ticks_guidance_on_the_samples_that_see_it() -> None:
+    # guidance.onset_tick: a frontal turn can start off the 1 Hz grid, on the flow samples
+    # that see the wall, and the period restarts there; switched off, every tick is on it.
+    w = parse_world_toml(WALL_AHEAD)
+    start = StartPose(north_m=0.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    grid = CFG.with_overrides({"guidance": {"onset_tick": False}})
+    off = run_flight(w, seed=0, config=grid, start=start)
+    assert all(abs(tk.time_s - round(tk.time_s)) < 1e-9 for tk in off.ticks)
+    ticks = run_flight(w, seed=0, config=CFG, start=start).ticks
+    onsets = [i for i, tk in enumerate(ticks) if abs(tk.time_s - round(tk.time_s)) > 1e-6]
+    assert onsets, [tk.time_s for tk in ticks]
+    first = onsets[0]
+    assert ticks[first].sigma_eta > 0.5, ticks[first]
+    assert ticks[first - 1].sigma_eta < 0.5, ticks[first - 1]
+    assert ticks[first + 1].time_s - ticks[first].time_s == pytest.approx(1.0)
+
+
 def test_collision_is_detected_and_ends_the_flight() -> None:
     w = parse_world_toml(WALL_AHEAD)
     blind = CFG.with_overrides(
