@@ -232,7 +232,6 @@ def run_flight(
     intrinsics = cfg.intrinsics()
     mount_pitch = math.radians(cfg.camera.mount_pitch_deg)
     renderer = Renderer(world, intrinsics=intrinsics, mount_pitch_rad=mount_pitch)
-    noise_scratch = np.empty((intrinsics.height_px, intrinsics.width_px))
     estimator = FlowEstimator(cfg.flow, intrinsics, mount_pitch_rad=mount_pitch)
     guidance = Guidance(cfg.guidance, world.waypoints, origin_down_m=0.0)
     goal = world.waypoints[-1]
@@ -309,9 +308,7 @@ def run_flight(
                 pitch_rad=seen.pitch_rad,
                 yaw_rad=seen.yaw_rad,
             )
-            image = _sensor(
-                image, rng_noise, cfg.sim.noise_sd, cfg.sim.brightness_sd, noise_scratch
-            )
+            image = _sensor(image, rng_noise, cfg.sim.noise_sd, cfg.sim.brightness_sd)
             frames += 1
             rot = rotation_ned_from_body(
                 roll_rad=seen.roll_rad, pitch_rad=seen.pitch_rad, yaw_rad=seen.yaw_rad
@@ -451,40 +448,29 @@ def run_flight(
 
 
 def _sensor(
-    image: np.ndarray,
-    rng: np.random.Generator,
-    noise_sd: float,
-    brightness_sd: float,
-    scratch: np.ndarray | None = None,
+    image: np.ndarray, rng: np.random.Generator, noise_sd: float, brightness_sd: float
 ) -> np.ndarray:
     """Sensor effects: a per-frame brightness gain and per-pixel Gaussian noise (uint8 out).
 
-    ``scratch`` (float64, the image's shape) takes the standard normal draws when given: a
-    frame's 150 kB is then not allocated afresh (and faulted in) every frame. The draws are
-    those of ``rng.normal(0, noise_sd, image.shape)``, which scales the same standard normals.
+    The noise is ``rng.normal(0, noise_sd, image.shape)``: the same standard normals, drawn
+    pixel by pixel in the compiled pass (numba's generator is NumPy's, ziggurat and state,
+    at a third of the time of NumPy's array draw).
     """
     if noise_sd <= 0 and brightness_sd <= 0:
         return image
     gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
-    if noise_sd > 0:
-        draws = scratch if scratch is not None else np.empty(image.shape)
-        rng.standard_normal(out=draws)
-    else:
-        draws = _NO_PIXEL_NOISE
-    return _gain_noise_u8(image, np.float32(gain), draws, float(noise_sd), noise_sd > 0)
-
-
-_NO_PIXEL_NOISE = np.zeros((1, 1))
+    return _gain_noise_u8(image, np.float32(gain), rng, float(noise_sd), noise_sd > 0)
 
 
 @njit(cache=True)
 def _gain_noise_u8(
-    image: np.ndarray, gain: np.float32, draws: np.ndarray, noise_sd: float, add_noise: bool
+    image: np.ndarray, gain: np.float32, rng: np.random.Generator, noise_sd: float, add_noise: bool
 ) -> np.ndarray:  # pragma: no cover - compiled
-    """clip(image * gain + noise_sd * draws + 0.5, 0, 255) as uint8, in float32 as the NumPy
-    passes ``image.astype(float32) * gain``, ``+= (0 + noise_sd * draws).astype(float32)``,
-    ``np.clip(out + 0.5, 0, 255).astype(uint8)`` make it (the same pixels to the bit: adding
-    the 0 changes no product but a -0, which adds the same), in one pass."""
+    """clip(image * gain + noise_sd * draws + 0.5, 0, 255) as uint8, ``draws`` standard normals
+    from ``rng`` in C order, in float32 as the NumPy passes ``image.astype(float32) * gain``,
+    ``+= (0 + noise_sd * draws).astype(float32)``, ``np.clip(out + 0.5, 0, 255).astype(uint8)``
+    make it (the same pixels to the bit: adding the 0 changes no product but a -0, which adds
+    the same), in one pass."""
     h, w = image.shape
     out = np.empty((h, w), np.uint8)
     half = np.float32(0.5)
@@ -492,7 +478,7 @@ def _gain_noise_u8(
         for j in range(w):
             x = np.float32(image[i, j]) * gain
             if add_noise:
-                x = x + np.float32(noise_sd * draws[i, j])
+                x = x + np.float32(noise_sd * rng.standard_normal())
             x = x + half
             if x < 0.0:
                 x = np.float32(0.0)

@@ -200,10 +200,8 @@ def test_sensor_effects_equal_the_numpy_passes_to_the_bit(
 ) -> None:
     image = np.random.default_rng(0).integers(0, 256, (120, 160), dtype=np.uint8)
     for seed in range(3):
-        got = _sensor(image, np.random.default_rng(seed), noise_sd, brightness_sd)
-        scratch = np.full(image.shape, np.nan)
-        again = _sensor(image, np.random.default_rng(seed), noise_sd, brightness_sd, scratch)
-        assert np.array_equal(got, again)
+        drawn = np.random.default_rng(seed)
+        got = _sensor(image, drawn, noise_sd, brightness_sd)
         rng = np.random.default_rng(seed)
         gain = 1.0 + (rng.normal(0.0, brightness_sd) if brightness_sd > 0 else 0.0)
         out = image.astype(np.float32) * np.float32(gain)
@@ -211,3 +209,4 @@ def test_sensor_effects_equal_the_numpy_passes_to_the_bit(
             out += rng.normal(0.0, noise_sd, size=image.shape).astype(np.float32)
         expected = np.clip(out + 0.5, 0, 255).astype(np.uint8)
         assert np.array_equal(got, expected)
+        assert drawn.bit_generator.state == rng.bit_generator.state  # the next frame's too
