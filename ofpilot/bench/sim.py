@@ -49,6 +49,11 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    # One core, as the figure says: OpenCV's pool on frames this small only waits for a second
+    # core (under load its resize / pyrDown calls took 20x as long).
+    cv2.setNumThreads(1)
     from ofpilot.flow.frames import prepare_frame
     from ofpilot.flow.sample import FlowEstimator
     from ofpilot.sim.config import load_sim_config
