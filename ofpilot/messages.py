@@ -10,7 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Any, Literal
+
+
+def _all_finite(message: Any, *, but: str = "") -> bool:
+    """Every field of the dataclass ``message`` (but the one named ``but``) finite."""
+    return all(math.isfinite(getattr(message, f.name)) for f in fields(message) if f.name != but)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +82,17 @@ def quaternion_wxyz_from_euler(
     )
 
 
+def euler_from_quaternion_wxyz(
+    w: float, x: float, y: float, z: float
+) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) ZYX Euler angles, rad, of the unit quaternion (w, x, y, z): the
+    inverse of ``quaternion_wxyz_from_euler``."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
 @dataclass(frozen=True, slots=True)
 class Attitude:
     """The vehicle's attitude at one instant: ZYX Euler angles of the FRD body in local NED,
@@ -100,18 +116,7 @@ class Attitude:
         return BodyRates(self.roll_rate_rad_s, self.pitch_rate_rad_s, self.yaw_rate_rad_s)
 
     def is_finite(self) -> bool:
-        return all(
-            math.isfinite(v)
-            for v in (
-                self.time_s,
-                self.roll_rad,
-                self.pitch_rad,
-                self.yaw_rad,
-                self.roll_rate_rad_s,
-                self.pitch_rate_rad_s,
-                self.yaw_rate_rad_s,
-            )
-        )
+        return _all_finite(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,7 +128,7 @@ class BodyVelocity:
     down_m_s: float
 
     def is_finite(self) -> bool:
-        return all(math.isfinite(v) for v in (self.forward_m_s, self.right_m_s, self.down_m_s))
+        return _all_finite(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,26 +255,7 @@ class VehicleState:
         return BodyVelocity(fwd, cr * h_right + sr * down_p, -sr * h_right + cr * down_p)
 
     def is_finite(self) -> bool:
-        return all(
-            map(
-                math.isfinite,
-                (
-                    self.time_s,
-                    self.north_m,
-                    self.east_m,
-                    self.down_m,
-                    self.vn_m_s,
-                    self.ve_m_s,
-                    self.vd_m_s,
-                    self.roll_rad,
-                    self.pitch_rad,
-                    self.yaw_rad,
-                    self.roll_rate_rad_s,
-                    self.pitch_rate_rad_s,
-                    self.yaw_rate_rad_s,
-                ),
-            )
-        )
+        return _all_finite(self)
 
 
 SetpointKind = Literal["guidance", "hold"]
@@ -354,27 +340,11 @@ class ExternalPose:
 
     def euler_rad(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw) ZYX Euler angles of the quaternion, rad, yaw in (-pi, pi]."""
-        w, x, y, z = self.q_w, self.q_x, self.q_y, self.q_z
-        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        return roll, pitch, yaw
+        return euler_from_quaternion_wxyz(self.q_w, self.q_x, self.q_y, self.q_z)
 
     def is_finite(self) -> bool:
-        return all(
-            math.isfinite(v)
-            for v in (
-                self.time_s,
-                self.received_s,
-                self.north_m,
-                self.east_m,
-                self.down_m,
-                self.q_w,
-                self.q_x,
-                self.q_y,
-                self.q_z,
-            )
-        )
+        """Every field but ``source_time_s`` (NaN where the sender stamps none) finite."""
+        return _all_finite(self, but="source_time_s")
 
 
 @dataclass(frozen=True, slots=True)

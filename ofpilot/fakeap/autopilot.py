@@ -77,7 +77,7 @@ from ofpilot.link.modes import (
     px4_mode_of,
 )
 from ofpilot.link.truth import GlobalOrigin, global_from_local, local_ned_m
-from ofpilot.messages import quaternion_wxyz_from_euler
+from ofpilot.messages import euler_from_quaternion_wxyz, quaternion_wxyz_from_euler
 from ofpilot.sim.vehicle import (
     PX4_SIH_NOISE,
     PX4_SIH_VEHICLE,
@@ -1066,9 +1066,7 @@ def _received_pose(msg: Any, now_s: float) -> ReceivedPose:
         msg.x,
         msg.y,
         msg.z,
-        math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-        math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-        math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+        *euler_from_quaternion_wxyz(w, x, y, z),
         (w, x, y, z),
         int(msg.frame_id),
         int(msg.child_frame_id),

@@ -192,7 +192,7 @@ class Endpoint:
 
     ``udpin`` listens on ``host:port`` and answers whoever sent last; ``udpout`` sends to
     ``host:port``; ``tcpout`` connects to ``host:port``; ``tcpin`` accepts on it; ``serial``
-    opens ``device`` at ``baud``.
+    opens ``device`` at ``baud``. ``str()`` spells it as MAVSDK (v2+) takes it.
     """
 
     kind: TransportKind
@@ -243,10 +243,3 @@ def parse_url(url: str) -> Endpoint:
     if kind in ("udpout", "tcpout") and not host:
         raise ValueError(f"connection string {url!r}: {scheme} needs a host")
     return Endpoint(kind, host=host or "0.0.0.0", port=port)
-
-
-def mavsdk_url(endpoint: Endpoint) -> str:
-    """The same endpoint as MAVSDK (v2+) spells it."""
-    if endpoint.kind == "serial":
-        return f"serial://{endpoint.device}:{endpoint.baud}"
-    return f"{endpoint.kind}://{endpoint.host}:{endpoint.port}"

@@ -74,16 +74,16 @@ class EngageEvent:
 
 @dataclass(frozen=True, slots=True)
 class EngageSettings:
-    """The knobs of ``EngageMachine`` (from ``LinkConfig``)."""
+    """The knobs of ``EngageMachine`` (``ofpilot.link.streamer.engage_settings``): those named
+    as a ``LinkConfig`` field mean what its description says; the others depend on the
+    autopilot."""
 
     offboard_mode: str
     hold_after_takeover: bool = True
     setpoint_frame: Literal["engage", "local"] = "engage"
     reproject_setpoint: bool = True
     reproject_lookahead_s: float | None = None
-    """Re-projection look-ahead, s; None: the guidance period of the command."""
     reproject_cruise_speed_m_s: float | None = None
-    """Re-projection forward speed, m/s; None: the command's own lead over its period."""
     stale_setpoint_s: float = 2.5
     telemetry_timeout_s: float = 0.5
     engage_min_stream_s: float = 1.5
@@ -107,10 +107,7 @@ class EngageSettings:
     failsafe_modes: tuple[str, ...] = ()
     """Modes a failsafe leaves the offboard mode for (``modes.failsafe_modes``)."""
     failsafe_engage_block_s: float = 3.0
-    """Without CURRENT_MODE only: an engage within this long, s, of an offboard ->
-    failsafe-mode change ofpilot did not request is refused: PX4 re-enters OFFBOARD by itself
-    once setpoints reach it again, and our own sends succeeding does not show they reached it
-    (one-way packet loss). With CURRENT_MODE the intended mode tells a failsafe from an
+    """Applies without CURRENT_MODE only: with it the intended mode tells a failsafe from an
     operator's switch, and no time window applies."""
     autopilot_returns_to_offboard: bool = True
     """The autopilot re-enters the offboard mode by itself when setpoints resume after an
@@ -126,16 +123,9 @@ class EngageSettings:
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
     hold_leash_m: float = 0.3
-    """Outside the offboard mode the hold-here point stays put while the vehicle is within
-    this distance, m (and ``HOLD_LEASH_YAW_RAD`` of its heading), and moves to the vehicle
-    beyond it. The autopilot switches before ofpilot hears of it (up to a heartbeat period):
-    a point that followed the estimate every tick would keep a drifting vehicle drifting
-    for that long. 0: follow the vehicle every tick."""
+    """The heading half of the leash is ``HOLD_LEASH_YAW_RAD``."""
     pose_jump_m: float = 2.0
-    """A pose farther than this from the previous one, m, beyond what ``POSE_JUMP_SPEED_M_S``
-    covers in the time between them, is a jump of the estimate (an estimator reset, a new
-    origin): a fault -- guidance stops, hold-here at the new pose, and only a fresh operator
-    engage resumes. 0: off."""
+    """On top of the distance, what ``POSE_JUMP_SPEED_M_S`` covers between two poses."""
 
 
 @dataclass(frozen=True, slots=True)

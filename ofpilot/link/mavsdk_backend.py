@@ -30,7 +30,7 @@ from typing import Any
 
 import structlog
 
-from ofpilot.link.config import LinkConfig, mavsdk_url, parse_url
+from ofpilot.link.config import LinkConfig, parse_url
 from ofpilot.link.modes import AutopilotKind
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
@@ -158,7 +158,7 @@ class MavsdkLink(TelemetryTopics):
         self.ground_truth = ground_truth
         self.truth_track = GroundTruthTrack()
         self._origin_asked_s = -math.inf
-        self._url = mavsdk_url(parse_url(config.url))
+        self._url = str(parse_url(config.url))
         self._loop: asyncio.AbstractEventLoop | None = None
         self._mavsdk: Any = None
         self._system: Any = None

@@ -15,12 +15,11 @@ ArduPilot). Until then no pose comes, which the relay reports as stale.
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import AsyncIterator
 from typing import Protocol
 
-from ofpilot.messages import ExternalPose, VehicleState
+from ofpilot.messages import ExternalPose, VehicleState, quaternion_wxyz_from_euler
 from ofpilot.pose.frames import Quat
 
 
@@ -31,15 +30,7 @@ class TruthLink(Protocol):
 def quaternion_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
     """The Hamilton quaternion (w, x, y, z), scalar non-negative, of ZYX Euler angles
     (body FRD -> NED): the inverse of ``ExternalPose.euler_rad``."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    q = (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
+    q = quaternion_wxyz_from_euler(roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad)
     return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 

@@ -9,7 +9,7 @@ from ofpilot.config import load_config
 from ofpilot.errors import ConfigError
 from ofpilot.fakeap.autopilot import FakeAutopilot
 from ofpilot.fakeap.start import start_pose
-from ofpilot.link.config import Endpoint, LinkConfig, mavsdk_url, parse_url
+from ofpilot.link.config import Endpoint, LinkConfig, parse_url
 
 
 @pytest.mark.parametrize(
@@ -44,8 +44,8 @@ def test_bad_connection_strings_say_what_is_wrong(url: str, complaint: str) -> N
 
 
 def test_mavsdk_spelling() -> None:
-    assert mavsdk_url(parse_url("udp://:14540")) == "udpin://0.0.0.0:14540"
-    assert mavsdk_url(parse_url("serial:///dev/ttyUSB0:57600")) == "serial:///dev/ttyUSB0:57600"
+    assert str(parse_url("udp://:14540")) == "udpin://0.0.0.0:14540"
+    assert str(parse_url("serial:///dev/ttyUSB0:57600")) == "serial:///dev/ttyUSB0:57600"
 
 
 def test_link_config_defaults_and_validation(tmp_path: object) -> None:
