@@ -496,17 +496,25 @@ class MavsdkLink(TelemetryTopics):
             return None
         return fields if isinstance(fields, dict) else None
 
-    def _on_raw_heartbeat(self, msg: Any) -> None:
+    def _raw_ints(self, msg: Any, *names: str, **defaults: int) -> list[int] | None:
+        """The integer fields ``names`` of a MavlinkDirect message from the autopilot, one
+        missing taking its value in ``defaults``; None: not from it, or a field missing or no
+        integer (counted in ``bad_frames``)."""
         f = self._raw_fields(msg)
         if f is None:
-            return
+            return None
         try:
-            custom_mode = int(f["custom_mode"])
-            armed = bool(int(f["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
-            status = int(f["system_status"])
+            return [int(f.get(n, defaults[n]) if n in defaults else f[n]) for n in names]
         except (KeyError, TypeError, ValueError):
             self.bad_frames += 1
+            return None
+
+    def _on_raw_heartbeat(self, msg: Any) -> None:
+        read = self._raw_ints(msg, "custom_mode", "base_mode", "system_status")
+        if read is None:
             return
+        custom_mode, base_mode, status = read
+        armed = bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         self._last_mode_s = now = self._clock()
         item = self._reports.heartbeat(
             now, custom_mode=custom_mode, armed=armed, system_status=status
@@ -515,15 +523,10 @@ class MavsdkLink(TelemetryTopics):
         self._modes.publish(item)
 
     def _on_raw_current_mode(self, msg: Any) -> None:
-        f = self._raw_fields(msg)
-        if f is None:
+        read = self._raw_ints(msg, "custom_mode", "intended_custom_mode", intended_custom_mode=0)
+        if read is None:
             return
-        try:
-            custom_mode = int(f["custom_mode"])
-            intended = int(f.get("intended_custom_mode", 0))
-        except (KeyError, TypeError, ValueError):
-            self.bad_frames += 1
-            return
+        custom_mode, intended = read
         item = self._reports.current_mode(
             self._clock(), custom_mode=custom_mode, intended_custom_mode=intended
         )
@@ -531,18 +534,11 @@ class MavsdkLink(TelemetryTopics):
             self._modes.publish(item)
 
     def _on_raw_origin(self, msg: Any) -> None:
-        f = self._raw_fields(msg)
-        if f is None:
+        read = self._raw_ints(msg, "latitude", "longitude", "altitude")
+        if read is None:
             return
-        try:
-            origin = GlobalOrigin.from_mavlink(
-                latitude_e7=int(f["latitude"]),
-                longitude_e7=int(f["longitude"]),
-                altitude_mm=int(f["altitude"]),
-            )
-        except (KeyError, TypeError, ValueError):
-            self.bad_frames += 1
-            return
+        lat, lon, alt = read
+        origin = GlobalOrigin.from_mavlink(latitude_e7=lat, longitude_e7=lon, altitude_mm=alt)
         if self.truth_track.set_origin(origin):
             log.info(
                 "local_origin", lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=origin.alt_m

@@ -55,20 +55,7 @@ _DROPPABLE = frozenset(
         "relayed_pose",
     )
 )
-_STAMPED = frozenset(
-    (
-        "frame",
-        "prepared_frame",
-        "flow_sample",
-        "overlay",
-        "guidance",
-        "telemetry",
-        "truth",
-        "setpoint",
-        "relayed_pose",
-        "event",
-    )
-)
+_STAMPED = _DROPPABLE | {"guidance", "event"}
 DROP_REPORT_INTERVAL_S = 1.0
 
 

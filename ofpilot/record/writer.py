@@ -65,10 +65,6 @@ class _Target:
         self.index = 0
         self.paths: list[Path] = []
 
-    @property
-    def can_rotate(self) -> bool:
-        return self._path is not None
-
     def next(self) -> IO[bytes]:
         if self._stream is not None:
             return self._stream
@@ -80,7 +76,9 @@ class _Target:
         self.paths.append(path)
         return open(path, "xb")  # closed by Recorder._finish_file
 
+    @property
     def owns_streams(self) -> bool:
+        """Files in a directory (rotated, closed here), not the caller's stream."""
         return self._path is not None
 
 
@@ -189,7 +187,7 @@ class Recorder:
     def _finish_file(self) -> None:
         self._writer.finish()
         self._stream.flush()
-        if self._target.owns_streams():
+        if self._target.owns_streams:
             self._stream.close()
 
     @property
@@ -200,10 +198,6 @@ class Recorder:
     @property
     def config(self) -> RecordConfig:
         return self._cfg
-
-    @property
-    def frames_seen(self) -> int:
-        return self._frame_count
 
     def close(self) -> None:
         """Finish the file (summary, footer). Idempotent."""
@@ -285,12 +279,12 @@ class Recorder:
             # Close the chunk and push it to the OS so a kill loses at most this much time;
             # fsync so a power cut does too.
             self._writer.flush()
-            if self._cfg.fsync and self._target.owns_streams():
+            if self._cfg.fsync and self._target.owns_streams:
                 os.fsync(self._stream.fileno())
             self._chunk_start_ns = None
 
     def _maybe_rotate(self, log_ns: int) -> None:
-        if not self._target.can_rotate or self._file_start_ns is None:
+        if not self._target.owns_streams or self._file_start_ns is None:
             return
         size = self._stream.tell() - self._bytes_base
         too_big = size >= self._cfg.rotate_size_mib * 1024 * 1024

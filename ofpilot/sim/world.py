@@ -538,22 +538,6 @@ class World:
             out.append(_hull([(float(n), float(e)) for n, e, _ in c]))
         return out
 
-    def side_view_polygons(self) -> list[list[tuple[float, float]]]:
-        """Each solid seen from the side (looking east): outline as (north_m, up_m) vertices;
-        floors and ceilings as thin bands across the solids' north extent."""
-        out = []
-        for s in self.solids:
-            c = s.corners_ned()
-            out.append(_hull([(float(n), float(-d)) for n, _, d in c]))
-        if self.solids:
-            allc = np.concatenate([s.corners_ned() for s in self.solids])
-            n0, n1 = float(allc[:, 0].min()), float(allc[:, 0].max())
-            for p in self.planes:
-                up = -p.down_m
-                band = 0.05 if p.kind == "ceiling" else -0.05
-                out.append([(n0, up), (n1, up), (n1, up + band), (n0, up + band)])
-        return out
-
     def bounds_ned(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds of all solids, ((3,), (3,)) NED metres."""
         if not self.solids:

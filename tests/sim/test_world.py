@@ -138,12 +138,10 @@ def test_start_distribution_is_seeded_and_has_the_protocol_spread() -> None:
     assert z.std() == pytest.approx(0.3, rel=0.08)
 
 
-def test_top_and_side_views_outline_the_solids() -> None:
+def test_the_top_view_outlines_the_solids() -> None:
     w = parse_world_toml(MINIMAL)
     (top,) = w.top_view_polygons()
     assert sorted(top) == sorted([(2.0, -1.0), (3.0, -1.0), (3.0, 1.0), (2.0, 1.0)])
-    (side,) = w.side_view_polygons()
-    assert sorted(side) == sorted([(2.0, 0.0), (3.0, 0.0), (3.0, 2.0), (2.0, 2.0)])
     yawed = parse_world_toml(MINIMAL.replace('texture = "t"', 'texture = "t"\nyaw_deg = 45.0'))
     (poly,) = yawed.top_view_polygons()
     assert len(poly) == 4
