@@ -169,6 +169,7 @@ def horn_schunck(
     iterations: int,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
     second_order_data_term: bool = False,
+    levels: int = 1,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Horn-Schunck optical flow from ``prev`` to ``curr`` (eqs 9-10), fast kernel.
 
@@ -186,7 +187,13 @@ def horn_schunck(
     second_order_data_term : bool, optional
         After half the iterations, correct It to second order in the flow found so far (module
         docstring): removes the overestimate that grows as the square of the displacement.
-        Default: off, the plain linearised data term.
+        Default: off, the plain linearised data term. Where the pyramid warps, each level
+        corrects It for the flow left after its warp.
+    levels : int, optional
+        Coarse to fine (> 1): a Gaussian pyramid (``cv2.pyrDown``), ``iterations`` per level;
+        at each finer level the flow is doubled up, ``curr`` is warped back by it (cubic
+        convolution) and HS solves for the total flow linearised about it. The pyramid stops
+        early when a side would drop below ``MIN_LEVEL_SIZE_PX``. Default 1: single scale.
 
     Returns
     -------
@@ -197,39 +204,7 @@ def horn_schunck(
     ------
     ValueError
         Mismatched or non-2-D shapes, empty or tiny images, NaN/inf, non-positive ``alpha`` or
-        ``iterations``, a badly shaped warm start.
-    """
-    p, c, u0, v0 = check_hs_inputs(prev, curr, alpha=alpha, iterations=iterations, initial=initial)
-    u, v, _, _ = solve(
-        p,
-        c,
-        alpha=float(alpha),
-        iterations=int(iterations),
-        u0=u0,
-        v0=v0,
-        second_order_data_term=bool(second_order_data_term),
-    )
-    return u, v
-
-
-def horn_schunck_pyramid(
-    prev: np.ndarray,
-    curr: np.ndarray,
-    *,
-    alpha: float,
-    iterations: int,
-    levels: int,
-    initial: tuple[np.ndarray, np.ndarray] | None = None,
-    second_order_data_term: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Coarse-to-fine Horn-Schunck: a Gaussian pyramid (``cv2.pyrDown``), ``iterations`` HS
-    iterations per level; at each finer level the flow is doubled up, ``curr`` is warped back by
-    it (cubic convolution) and HS solves for the total flow linearised about it.
-
-    Parameters as ``horn_schunck``, plus ``levels`` (>= 1; 1 is ``horn_schunck``); with
-    ``second_order_data_term`` each level corrects It for the flow left after its warp. The pyramid
-    stops early when a side would drop below ``MIN_LEVEL_SIZE_PX``. Returns float32 (u, v) in
-    pixels per frame at full size.
+        ``iterations``, a badly shaped warm start, ``levels`` not an integer >= 1.
     """
     if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 1:
         raise ValueError(f"levels must be an integer >= 1, got {levels!r}")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ofpilot.flow import _kernels
-from ofpilot.flow.hs import horn_schunck, horn_schunck_pyramid, pyramid_sizes
+from ofpilot.flow.hs import horn_schunck, pyramid_sizes
 from ofpilot.flow.reference import horn_schunck_numpy, second_order_it_numpy
 
 from . import synth
@@ -33,7 +33,7 @@ def test_identical_frames_give_exactly_zero_flow(w: int, h: int) -> None:
             assert np.abs(u).max() == 0.0
             assert np.abs(v).max() == 0.0
     for second_order in (False, True):
-        u, v = horn_schunck_pyramid(
+        u, v = horn_schunck(
             img, img, alpha=8.0, iterations=20, levels=3, second_order_data_term=second_order
         )
         assert np.abs(u).max() == 0.0
@@ -57,7 +57,7 @@ def test_subpixel_translation_end_point_error(dx: float, dy: float, bound: float
 @pytest.mark.parametrize("second_order", [False, True])
 def test_pyramid_recovers_larger_translations(dx: float, dy: float, second_order: bool) -> None:
     prev, curr = synth.pair_translate(160, 120, dx, dy)
-    u, v = horn_schunck_pyramid(
+    u, v = horn_schunck(
         prev, curr, alpha=8.0, iterations=100, levels=3, second_order_data_term=second_order
     )
     single = horn_schunck(prev, curr, alpha=8.0, iterations=100)
@@ -255,4 +255,4 @@ def test_bad_input_raises_value_error_naming_the_problem(
 
 def test_pyramid_rejects_bad_levels() -> None:
     with pytest.raises(ValueError, match="levels"):
-        horn_schunck_pyramid(GOOD, GOOD, alpha=8.0, iterations=5, levels=0)
+        horn_schunck(GOOD, GOOD, alpha=8.0, iterations=5, levels=0)
