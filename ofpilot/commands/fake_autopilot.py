@@ -54,6 +54,12 @@ def _start(text: str) -> tuple[float, float, float]:
     return north, east, yaw
 
 
+def _hostport_arg(p: argparse.ArgumentParser, flag: str, port: int, what: str) -> None:
+    p.add_argument(
+        flag, type=_hostport, default=("127.0.0.1", port), help=f"{what} (default 127.0.0.1:{port})"
+    )
+
+
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "fake-autopilot",
@@ -65,37 +71,15 @@ def register(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--ardupilot", action="store_true", help="behave like ArduCopter SITL")
-    p.add_argument(
-        "--listen",
-        type=_hostport,
-        default=("127.0.0.1", 14580),
-        help="PX4 offboard link: local UDP HOST:PORT (default 127.0.0.1:14580)",
-    )
-    p.add_argument(
-        "--remote",
-        type=_hostport,
-        default=("127.0.0.1", 14540),
-        help="PX4 offboard link: send to HOST:PORT (default 127.0.0.1:14540)",
-    )
-    p.add_argument(
-        "--gcs-listen",
-        type=_hostport,
-        default=("127.0.0.1", 18570),
-        help="PX4 ground-station link: local UDP HOST:PORT (default 127.0.0.1:18570)",
-    )
-    p.add_argument(
-        "--gcs-remote",
-        type=_hostport,
-        default=("127.0.0.1", 14550),
-        help="PX4 ground-station link: send to HOST:PORT (default 127.0.0.1:14550)",
-    )
+    for flag, port, what in (
+        ("--listen", 14580, "PX4 offboard link: local UDP HOST:PORT"),
+        ("--remote", 14540, "PX4 offboard link: send to HOST:PORT"),
+        ("--gcs-listen", 18570, "PX4 ground-station link: local UDP HOST:PORT"),
+        ("--gcs-remote", 14550, "PX4 ground-station link: send to HOST:PORT"),
+    ):
+        _hostport_arg(p, flag, port, what)
     p.add_argument("--no-gcs", action="store_true", help="PX4: no ground-station link")
-    p.add_argument(
-        "--tcp",
-        type=_hostport,
-        default=("127.0.0.1", 5760),
-        help="ArduCopter: TCP HOST:PORT to serve (default 127.0.0.1:5760)",
-    )
+    _hostport_arg(p, "--tcp", 5760, "ArduCopter: TCP HOST:PORT to serve")
     p.add_argument(
         "--world",
         default="none",
