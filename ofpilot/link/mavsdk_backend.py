@@ -301,33 +301,21 @@ class MavsdkLink(TelemetryTopics):
     ) -> None:
         """One COMMAND_LONG to the autopilot through MavlinkDirect; a refusal or no answer is
         logged (``stream_request_failed``, naming the message id ``what``), never raised."""
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult
 
         system, direct = self._system, self._direct
         if system is None or direct is None:
             return
-        sysid = int(system.get_system_id())
         fields = {
-            "target_system": sysid,
+            "target_system": int(system.get_system_id()),
             "target_component": MAV_COMP_ID_AUTOPILOT1,
             "command": command,
             "confirmation": 0,
             "param1": param1,
             "param2": param2,
-            "param3": 0.0,
-            "param4": 0.0,
-            "param5": 0.0,
-            "param6": 0.0,
-            "param7": 0.0,
+            **dict.fromkeys(("param3", "param4", "param5", "param6", "param7"), 0.0),
         }
-        message = MavlinkMessage(
-            "COMMAND_LONG",
-            self.config.system_id,
-            self.config.component_id,
-            sysid,
-            MAV_COMP_ID_AUTOPILOT1,
-            json.dumps(fields),
-        )
+        message = self._direct_message("COMMAND_LONG", fields)
         loop = asyncio.get_running_loop()
         done: asyncio.Future[tuple[Any, Any]] = loop.create_future()
 
@@ -355,6 +343,20 @@ class MavsdkLink(TelemetryTopics):
                 result=getattr(result, "name", result),
                 mav_result=mav_result,
             )
+
+    def _direct_message(self, name: str, fields: dict[str, Any]) -> Any:
+        """A MavlinkDirect message ``name`` from us to the autopilot."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        assert self._system is not None
+        return MavlinkMessage(
+            name,
+            self.config.system_id,
+            self.config.component_id,
+            int(self._system.get_system_id()),
+            MAV_COMP_ID_AUTOPILOT1,
+            json.dumps(fields),
+        )
 
     def _subscribe(self) -> None:
         assert self._loop is not None
@@ -608,7 +610,7 @@ class MavsdkLink(TelemetryTopics):
         sends ODOMETRY as estimator type MOCAP, which PX4 does not hand to EKF2. MAVSDK
         answers PX4's TIMESYNC in PX4's own time base once it has synchronised, so PX4 keeps
         these stamps (before that it stamps the poses on arrival)."""
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError
 
         if not pose.is_finite():
             raise ValueError(f"external pose must be finite, got {pose!r}")
@@ -658,18 +660,8 @@ class MavsdkLink(TelemetryTopics):
             }
         else:
             raise ValueError(f"unknown pose message {message!r}")
-        sysid = int(self._system.get_system_id())
         try:
-            self._direct.send_message(
-                MavlinkMessage(
-                    message,
-                    self.config.system_id,
-                    self.config.component_id,
-                    sysid,
-                    MAV_COMP_ID_AUTOPILOT1,
-                    json.dumps(fields),
-                )
-            )
+            self._direct.send_message(self._direct_message(message, fields))
         except MavlinkDirectError as e:
             raise LinkError(e.result.name, "send_external_pose") from e
         return stamp_us
