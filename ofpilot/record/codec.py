@@ -295,25 +295,23 @@ WAYPOINTS_SCHEMA: dict[str, Any] = {
     },
 }
 
+
+def _message_channel(cls: type) -> tuple[str, dict[str, Any]]:
+    """(schema name, JSON Schema) of a channel carrying the flat message ``cls``."""
+    name = f"ofpilot.{cls.__name__}"
+    return name, dataclass_schema(cls, title=name)
+
+
 JSON_CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     TOPIC_CONFIG: ("ofpilot.Config", CONFIG_SCHEMA),
-    TOPIC_FLOW: ("ofpilot.FlowSample", dataclass_schema(FlowSample, title="ofpilot.FlowSample")),
+    TOPIC_FLOW: _message_channel(FlowSample),
     TOPIC_BODY_RATES: ("ofpilot.FlowInput", BODY_RATES_SCHEMA),
     TOPIC_GUIDANCE: ("ofpilot.GuidanceOutput", GUIDANCE_SCHEMA),
     TOPIC_WAYPOINTS: ("ofpilot.Waypoints", WAYPOINTS_SCHEMA),
-    TOPIC_TELEMETRY: (
-        "ofpilot.VehicleState",
-        dataclass_schema(VehicleState, title="ofpilot.VehicleState"),
-    ),
-    TOPIC_TRUTH: (
-        "ofpilot.VehicleState",
-        dataclass_schema(VehicleState, title="ofpilot.VehicleState"),
-    ),
-    TOPIC_SETPOINT: ("ofpilot.Setpoint", dataclass_schema(Setpoint, title="ofpilot.Setpoint")),
+    TOPIC_TELEMETRY: _message_channel(VehicleState),
+    TOPIC_TRUTH: _message_channel(VehicleState),
+    TOPIC_SETPOINT: _message_channel(Setpoint),
     TOPIC_EVENT: ("ofpilot.Event", EVENT_SCHEMA),
-    TOPIC_RELAYED_POSE: (
-        "ofpilot.RelayedPose",
-        dataclass_schema(RelayedPose, title="ofpilot.RelayedPose"),
-    ),
+    TOPIC_RELAYED_POSE: _message_channel(RelayedPose),
 }
 """Topic -> (schema name, JSON Schema) of every JSON channel."""
