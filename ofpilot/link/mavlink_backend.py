@@ -161,15 +161,12 @@ class MavlinkLink(TelemetryTopics):
         """Received, not yet parsed: (arrival time, sender, bytes, offset parsed up to)."""
         self._backlog_bytes = 0
         self._bytes_waiting = asyncio.Event()
-        self.parse_slices = 0
-        """How many slices of received bytes have been parsed (each one loop step)."""
         self.bytes_dropped = 0
         """Received bytes dropped unparsed (``MAX_BACKLOG_BYTES``)."""
         self._streams_requested = False
         self._rerequest: asyncio.Task[None] | None = None
         self._want_global_position = False  # asked for GLOBAL_POSITION_INT (origin checks)
         self._global_known = False
-        self.timesync_answered = 0
         self.ground_truth = ground_truth
         self.truth_track = GroundTruthTrack()
         self._origin_asked_s = -math.inf
@@ -276,14 +273,18 @@ class MavlinkLink(TelemetryTopics):
             streams += ((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, GROUND_TRUTH_RATE_HZ),)
             await self._request_origin()
         for msg_id, hz in streams:
-            try:
-                await self._command_long(
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (float(msg_id), 1e6 / hz),
-                    origin=f"set_message_interval({msg_id})",
-                )
-            except LinkError as e:
-                log.warning("stream_request_failed", msg_id=msg_id, result=e.result)
+            await self._request_stream(msg_id, hz)
+
+    async def _request_stream(self, msg_id: int, hz: float) -> None:
+        """SET_MESSAGE_INTERVAL: ``msg_id`` at ``hz``; a refusal is logged, not raised."""
+        try:
+            await self._command_long(
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (float(msg_id), 1e6 / hz),
+                origin=f"set_message_interval({msg_id})",
+            )
+        except LinkError as e:
+            log.warning("stream_request_failed", msg_id=msg_id, result=e.result)
 
     async def _request_origin(self) -> None:
         """MAV_CMD_REQUEST_MESSAGE(GPS_GLOBAL_ORIGIN): PX4 sends it by itself only when the
@@ -352,7 +353,6 @@ class MavlinkLink(TelemetryTopics):
                     self._backlog.popleft()
                 self._backlog_bytes -= end - done
                 self._parse(data[done:end], sender, received_s)
-                self.parse_slices += 1
                 await asyncio.sleep(0)  # the loop's other tasks run between two slices
 
     def _parse(self, data: bytes, sender: str | None, received_s: float) -> None:
@@ -521,7 +521,6 @@ class MavlinkLink(TelemetryTopics):
         offset = self._remote_clock.offset_s
         if not math.isfinite(offset):
             return  # no sample from the autopilot yet: nothing to map with
-        self.timesync_answered += 1
         self._send(self._mav.timesync_encode(round((now - offset) * 1e9), int(msg.ts1)))
 
     # -- periodic --------------------------------------------------------------------------
@@ -676,17 +675,8 @@ class MavlinkLink(TelemetryTopics):
             # an autopilot reboot): it shows whether the origin took effect.
             self._want_global_position = True
             if self.kind == "ardupilot":
-                try:
-                    await self._command_long(
-                        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        (
-                            float(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
-                            1e6 / GLOBAL_POSITION_RATE_HZ,
-                        ),
-                        origin="set_message_interval(GLOBAL_POSITION_INT)",
-                    )
-                except LinkError as e:
-                    log.warning("stream_request_failed", msg_id=33, result=e.result)
+                msg_id = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+                await self._request_stream(msg_id, GLOBAL_POSITION_RATE_HZ)
 
     async def _command_long(self, command: int, params: tuple[float, ...], *, origin: str) -> None:
         if self._target is None:
