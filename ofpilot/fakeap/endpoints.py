@@ -153,7 +153,6 @@ class TcpServerEndpoint(Endpoint):
         self.name = name
         self._server: asyncio.Server | None = None
         self._writers: set[asyncio.StreamWriter] = set()
-        self.clients_seen = 0
 
     async def start(self) -> None:
         self._server = await asyncio.start_server(self._client, self.local[0], self.local[1])
@@ -162,7 +161,6 @@ class TcpServerEndpoint(Endpoint):
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         parser = _parser()
         self._writers.add(writer)
-        self.clients_seen += 1
         try:
             while data := await reader.read(65536):
                 self._parse(parser, data)
@@ -173,10 +171,6 @@ class TcpServerEndpoint(Endpoint):
             writer.close()
             with contextlib.suppress(OSError):
                 await writer.wait_closed()
-
-    @property
-    def has_clients(self) -> bool:
-        return bool(self._writers)
 
     def send(self, data: bytes) -> None:
         if not self.enabled:

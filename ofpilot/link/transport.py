@@ -63,13 +63,10 @@ class Transport:
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         self.endpoint = endpoint
         self._on_bytes = on_bytes
-        self.bytes_in = 0
-        self.bytes_out = 0
         self.sender: str | None = None
         """Where the bytes being delivered come from (None: the link's one fixed peer)."""
 
     def _deliver(self, data: bytes, sender: str | None = None) -> None:
-        self.bytes_in += len(data)
         self.sender = sender
         try:
             self._on_bytes(data)
@@ -165,7 +162,6 @@ class UdpTransport(Transport):
         if self._tr is None or self._peer is None:
             return  # udpin with no peer heard yet: nobody to send to
         self._tr.sendto(data, self._peer)
-        self.bytes_out += len(data)
 
     async def close(self) -> None:
         if self._tr is not None:
@@ -235,7 +231,6 @@ class TcpClientTransport(Transport):
         if w is None or w.is_closing():
             return
         w.write(data)
-        self.bytes_out += len(data)
 
     async def close(self) -> None:
         w = self._writer
@@ -297,7 +292,6 @@ class TcpServerTransport(Transport):
         for w in targets:
             if not w.is_closing():
                 w.write(data)
-                self.bytes_out += len(data)
 
     async def close(self) -> None:
         for w in list(self._writers.values()):
@@ -394,7 +388,6 @@ class SerialTransport(Transport):
             return
         try:
             self._port.write(data)
-            self.bytes_out += len(data)
         except Exception as e:  # pyserial's write timeout when the buffer is full
             log.warning("serial_write_dropped", error=str(e), size=len(data))
 
