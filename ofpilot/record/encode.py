@@ -189,16 +189,11 @@ def flow_inputs_record(
 ) -> bytes | None:
     """What the flow step was handed with a prepared frame, on ``/flow/body_rates`` (JSON);
     None when it was handed none of them."""
-    if body_rates is None and body_velocity is None and attitude is None:
+    handed = {"body_rates": body_rates, "body_velocity": body_velocity, "attitude": attitude}
+    if all(v is None for v in handed.values()):
         return None
-    record: dict[str, object] = {"t_s": t_s}
-    if body_rates is not None:
-        record["body_rates"] = codec.to_dict(body_rates)
-    if body_velocity is not None:
-        record["body_velocity"] = codec.to_dict(body_velocity)
-    if attitude is not None:
-        record["attitude"] = codec.to_dict(attitude)
-    return codec.dumps(record)
+    record = {k: codec.to_dict(v) for k, v in handed.items() if v is not None}
+    return codec.dumps({"t_s": t_s, **record})
 
 
 def guidance_record(
