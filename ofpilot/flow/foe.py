@@ -30,14 +30,13 @@ to infinity). The FOE is clamped to the image, and the split column (row) furthe
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import numpy as np
 
 from ofpilot.flow import _kernels
 from ofpilot.flow.config import FlowConfig
-from ofpilot.flow.derotation import body_to_camera, rotational_flow_px_s
+from ofpilot.flow.derotation import body_to_camera
 from ofpilot.flow.windows import WindowSplit
 from ofpilot.messages import BodyVelocity, CameraIntrinsics
 
@@ -65,14 +64,6 @@ def focus_of_expansion_px(
 
 
 _NO_ROTATION = np.zeros(3)
-
-
-@functools.lru_cache(maxsize=4)
-def _pixel_grid(h: int, w: int) -> np.ndarray:
-    """Row and column indices of an (h, w) image, float64 (2, h, w); made once per size."""
-    grid = np.mgrid[0:h, 0:w].astype(np.float64)
-    grid.flags.writeable = False
-    return grid
 
 
 def focus_of_expansion_from_flow_px(
@@ -119,42 +110,6 @@ def focus_of_expansion_from_flow_px(
         return None
     x0, y0 = np.linalg.solve(m, np.array([a @ c, b @ c]))
     outward = fu_m * (xs_m - x0) + fv_m * (ys_m - y0)
-    if not float(outward.sum()) > 0.0 or not (math.isfinite(x0) and math.isfinite(y0)):
-        return None
-    return float(x0), float(y0)
-
-
-def focus_of_expansion_from_flow_reference_px(
-    u: np.ndarray,
-    v: np.ndarray,
-    ix: np.ndarray,
-    iy: np.ndarray,
-    *,
-    dt_s: float,
-    intrinsics: CameraIntrinsics,
-    omega_cam_rad_s: np.ndarray | None,
-    texture_threshold: float,
-    min_flow_px_s: float = 1.0,
-) -> tuple[float, float] | None:
-    """``focus_of_expansion_from_flow_px`` by whole-image NumPy passes (the reference the
-    kernel is tested against: the same FOE to the bit)."""
-    fu = u.astype(np.float64) / dt_s
-    fv = v.astype(np.float64) / dt_s
-    if omega_cam_rad_s is not None:
-        ru, rv = rotational_flow_px_s(omega_cam_rad_s, intrinsics=intrinsics)
-        fu, fv = fu - ru, fv - rv
-    ys, xs = _pixel_grid(*fu.shape)
-    mask = (ix * ix + iy * iy >= texture_threshold**2) & (fu * fu + fv * fv >= min_flow_px_s**2)
-    if mask.sum() < 0.05 * mask.size:
-        return None
-    a, b = fv[mask], -fu[mask]
-    c = a * xs[mask] + b * ys[mask]
-    m = np.array([[a @ a, a @ b], [a @ b, b @ b]])
-    eig = np.linalg.eigvalsh(m)
-    if not eig[0] > 1e-3 * eig[1]:
-        return None
-    x0, y0 = np.linalg.solve(m, np.array([a @ c, b @ c]))
-    outward = fu[mask] * (xs[mask] - x0) + fv[mask] * (ys[mask] - y0)
     if not float(outward.sum()) > 0.0 or not (math.isfinite(x0) and math.isfinite(y0)):
         return None
     return float(x0), float(y0)

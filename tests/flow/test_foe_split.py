@@ -368,13 +368,49 @@ def test_the_flows_focus_ignores_the_rotation_it_is_told_of() -> None:
     assert foe == pytest.approx((30.0, 33.0), abs=0.05)
 
 
+def _foe_reference_px(
+    u: np.ndarray,
+    v: np.ndarray,
+    ix: np.ndarray,
+    iy: np.ndarray,
+    *,
+    dt_s: float,
+    intrinsics: CameraIntrinsics,
+    omega_cam_rad_s: np.ndarray | None,
+    texture_threshold: float,
+    min_flow_px_s: float = 1.0,
+) -> tuple[float, float] | None:
+    """``focus_of_expansion_from_flow_px`` by whole-image NumPy passes: the reference the
+    kernel must match to the bit."""
+    from ofpilot.flow.derotation import rotational_flow_px_s
+
+    fu = u.astype(np.float64) / dt_s
+    fv = v.astype(np.float64) / dt_s
+    if omega_cam_rad_s is not None:
+        ru, rv = rotational_flow_px_s(omega_cam_rad_s, intrinsics=intrinsics)
+        fu, fv = fu - ru, fv - rv
+    ys, xs = np.mgrid[0 : fu.shape[0], 0 : fu.shape[1]].astype(np.float64)
+    mask = (ix * ix + iy * iy >= texture_threshold**2) & (fu * fu + fv * fv >= min_flow_px_s**2)
+    if mask.sum() < 0.05 * mask.size:
+        return None
+    a, b = fv[mask], -fu[mask]
+    c = a * xs[mask] + b * ys[mask]
+    m = np.array([[a @ a, a @ b], [a @ b, b @ b]])
+    eig = np.linalg.eigvalsh(m)
+    if not eig[0] > 1e-3 * eig[1]:
+        return None
+    x0, y0 = np.linalg.solve(m, np.array([a @ c, b @ c]))
+    outward = fu[mask] * (xs[mask] - x0) + fv[mask] * (ys[mask] - y0)
+    if not float(outward.sum()) > 0.0 or not (math.isfinite(x0) and math.isfinite(y0)):
+        return None
+    return float(x0), float(y0)
+
+
 @pytest.mark.parametrize("derotate", [False, True])
 @pytest.mark.parametrize("threshold", [4.0, 4.1, 9.0])
 def test_the_flows_focus_equals_the_numpy_reference_to_the_bit(
     derotate: bool, threshold: float
 ) -> None:
-    from ofpilot.flow.foe import focus_of_expansion_from_flow_reference_px
-
     k = CameraIntrinsics.from_hfov(width_px=80, height_px=60, hfov_rad=math.radians(60.0))
     rng = np.random.default_rng(int(threshold * 10) + derotate)
     for _ in range(5):
@@ -386,7 +422,7 @@ def test_the_flows_focus_equals_the_numpy_reference_to_the_bit(
         omega = rng.normal(0, 0.2, 3) if derotate else None
         kw = dict(dt_s=0.125, intrinsics=k, omega_cam_rad_s=omega, texture_threshold=threshold)
         fast = focus_of_expansion_from_flow_px(u, v, ix, iy, **kw)  # type: ignore[arg-type]
-        ref = focus_of_expansion_from_flow_reference_px(u, v, ix, iy, **kw)  # type: ignore[arg-type]
+        ref = _foe_reference_px(u, v, ix, iy, **kw)  # type: ignore[arg-type]
         assert fast == ref
 
 
