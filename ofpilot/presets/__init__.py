@@ -9,12 +9,8 @@ from __future__ import annotations
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from ofpilot.guidance.config import GuidanceConfig
-
-if TYPE_CHECKING:
-    from ofpilot.config import OfpilotConfig
 
 
 def preset_names() -> tuple[str, ...]:
@@ -37,10 +33,3 @@ def guidance_preset(name: str) -> GuidanceConfig:
     """Only the ``[guidance]`` section of preset ``name``, over the guidance defaults."""
     data = tomllib.loads(preset_path(name).read_text(encoding="utf-8"))
     return GuidanceConfig.model_validate(data.get("guidance", {}))
-
-
-def load_preset(name: str, *, use_environment: bool = False) -> OfpilotConfig:
-    """The whole configuration with preset ``name`` over the defaults (validated)."""
-    from ofpilot.config import load_config  # the whole config pulls in every module's section
-
-    return load_config(preset_path(name), use_environment=use_environment)

@@ -13,7 +13,7 @@ from ofpilot.errors import ConfigError
 from ofpilot.guidance import TERMS, Guidance, GuidanceConfig
 from ofpilot.guidance.config import GuidanceConfig as Cfg
 from ofpilot.messages import Command, Waypoint
-from ofpilot.presets import load_preset, preset_names, preset_path
+from ofpilot.presets import guidance_preset, preset_names, preset_path
 from ofpilot.sim.config import load_sim_config
 from tests.guidance.helpers import samples, state
 
@@ -76,12 +76,12 @@ def test_guidance_section_through_the_config_file(tmp_path: Path) -> None:
 
 def test_paper_presets_carry_the_paper_numbers() -> None:
     assert {"paper", "paper-flight"} <= set(preset_names())
-    sim = load_preset("paper").guidance
+    sim = guidance_preset("paper")
     assert (sim.k_p_rl, sim.k_d_rl, sim.k_p_ud, sim.k_d_ud) == (0.01, 0.01, 0.01, 0.01)
     assert (sim.k_p_m_s_m, sim.k_p_eta, sim.k_d_eta) == (1000.0, 0.8, 0.01)
     assert (sim.k_eta, sim.eta_eta0_1_s, sim.k_wp, sim.eta_wp0_1_s) == (20.0, 3.0, 20.0, 2.0)
     assert not sim.texture_gate
-    flight = load_preset("paper-flight").guidance
+    flight = guidance_preset("paper-flight")
     kinematic = load_sim_config(preset="kinematic-tuned").guidance
     for preset in (sim, flight, kinematic):
         assert preset.frontal_climb == "off", "the paper's EOF steers the yaw only"
