@@ -124,6 +124,10 @@ class AutopilotProcess:
         self.proc: subprocess.Popen[bytes] | None = None
         self._log: IO[bytes] | None = None
         self.kind = "ardupilot" if name == "ardupilot" else "px4"
+        self.params: dict[str, float] = {}
+        """Parameters it boots with, set before ``start`` (so ones that need a reboot, like
+        VISO_TYPE, work): PX4 as ``PX4_PARAM_<NAME>``, applied before its modules start;
+        ArduCopter as a second defaults file over copter.parm; the fake takes none."""
 
     def _spawn(self, argv: list[str], *, cwd: Path, env: dict[str, str] | None = None) -> None:
         self._log = (self.workdir / f"{self.name}.log").open("wb")
@@ -230,14 +234,6 @@ class Px4Process(AutopilotProcess):
 
     ground_truth = True
 
-    def __init__(
-        self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
-    ) -> None:
-        super().__init__(name, instance, workdir, world=world)
-        self.params: dict[str, float] = {}
-        """Parameters set at startup (``PX4_PARAM_<NAME>``, applied before the modules start,
-        so ones that need a reboot work); set before ``start``."""
-
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         problem = px4_instance_problem(self.instance, self.instance)
         if problem:
@@ -325,14 +321,6 @@ class ArduPilotProcess(AutopilotProcess):
     """Times real time until the ground station sets SIM_SPEEDUP to 1 (``sitl start``: 1)."""
     HOME = "-35.363262,149.165237,584,0"
     """SITL's home: latitude, longitude (deg), altitude (m AMSL), heading (deg)."""
-
-    def __init__(
-        self, name: AutopilotName, instance: int, workdir: Path, *, world: str = "none"
-    ) -> None:
-        super().__init__(name, instance, workdir, world=world)
-        self.params: dict[str, float] = {}
-        """Parameters on top of copter.parm, as a second defaults file (set before ``start``;
-        they hold from boot, so ones that need a reboot, like VISO_TYPE, work)."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         root = ardupilot_dir()
