@@ -471,11 +471,6 @@ class Daemon:
         sp = replace(out.setpoint, down_m=-clamped - offset)
         return replace(out, setpoint=sp, terms={**out.terms, "altitude_limited_up_m": clamped})
 
-    def _climbing(self) -> bool:
-        """Auto policy: the streamer is still flying its take-off climb (only after its own
-        arm; a re-engage in the air guides at once)."""
-        return self.streamer.auto_climbing
-
     async def _guidance(self) -> None:
         period = 1.0 / self.config.guidance.rate_hz
         next_t = self.clock() + period
@@ -496,7 +491,7 @@ class Daemon:
             self._start_mission(now, machine.origin)
         local = self.latest
         pose = self.streamer.guidance_pose(local) if local is not None else None
-        if self._climbing():
+        if self.streamer.auto_climbing:  # the auto policy's take-off climb (after its arm)
             self._samples.clear()
             return
         samples, self._samples = self._samples, []

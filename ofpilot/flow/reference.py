@@ -10,11 +10,6 @@ import numpy as np
 
 from ofpilot.flow.validation import check_hs_inputs
 
-# The classic HS averaging kernel (Horn & Schunck 1981): 1/6 edge, 1/12 corner neighbours.
-HS_KERNEL = np.array(
-    [[1 / 12, 1 / 6, 1 / 12], [1 / 6, 0.0, 1 / 6], [1 / 12, 1 / 6, 1 / 12]], dtype=np.float64
-)
-
 
 def gradients_numpy(
     prev: np.ndarray, curr: np.ndarray

@@ -25,20 +25,6 @@ from ofpilot.sim.table import RunSummary
 
 FlightKey = tuple[str, str, int]
 
-SCORE_COLUMNS: tuple[str, ...] = (
-    "status",
-    "success",
-    "min_distance_m",
-    "time_to_goal_s",
-    "flight_time_s",
-    "jitter_per_min",
-    "u_turns",
-)
-"""The scores of a flight, as ``ofpilot sim table`` computes them: success (the goal reached
-with no collision), minimum distance to any obstacle surface, time to the goal (null when it
-was not reached), flight time, heading-rate jitter (commanded yaw-rate sign changes per
-minute) and U-turns."""
-
 _SCHEMA_BASE: tuple[tuple[str, pa.DataType], ...] = (
     ("point", pa.int64()),
     ("condition", pa.string()),
@@ -56,6 +42,10 @@ _SCHEMA_SCORES: tuple[tuple[str, pa.DataType], ...] = (
     ("config_digest", pa.string()),
     ("point_digest", pa.string()),
 )
+"""The scores of a flight, as ``ofpilot sim table`` computes them: success (the goal reached
+with no collision), minimum distance to any obstacle surface, time to the goal (null when it
+was not reached), flight time, heading-rate jitter (commanded yaw-rate sign changes per
+minute) and U-turns; then the digests of its configuration and point."""
 
 
 def flight_row(sweep: Sweep, flight: Flight, result: RunSummary) -> dict[str, Any]:
