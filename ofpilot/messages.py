@@ -8,14 +8,23 @@ reads a clock.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 
+@functools.cache
+def _getter(cls: type, but: str) -> Callable[[Any], tuple[float, ...]]:
+    """The values of ``cls``'s fields (but ``but``) in one call, made once per class."""
+    return operator.attrgetter(*(f.name for f in fields(cls) if f.name != but))
+
+
 def _all_finite(message: Any, *, but: str = "") -> bool:
     """Every field of the dataclass ``message`` (but the one named ``but``) finite."""
-    return all(math.isfinite(getattr(message, f.name)) for f in fields(message) if f.name != but)
+    return all(map(math.isfinite, _getter(message.__class__, but)(message)))
 
 
 @dataclass(frozen=True, slots=True)

@@ -78,14 +78,7 @@ class ModeReports:
         self, now: float, *, custom_mode: int, armed: bool, system_status: int | None
     ) -> ModeStatus:
         self._armed, self._status = armed, system_status
-        return ModeStatus(
-            now,
-            mode_name(self.kind, custom_mode),
-            armed,
-            custom_mode,
-            self._intended_now(now),
-            system_status,
-        )
+        return self._item(now, custom_mode, armed)
 
     def current_mode(
         self, now: float, *, custom_mode: int, intended_custom_mode: int
@@ -97,14 +90,11 @@ class ModeReports:
             self._intended = None
         if self._armed is None:
             return None
-        return ModeStatus(
-            now,
-            mode_name(self.kind, custom_mode),
-            self._armed,
-            custom_mode,
-            self._intended_now(now),
-            self._status,
-        )
+        return self._item(now, custom_mode, self._armed)
+
+    def _item(self, now: float, custom_mode: int, armed: bool) -> ModeStatus:
+        mode, intended = mode_name(self.kind, custom_mode), self._intended_now(now)
+        return ModeStatus(now, mode, armed, custom_mode, intended, self._status)
 
 
 @dataclass(frozen=True, slots=True)
