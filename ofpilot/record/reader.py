@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import struct
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -117,25 +117,14 @@ class Entry:
     value: Any
 
 
-_FLAT_TOPICS: dict[str, type] = {
-    codec.TOPIC_FLOW: FlowSample,
-    codec.TOPIC_TELEMETRY: VehicleState,
-    codec.TOPIC_TRUTH: VehicleState,
-    codec.TOPIC_SETPOINT: Setpoint,
-    codec.TOPIC_RELAYED_POSE: RelayedPose,
-}
-"""The topics whose records are one flat message each."""
-
-
-def _optional(cls: type, d: Mapping[str, Any] | None) -> Any:
-    return codec.from_dict(cls, d) if d is not None else None
-
-
 def _decode_json(topic: str, data: bytes) -> Any:
     d = codec.loads(data)
-    flat = _FLAT_TOPICS.get(topic)
-    if flat is not None:
-        return codec.from_dict(flat, d)
+    if topic == codec.TOPIC_FLOW:
+        return codec.from_dict(FlowSample, d)
+    if topic in (codec.TOPIC_TELEMETRY, codec.TOPIC_TRUTH):
+        return codec.from_dict(VehicleState, d)
+    if topic == codec.TOPIC_SETPOINT:
+        return codec.from_dict(Setpoint, d)
     if topic == codec.TOPIC_GUIDANCE:
         inputs = d.get("inputs")
         return GuidanceRecord(
@@ -150,14 +139,19 @@ def _decode_json(topic: str, data: bytes) -> Any:
             raw=d,
             veto=bool(d.get("veto", False)),
         )
+    if topic == codec.TOPIC_RELAYED_POSE:
+        return codec.from_dict(RelayedPose, d)
     if topic == codec.TOPIC_EVENT:
         return Event(float(d["time_s"]), str(d["name"]), dict(d.get("fields") or {}))
     if topic == codec.TOPIC_BODY_RATES:
+        rates = d.get("body_rates")
+        velocity = d.get("body_velocity")
+        attitude = d.get("attitude")
         return FlowInput(
             float(d["t_s"]),
-            _optional(BodyRates, d.get("body_rates")),
-            _optional(BodyVelocity, d.get("body_velocity")),
-            _optional(Attitude, d.get("attitude")),
+            codec.from_dict(BodyRates, rates) if rates is not None else None,
+            codec.from_dict(BodyVelocity, velocity) if velocity is not None else None,
+            codec.from_dict(Attitude, attitude) if attitude is not None else None,
         )
     if topic == codec.TOPIC_WAYPOINTS:
         wps = tuple(codec.from_dict(Waypoint, w) for w in d["waypoints"])

@@ -413,11 +413,11 @@ def format_matrix(stats: Mapping[str, Any]) -> str:
 def plot_matrix(stats: Mapping[str, Any], path: Path) -> Path:
     """A heat map: a row per axis value, a column per world and one for all of them; colour
     and number = the success rate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
     import numpy as np
-
-    from ofpilot.sim.sweep.report import pyplot, save_figure
-
-    plt = pyplot()
 
     rows: list[Mapping[str, Any]] = stats["rows"]
     worlds: list[str] = stats["worlds"]
@@ -447,4 +447,8 @@ def plot_matrix(stats: Mapping[str, Any], path: Path) -> Path:
         f"success [%], {how}; {_count(len(stats['seeds']), 'seed')} a world; * base value",
         fontsize=9,
     )
-    return save_figure(fig, path)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

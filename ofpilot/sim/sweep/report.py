@@ -120,7 +120,10 @@ def format_summary(stats: Sequence[Mapping[str, Any]], names: Sequence[str], *, 
 
 def plot_success(stats: Sequence[Mapping[str, Any]], names: Sequence[str], path: Path) -> Path:
     """Success rate of every point against each parameter, one panel per parameter."""
-    plt = pyplot()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
     n = max(1, len(names))
     ncols = min(n, 3)
@@ -146,14 +149,21 @@ def plot_success(stats: Sequence[Mapping[str, Any]], names: Sequence[str], path:
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
-    return save_figure(fig, path)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def plot_pareto(stats: Sequence[Mapping[str, Any]], path: Path) -> Path:
     """Safety (mean minimum distance) against speed (mean time to goal), every point that
     reached a goal coloured by its success rate, the Pareto front joined and numbered, the
     baseline ringed."""
-    plt = pyplot()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
     pts = [s for s in stats if s["time_to_goal_mean_s"] is not None]
     fig, ax = plt.subplots(figsize=(6.5, 4.8))
@@ -200,23 +210,8 @@ def plot_pareto(stats: Sequence[Mapping[str, Any]], path: Path) -> Path:
     ax.set_xlabel("mean time to goal [s] (faster: left)")
     ax.set_ylabel("mean minimum distance [m] (safer: up)")
     ax.grid(alpha=0.3)
-    return save_figure(fig, path)
-
-
-def pyplot() -> Any:
-    """``matplotlib.pyplot``, drawing headless (Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig: Any, path: Path) -> Path:
-    """``fig`` laid out tight and written to ``path`` (its folder made), then closed."""
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
-    pyplot().close(fig)
+    plt.close(fig)
     return path
