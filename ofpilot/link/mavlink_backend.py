@@ -28,6 +28,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import asdict
 from typing import Any
 
 import structlog
@@ -484,12 +485,7 @@ class MavlinkLink(TelemetryTopics):
                 altitude_mm=int(msg.altitude),
             )
             if self.truth_track.set_origin(origin):
-                log.info(
-                    "local_origin",
-                    lat_deg=origin.lat_deg,
-                    lon_deg=origin.lon_deg,
-                    alt_m=origin.alt_m,
-                )
+                log.info("local_origin", **asdict(origin))
         elif mtype == "TIMESYNC":
             self._answer_timesync(msg, self._clock())  # answered now, not when it came
         elif mtype == "HIL_STATE_QUATERNION":

@@ -26,6 +26,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from typing import Any
 
 import structlog
@@ -542,9 +543,7 @@ class MavsdkLink(TelemetryTopics):
         lat, lon, alt = read
         origin = GlobalOrigin.from_mavlink(latitude_e7=lat, longitude_e7=lon, altitude_mm=alt)
         if self.truth_track.set_origin(origin):
-            log.info(
-                "local_origin", lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=origin.alt_m
-            )
+            log.info("local_origin", **asdict(origin))
 
     def _on_raw_ground_truth(self, msg: Any, received_s: float) -> None:
         f = self._raw_fields(msg)
