@@ -385,10 +385,7 @@ class FakeAutopilot:
     @property
     def addresses(self) -> dict[str, tuple[str, int]]:
         """``{endpoint name: bound (host, port)}``."""
-        out: dict[str, tuple[str, int]] = {}
-        for ep in self._endpoints:
-            out[ep.name] = tuple(ep.local)  # type: ignore[attr-defined]
-        return out
+        return {ep.name: tuple(ep.local) for ep in self._endpoints}  # type: ignore[attr-defined]
 
     @property
     def bad_frames(self) -> int:
