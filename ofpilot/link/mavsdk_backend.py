@@ -26,11 +26,12 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from typing import Any
 
 import structlog
 
-from ofpilot.link.config import LinkConfig, mavsdk_url, parse_url
+from ofpilot.link.config import LinkConfig, parse_url
 from ofpilot.link.modes import AutopilotKind
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
@@ -158,7 +159,7 @@ class MavsdkLink(TelemetryTopics):
         self.ground_truth = ground_truth
         self.truth_track = GroundTruthTrack()
         self._origin_asked_s = -math.inf
-        self._url = mavsdk_url(parse_url(config.url))
+        self._url = str(parse_url(config.url))
         self._loop: asyncio.AbstractEventLoop | None = None
         self._mavsdk: Any = None
         self._system: Any = None
@@ -301,33 +302,21 @@ class MavsdkLink(TelemetryTopics):
     ) -> None:
         """One COMMAND_LONG to the autopilot through MavlinkDirect; a refusal or no answer is
         logged (``stream_request_failed``, naming the message id ``what``), never raised."""
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult, MavlinkMessage
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectResult
 
         system, direct = self._system, self._direct
         if system is None or direct is None:
             return
-        sysid = int(system.get_system_id())
         fields = {
-            "target_system": sysid,
+            "target_system": int(system.get_system_id()),
             "target_component": MAV_COMP_ID_AUTOPILOT1,
             "command": command,
             "confirmation": 0,
             "param1": param1,
             "param2": param2,
-            "param3": 0.0,
-            "param4": 0.0,
-            "param5": 0.0,
-            "param6": 0.0,
-            "param7": 0.0,
+            **dict.fromkeys(("param3", "param4", "param5", "param6", "param7"), 0.0),
         }
-        message = MavlinkMessage(
-            "COMMAND_LONG",
-            self.config.system_id,
-            self.config.component_id,
-            sysid,
-            MAV_COMP_ID_AUTOPILOT1,
-            json.dumps(fields),
-        )
+        message = self._direct_message("COMMAND_LONG", fields)
         loop = asyncio.get_running_loop()
         done: asyncio.Future[tuple[Any, Any]] = loop.create_future()
 
@@ -355,6 +344,20 @@ class MavsdkLink(TelemetryTopics):
                 result=getattr(result, "name", result),
                 mav_result=mav_result,
             )
+
+    def _direct_message(self, name: str, fields: dict[str, Any]) -> Any:
+        """A MavlinkDirect message ``name`` from us to the autopilot."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        assert self._system is not None
+        return MavlinkMessage(
+            name,
+            self.config.system_id,
+            self.config.component_id,
+            int(self._system.get_system_id()),
+            MAV_COMP_ID_AUTOPILOT1,
+            json.dumps(fields),
+        )
 
     def _subscribe(self) -> None:
         assert self._loop is not None
@@ -496,17 +499,25 @@ class MavsdkLink(TelemetryTopics):
             return None
         return fields if isinstance(fields, dict) else None
 
-    def _on_raw_heartbeat(self, msg: Any) -> None:
+    def _raw_ints(self, msg: Any, *names: str, **defaults: int) -> list[int] | None:
+        """The integer fields ``names`` of a MavlinkDirect message from the autopilot, one
+        missing taking its value in ``defaults``; None: not from it, or a field missing or no
+        integer (counted in ``bad_frames``)."""
         f = self._raw_fields(msg)
         if f is None:
-            return
+            return None
         try:
-            custom_mode = int(f["custom_mode"])
-            armed = bool(int(f["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
-            status = int(f["system_status"])
+            return [int(f.get(n, defaults[n]) if n in defaults else f[n]) for n in names]
         except (KeyError, TypeError, ValueError):
             self.bad_frames += 1
+            return None
+
+    def _on_raw_heartbeat(self, msg: Any) -> None:
+        read = self._raw_ints(msg, "custom_mode", "base_mode", "system_status")
+        if read is None:
             return
+        custom_mode, base_mode, status = read
+        armed = bool(base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         self._last_mode_s = now = self._clock()
         item = self._reports.heartbeat(
             now, custom_mode=custom_mode, armed=armed, system_status=status
@@ -515,15 +526,10 @@ class MavsdkLink(TelemetryTopics):
         self._modes.publish(item)
 
     def _on_raw_current_mode(self, msg: Any) -> None:
-        f = self._raw_fields(msg)
-        if f is None:
+        read = self._raw_ints(msg, "custom_mode", "intended_custom_mode", intended_custom_mode=0)
+        if read is None:
             return
-        try:
-            custom_mode = int(f["custom_mode"])
-            intended = int(f.get("intended_custom_mode", 0))
-        except (KeyError, TypeError, ValueError):
-            self.bad_frames += 1
-            return
+        custom_mode, intended = read
         item = self._reports.current_mode(
             self._clock(), custom_mode=custom_mode, intended_custom_mode=intended
         )
@@ -531,22 +537,13 @@ class MavsdkLink(TelemetryTopics):
             self._modes.publish(item)
 
     def _on_raw_origin(self, msg: Any) -> None:
-        f = self._raw_fields(msg)
-        if f is None:
+        read = self._raw_ints(msg, "latitude", "longitude", "altitude")
+        if read is None:
             return
-        try:
-            origin = GlobalOrigin.from_mavlink(
-                latitude_e7=int(f["latitude"]),
-                longitude_e7=int(f["longitude"]),
-                altitude_mm=int(f["altitude"]),
-            )
-        except (KeyError, TypeError, ValueError):
-            self.bad_frames += 1
-            return
+        lat, lon, alt = read
+        origin = GlobalOrigin.from_mavlink(latitude_e7=lat, longitude_e7=lon, altitude_mm=alt)
         if self.truth_track.set_origin(origin):
-            log.info(
-                "local_origin", lat_deg=origin.lat_deg, lon_deg=origin.lon_deg, alt_m=origin.alt_m
-            )
+            log.info("local_origin", **asdict(origin))
 
     def _on_raw_ground_truth(self, msg: Any, received_s: float) -> None:
         f = self._raw_fields(msg)
@@ -612,7 +609,7 @@ class MavsdkLink(TelemetryTopics):
         sends ODOMETRY as estimator type MOCAP, which PX4 does not hand to EKF2. MAVSDK
         answers PX4's TIMESYNC in PX4's own time base once it has synchronised, so PX4 keeps
         these stamps (before that it stamps the poses on arrival)."""
-        from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
+        from mavsdk.plugins.mavlink_direct import MavlinkDirectError
 
         if not pose.is_finite():
             raise ValueError(f"external pose must be finite, got {pose!r}")
@@ -662,18 +659,8 @@ class MavsdkLink(TelemetryTopics):
             }
         else:
             raise ValueError(f"unknown pose message {message!r}")
-        sysid = int(self._system.get_system_id())
         try:
-            self._direct.send_message(
-                MavlinkMessage(
-                    message,
-                    self.config.system_id,
-                    self.config.component_id,
-                    sysid,
-                    MAV_COMP_ID_AUTOPILOT1,
-                    json.dumps(fields),
-                )
-            )
+            self._direct.send_message(self._direct_message(message, fields))
         except MavlinkDirectError as e:
             raise LinkError(e.result.name, "send_external_pose") from e
         return stamp_us
