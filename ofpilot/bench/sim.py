@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import statistics
+import sys
 import time
 from typing import Any
 
@@ -38,14 +39,18 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--worlds",
         nargs="+",
-        default=["l-shape", "t-junction", "ramp", "complex"],
-        help="worlds to fly (default: l-shape t-junction ramp complex)",
+        default=list(_PAPER),
+        help="built-in worlds or world files; 'all' = every built-in world "
+        "(default: l-shape t-junction ramp complex)",
     )
     p.add_argument(
         "--preset", default=None, help="configuration preset (default: none, the shipped defaults)"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
+
+
+_PAPER = ("l-shape", "t-junction", "ramp", "complex")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from ofpilot.sim.config import load_sim_config
     from ofpilot.sim.loop import run_flight
     from ofpilot.sim.render import Renderer
-    from ofpilot.sim.world import load_world
+    from ofpilot.sim.world import WorldError, expand_world_names, load_world
 
     cfg = load_sim_config(preset=args.preset).with_overrides(
         {"sim": {"render_width_px": args.width, "render_height_px": args.height}}
@@ -77,8 +82,12 @@ def run(args: argparse.Namespace) -> int:
         },
         "worlds": {},
     }
-    for name in args.worlds:
-        world = load_world(name)
+    try:
+        worlds = {n: load_world(n) for n in expand_world_names(args.worlds, first=_PAPER)}
+    except WorldError as e:
+        print(f"ofpilot bench sim: {e}", file=sys.stderr)
+        return 2
+    for name, world in worlds.items():
         t0 = time.perf_counter()
         renderer = Renderer(world, intrinsics=k)
         setup_ms = (time.perf_counter() - t0) * 1e3

@@ -162,6 +162,18 @@ def test_sim_table_rejects_an_unknown_world_listing_the_builtins(
     assert "--worlds all" in err
 
 
+def test_bench_sim_takes_all_and_rejects_an_unknown_world_in_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    rc = main(["bench", "sim", "--worlds", "all", "no-such-world", "--frames", "2"])
+    assert rc == 2  # before any world is timed
+    err = capsys.readouterr().err
+    assert "no-such-world: not a built-in world and no such world file" in err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert build_parser().parse_args(["bench", "sim"]).worlds == list(PAPER_WORLDS)
+
+
 def test_sim_worlds_lists_every_world_with_its_description(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
