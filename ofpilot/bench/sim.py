@@ -18,6 +18,7 @@ from typing import Any
 
 from ofpilot.bench.machine import machine_info
 from ofpilot.messages import CameraIntrinsics
+from ofpilot.sim.config import PAPER_WORLDS
 
 
 def register(sub: Any) -> None:
@@ -39,7 +40,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--worlds",
         nargs="+",
-        default=list(_PAPER),
+        default=list(PAPER_WORLDS),
         help="built-in worlds or world files; 'all' = every built-in world "
         "(default: l-shape t-junction ramp complex)",
     )
@@ -48,9 +49,6 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
-
-
-_PAPER = ("l-shape", "t-junction", "ramp", "complex")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         "worlds": {},
     }
     try:
-        worlds = {n: load_world(n) for n in expand_world_names(args.worlds, first=_PAPER)}
+        worlds = {n: load_world(n) for n in expand_world_names(args.worlds, first=PAPER_WORLDS)}
     except WorldError as e:
         print(f"ofpilot bench sim: {e}", file=sys.stderr)
         return 2

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ofpilot.bench.machine import machine_info
+from ofpilot.sim.config import PAPER_WORLDS
 
 
 def register(sub: Any) -> None:
@@ -40,7 +41,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--worlds",
         nargs="+",
-        default=["l-shape", "t-junction", "ramp", "complex"],
+        default=list(PAPER_WORLDS),
         help="worlds to fly (default: l-shape t-junction ramp complex)",
     )
     p.add_argument("--seeds", type=int, default=3, help="seeds per world (default 3)")

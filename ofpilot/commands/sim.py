@@ -10,13 +10,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ofpilot.errors import ConfigError
-from ofpilot.sim.config import DEFAULT_PRESET, SimConfig, load_sim_config, nest_dotted
+from ofpilot.sim.config import (
+    DEFAULT_PRESET,
+    PAPER_WORLDS,
+    SimConfig,
+    load_sim_config,
+    nest_dotted,
+)
 from ofpilot.sim.world import WorldError, expand_world_names, load_world, world_problems
 
 if TYPE_CHECKING:
     from ofpilot.sim.sweep import Sweep, SweepRun
 
-PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
 """What ``sim table`` flies by default: the paper's four maps, so that tables stay comparable."""
 
 

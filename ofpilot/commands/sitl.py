@@ -10,6 +10,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from ofpilot.sim.config import PAPER_WORLDS
 from ofpilot.sim.world import WorldError, load_world
 
 AUTOPILOT_HELP = (
@@ -111,7 +112,7 @@ def register(sub: Any) -> None:
         "--worlds",
         nargs="+",
         metavar="WORLD",
-        default=["l-shape", "t-junction", "ramp", "complex"],
+        default=list(PAPER_WORLDS),
         help="worlds to fly (default: l-shape t-junction ramp complex)",
     )
     t.add_argument("--seed0", type=int, default=0, help="flight i uses seed SEED0 + i (default 0)")

@@ -66,10 +66,15 @@ def _count_terms(result: AggregateResult) -> dict[str, float]:
     }
 
 
+def _vertical_bare(flow: WindowFigures, cfg: GuidanceConfig) -> bool:
+    """The vertical window is too bare to trust (texture gate): no vertical balance, no
+    frontal climb, and its EOF is no signal."""
+    return cfg.texture_gate and min(flow.texture_up, flow.texture_down) < cfg.min_texture_fraction
+
+
 def _vertical_asymmetry(flow: WindowFigures, cfg: GuidanceConfig) -> float:
-    """The vertical window's EOF asymmetry; 0 where that window is too bare to trust (its
-    EOF is no signal)."""
-    if cfg.texture_gate and min(flow.texture_up, flow.texture_down) < cfg.min_texture_fraction:
+    """The vertical window's EOF asymmetry; 0 where that window is too bare to trust."""
+    if _vertical_bare(flow, cfg):
         return 0.0
     return vertical_asymmetry(eta_up_1_s=flow.eta_up_1_s, eta_down_1_s=flow.eta_down_1_s)
 
@@ -316,9 +321,7 @@ class Guidance:
             e_ud_rad_s=e_ud, climb_rate_m_s=vehicle.climb_rate_m_s, config=cfg
         )
         # A vertical window too bare to trust gives neither balance nor frontal climb.
-        vertical_bare = (
-            cfg.texture_gate and terms["texture_vertical_min"] < cfg.min_texture_fraction
-        )
+        vertical_bare = _vertical_bare(flow, cfg)
         vertical_active = cfg.vertical_balance and not vertical_bare
         if vertical_active:
             e_m_ud_dot = self._d_ud.update(value=e_m_ud, dt_s=dt)

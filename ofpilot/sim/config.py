@@ -272,6 +272,9 @@ def nest_dotted(settings: Mapping[str, Any], *, origin: str = "overrides") -> di
     return out
 
 
+PAPER_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
+"""The paper's four maps: what `sim table`, `sitl table` and the benchmarks fly by default."""
+
 DEFAULT_PRESET: str | None = None
 
 

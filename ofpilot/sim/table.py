@@ -17,11 +17,10 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from ofpilot.sim.config import SimConfig
+from ofpilot.sim.config import PAPER_WORLDS, SimConfig
 from ofpilot.sim.loop import run_flight
 from ofpilot.sim.world import load_world
 
-TABLE_WORLDS: tuple[str, ...] = ("l-shape", "t-junction", "ramp", "complex")
 COMPENSATOR_WORLDS: tuple[str, ...] = ("t-junction", "complex")
 COMPENSATOR_VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
     "compensator off": {"flow": {"derotate": False}, "guidance": {"yaw_rate_compensator": False}},
@@ -125,7 +124,7 @@ def run_table(
     *,
     config: SimConfig,
     runs: int = 20,
-    worlds: Sequence[str] = TABLE_WORLDS,
+    worlds: Sequence[str] = PAPER_WORLDS,
     seed0: int = 0,
     compensator: bool = False,
     workers: int | None = None,

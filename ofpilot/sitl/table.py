@@ -20,7 +20,8 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from ofpilot.sim.table import TABLE_WORLDS, format_table, map_stats, paper_row
+from ofpilot.sim.config import PAPER_WORLDS
+from ofpilot.sim.table import format_table, map_stats, paper_row
 from ofpilot.sitl.autopilots import AutopilotName
 from ofpilot.sitl.flight import FlightResult, FlightSpec, PoseSourceName, fly
 
@@ -66,7 +67,7 @@ def run_real_table(
     *,
     autopilot: AutopilotName,
     runs: int = 20,
-    worlds: Sequence[str] = TABLE_WORLDS,
+    worlds: Sequence[str] = PAPER_WORLDS,
     seed0: int = 0,
     parallel: int = 2,
     out_dir: Path | None = None,

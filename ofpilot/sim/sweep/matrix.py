@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ofpilot.config import format_validation_error, read_toml
 from ofpilot.errors import ConfigError
-from ofpilot.sim.config import SimConfig
+from ofpilot.sim.config import PAPER_WORLDS, SimConfig
 from ofpilot.sim.sweep.spec import (
     Point,
     RangeSpec,
@@ -39,7 +39,7 @@ from ofpilot.sim.sweep.spec import (
     resolve_sweep,
 )
 from ofpilot.sim.sweep.store import summary_of_row
-from ofpilot.sim.table import TABLE_WORLDS, RunSummary, map_stats
+from ofpilot.sim.table import RunSummary, map_stats
 
 DEFAULT_MATRIX = Path(__file__).with_name("robustness.toml")
 """The matrix ``ofpilot sim matrix`` flies without a file."""
@@ -141,14 +141,14 @@ def load_matrix(
     if isinstance(protocol, Mapping):
         protocol = data["protocol"] = dict(protocol)
         if worlds is not None:
-            for w in expand_world_names(worlds, first=TABLE_WORLDS):
+            for w in expand_world_names(worlds, first=PAPER_WORLDS):
                 try:
                     load_world(w)
                 except WorldError as e:
                     raise ConfigError(f"--worlds: {e}") from None
             protocol["worlds"] = list(worlds)
         if isinstance(protocol.get("worlds"), list):
-            protocol["worlds"] = expand_world_names(protocol["worlds"], first=TABLE_WORLDS)
+            protocol["worlds"] = expand_world_names(protocol["worlds"], first=PAPER_WORLDS)
         if runs is not None:
             protocol["seeds"] = runs
         if seed0 is not None:
