@@ -118,12 +118,23 @@ class GuidanceConfig(BaseModel):
         "Acts where setpoints are re-projected (link.reproject_setpoint, "
         "sim.reproject_setpoints).",
     )
-    setpoint_anchor: Literal["pose", "path"] = Field(
-        "pose",
+    setpoint_anchor: Literal["pose", "path", "track"] = Field(
+        "track",
         description="Where eq 30 starts each new setpoint: 'pose' = the current position P_c "
-        "(the paper); 'path' = the previous setpoint, while the vehicle is within "
-        "setpoint_leash_m of it -- an autopilot's hold error (PX4 SIH: ~0.3 m) then stays an "
-        "error around the path instead of being added to it at every tick.",
+        "(the paper); 'path' = the previous setpoint; 'track' = P_c moved track_pull of the way "
+        "back across to the previous setpoint's track (the line through it along its heading). "
+        "'path' and 'track' act while the vehicle is within setpoint_leash_m of the previous "
+        "setpoint. An autopilot's hold error (PX4 SIH: ~0.3 m, wandering over seconds) then "
+        "stays an error around the path instead of being added to it at every tick, where it "
+        "walks the vehicle into a side wall; 'path' also holds back the along-track lag and "
+        "starts every turn from where the vehicle has not reached yet (docs/tuning.md).",
+    )
+    track_pull: float = Field(
+        0.3,
+        ge=0,
+        le=1,
+        description="With setpoint_anchor = 'track': the share of the cross-track offset from "
+        "the previous setpoint's track that eq 30 takes out (0 = the pose, 1 = onto the track).",
     )
     heading_leash_rad: float = Field(
         0.0,
@@ -135,8 +146,8 @@ class GuidanceConfig(BaseModel):
     setpoint_leash_m: float = Field(
         2.5,
         gt=0,
-        description="With setpoint_anchor = 'path': farther than this from the previous "
-        "setpoint, m, the next one starts from the current position again.",
+        description="With setpoint_anchor = 'path' or 'track': farther than this from the "
+        "previous setpoint, m, the next one starts from the current position again.",
     )
 
     # --- horizontal balance, eq 14 -----------------------------------------------------------

@@ -26,7 +26,7 @@ from ofpilot.guidance.law import (
     waypoint_yaw_rate_rad_s,
     wrap_angle_rad,
 )
-from ofpilot.guidance.setpoint import guidance_setpoint, path_anchor
+from ofpilot.guidance.setpoint import guidance_setpoint, path_anchor, track_anchor
 from ofpilot.messages import (
     Command,
     FlowSample,
@@ -408,11 +408,13 @@ class Guidance:
         climb_cmd = limit_climb_rate_m_s(
             climb_rate_m_s=climb_sum, altitude_m=altitude, period_s=period, config=cfg
         )
-        anchor = (
-            path_anchor(self._last_setpoint, vehicle, leash_m=cfg.setpoint_leash_m)
-            if cfg.setpoint_anchor == "path"
-            else None
-        )
+        anchor = None
+        if cfg.setpoint_anchor == "path":
+            anchor = path_anchor(self._last_setpoint, vehicle, leash_m=cfg.setpoint_leash_m)
+        elif cfg.setpoint_anchor == "track":
+            anchor = track_anchor(
+                self._last_setpoint, vehicle, pull=cfg.track_pull, leash_m=cfg.setpoint_leash_m
+            )
         heading_from = None
         last = self._last_setpoint
         if (
@@ -504,7 +506,12 @@ class Guidance:
             lead_flow_sideslip=1.0 if cfg.lead_flow_sideslip else 0.0,
             lead_flow_window_s=cfg.lead_flow_window_s,
             lead_max_m=cfg.lead_max_m,
-            anchored_on_path=1.0 if anchor is not None else 0.0,
+            anchored_on_path=1.0 if anchor is not None and cfg.setpoint_anchor == "path" else 0.0,
+            track_pull_m=(
+                math.hypot(anchor.north_m - vehicle.north_m, anchor.east_m - vehicle.east_m)
+                if anchor is not None and cfg.setpoint_anchor == "track"
+                else 0.0
+            ),
             center_step_m=center_m,
         )
         outputs = (

@@ -59,6 +59,28 @@ def path_anchor(
     return previous if gap <= leash_m else None
 
 
+def track_anchor(
+    previous: Setpoint | None, vehicle: VehicleState, *, pull: float, leash_m: float
+) -> Setpoint | None:
+    """The pose moved back toward the previous setpoint's track (the line through it along
+    its heading) by ``pull`` x the cross-track offset, at the pose's height, while the vehicle
+    is within ``leash_m`` (3-D) of that setpoint; None (start from the pose) otherwise."""
+    near = path_anchor(previous, vehicle, leash_m=leash_m)
+    if near is None:
+        return None
+    c, s = math.cos(near.yaw_rad), math.sin(near.yaw_rad)
+    cross_m = -(vehicle.north_m - near.north_m) * s + (vehicle.east_m - near.east_m) * c
+    back_m = pull * cross_m
+    return Setpoint(
+        near.time_s,
+        vehicle.north_m + back_m * s,
+        vehicle.east_m - back_m * c,
+        vehicle.down_m,
+        near.yaw_rad,
+        near.kind,
+    )
+
+
 def velocity_lead_m(
     *,
     heading_cos: float,

@@ -98,6 +98,8 @@ TERMS: dict[str, str] = {
     "speed_cmd_m_s": "Forward speed of the eq 30 step: cruise, less the frontal slow-down, m/s.",
     "anchored_on_path": "1 when eq 30 started from the previous setpoint "
     "(guidance.setpoint_anchor = 'path'), 0 when from the current position.",
+    "track_pull_m": "How far eq 30's start moved from the current position back toward the "
+    "previous setpoint's track (guidance.setpoint_anchor = 'track'), m.",
     "eta_speed_scale": "Factor on the EOF for the speed (guidance.eta_per_speed; 1 when off).",
     "center_step_m": "Lateral centring step across the decided heading (guidance.k_center_m), "
     "m, positive to the right.",

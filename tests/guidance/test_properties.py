@@ -128,10 +128,13 @@ def check_command(c: Command, cfg: GuidanceConfig, vehicle: VehicleState, origin
     step = math.hypot(c.setpoint.north_m - vehicle.north_m, c.setpoint.east_m - vehicle.east_m)
     speed = c.terms["speed_cmd_m_s"]  # the cruise speed, lower while it ramps up from rest
     assert 0.0 < speed <= cfg.cruise_speed_m_s * (1.0 + 1e-9)
-    # The eq 30 step ahead, and the lateral centring step square to it.
+    # The eq 30 step ahead and the lateral centring step square to it, from a start at most
+    # the track pull away from the pose.
     center = c.terms["center_step_m"]
     assert abs(center) <= cfg.max_center_step_m + eps
-    assert math.isclose(step, math.hypot(speed * cfg.period_s, center), rel_tol=1e-6, abs_tol=1e-6)
+    pull = c.terms["track_pull_m"]
+    assert 0.0 <= pull <= cfg.track_pull * cfg.setpoint_leash_m + eps
+    assert abs(step - math.hypot(speed * cfg.period_s, center)) <= pull + 1e-6
     for name in ("sigma_rl", "sigma_eta", "sigma_wp"):
         assert 0.0 <= c.terms[name] <= 1.0
     # The setpoint altitude is inside the band, or the vehicle is outside it and the climb rate

@@ -233,6 +233,37 @@ def test_a_vehicle_off_the_path_is_steered_back_and_not_followed() -> None:
 
     assert second_setpoint_east("path") == pytest.approx(0.0, abs=1e-3)
     assert second_setpoint_east("pose") == pytest.approx(0.4, abs=1e-3)
+    # The track anchor takes track_pull (0.3) of the drift out and keeps the rest.
+    assert second_setpoint_east("track") == pytest.approx(0.4 * 0.7, abs=1e-3)
+
+
+# -- guidance.setpoint_anchor = "track" ------------------------------------------------------
+
+
+def test_track_anchor_moves_the_pose_back_across_the_previous_track_only() -> None:
+    from ofpilot.guidance.setpoint import track_anchor
+
+    heading = math.radians(30.0)
+    prev = Setpoint(1.0, 5.0, 1.0, -1.5, heading)
+    along, across = -0.6, 0.5  # 0.6 m short of the previous setpoint, 0.5 m to its right
+    v = state(
+        2.0,
+        north=5.0 + along * math.cos(heading) - across * math.sin(heading),
+        east=1.0 + along * math.sin(heading) + across * math.cos(heading),
+        down=-1.7,
+    )
+    a = track_anchor(prev, v, pull=0.4, leash_m=2.5)
+    assert a is not None
+    # 0.4 of the 0.5 m across is taken out; along the track and in height it is the pose.
+    assert a.north_m == pytest.approx(v.north_m + 0.2 * math.sin(heading))
+    assert a.east_m == pytest.approx(v.east_m - 0.2 * math.cos(heading))
+    assert a.down_m == -1.7
+    assert track_anchor(prev, v, pull=0.0, leash_m=2.5) == dataclasses.replace(
+        prev, north_m=v.north_m, east_m=v.east_m, down_m=v.down_m
+    )
+    # Beyond the leash, or without a previous setpoint: start from the pose.
+    assert track_anchor(prev, state(2.0, north=1.0, east=1.0), pull=0.4, leash_m=2.5) is None
+    assert track_anchor(None, v, pull=0.4, leash_m=2.5) is None
 
 
 # -- guidance.heading_leash_rad --------------------------------------------------------------
