@@ -3,7 +3,9 @@ and the report's verdicts against the targets (the flight itself is the sitl tes
 
 from __future__ import annotations
 
+import contextlib
 import math
+import subprocess
 import time
 from pathlib import Path
 
@@ -27,20 +29,71 @@ def test_the_first_line_naming_an_event_gives_its_time(tmp_path: Path) -> None:
     assert math.isnan(_log_line_time_s(tmp_path / "missing.log", "flow_ready"))
 
 
+def _tree(procs: list[subprocess.Popen[bytes]]) -> list[psutil.Process]:
+    """The processes ``procs`` are and their children (stress-ng works in a child)."""
+    out: list[psutil.Process] = []
+    for p in procs:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            root = psutil.Process(p.pid)
+            out += [root, *root.children(recursive=True)]
+    return out
+
+
+def _runnable_share(ps: list[psutil.Process], window_s: float) -> dict[int, float]:
+    """Of each process, the share of samples over ``window_s`` that found it runnable (on a
+    core or waiting for one)."""
+    runnable = {p.pid: 0 for p in ps}
+    samples = 0
+    end = time.monotonic() + window_s
+    while time.monotonic() < end or samples < 20:
+        for p in ps:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                runnable[p.pid] += p.status() == psutil.STATUS_RUNNING
+        samples += 1
+        time.sleep(0.01)
+    return {pid: n / samples for pid, n in runnable.items()}
+
+
+def _cpu_s(p: psutil.Process) -> float:
+    """CPU time ``p`` has used, s (0 once it is gone)."""
+    try:
+        t = p.cpu_times()
+    except psutil.NoSuchProcess:
+        return 0.0
+    return float(t.user + t.system)
+
+
+def _running(p: psutil.Process) -> bool:
+    try:
+        return p.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def test_the_load_it_starts_is_busy_and_stopped() -> None:
+    # Busy is always runnable -- on a core, or waiting for one -- not a share of a core: beside
+    # other people's load a busy worker gets only its turn (a 0.1 s cpu_percent of one read
+    # 30 % on a machine loaded far beyond its two cores), and that is the machine's doing.
+    # A process that sleeps (stress-ng's own parent, a load that does nothing) is runnable in
+    # few samples; one that has exited is not there at all.
     procs = _load(1)
+    tree: list[psutil.Process] = []
     try:
         assert procs
-        time.sleep(1.0)
-        cpu = sum(
-            psutil.Process(p.pid).cpu_percent(interval=0.5)
-            + sum(c.cpu_percent(interval=0.1) for c in psutil.Process(p.pid).children())
-            for p in procs
-        )
-        assert cpu > 30.0, "a busy worker uses a core"
+        deadline = time.monotonic() + 30.0  # stress-ng starts its worker late on a busy machine
+        while True:
+            tree = _tree(procs)
+            shares = _runnable_share(tree, 1.0)
+            busy = [p for p in tree if shares[p.pid] >= 0.9]
+            if busy or time.monotonic() > deadline:
+                break
+        assert busy, f"no worker stays runnable (runnable share by pid: {shares})"
+        assert all(_cpu_s(p) > 0.0 for p in busy), "a busy worker gets onto a core"
     finally:
         _stop(procs)
     assert all(p.poll() is not None for p in procs)
+    _, alive = psutil.wait_procs(tree, timeout=10.0)
+    assert [p for p in alive if _running(p)] == [], "every worker ends"
     assert _load(0) == []
 
 

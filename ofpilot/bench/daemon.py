@@ -177,14 +177,18 @@ def _load(n: int) -> list[subprocess.Popen[bytes]]:
 
 
 def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    """End the load: each worker's whole process group (stress-ng's workers are children),
+    SIGKILL for one still there 5 s after SIGTERM (a loaded machine is slow to wind down)."""
     import signal
 
-    for p in procs:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(5.0)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for p in procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, sig)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(5.0)
 
 
 def fly_phase(

@@ -114,6 +114,8 @@ COPTER_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "WPNAV_SPEED": (200.0, mavlink.MAV_PARAM_TYPE_REAL32),
 }
 
+_NO_FRAME_START = bytes.maketrans(b"\xfd\xfe", b"\x00\x00")
+"""``send_garbage``: MAVLink 2 and 1 frame starts made zero bytes."""
 # type_mask bits (POSITION_TARGET_TYPEMASK)
 _IGNORE_POS = 0x7
 _IGNORE_YAW = 0x400
@@ -432,12 +434,11 @@ class FakeAutopilot:
 
         Returns the number of bytes sent per peer."""
         rng = random.Random(seed)
-        junk = bytearray(rng.getrandbits(8) for _ in range(n_bytes))
         # Random bytes almost never hold a frame with a valid checksum; to be sure none slips
-        # through, break the magic byte of anything that looks like a frame start.
-        for i, b in enumerate(junk):
-            if b in (0xFD, 0xFE):
-                junk[i] = 0x00
+        # through, break the magic byte of anything that looks like a frame start. (Made in
+        # one go: a byte at a time took the event loop the fake shares with its peers in a
+        # test for tens of ms, hundreds on a busy machine.)
+        junk = rng.randbytes(n_bytes).translate(_NO_FRAME_START)
         good = self._sender.heartbeat_encode(2, 12, 0, 0, 0).pack(self._sender)
         malformed = [
             good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]),  # bad CRC
@@ -446,7 +447,7 @@ class FakeAutopilot:
             bytes([0xFE, 0x05, 0, 1, 1, 0xEE]) + bytes(7),  # v1 frame, unknown id, bad CRC
             bytes([0xFD, 0x09, 0x01, 0, 0, 1, 1, 0, 0, 0]) + bytes(11),  # incompat flag, no sig
         ]
-        payload = bytes(junk) + b"".join(malformed * 20)
+        payload = junk + b"".join(malformed * 20)
         for ep in self._endpoints:
             for i in range(0, len(payload), 1024):
                 ep.send(payload[i : i + 1024])

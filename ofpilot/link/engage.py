@@ -39,6 +39,11 @@ Rules (docs/design.md §4, SPEC §4 "what the engage rule must use"):
 * **Faults** (telemetry stale or not finite, link lost, and those the daemon reports with
   ``on_fault``, e.g. the external pose going stale) disengage and latch: hold until a fresh
   engage, i.e. an operator's switch whose both sides were seen after the fault.
+* **Late telemetry** is no fault: a pose older than ``telemetry_timeout_s`` while the link
+  still holds bytes it has not parsed (``tick(input_pending=True)``: a starved process, a
+  garbage burst ahead of the poses) may be followed by fresh ones already received. Engaged,
+  ofpilot holds until a fresh pose is in, then guides on (``telemetry_late``,
+  ``telemetry_caught_up``); older than ``telemetry_late_max_s`` it is stale all the same.
 * While engaged: the guidance cell's command (relative to the pose at engage, unless
   ``setpoint_frame == "local"``), optionally re-projected from the current pose
   (``guidance.reproject_command``); a stale cell or a ``Hold`` holds position at the point
@@ -62,8 +67,9 @@ GuidanceInput = Command | Hold | Setpoint
 @dataclass(frozen=True, slots=True)
 class EngageEvent:
     """Something the log must show: ``engaged``, ``takeover``, ``disarmed``, ``fault``,
-    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed`` (and from
-    the streamer's auto policy ``auto_engage_failed``).
+    ``fault_cleared``, ``engage_refused``, ``guidance_stale``, ``guidance_resumed``,
+    ``telemetry_late``, ``telemetry_caught_up`` (and from the streamer's auto policy
+    ``auto_engage_failed``).
     ``engage_refused`` carries ``reason`` (a short code) and ``message`` (plain words for the
     operator)."""
 
@@ -86,6 +92,10 @@ class EngageSettings:
     reproject_cruise_speed_m_s: float | None = None
     stale_setpoint_s: float = 2.5
     telemetry_timeout_s: float = 0.5
+    telemetry_late_max_s: float = 3.0
+    """How old the pose may grow, s, while the link still holds unparsed bytes, before it is
+    stale whatever waits: a flood the parser never catches up with must not put the fault off
+    for ever (the hold is the same; a fault latches it until a fresh engage)."""
     engage_min_stream_s: float = 1.5
     stream_gap_s: float = 0.5
     stream_while_waiting: bool = True
@@ -175,6 +185,7 @@ class EngageMachine:
         self._stream_since: float | None = None
         self._last_sent: float | None = None
         self._guidance_stale = False
+        self._late_since: float | None = None  # a late-telemetry spell began (``tick``)
         self._nonfinite_reported = False
         self._switch_seen = False  # an operator's switch into the offboard mode, not yet void
         self._switch_refusal: Refusal | None = None  # why the last entry did not count
@@ -646,15 +657,19 @@ class EngageMachine:
             )
         return local, events
 
-    def tick(self, *, time_s: float) -> tuple[Setpoint | None, list[EngageEvent]]:
-        """What to send at ``time_s`` (None: nothing) and the events of this step."""
+    def tick(
+        self, *, time_s: float, input_pending: bool = False
+    ) -> tuple[Setpoint | None, list[EngageEvent]]:
+        """What to send at ``time_s`` (None: nothing) and the events of this step.
+        ``input_pending``: the link holds bytes from the autopilot it has not parsed yet (an
+        old pose then is late, not stale: module docstring)."""
         now = time_s
-        events: list[EngageEvent] = []
-        if self.pose is not None and now - self.pose.time_s > self.settings.telemetry_timeout_s:
-            events += self._fault(now, "telemetry_stale")
+        events = self._telemetry_age(now, input_pending)
         if self.quiet:
             return None, events
         if self.state == "engaged":
+            if self._late_since is not None:
+                return self._hold(now, freeze=True), events
             sp, ev = self._guidance_setpoint(now)
             return sp, events + ev
         if (
@@ -675,6 +690,28 @@ class EngageMachine:
         if not freeze and not self._within_leash():
             self._hold_point = None
         return self._hold(now, freeze=True), events
+
+    def _telemetry_age(self, now: float, input_pending: bool) -> list[EngageEvent]:
+        """Judge the pose's age at ``now``: fresh, late (a spell begins or goes on) or stale
+        (a fault)."""
+        s = self.settings
+        age = math.nan if self.pose is None else now - self.pose.time_s
+        late = age > s.telemetry_timeout_s and input_pending and age <= s.telemetry_late_max_s
+        events: list[EngageEvent] = []
+        if late and self._late_since is None:
+            self._late_since = now
+            events.append(EngageEvent(now, "telemetry_late", {"age_s": round(age, 3)}))
+        elif not late and self._late_since is not None:
+            if not age > s.telemetry_timeout_s:
+                events.append(
+                    EngageEvent(
+                        now, "telemetry_caught_up", {"late_for_s": round(now - self._late_since, 3)}
+                    )
+                )
+            self._late_since = None
+        if not late and age > s.telemetry_timeout_s:
+            events += self._fault(now, "telemetry_stale")
+        return events
 
     def _within_leash(self) -> bool:
         """Whether the vehicle is within the hold-here leash of the current hold point."""

@@ -17,8 +17,11 @@ Parsing is pymavlink's pure Python, on the event loop: the bytes a transport del
 queued (stamped with their arrival) and parsed ``PARSE_SLICE_BYTES`` at a time, the loop free
 between two slices. A 64 KiB read of garbage parsed in one go stalled the loop for a quarter of
 a second on a busy machine (the setpoint stream, the watchdog pings and the telemetry stamps
-with it); in slices the stream and the stale checks go on while it drains. Frames that fail
-to parse are counted (``bad_frames``) and said in one ``bad_frames`` line per burst.
+with it); in slices the stream and the stale checks go on while it drains. While bytes wait
+to be parsed (queued, or still in the socket behind a burst) the link says so
+(``input_pending``): a pose that is old then is late, not stale (``EngageMachine.tick``).
+Frames that fail to parse are counted (``bad_frames``) and said in one ``bad_frames`` line per
+burst.
 """
 
 from __future__ import annotations
@@ -184,6 +187,14 @@ class MavlinkLink(TelemetryTopics):
     def spoofed_frames(self) -> int:
         """Frames claiming the autopilot's system id from another address (dropped)."""
         return self._latch.spoofed
+
+    @property
+    def input_pending(self) -> bool:
+        """Bytes received and not yet parsed: queued for ``_parse_loop`` or still in the
+        transport (``Transport.input_waiting``)."""
+        if self._backlog:
+            return True
+        return self._transport is not None and self._transport.input_waiting()
 
     @property
     def autopilot_address(self) -> str | None:

@@ -29,6 +29,7 @@ log = structlog.get_logger("ofpilot.link.streamer")
 _EVENT_LEVELS = {
     "takeover": "warning",
     "fault": "warning",
+    "telemetry_late": "warning",
     "disarmed": "warning",
     "engage_refused": "warning",
     "auto_engage_failed": "error",
@@ -206,7 +207,7 @@ class SetpointStreamer:
         # the cell: a takeover seen in between turns the decision into hold-here. Both links
         # put the setpoint on the wire before their first await, so nothing can change the
         # state between this decision and the transmit.
-        sp, events = self.machine.tick(time_s=now)
+        sp, events = self.machine.tick(time_s=now, input_pending=self.link.input_pending)
         self._handle(events)
         if sp is None:
             return

@@ -112,6 +112,12 @@ class TelemetryTopics:
         """The autopilot's family (``px4`` / ``ardupilot``); each backend says."""
         raise NotImplementedError
 
+    @property
+    def input_pending(self) -> bool:
+        """Whether telemetry has reached the link that it has not parsed yet (a backend that
+        cannot tell says False)."""
+        return False
+
     def _use_position_velocity(self, source: str, window_s: float) -> None:
         """With ``source == "position"`` (or ``"auto"`` on PX4) publish states whose velocity
         is their positions' slope (``link.velocity_source``)."""

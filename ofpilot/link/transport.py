@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import socket
+import struct
+import termios
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +27,17 @@ from ofpilot.link.config import Endpoint
 log = structlog.get_logger("ofpilot.link.transport")
 
 OnBytes = Callable[[bytes], None]
+
+
+def _unread_bytes(sock: Any) -> int:
+    """Bytes the kernel holds for ``sock`` that no read has taken yet (FIONREAD: on a UDP
+    socket the size of the next datagram); 0 when it cannot tell."""
+    if sock is None:
+        return 0
+    try:
+        return int(struct.unpack("i", fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0" * 4))[0])
+    except (OSError, ValueError):  # closed meanwhile
+        return 0
 
 
 class SourceLatch:
@@ -76,6 +90,12 @@ class Transport:
     def send(self, data: bytes) -> None:
         raise NotImplementedError
 
+    def input_waiting(self) -> bool:
+        """Whether bytes have reached this transport that it has not delivered yet (in the
+        kernel's receive buffer: after an event-loop stall, or behind a burst that a UDP
+        socket hands over one datagram per loop step)."""
+        return False
+
     def adopt_sender(self, sender: str | None) -> None:
         """Called once bytes from ``sender`` (as ``sender`` named it while they were
         delivered) proved to come from the autopilot (the first valid heartbeat from it):
@@ -87,6 +107,44 @@ class Transport:
 
     async def close(self) -> None:
         raise NotImplementedError
+
+
+UDP_READ_LIMIT = 256
+"""The most datagrams one wakeup takes off a UDP socket (``read_waiting_datagrams``)."""
+
+
+def udp_socket_bound(host: str, port: int) -> socket.socket:
+    """A non-blocking IPv4 UDP socket bound to ``host:port`` (port 0: any free one)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def read_waiting_datagrams(
+    sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int]], None]
+) -> None:
+    """Hand ``on_datagram`` every datagram ``sock`` holds now (at most ``UDP_READ_LIMIT``).
+
+    asyncio's datagram transport reads one datagram per event-loop step. Behind a burst (a
+    flood of garbage; a backlog after the process was starved of CPU) the rest wait in the
+    kernel's receive buffer, one more per step however long a step takes on a busy machine,
+    and once that buffer is full the kernel drops whatever comes next: the autopilot's
+    telemetry with the garbage. Called after each datagram asyncio delivers, this takes all
+    that waits at once (``on_datagram`` runs for each in this call: keep it short)."""
+    for _ in range(UDP_READ_LIMIT):
+        try:
+            data, addr = sock.recvfrom(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as e:  # an ICMP error on the socket, or it closed meanwhile
+            log.debug("udp_error", error=str(e))
+            return
+        on_datagram(data, (str(addr[0]), int(addr[1])))
 
 
 CLOSE_LINGER_S = 0.3
@@ -119,23 +177,23 @@ class UdpTransport(Transport):
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
         self._tr: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
         self._proto: _Datagram
         self._peer: tuple[str, int] | None = None
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
-        if ep.kind == "udpin":
-            tr, proto = await loop.create_datagram_endpoint(
-                lambda: _Datagram(self), local_addr=(ep.host, ep.port), family=socket.AF_INET
-            )
-        else:
-            tr, proto = await loop.create_datagram_endpoint(
-                lambda: _Datagram(self), local_addr=("0.0.0.0", 0), family=socket.AF_INET
-            )
+        host, port = (ep.host, ep.port) if ep.kind == "udpin" else ("0.0.0.0", 0)
+        sock = udp_socket_bound(host, port)
+        try:
+            tr, proto = await loop.create_datagram_endpoint(lambda: _Datagram(self), sock=sock)
+        except BaseException:
+            sock.close()
+            raise
+        if ep.kind != "udpin":
             self._peer = (ep.host, ep.port)
-        self._tr = tr
-        self._proto = proto
+        self._tr, self._sock, self._proto = tr, sock, proto
 
     @property
     def local_port(self) -> int:
@@ -144,6 +202,12 @@ class UdpTransport(Transport):
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         self._deliver(data, f"{addr[0]}:{addr[1]}")
+        if self._sock is not None and self._tr is not None:
+            read_waiting_datagrams(self._sock, self._more)
+
+    def _more(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self._tr is not None:  # not closed by a callback meanwhile
+            self._deliver(data, f"{addr[0]}:{addr[1]}")
 
     def adopt_sender(self, sender: str | None) -> None:
         if self.endpoint.kind != "udpin" or sender is None:
@@ -163,10 +227,14 @@ class UdpTransport(Transport):
             return  # udpin with no peer heard yet: nobody to send to
         self._tr.sendto(data, self._peer)
 
+    def input_waiting(self) -> bool:
+        return self._tr is not None and _unread_bytes(self._sock) > 0
+
     async def close(self) -> None:
         if self._tr is not None:
             self._tr.close()
             self._tr = None
+            self._sock = None  # the transport closes it
             # The socket really closes a loop iteration later; wait, so the port is free for
             # whoever binds it next (e.g. MAVSDK after the autopilot-detection probe).
             await self._proto.closed
@@ -232,6 +300,10 @@ class TcpClientTransport(Transport):
             return
         w.write(data)
 
+    def input_waiting(self) -> bool:
+        w = self._writer
+        return w is not None and _unread_bytes(w.get_extra_info("socket")) > 0
+
     async def close(self) -> None:
         w = self._writer
         if w is not None and not w.is_closing():
@@ -292,6 +364,9 @@ class TcpServerTransport(Transport):
         for w in targets:
             if not w.is_closing():
                 w.write(data)
+
+    def input_waiting(self) -> bool:
+        return any(_unread_bytes(w.get_extra_info("socket")) > 0 for w in self._writers.values())
 
     async def close(self) -> None:
         for w in list(self._writers.values()):
@@ -382,6 +457,12 @@ class SerialTransport(Transport):
                 delay = min(2.0 * delay, self._max_retry_s)
                 continue
             log.info("serial_reopened", endpoint=str(self.endpoint))
+
+    def input_waiting(self) -> bool:
+        try:
+            return self._port is not None and int(self._port.in_waiting) > 0
+        except OSError:  # unplugged: the reader callback says so
+            return False
 
     def send(self, data: bytes) -> None:
         if self._port is None:

@@ -146,6 +146,13 @@ class AutopilotLink(Protocol):
         plugin does, at 20 Hz): such a link can never fall silent, only be given a new one."""
         ...
 
+    @property
+    def input_pending(self) -> bool:
+        """Whether bytes from the autopilot have reached the link and are not parsed yet (a
+        busy machine, a burst of garbage ahead of them): the latest pose may be late, not
+        stale. False where the backend cannot tell (MAVSDK parses in mavsdk_server)."""
+        ...
+
     async def __aenter__(self) -> AutopilotLink: ...
 
     async def __aexit__(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import random
+import time
 
 from pymavlink.dialects.v20 import all as mavlink
 from structlog.testing import capture_logs
@@ -101,5 +102,42 @@ async def test_garbage_on_the_ardupilot_link_is_counted_said_and_ends_nothing() 
             said = [e["count"] for e in logs if e["event"] == "bad_frames"]
             assert sum(said) == f.link.bad_frames > 0
             assert len(said) < f.link.bad_frames / 50, "a line per burst, not per frame"
+    finally:
+        await ap.__aexit__(None, None, None)
+
+
+async def test_a_burst_that_takes_long_to_parse_is_late_input_not_a_fault() -> None:
+    # A busy machine parses a garbage burst many times slower than an idle one: the poses
+    # queued behind it come out of the parser older than the telemetry timeout. They were
+    # late, never missing: hold while the link catches up, then guide on; no fault latches.
+    ap, rig = await start_rig("px4", vehicle=FAST)
+    try:
+        cfg = rig.link_config(backend="pymavlink")
+        async with flying(rig, cfg) as f:
+            link = f.link
+            parse = link._parse
+
+            def starved_parse(data: bytes, sender: str | None, received_s: float) -> None:
+                time.sleep(len(data) * 10e-6)  # 10 s/MB: the 100 KB burst takes over 1 s
+                parse(data, sender, received_s)
+
+            link._parse = starved_parse  # type: ignore[method-assign]
+            writer = asyncio.create_task(keep_writing(f.st, Setpoint(0.0, 0.5, 0.2, 0.0, 0.3)))
+            await wait_until(lambda: f.st.sent_counts["guidance"] > 0, 5.0, "guidance")
+            ap.send_garbage(n_bytes=100_000, seed=11)
+            await wait_until(lambda: "telemetry_late" in f.event_names(), 10.0, "late telemetry")
+            t_late = next(e.time_s for e in f.events if e.name == "telemetry_late")
+            await wait_until(
+                lambda: "telemetry_caught_up" in f.event_names(), 30.0, "the link caught up"
+            )
+            sent = f.st.sent_counts["guidance"]
+            await wait_until(lambda: f.st.sent_counts["guidance"] > sent + 5, 10.0, "guiding")
+            writer.cancel()
+            assert f.st.machine.engaged
+            assert not f.st.machine.faults
+            assert "fault" not in f.event_names()
+            assert any(s.kind == "hold" for s in f.sent if s.time_s >= t_late), (
+                "a late pose is held on, not guided from"
+            )
     finally:
         await ap.__aexit__(None, None, None)

@@ -521,6 +521,60 @@ def test_faults_latch_hold_until_a_fresh_engage(fault: str) -> None:
     assert [e.name for e in m.on_mode(ModeStatus(5.2, OFF, True))] == ["engaged"]
 
 
+def test_a_late_pose_with_input_waiting_holds_and_latches_no_fault() -> None:
+    # A busy machine, or a garbage burst ahead of the poses: the latest pose parsed is old
+    # while bytes from the autopilot wait to be parsed. That is late input, not stale
+    # telemetry: hold while it lasts, guide on once the fresh poses are in.
+    m = machine()
+    ready(m)
+    engage(m)
+    m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
+    assert m.tick(time_s=2.05)[0].kind == "guidance"  # type: ignore[union-attr]
+    sp, events = m.tick(time_s=2.0 + 0.6, input_pending=True)
+    assert [e.name for e in events] == ["telemetry_late"]
+    assert sp is not None
+    assert sp.kind == "hold"
+    assert sp.north_m == 0.0  # where the last pose put the vehicle, not the target
+    sp, events = m.tick(time_s=3.5, input_pending=True)
+    assert (events, sp.kind if sp else None) == ([], "hold")
+    assert m.engaged
+    assert not m.faults
+    m.on_pose(pose(3.45))  # the backlog parsed: a fresh pose
+    m.on_guidance(Setpoint(3.5, 3.0, 0.0, 0.0, 0.0), time_s=3.5)
+    sp, events = m.tick(time_s=3.5)
+    assert [e.name for e in events] == ["telemetry_caught_up"]
+    assert sp is not None
+    assert sp.kind == "guidance"
+    assert sp.north_m == pytest.approx(3.0)
+
+
+def test_an_old_pose_with_nothing_waiting_is_stale() -> None:
+    m = machine()
+    ready(m)
+    engage(m)
+    assert [e.name for e in m.tick(time_s=2.6, input_pending=True)[1]] == ["telemetry_late"]
+    # Parsed up: still no fresh pose, so none came -- stale after all.
+    events = m.tick(time_s=2.65, input_pending=False)[1]
+    assert [e.name for e in events] == ["fault"]
+    assert events[0].detail["reason"] == "telemetry_stale"
+    assert m.state == "faulted"
+    m.on_pose(pose(2.7))
+    assert m.tick(time_s=2.7)[0].kind == "hold"  # type: ignore[union-attr]
+    assert m.state == "faulted"  # latched
+
+
+def test_a_pose_late_beyond_the_limit_is_stale_whatever_waits() -> None:
+    # A flood the parser never catches up with must not put the fault off for ever.
+    m = machine(telemetry_late_max_s=1.0)
+    ready(m)
+    engage(m)
+    assert [e.name for e in m.tick(time_s=2.6, input_pending=True)[1]] == ["telemetry_late"]
+    assert m.tick(time_s=2.9, input_pending=True)[1] == []
+    events = m.tick(time_s=3.05, input_pending=True)[1]
+    assert [(e.name, e.detail.get("reason")) for e in events] == [("fault", "telemetry_stale")]
+    assert m.state == "faulted"
+
+
 def replace_nan(p: VehicleState) -> VehicleState:
     return VehicleState(p.time_s, math.nan, p.east_m, p.down_m, 0, 0, 0, 0, 0, p.yaw_rad)
 

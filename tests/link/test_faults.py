@@ -214,7 +214,17 @@ async def test_garbage_on_the_wire_changes_nothing(personality: str, backend: st
         async with flying(rig, cfg) as f:
             target = Setpoint(0.0, 0.5, 0.2, 0.0, 0.3)
             writer = asyncio.create_task(keep_writing(f.st, target))
-            await asyncio.sleep(0.5)
+            wanted = f.st.machine.to_local(target)
+
+            def on_target(s: object) -> bool:
+                got = (s.north_m, s.east_m, s.down_m, s.yaw_rad)  # type: ignore[attr-defined]
+                return got == pytest.approx(
+                    (wanted.north_m, wanted.east_m, wanted.down_m, wanted.yaw_rad), abs=1e-5
+                )
+
+            await wait_until(
+                lambda: bool(ap.setpoints) and on_target(ap.setpoints[-1]), 10.0, "guidance"
+            )
             before = ap.setpoints[-1]
             sent = ap.send_garbage(n_bytes=100_000, seed=7)  # autopilot -> link
             assert sent > 100_000
@@ -233,9 +243,26 @@ async def test_garbage_on_the_wire_changes_nothing(personality: str, backend: st
             )
             await stranger.start()
             for _ in range(100):
-                stranger.send(bytes(rng.getrandbits(8) for _ in range(1000)))
+                stranger.send(rng.randbytes(1000))
             await stranger.close()
-            await asyncio.sleep(1.0)
+            # Both ends have met the garbage and the link has parsed all it received (on a
+            # busy machine that takes long: wait for it, not for a fixed time) ...
+            await wait_until(
+                lambda: (
+                    ap.bad_frames > 0
+                    and (
+                        backend != "pymavlink"
+                        or (f.link.bad_frames > 0 and not f.link.input_pending)
+                    )
+                ),
+                30.0,
+                "the garbage parsed",
+            )
+            # ... then watch a second of the stream as the autopilot receives it.
+            t_parsed = ap.now_s
+            await wait_until(
+                lambda: ap.setpoints[-1].time_s > t_parsed + 1.0, 30.0, "a second of stream"
+            )
             assert f.st.machine.engaged
             assert not f.st.machine.faults
             after = ap.setpoints[-5:]

@@ -14,10 +14,32 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ofpilot.link import LinkConfig
 from ofpilot.link.config import parse_url
 from ofpilot.link.mavlink_backend import MavlinkLink
-from ofpilot.link.transport import SerialTransport, TcpClientTransport
+from ofpilot.link.transport import SerialTransport, TcpClientTransport, UdpTransport
 from ofpilot.messages import Setpoint
 
 from .conftest import free_udp_port, received_messages, udp_socket, wait_until
+
+
+async def test_a_udp_burst_is_taken_off_the_socket_at_once_and_said_waiting_until() -> None:
+    # asyncio reads one datagram per loop step; behind a burst the rest waited in the kernel,
+    # whose buffer overflowed and dropped the telemetry that came next. All that waits is
+    # taken at the first wakeup, and until then the transport says bytes are waiting.
+    port = free_udp_port()
+    got: list[bytes] = []
+    udp = UdpTransport(parse_url(f"udpin://127.0.0.1:{port}"), got.append)
+    await udp.start()
+    try:
+        with contextlib.closing(udp_socket()) as sender:
+            assert not udp.input_waiting()
+            for k in range(50):  # in the kernel's buffer at once (loopback), nothing read yet
+                sender.sendto(bytes([k]) * 1000, ("127.0.0.1", port))
+            assert udp.input_waiting()
+            await asyncio.sleep(0)  # this step resumes us before the loop reads the socket,
+            await asyncio.sleep(0)  # the next one reads: one datagram, and all the rest
+            assert [d[0] for d in got] == list(range(50))
+            assert not udp.input_waiting()
+    finally:
+        await udp.close()
 
 
 async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
