@@ -360,10 +360,8 @@ def run_flight(
             decided.append((t + latency, out))
         # A decision reaches the autopilot ``latency`` after its tick (the daemon's pipeline);
         # until then the previous one is flown.
-        applied_now = False
         while decided and decided[0][0] <= t + 1e-9:
             _, out = decided.popleft()
-            applied_now = True
             if isinstance(out, Hold):
                 command = None
                 if hold_sp is None:
@@ -379,7 +377,8 @@ def run_flight(
                 setpoint = Setpoint(
                     t, hold_sp.north_m, hold_sp.east_m, hold_sp.down_m, hold_sp.yaw_rad, "hold"
                 )
-            elif cfg.sim.reproject_setpoints and not applied_now:
+            elif cfg.sim.reproject_setpoints:
+                # Every slot, the decision's own included, as the daemon's streamer sends it.
                 setpoint = project_setpoint(
                     command,
                     vs,
