@@ -286,6 +286,15 @@ class GuidanceConfig(BaseModel):
         ge=0,
         description="Climb rate per η_down - η_up of the vertical window, (m/s)/(1/s) = m.",
     )
+    frontal_climb_min_weight: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="With frontal_climb = 'weighted': the weight of the climb is at least this, "
+        "max(σ_eta, w) (0 = σ_eta alone). A beam 0.2 m below the flight height looms in the "
+        "lower half long before the whole window's EOF raises σ_eta: weighted by σ_eta alone "
+        "the climb came too late (docs/tuning.md).",
+    )
 
     # --- waypoint guidance, eqs 21-24 ---------------------------------------------------------
     k_p_wp_psi: float = Field(

@@ -170,13 +170,20 @@ def test_projection_applies_the_commands_lead_gains() -> None:
 
 
 def climb_and_yaw(
-    mode: str, *, eta_up: float, eta_down: float, eta: float = 0.8, texture_up: float = 0.8
+    mode: str,
+    *,
+    eta_up: float,
+    eta_down: float,
+    eta: float = 0.8,
+    texture_up: float = 0.8,
+    min_weight: float = 0.5,
 ) -> Command:
     """One tick with a high EOF ahead (η_left = η_right = ``eta``), balanced flow, no
     waypoint, and the vertical window's halves at ``eta_up`` / ``eta_down``."""
     g = Guidance(
         avoidance_only(
             frontal_climb=mode,
+            frontal_climb_min_weight=min_weight,
             k_p_eta_ud=2.0,
             vertical_balance=False,
             frontal_vertical_discount=0.0,  # σ_eta in the terms is then the climb's own
@@ -215,9 +222,15 @@ def test_frontal_climb_climbs_over_what_looms_below_and_descends_under_what_loom
 
 
 def test_frontal_climb_weighted_waits_for_the_eof_ahead_and_off_is_the_paper() -> None:
-    quiet = climb_and_yaw("weighted", eta_up=0.1, eta_down=0.6, eta=0.05)
+    # σ_eta alone (min weight 0) waits for the EOF ahead; the shipped floor climbs at half the
+    # unweighted rate while the whole window's EOF is still low (a beam just below).
+    quiet = climb_and_yaw("weighted", eta_up=0.1, eta_down=0.6, eta=0.05, min_weight=0.0)
     assert quiet.terms["sigma_eta"] < 0.01
     assert abs(quiet.climb_rate_m_s) < 0.01
+    floor = climb_and_yaw("weighted", eta_up=0.1, eta_down=0.6, eta=0.05)
+    assert floor.terms["climb_rate_frontal_m_s"] == pytest.approx(2.0 * 0.5 * 0.5)
+    always = climb_and_yaw("always", eta_up=0.1, eta_down=0.6, eta=0.05)
+    assert always.terms["climb_rate_frontal_m_s"] == pytest.approx(2.0 * 0.5)
     off = climb_and_yaw("off", eta_up=0.1, eta_down=0.6)
     assert off.terms["climb_rate_frontal_m_s"] == 0.0
     assert off.climb_rate_m_s == pytest.approx(0.0, abs=1e-9)
