@@ -188,7 +188,8 @@ def test_a_simulated_flight_replays_identically(
     rec.metadata("ofpilot.world", {"toml": world.source_text})
     rec.intrinsics(cfg.intrinsics())
     rec.waypoints(0.0, world.waypoints)
-    run_flight(world, seed=3, config=cfg, time_limit_s=6.0, recorder=rec)
+    # Seed 0 flies the whole 6 s on every camera here (seed 3 collides at 4.4 s pitched up 10°).
+    run_flight(world, seed=0, config=cfg, time_limit_s=6.0, recorder=rec)
     rec.close()
     report = replay_log(LogReader(path))
     assert report.identical, report.summary()
