@@ -391,9 +391,8 @@ class Guidance:
         if cfg.frontal_climb != "off" and not vertical_bare:  # a bare window's EOF is no signal
             # The climb reads the whole EOF ahead: a floor ahead is what it climbs over.
             climb_sigma = sigmoid_weights(eta_sum_1_s=flow.eta_sum_1_s, config=cfg).sigma_eta
-            w = max(climb_sigma, cfg.frontal_climb_min_weight)
-            if cfg.frontal_climb == "always":
-                w = 1.0
+            always = cfg.frontal_climb == "always"
+            w = 1.0 if always else max(climb_sigma, cfg.frontal_climb_min_weight)
             climb_frontal = cfg.k_p_eta_ud * w * e_eta_ud
         yaw_blend = blend_yaw_rate_rad_s(
             weights=weights,
