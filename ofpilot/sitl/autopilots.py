@@ -219,6 +219,12 @@ def px4_instance_problem(first: int, last: int) -> str | None:
     return None
 
 
+_PX4_UNUSED_LINKS = (18570, 14280, 13030)
+"""The local ports (for instance 0) of the MAVLink links PX4's SITL startup opens that a
+flight here does not use: the ground-station link to 14550 (every instance sends there),
+the camera and the gimbal."""
+
+
 class Px4Process(AutopilotProcess):
     """PX4 SITL (SIH quadrotor, instance ``N``) from ``PX4_DIR``, working in its own directory
     (fresh parameters every flight); PX4's startup gives instance N the system id N + 1.
@@ -249,6 +255,8 @@ class Px4Process(AutopilotProcess):
             PX4_SIMULATOR="sihsim",
             PX4_SIM_MODEL="sihsim_quadx",
             PX4_PARAM_COM_OBL_RC_ACT="5",  # offboard loss: Hold (the default descends)
+            # No ulog: its high-rate logging is a third of an idle SIH's CPU.
+            PX4_PARAM_SDLOG_MODE="-1",
         )
         env.update({f"PX4_PARAM_{k}": f"{v:g}" for k, v in self.params.items()})
         self._spawn(
@@ -278,7 +286,7 @@ class Px4Process(AutopilotProcess):
                     "-r",
                     "400000",
                     "-m",
-                    "onboard",
+                    "minimal",  # what the ground station reads, it asks for
                 ],
                 cwd=rootfs,
                 env=env,
@@ -293,6 +301,13 @@ class Px4Process(AutopilotProcess):
                     f"{done.stdout.decode(errors='replace')[-300:]}"
                 )
             time.sleep(0.5)
+        for port in _PX4_UNUSED_LINKS:
+            # Nobody listens there, and each costs SIH CPU. The daemon's offboard-API link
+            # stays.
+            self.shell("mavlink", "stop", "-u", str(port + n))
+        for stream in ("HIL_ACTUATOR_CONTROLS", "HIL_STATE_QUATERNION"):
+            # SIH's display link (200 + 25 messages a second) stays open, quiet.
+            self.shell("mavlink", "stream", "-r", "0", "-s", stream, "-u", str(19450 + n))
         return Ports(f"udp://:{14540 + n}", f"udpin:127.0.0.1:{gcs_remote}", system_id=n + 1)
 
     def shell(self, module: str, *args: str) -> subprocess.CompletedProcess[str]:

@@ -330,8 +330,10 @@ class Flight:
         )
         self.gcs = gcs
         gcs.wait("the autopilot's heartbeat", lambda: gcs.heartbeat_s > 0, self.spec.boot_timeout_s)
-        for msg_id, hz in ((32, 30.0), (30, 30.0), (245, 5.0), (33, 5.0)):
-            # LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT
+        for msg_id, hz in ((32, 30.0), (30, 30.0), (245, 5.0), (33, 5.0), (85, 5.0)):
+            # LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT,
+            # POSITION_TARGET_LOCAL_NED: all the ground station reads (its link streams
+            # nothing else)
             with contextlib.suppress(GroundStationError):
                 gcs.request_interval(msg_id, hz)
         if self.judged_pose == "truth":
@@ -374,14 +376,12 @@ class Flight:
                 40.0,
             )
 
-    def fly_to_start(
-        self, gcs: GroundStation, pose: tuple[float, float, float, float], *, back: bool = False
-    ) -> None:
-        """To the start pose after the takeoff, or ``back`` to it from where the vehicle
-        settled (an autopilot that starts on the pose only goes back)."""
+    def fly_to_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
+        """To the start pose after the takeoff, or back to it from where the vehicle settled.
+        An autopilot that starts on the pose is sent there too: its takeoff drifts 0.3-1 m
+        (as SIH's does), and a vehicle left to hover there fails the start test more often
+        than not (median set-up 17.6 s, p90 30 s, 80 fake flights)."""
         north, east, down, yaw = pose
-        if self.autopilot.starts_on_pose and not back:
-            return
         if gcs.kind == "px4":
             self._reposition_px4(gcs, north, east, down, yaw)
         else:
@@ -485,7 +485,7 @@ class Flight:
                 if near and self._judged_clearance_m(gcs) >= clear_m:
                     return
                 gcs.poll(0.1)
-            self.fly_to_start(gcs, pose, back=True)
+            self.fly_to_start(gcs, pose)
         raise GroundStationError(
             f"the vehicle did not settle within {near_m:g} m of the start "
             f"and {clear_m:.2f} m clear of the walls"

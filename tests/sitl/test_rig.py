@@ -321,8 +321,7 @@ def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
     flown: list[float] = []
 
-    def fly_to_start(gcs: Any, p: Any, *, back: bool = False) -> None:
-        assert back, "only sent back from where it settled"
+    def fly_to_start(gcs: Any, p: Any) -> None:
         flown.append(vehicle.t)
         vehicle.returned_at = vehicle.t
 
@@ -405,7 +404,7 @@ def test_the_switch_waits_for_the_vehicle_clear_of_the_walls_near_a_start_close_
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
     flown: list[float] = []
 
-    def fly_to_start(gcs: Any, p: Any, *, back: bool = False) -> None:
+    def fly_to_start(gcs: Any, p: Any) -> None:
         flown.append(vehicle.t)
         vehicle.start = (start[0], start[1])
         vehicle._update()
@@ -447,3 +446,29 @@ def test_the_fake_knows_every_parameter_the_rig_sets_on_px4() -> None:
 
     names = [name for name, _ in PX4_RIG_PARAMS] + ["MIS_TAKEOFF_ALT"]
     assert [n for n in names if n not in PX4_DEFAULT_PARAMS] == []
+
+
+def test_the_fake_is_flown_to_its_start_after_its_takeoff(tmp_path: Path) -> None:
+    # It starts on its pose, but its takeoff drifts 0.3-1 m as SIH's does: a reposition to
+    # the start comes first, not a wait for a drifting hover to pass the start test.
+    flight = Flight(FlightSpec(world="l-shape", seed=3, autopilot="fake"), tmp_path)
+    start = (2.0, 0.0, -1.5, 0.0)
+    asked: list[tuple[float, float, float, float]] = []
+
+    class Station:
+        kind = "px4"
+        pose = Pose(0.0, 2.6, 0.3, -1.5, 0.0, 0.0, 0.0, 0.0)  # 0.67 m off, at rest
+
+        def global_reference(self, timeout_s: float) -> tuple[float, float, float]:
+            return (47.0, 8.0, 500.0)
+
+        def reposition(self, lat: float, lon: float, alt: float, yaw: float) -> None:
+            asked.append((lat, lon, alt, yaw))
+            self.pose = Pose(0.0, *start[:3], 0.0, 0.0, 0.0, 0.0)
+
+        def wait(self, what: str, cond: Any, timeout_s: float) -> None:
+            assert cond(), what
+
+    flight.fly_to_start(Station(), start)  # type: ignore[arg-type]
+    assert len(asked) == 1
+    assert asked[0][2] == pytest.approx(501.5)
