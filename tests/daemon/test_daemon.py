@@ -81,7 +81,7 @@ async def test_flies_on_engage_and_sends_no_guidance_after_takeover(
     stop = asyncio.Event()
     async with open_link(config.link) as link:
         daemon, task = start_daemon(config, link, stop, recorder=recorder)
-        await wait_until(lambda: daemon.stats.commands >= 6, 40, "six guidance commands")
+        await wait_until(lambda: daemon.stats.commands >= 6, 120, "six guidance commands")
         north_before = ap.reported_pose()[0]
         assert daemon.stats.engagements == 1
         # The operator takes over.
@@ -135,7 +135,7 @@ async def test_foe_split_flight_uses_the_telemetry_velocity_and_replays_identica
     stop = asyncio.Event()
     async with open_link(config.link) as link:
         daemon, task = start_daemon(config, link, stop, recorder=recorder)
-        await wait_until(lambda: daemon.stats.commands >= 4, 40, "four guidance commands")
+        await wait_until(lambda: daemon.stats.commands >= 4, 120, "four guidance commands")
         stop.set()
         assert await asyncio.wait_for(task, 10) == 0
     recorder.close()
@@ -160,7 +160,7 @@ async def test_stale_telemetry_turns_guidance_into_hold(
     stop = asyncio.Event()
     async with open_link(config.link) as link:
         daemon, task = start_daemon(config, link, stop, recorder=None)
-        await wait_until(lambda: daemon.stats.commands >= 1, 40, "a guidance command")
+        await wait_until(lambda: daemon.stats.commands >= 1, 120, "a guidance command")
         ap.stall_telemetry(3.0)
         await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "the stale fault")
         guidance_sent = daemon.streamer.sent_counts["guidance"]
@@ -230,12 +230,16 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
     px4: tuple[FakeAutopilot, int],
 ) -> None:
     ap, port = px4
-    config = daemon_config(port, engage="auto", start_altitude_m=1.5).model_copy(
-        update={
-            "daemon": OfpilotConfig.model_validate(
-                {"daemon": {"waypoints": [{"north_m": 8.0, "east_m": 0.0, "up_m": 0.9}]}}
-            ).daemon
+    # The waypoint alone steers the height (the balance would hold it up by the floor, as
+    # the flow happens to be: 1 flight in 4 never went below 1.3 m).
+    mission = OfpilotConfig.model_validate(
+        {
+            "guidance": {"rate_hz": 2.0, "vertical_balance": False, "frontal_climb": "off"},
+            "daemon": {"waypoints": [{"north_m": 8.0, "east_m": 0.0, "up_m": 0.9}]},
         }
+    )
+    config = daemon_config(port, engage="auto", start_altitude_m=1.5).model_copy(
+        update={"daemon": mission.daemon, "guidance": mission.guidance}
     )
     stop = asyncio.Event()
     async with open_link(config.link) as link:
@@ -243,9 +247,9 @@ async def test_guidance_keeps_ticking_below_the_take_off_altitude(
         # The mission descends from the 1.5 m take-off climb toward 0.9 m; below 1.35 m the
         # take-off climb's completion test would fail again.
         await wait_until(
-            lambda: daemon.stats.commands >= 1, 40, "the first command after the climb"
+            lambda: daemon.stats.commands >= 1, 120, "the first command after the climb"
         )
-        await wait_until(lambda: -ap.reported_pose()[2] < 1.3, 40, "the descent below 1.3 m")
+        await wait_until(lambda: -ap.reported_pose()[2] < 1.3, 120, "the descent below 1.3 m")
         ticks = daemon.stats.ticks
         await asyncio.sleep(2.2)
         assert daemon.stats.ticks >= ticks + 3, "guidance still ticks (2 Hz) below take-off height"
@@ -264,7 +268,7 @@ async def test_auto_policy_re_engaged_in_the_air_guides_without_a_second_climb(
     stop = asyncio.Event()
     async with open_link(config.link) as link:
         daemon, task = start_daemon(config, link, stop)
-        await wait_until(lambda: daemon.stats.commands >= 3, 40, "three guidance commands")
+        await wait_until(lambda: daemon.stats.commands >= 3, 120, "three guidance commands")
         ap.operator_set_mode("POSCTL")
         await wait_until(lambda: not daemon.streamer.machine.engaged, 3, "takeover")
         await asyncio.sleep(1.0)

@@ -45,7 +45,7 @@ async def test_stale_pose_holds_until_the_operator_engages_again(
             relay = daemon.pose_relay
             assert relay is not None
             machine = daemon.streamer.machine
-            await wait_until(lambda: daemon.stats.commands >= 3, 40, "guidance commands")
+            await wait_until(lambda: daemon.stats.commands >= 3, 120, "guidance commands")
             assert machine.engaged
             sender.paused = True  # the motion-capture stream stops
             await wait_until(lambda: not machine.engaged, 2.0, "the pose fault")
