@@ -195,6 +195,9 @@ def fly_cmd(args: argparse.Namespace) -> int:
 
 
 def table_cmd(args: argparse.Namespace) -> int:
+    import os
+    import signal
+
     from tqdm import tqdm
 
     from ofpilot.sitl.table import format_real_table, run_real_table
@@ -204,22 +207,34 @@ def table_cmd(args: argparse.Namespace) -> int:
         print(f"ofpilot sitl: {why}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else None
-    with tqdm(
-        total=args.runs * len(args.worlds), unit="flight", file=sys.stderr, desc="sitl table"
-    ) as bar:
-        table = run_real_table(
-            autopilot=args.autopilot,
-            runs=args.runs,
-            worlds=args.worlds,
-            seed0=args.seed0,
-            parallel=args.parallel,
-            out_dir=out,
-            instance0=args.instance0,
-            time_limit_s=args.time_limit,
-            daemon_overrides=_overrides(args),
-            pose=args.pose,
-            on_done=lambda r: bar.update(1),
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
+    try:
+        with tqdm(
+            total=args.runs * len(args.worlds), unit="flight", file=sys.stderr, desc="sitl table"
+        ) as bar:
+            table = run_real_table(
+                autopilot=args.autopilot,
+                runs=args.runs,
+                worlds=args.worlds,
+                seed0=args.seed0,
+                parallel=args.parallel,
+                out_dir=out,
+                instance0=args.instance0,
+                time_limit_s=args.time_limit,
+                daemon_overrides=_overrides(args),
+                pose=args.pose,
+                on_done=lambda r: bar.update(1),
+            )
+    except KeyboardInterrupt:
+        print(
+            "ofpilot sitl: interrupted; every flight's daemon and autopilot stopped",
+            file=sys.stderr,
         )
+        sys.stdout.flush()
+        sys.stderr.flush()
+        # The flights' threads end in errors of their own, up to their waits' timeouts; the
+        # processes they drove are gone, so they are not waited for.
+        os._exit(130)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "table.json").write_text(json.dumps(_clean(table), indent=2))

@@ -31,6 +31,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -267,6 +268,7 @@ class Flight:
     # -- set-up ------------------------------------------------------------------------------
 
     def start_daemon(self, daemon_url: str) -> None:
+        _check_not_stopping()
         record_dir = self.workdir / "log"
         record_dir.mkdir(exist_ok=True)
         cfg = daemon_config(
@@ -528,6 +530,7 @@ class Flight:
         the start pose, at rest, the switch. Raises ``GroundStationError`` (or ``OSError``,
         ``RuntimeError``) when it cannot be done as scripted."""
         pose = start_pose(self.world, self.spec.seed)
+        _check_not_stopping()
         ports = self.autopilot.start(
             north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=self.spec.seed
         )
@@ -646,6 +649,35 @@ def _from_log(workdir: Path) -> tuple[dict[str, int], float, list[float], str | 
     return holds, jitter, yaw_rates, str(logs[-1])
 
 
+_live: set[Flight] = set()
+_live_lock = threading.Lock()
+_stopping = threading.Event()
+
+
+def stop_all_flights() -> int:
+    """Stop the processes of every flight under way in this process (their daemons, then
+    their autopilots) and start no more, for a table interrupted by the operator; how many
+    flights were stopped. Their threads end in errors of their own."""
+    _stopping.set()
+    stopped: set[Flight] = set()
+    for _ in range(2):  # again after a moment: a flight between its checks and its start
+        with _live_lock:
+            flights = [f for f in _live if f not in stopped]
+        for f in flights:
+            with contextlib.suppress(OSError, subprocess.SubprocessError):
+                f.stop_daemon()
+            with contextlib.suppress(OSError, subprocess.SubprocessError):
+                f.autopilot.stop()
+            stopped.add(f)
+        time.sleep(0.5)
+    return len(stopped)
+
+
+def _check_not_stopping() -> None:
+    if _stopping.is_set():
+        raise GroundStationError("the table was interrupted")
+
+
 def fly(spec: FlightSpec) -> FlightResult:
     """Fly ``spec`` once; never raises for a flight that went wrong (``error`` says why)."""
     from ofpilot.sitl.autopilots import remove, scratch_dir
@@ -654,6 +686,8 @@ def fly(spec: FlightSpec) -> FlightResult:
     workdir = spec.out_dir or scratch_dir(f"ofpilot-{spec.autopilot}-{spec.world}-{spec.seed}-")
     workdir.mkdir(parents=True, exist_ok=True)
     f = Flight(spec, workdir)
+    with _live_lock:
+        _live.add(f)  # before anything starts: stop_all_flights sees it
     error: str | None = None
     rc: int | None = None
     setup_s = 0.0
@@ -667,6 +701,8 @@ def fly(spec: FlightSpec) -> FlightResult:
         log.warning("sitl_flight_failed", world=spec.world, seed=spec.seed, error=error)
     finally:
         rc = f.end()
+        with _live_lock:
+            _live.discard(f)
     holds, jitter, yaw_rates, log_path = _from_log(workdir)
     j = f.judge
     status = j.status if error is None or j.status in ("collision", "goal") else "error"

@@ -23,7 +23,7 @@ from typing import Any
 from ofpilot.sim.config import PAPER_WORLDS
 from ofpilot.sim.table import format_table, map_stats, paper_row
 from ofpilot.sitl.autopilots import AutopilotName
-from ofpilot.sitl.flight import FlightResult, FlightSpec, PoseSourceName, fly
+from ofpilot.sitl.flight import FlightResult, FlightSpec, PoseSourceName, fly, stop_all_flights
 
 
 def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
@@ -105,13 +105,19 @@ def run_real_table(
             instances.put(n)
 
     results: list[FlightResult | None] = [None] * len(specs)
-    with ThreadPoolExecutor(max_workers=parallel) as ex:
+    ex = ThreadPoolExecutor(max_workers=parallel)
+    try:
         futures = {ex.submit(one, s): i for i, s in enumerate(specs)}
         for f in as_completed(futures):
             r = f.result()
             results[futures[f]] = r
             if on_done is not None:
                 on_done(r)
+    except BaseException:  # Ctrl-C (or SIGTERM, as the command maps it): nothing left running
+        ex.shutdown(wait=False, cancel_futures=True)
+        stop_all_flights()
+        raise
+    ex.shutdown()
     done = [r for r in results if r is not None]
     maps: dict[str, Any] = {}
     for w in worlds:

@@ -472,3 +472,43 @@ def test_the_fake_is_flown_to_its_start_after_its_takeoff(tmp_path: Path) -> Non
     flight.fly_to_start(Station(), start)  # type: ignore[arg-type]
     assert len(asked) == 1
     assert asked[0][2] == pytest.approx(501.5)
+
+
+def test_an_interrupted_table_stops_every_flight_and_says_so(tmp_path: Path) -> None:
+    # SIGTERM (as Ctrl-C) in the middle of a flight: the daemon and the autopilot it flies
+    # against are stopped, no further flight starts, and the command says so (130); it used to
+    # die leaving both running (SIGTERM) or fly the whole table on (Ctrl-C).
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    out = tmp_path / "table"
+    argv = ["sitl", "table", "--autopilot", "fake", "--runs", "3", "--worlds", "t-junction"]
+    argv += ["--parallel", "1", "--instance0", "7", "--out", str(out)]
+    table = subprocess.Popen(
+        [sys.executable, "-m", "ofpilot", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        end = time.monotonic() + 120.0
+        while not (out / "t-junction-0" / "daemon.log").exists():
+            assert table.poll() is None, table.communicate()
+            assert time.monotonic() < end, "the first flight's daemon never started"
+            time.sleep(0.2)
+        time.sleep(1.0)
+        children = psutil.Process(table.pid).children(recursive=True)
+        assert len(children) >= 2, "an autopilot and a daemon"
+        table.send_signal(signal.SIGTERM)
+        _, err = table.communicate(timeout=60)
+    finally:
+        if table.poll() is None:
+            table.kill()
+    assert table.returncode == 130
+    assert b"interrupted" in err
+    _, alive = psutil.wait_procs(children, timeout=5.0)
+    assert not alive, [p.cmdline() for p in alive]
+    assert not (out / "t-junction-1").exists(), "no flight after the interrupt"
