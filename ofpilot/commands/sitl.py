@@ -252,6 +252,7 @@ def start_cmd(args: argparse.Namespace) -> int:
     from ofpilot.sitl.autopilots import (
         ArduPilotProcess,
         AutopilotUnavailable,
+        Px4Process,
         available,
         make,
         scratch_dir,
@@ -266,6 +267,8 @@ def start_cmd(args: argparse.Namespace) -> int:
     ap = make(args.autopilot, args.instance, workdir)
     if isinstance(ap, ArduPilotProcess):
         ap.boot_speedup = 1  # flown by hand: real time from the start (the EKF takes ~40 s)
+    if isinstance(ap, Px4Process):
+        ap.lean = False  # flown by hand: its ulog, and QGroundControl's link on 14550
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -239,6 +239,10 @@ class Px4Process(AutopilotProcess):
     """
 
     ground_truth = True
+    lean = True
+    """Only what a scripted flight reads: no ulog, the links no flight reads stopped, the
+    ground station's link in minimal mode (it asks for what it reads). ``sitl start`` (flown
+    by hand, QGroundControl on 14550) sets it off: PX4's SITL startup as it is."""
 
     def start(self, *, north_m: float, east_m: float, yaw_rad: float, seed: int) -> Ports:
         problem = px4_instance_problem(self.instance, self.instance)
@@ -255,9 +259,9 @@ class Px4Process(AutopilotProcess):
             PX4_SIMULATOR="sihsim",
             PX4_SIM_MODEL="sihsim_quadx",
             PX4_PARAM_COM_OBL_RC_ACT="5",  # offboard loss: Hold (the default descends)
-            # No ulog: its high-rate logging is a third of an idle SIH's CPU.
-            PX4_PARAM_SDLOG_MODE="-1",
         )
+        if self.lean:
+            env["PX4_PARAM_SDLOG_MODE"] = "-1"  # its high-rate ulog: a third of an idle SIH
         env.update({f"PX4_PARAM_{k}": f"{v:g}" for k, v in self.params.items()})
         self._spawn(
             [str(build / "bin" / "px4"), "-d", str(build / "etc"), "-i", str(n), "-w", str(rootfs)],
@@ -286,7 +290,7 @@ class Px4Process(AutopilotProcess):
                     "-r",
                     "400000",
                     "-m",
-                    "minimal",  # what the ground station reads, it asks for
+                    "minimal" if self.lean else "onboard",
                 ],
                 cwd=rootfs,
                 env=env,
@@ -301,13 +305,14 @@ class Px4Process(AutopilotProcess):
                     f"{done.stdout.decode(errors='replace')[-300:]}"
                 )
             time.sleep(0.5)
-        for port in _PX4_UNUSED_LINKS:
-            # Nobody listens there, and each costs SIH CPU. The daemon's offboard-API link
-            # stays.
-            self.shell("mavlink", "stop", "-u", str(port + n))
-        for stream in ("HIL_ACTUATOR_CONTROLS", "HIL_STATE_QUATERNION"):
-            # SIH's display link (200 + 25 messages a second) stays open, quiet.
-            self.shell("mavlink", "stream", "-r", "0", "-s", stream, "-u", str(19450 + n))
+        if self.lean:
+            for port in _PX4_UNUSED_LINKS:
+                # Nobody listens there, and each costs SIH CPU. The daemon's offboard-API
+                # link stays.
+                self.shell("mavlink", "stop", "-u", str(port + n))
+            for stream in ("HIL_ACTUATOR_CONTROLS", "HIL_STATE_QUATERNION"):
+                # SIH's display link (200 + 25 messages a second) stays open, quiet.
+                self.shell("mavlink", "stream", "-r", "0", "-s", stream, "-u", str(19450 + n))
         return Ports(f"udp://:{14540 + n}", f"udpin:127.0.0.1:{gcs_remote}", system_id=n + 1)
 
     def shell(self, module: str, *args: str) -> subprocess.CompletedProcess[str]:

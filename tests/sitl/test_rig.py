@@ -512,3 +512,32 @@ def test_an_interrupted_table_stops_every_flight_and_says_so(tmp_path: Path) -> 
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not alive, [p.cmdline() for p in alive]
     assert not (out / "t-junction-1").exists(), "no flight after the interrupt"
+
+
+def test_sitl_start_leaves_px4s_startup_as_it_is_and_flights_are_lean(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Flown by hand, PX4 keeps its ulog and QGroundControl's link on 14550; the rig's flights
+    # stop what no flight reads.
+    import signal
+
+    import ofpilot.sitl.autopilots as autopilots
+    from ofpilot.cli import main
+
+    seen: list[bool] = []
+
+    def start(self: autopilots.Px4Process, **_: Any) -> None:
+        seen.append(self.lean)
+        raise autopilots.AutopilotUnavailable("not started here")
+
+    monkeypatch.setattr(autopilots.Px4Process, "start", start)
+    monkeypatch.setattr(autopilots, "available", lambda name: None)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rc = main(["sitl", "start", "--autopilot", "px4", "--dir", str(tmp_path)])
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    assert rc == 1
+    assert seen == [False]
+    assert Flight(FlightSpec(world="l-shape", seed=0, autopilot="px4"), tmp_path).autopilot.lean
