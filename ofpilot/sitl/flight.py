@@ -654,23 +654,20 @@ _live_lock = threading.Lock()
 _stopping = threading.Event()
 
 
-def stop_all_flights() -> int:
+def stop_all_flights() -> None:
     """Stop the processes of every flight under way in this process (their daemons, then
-    their autopilots) and start no more, for a table interrupted by the operator; how many
-    flights were stopped. Their threads end in errors of their own."""
+    their autopilots) and start no more, for a table interrupted by the operator. Their
+    threads end in errors of their own."""
     _stopping.set()
-    stopped: set[Flight] = set()
-    for _ in range(2):  # again after a moment: a flight between its checks and its start
+    for _ in range(2):  # all again after a moment: a flight between its check and a spawn
         with _live_lock:
-            flights = [f for f in _live if f not in stopped]
-        for f in flights:
+            flights = list(_live)
+        for f in flights:  # each stop does nothing to a process already stopped
             with contextlib.suppress(OSError, subprocess.SubprocessError):
                 f.stop_daemon()
             with contextlib.suppress(OSError, subprocess.SubprocessError):
                 f.autopilot.stop()
-            stopped.add(f)
         time.sleep(0.5)
-    return len(stopped)
 
 
 def _check_not_stopping() -> None:
