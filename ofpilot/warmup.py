@@ -1,8 +1,10 @@
-"""``python -m ofpilot.warmup``: compile the numba flow kernels into numba's cache now.
+"""``python -m ofpilot.warmup``: compile the numba flow, render and world kernels into numba's
+cache now.
 
 Compiling takes 10-20 s once per install (the cache is kept beside the sources); without this
-the first ``ofpilot sim run`` or flight pays it, silently, in its first flow step. ``make venv``
-runs it after the install, with a line saying so.
+the first ``ofpilot sim run`` or flight pays it, silently, in its first flow step (or its first
+rendered frame). ``make venv`` runs it after the install, with a line saying so; ``ofpilot sitl``
+runs it before its first flight.
 """
 
 from __future__ import annotations
@@ -45,9 +47,31 @@ def compile_kernels() -> float:
     return time.perf_counter() - start
 
 
+def compile_render_kernels() -> float:
+    """Render one small frame of a shipped world and ask its distances (the kernels of the
+    rendered camera, the simulator and the fake autopilot's referee); the seconds it took."""
+    from ofpilot.messages import CameraIntrinsics
+    from ofpilot.sim.render import Renderer
+    from ofpilot.sim.world import load_world
+
+    start = time.perf_counter()
+    world = load_world("l-shape")
+    intrinsics = CameraIntrinsics.from_hfov(width_px=32, height_px=24, hfov_rad=math.radians(60))
+    Renderer(world, intrinsics=intrinsics).render(
+        north_m=0.0, east_m=0.0, down_m=-1.5, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0
+    )
+    world.distance_m(0.0, 0.0, -1.5)
+    return time.perf_counter() - start
+
+
 def main() -> None:
     prefer_512_bit_vectors()  # as the ofpilot command does: the cache is keyed by the features
-    print(f"flow kernels compiled and cached in {compile_kernels():.1f} s")
+    flow_s = compile_kernels()
+    render_s = compile_render_kernels()
+    print(
+        f"flow kernels compiled and cached in {flow_s:.1f} s, "
+        f"render and world kernels in {render_s:.1f} s"
+    )
 
 
 if __name__ == "__main__":

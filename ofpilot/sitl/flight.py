@@ -670,6 +670,42 @@ def stop_all_flights() -> None:
         time.sleep(0.5)
 
 
+_warm_lock = threading.Lock()
+_warmed = False
+
+
+def warm_kernels(timeout_s: float = 900.0) -> None:
+    """Compile the flow, render and world kernels into numba's cache (``python -m
+    ofpilot.warmup``) once per process, before the first flight. A child in the daemon's
+    environment does it, so it chooses the CPU features numba's cache is keyed by as ``ofpilot
+    run`` does. With a cold cache each of the first flights' daemons compiles them itself and
+    flies its first 10-45 s with no flow sample (measured, a table from a fresh checkout: 5 of
+    its first 5 flights held for "no flow samples" until the hover's drift met a wall).
+    Raises ``RuntimeError`` when the warm-up fails."""
+    global _warmed
+    with _warm_lock:
+        if _warmed:
+            return
+        t0 = time.monotonic()
+        try:
+            r = subprocess.run(
+                [sys.executable, "-m", "ofpilot.warmup"],
+                env=_daemon_env(),
+                stdin=subprocess.DEVNULL,
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
+                check=False,
+            )
+        except subprocess.TimeoutExpired as e:
+            raise RuntimeError(f"the kernel warm-up took over {timeout_s:g} s") from e
+        if r.returncode != 0:
+            tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
+            raise RuntimeError(f"the kernel warm-up failed (rc {r.returncode}): {tail[0]}")
+        _warmed = True
+        log.info("kernels_warm", seconds=round(time.monotonic() - t0, 1), said=r.stdout.strip())
+
+
 def _check_not_stopping() -> None:
     if _stopping.is_set():
         raise GroundStationError("the table was interrupted")
@@ -689,6 +725,8 @@ def fly(spec: FlightSpec) -> FlightResult:
     rc: int | None = None
     setup_s = 0.0
     try:
+        warm_kernels()
+        wall0 = time.monotonic()  # a flight's own time, not the one-off warm-up
         gcs = f.begin()
         setup_s = time.monotonic() - wall0
         f.watch(gcs)
