@@ -259,12 +259,15 @@ class GuidanceConfig(BaseModel):
         "(docs/tuning.md).",
     )
     frontal_vertical_deadband: float = Field(
-        0.25,
+        0.05,
         ge=0,
         lt=1,
         description="The asymmetry a below which frontal_vertical_discount does nothing: the "
-        "discount uses (a - a0) / (1 - a0), so a wall seen off-centre between a nearer floor "
-        "and a farther ceiling still turns the vehicle.",
+        "discount uses (a - a0) / (1 - a0). 0.25 before: the top of the ramp (a ~0.2, the "
+        "plateau nearer than the ceiling) then turned the vehicle into a side wall instead of "
+        "climbing. 0.05 against 0.25, lockstep on PX4's model over 320 seeds per map: ramp "
+        "+8 flights, complex +7, L -4, T -1; through the daemon against PX4 SIH (20 flights "
+        "per map) L / T / ramp / complex 80 / 75 / 95 / 80 -> 90 / 100 / 95 / 95 %.",
     )
     default_turn: Literal["right", "left"] = Field(
         "right",

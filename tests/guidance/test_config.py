@@ -35,7 +35,7 @@ def test_defaults_are_the_values_tuned_against_px4s_model() -> None:
     assert cfg.k_p_wp_psi == 0.1
     assert (cfg.track_hold, cfg.start_ramp_s, cfg.lead_max_m) == (True, 2.0, 0.5)
     assert (cfg.frontal_climb, cfg.k_p_eta_ud) == ("weighted", 2.0)
-    assert (cfg.frontal_vertical_discount, cfg.frontal_vertical_deadband) == (1.0, 0.25)
+    assert (cfg.frontal_vertical_discount, cfg.frontal_vertical_deadband) == (1.0, 0.05)
     for kp, kd in ((cfg.k_p_rl, cfg.k_d_rl), (cfg.k_p_ud, cfg.k_d_ud), (cfg.k_p_eta, cfg.k_d_eta)):
         assert kd <= 0.3 * kp + 1e-12
     assert cfg.k_psi < 0.0
