@@ -241,6 +241,40 @@ def _daemon_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if not k.startswith("OFPILOT_")}
 
 
+class Rest:
+    """Whether a hovering vehicle is at rest, from the poses it reports: over the last
+    ``for_s`` every pose lies within ``spread_m`` of every other (the diagonal of their box),
+    and over the last ``recent_s`` it moved at under ``speed_m_s`` on average. The spread
+    alone passes a slow swing as it turns (±0.35 m over 5 s: 0.13 m in the 2 s around a
+    turning point, at 0.3 m/s at the end of them); the mean over ``recent_s``, unlike the
+    instantaneous speed, passes a hover's jitter (0.1-0.3 m/s going nowhere)."""
+
+    def __init__(
+        self,
+        *,
+        for_s: float,
+        spread_m: float,
+        recent_s: float = 0.5,
+        speed_m_s: float = 0.2,
+    ) -> None:
+        self.for_s, self.spread_m = for_s, spread_m
+        self.recent_s, self.speed_m_s = recent_s, speed_m_s
+        self._track: deque[tuple[float, float, float, float]] = deque()
+
+    def still(self, now_s: float, pose: Any) -> bool:
+        """Add the pose at ``now_s`` (monotonic s); True while the vehicle is at rest."""
+        tr = self._track
+        tr.append((now_s, pose.north_m, pose.east_m, pose.down_m))
+        while len(tr) > 1 and tr[1][0] <= now_s - self.for_s:
+            tr.popleft()
+        if now_s - tr[0][0] < self.for_s:
+            return False
+        spread = math.hypot(*(max(q[i] for q in tr) - min(q[i] for q in tr) for i in (1, 2, 3)))
+        then = next(q for q in reversed(tr) if q[0] <= now_s - self.recent_s)
+        moved = math.dist(then[1:], tr[-1][1:])
+        return spread < self.spread_m and moved < self.speed_m_s * (now_s - then[0])
+
+
 class Flight:
     def __init__(self, spec: FlightSpec, workdir: Path) -> None:
         self.spec = spec
@@ -430,26 +464,23 @@ class Flight:
         speed_m_s: float = 0.25,
         for_s: float = 1.0,
         net_m: float | None = None,
+        rest: Rest | None = None,
     ) -> None:
         """Until the vehicle has been still for ``for_s``: its 3-D speed under ``speed_m_s``
-        throughout, or (``net_m``) it has moved less than ``net_m`` over the last ``for_s``,
-        whatever its hover's jitter. An operator engages a hovering vehicle, not one still
-        coasting from its takeoff or reposition (the law starts as the simulator starts, at
-        rest)."""
+        throughout, or (``net_m``) ``Rest.still`` over ``for_s`` within ``net_m``, whatever
+        its hover's jitter (``rest``: that test, its track kept for the caller). An operator
+        engages a hovering vehicle, not one still coasting from its takeoff or reposition
+        (the law starts as the simulator starts, at rest)."""
         still_since: float | None = None
-        track: deque[tuple[float, float, float, float]] = deque()
+        if rest is None:
+            rest = Rest(for_s=for_s, spread_m=net_m or 0.0)
         end = time.monotonic() + 30.0
         while True:
             gcs.poll(0.1)
             p = gcs.pose
             now = time.monotonic()
             if net_m is not None:
-                track.append((now, p.north_m, p.east_m, p.down_m))
-                while len(track) > 1 and track[1][0] <= now - for_s:
-                    track.popleft()
-                t0, n0, e0, d0 = track[0]
-                moved = math.dist((n0, e0, d0), (p.north_m, p.east_m, p.down_m))
-                if now - t0 >= for_s and moved < net_m:
+                if rest.still(now, p):
                     return
             elif math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
                 still_since = now if still_since is None else still_since
@@ -462,20 +493,23 @@ class Flight:
 
     def settle_at_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
         """Still, and at the start pose, before the switch. On relayed truth the vehicle must
-        have moved less than 0.2 m over 2 s and be within 0.3 m of the start: PX4's
-        reposition overshoots at 0.3 m/s for a few seconds after it first reads as arrived,
-        and a switch then engaged 0.3-0.7 m off the seeded pose (measured: 4 of 20 L and T
-        flights engaged inside the walls' boundary), while its hover jitters at 0.1-0.3 m/s
-        on a busy machine with no net motion. On GPS the hold's own wander (~0.5 m) sets the
-        looser test. A vehicle that settles elsewhere is sent back. The fake starts on the
-        pose, but its takeoff drifts as SIH's hover does (0.3-1 m, measured): it is held to the
-        tight test, its estimate being its truth within ~0.1 m."""
+        be at rest by ``Rest.still`` over 2 s, within 0.2 m, while it is within 0.3 m of the
+        start: PX4's reposition overshoots at 0.3 m/s for a few seconds after it first reads
+        as arrived, and a switch then engaged 0.3-0.7 m off the seeded pose (measured: 4 of
+        20 L and T flights engaged inside the walls' boundary), while its hover jitters at
+        0.1-0.3 m/s on a busy machine with no net motion; its hold on a loaded machine can
+        also swing (+-0.35 m, ~5 s period), and a switch as the swing passed the start engaged
+        it at 0.5 m/s toward the wall (L seed 13, a collision 0.1 s in). On GPS the hold's own
+        wander (~0.5 m) sets the looser test. A vehicle that settles elsewhere is sent back.
+        The fake starts on the pose, but its takeoff drifts as SIH's hover does (0.3-1 m,
+        measured): it is held to the tight test, its estimate being its truth within ~0.1 m."""
         tight = self.spec.pose == "truth" or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
         clear_m = self.engage_clearance_m(pose)
         for _ in range(3):
+            rest = Rest(for_s=2.0, spread_m=0.2)
             if tight:
-                self.settle(gcs, for_s=2.0, net_m=0.2)
+                self.settle(gcs, for_s=2.0, net_m=0.2, rest=rest)
             else:
                 self.settle(gcs)
             # The hold wanders (SIH: 0.25 m SD per axis, over seconds): a vehicle at rest
@@ -484,7 +518,8 @@ class Flight:
             while time.monotonic() < end:
                 p = gcs.pose
                 near = math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m
-                if near and self._judged_clearance_m(gcs) >= clear_m:
+                still = rest.still(time.monotonic(), p) or not tight
+                if near and still and self._judged_clearance_m(gcs) >= clear_m:
                     return
                 gcs.poll(0.1)
             self.fly_to_start(gcs, pose)

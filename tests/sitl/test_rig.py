@@ -541,3 +541,49 @@ def test_sitl_start_leaves_px4s_startup_as_it_is_and_flights_are_lean(
     assert rc == 1
     assert seen == [False]
     assert Flight(FlightSpec(world="l-shape", seed=0, autopilot="px4"), tmp_path).autopilot.lean
+
+
+def test_a_hold_swinging_through_the_start_is_not_engaged_on_relayed_truth(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # PX4 SIH's hold on a loaded machine (L seed 13): +-0.35 m east-west, a 5.6 s period,
+    # here for 3 periods and then at rest on the start. The 2 s around each turning point
+    # move 0.13 m and end at 0.3 m/s, and the swing passes the start at 0.4 m/s: the switch
+    # waits for the rest.
+    import ofpilot.sitl.flight as flight_module
+
+    class Swing(_DriftingVehicle):
+        def _update(self) -> None:
+            n0, e0 = self.start
+            w = 2 * math.pi / 5.6
+            if self.t < 3 * 5.6:
+                e, ve = e0 + 0.35 * math.sin(w * self.t), 0.35 * w * math.cos(w * self.t)
+            else:
+                e, ve = e0, 0.0
+            self.pose = Pose(self.t, n0, e, -1.5, 0.0, ve, 0.0, 0.0)
+
+    flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="px4", pose="truth"), tmp_path)
+    start = (-0.8, 0.0, -1.5, 0.0)
+    vehicle = Swing(start[:2])
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: None)
+    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    assert vehicle.t > 3 * 5.6  # not during the swing
+    assert vehicle.pose.ve_m_s == 0.0
+
+
+def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() -> None:
+    from ofpilot.sitl.flight import Rest
+
+    def run(e_of_t: Any, until_s: float) -> bool:
+        rest, still, t = Rest(for_s=2.0, spread_m=0.2), False, 0.0
+        while t <= until_s + 1e-9:
+            still = rest.still(t, Pose(t, 0.0, e_of_t(t), -1.5))
+            t += 0.1
+        return still
+
+    w = 2 * math.pi / 5.6
+    # At the window's end 1 s past the swing's turning point (t = 1.4 s + 1 s).
+    assert not run(lambda t: 0.35 * math.sin(w * t), 1.4 + 1.0)
+    assert run(lambda t: 0.05 * math.sin(2 * math.pi * 2.0 * t), 3.0)  # jitter, no net motion
+    assert not run(lambda t: 0.12 * t, 3.0)  # a steady creep: 0.24 m in 2 s
