@@ -191,7 +191,7 @@ def fly_cmd(args: argparse.Namespace) -> int:
             f"{r.stream_jitter_p99_ms:.1f} ms; log {r.log_path}"
             + (f"; {r.error}" if r.error else "")
         )
-    return 0 if s.status != "error" else 1
+    return 0 if r.summary.status != "error" else 1
 
 
 def table_cmd(args: argparse.Namespace) -> int:

@@ -494,15 +494,16 @@ class Flight:
     def settle_at_start(self, gcs: GroundStation, pose: tuple[float, float, float, float]) -> None:
         """Still, and at the start pose, before the switch. On relayed truth the vehicle must
         be at rest by ``Rest.still`` over 2 s, within 0.2 m, while it is within 0.3 m of the
-        start: PX4's reposition overshoots at 0.3 m/s for a few seconds after it first reads
-        as arrived, and a switch then engaged 0.3-0.7 m off the seeded pose (measured: 4 of
-        20 L and T flights engaged inside the walls' boundary), while its hover jitters at
-        0.1-0.3 m/s on a busy machine with no net motion; its hold on a loaded machine can
-        also swing (+-0.35 m, ~5 s period), and a switch as the swing passed the start engaged
-        it at 0.5 m/s toward the wall (L seed 13, a collision 0.1 s in). On GPS the hold's own
-        wander (~0.5 m) sets the looser test. A vehicle that settles elsewhere is sent back.
-        The fake starts on the pose, but its takeoff drifts as SIH's hover does (0.3-1 m,
-        measured): it is held to the tight test, its estimate being its truth within ~0.1 m."""
+        start, across and in height: PX4's reposition overshoots at 0.3 m/s for a few
+        seconds after it first reads as arrived, and a switch then engaged 0.3-0.7 m off the
+        seeded pose (measured: 4 of 20 L and T flights engaged inside the walls' boundary),
+        while its hover jitters at 0.1-0.3 m/s on a busy machine with no net motion; its hold
+        on a loaded machine can also swing (+-0.35 m, ~5 s period), and a switch as the swing
+        passed the start engaged it at 0.5 m/s toward the wall (L seed 13, a collision 0.1 s
+        in). On GPS the hold's own wander (~0.5 m) sets the looser test. A vehicle that
+        settles elsewhere is sent back. The fake starts on the pose, but its takeoff drifts as
+        SIH's hover does (0.3-1 m, measured): it is held to the tight test, its estimate being
+        its truth within ~0.1 m."""
         tight = self.spec.pose == "truth" or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
         clear_m = self.engage_clearance_m(pose)
@@ -518,6 +519,9 @@ class Flight:
             while time.monotonic() < end:
                 p = gcs.pose
                 near = math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m
+                # The start's height too where the pose is good to it: the fake engaged up
+                # to 0.5 m above the seeded 1.5 m, which the lockstep start never is.
+                near = near and (not tight or abs(p.down_m - pose[2]) < near_m)
                 still = rest.still(time.monotonic(), p) or not tight
                 if near and still and self._judged_clearance_m(gcs) >= clear_m:
                     return

@@ -587,3 +587,30 @@ def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() ->
     assert not run(lambda t: 0.35 * math.sin(w * t), 1.4 + 1.0)
     assert run(lambda t: 0.05 * math.sin(2 * math.pi * 2.0 * t), 3.0)  # jitter, no net motion
     assert not run(lambda t: 0.12 * t, 3.0)  # a steady creep: 0.24 m in 2 s
+
+
+def test_the_fake_at_rest_above_its_start_is_flown_down_to_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ofpilot.sitl.flight as flight_module
+
+    class High(_DriftingVehicle):  # at rest on the start, 0.5 m above it, until flown back
+        def _update(self) -> None:
+            n0, e0 = self.start
+            up = 1.5 if self.returned_at is not None else 2.0
+            self.pose = Pose(self.t, n0, e0, -up, 0.0, 0.0, 0.0, 0.0)
+
+    flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="fake"), tmp_path)
+    start = (-0.8, -0.4, -1.5, 0.0)
+    vehicle = High(start[:2])
+    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
+    flown: list[float] = []
+
+    def fly_to_start(gcs: Any, p: Any) -> None:
+        flown.append(vehicle.t)
+        vehicle.returned_at = vehicle.t
+
+    monkeypatch.setattr(flight, "fly_to_start", fly_to_start)
+    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    assert len(flown) == 1
+    assert vehicle.pose.down_m == -1.5

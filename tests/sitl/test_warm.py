@@ -39,3 +39,19 @@ def test_a_failed_warm_up_is_a_flight_not_flown_as_scripted(
     assert r.summary.status == "error"
     assert r.error == "the kernel warm-up failed (rc 1): no output"
     assert not flight._warmed
+
+
+def test_sitl_fly_json_prints_the_flight_that_was_not_flown_and_exits_1(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from ofpilot.cli import main
+
+    monkeypatch.setattr(flight, "_warmed", False)
+    monkeypatch.setattr(sys, "executable", "/bin/false")
+    rc = main(["sitl", "fly", "--autopilot", "fake", "--json", "--out", str(tmp_path)])
+    assert rc == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["summary"]["status"] == "error"
+    assert out["error"] == "the kernel warm-up failed (rc 1): no output"
