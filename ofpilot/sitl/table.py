@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import queue
+import resource
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -80,6 +81,7 @@ def run_real_table(
     """Fly ``runs`` seeded flights per world; the table as a dict shaped like ``run_table``'s
     (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the real-loop extras."""
     t0 = time.perf_counter()
+    cpu0 = cpu_seconds()
     instances: queue.Queue[int] = queue.Queue()
     for i in range(parallel):
         instances.put(instance0 + i)
@@ -135,7 +137,17 @@ def run_real_table(
             for r in done
         ],
         "seconds": time.perf_counter() - t0,
+        "cpu_seconds": cpu_seconds() - cpu0,
     }
+
+
+def cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and of every process it has waited for,
+    theirs included: the autopilots, the daemons and their flow workers of the flights
+    done."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _one_of(values: Any) -> str:
@@ -186,8 +198,12 @@ def format_real_table(table: dict[str, Any]) -> str:
             return str(m["holds"].get(r, 0))
 
         row(f"holds: {reason}"[:34], count)
-    # The wall-time line stays last.
+    # The wall-time line stays last, with the CPU the flights took.
     body = lines[-1].splitlines()
+    cpu = table.get("cpu_seconds")
+    n = len(table.get("flights", []))
+    if cpu is not None and n:
+        body[-1] = body[-1][:-1] + f", {cpu:.0f} CPU s: {cpu / n:.1f} a flight)"
     lines[-1] = "\n".join(body[:-1] + extra + body[-1:])
     errors = [e for m in maps.values() for e in m["errors"]]
     if errors:

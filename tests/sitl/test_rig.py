@@ -614,3 +614,33 @@ def test_the_fake_at_rest_above_its_start_is_flown_down_to_it(
     flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
     assert len(flown) == 1
     assert vehicle.pose.down_m == -1.5
+
+
+def test_the_table_counts_the_cpu_of_the_processes_it_waited_for() -> None:
+    import subprocess
+    import sys
+
+    from ofpilot.sitl.table import cpu_seconds
+
+    before = cpu_seconds()
+    # A grandchild's CPU too, once its parent waited for it (a daemon's flow worker).
+    busy = "import time; e = time.process_time() + 0.4\nwhile time.process_time() < e: pass"
+    inner = f"import subprocess, sys; subprocess.run([sys.executable, '-c', {busy!r}])"
+    subprocess.run([sys.executable, "-c", inner], check=True)
+    assert cpu_seconds() - before >= 0.4
+
+    runs = [
+        FlightResult(RunSummary("l-shape", s, "goal", 0.8, 25.0, 0, 0.0, 60.0), "px4")
+        for s in range(2)
+    ]
+    stats = real_map_stats(runs)
+    stats["paper"] = paper_row("l-shape")
+    table = {
+        "autopilot": "px4",
+        "maps": {"l-shape": stats},
+        "flights": [{}, {}],
+        "seconds": 120.0,
+        "cpu_seconds": 50.0,
+    }
+    last = format_real_table(table).splitlines()[-1]
+    assert last == "(120 s wall, 50 CPU s: 25.0 a flight)"
