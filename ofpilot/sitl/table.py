@@ -14,6 +14,7 @@ import math
 import queue
 import resource
 import statistics
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -64,6 +65,13 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
     return stats
 
 
+START_GAP_S = 8.0
+"""Least time between two flights' starts, s. An autopilot's boot and a daemon's start are
+the costliest seconds of a flight: four PX4 SIH booting at once beside four daemons starting
+(load 8, timesync RTT 150-300 ms) lost their estimates, and none of the four reached its
+start pose."""
+
+
 def run_real_table(
     *,
     autopilot: AutopilotName,
@@ -77,9 +85,11 @@ def run_real_table(
     daemon_overrides: dict[str, dict[str, Any]] | None = None,
     pose: PoseSourceName = "gps",
     on_done: Callable[[FlightResult], None] | None = None,
+    start_gap_s: float = START_GAP_S,
 ) -> dict[str, Any]:
     """Fly ``runs`` seeded flights per world; the table as a dict shaped like ``run_table``'s
-    (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the real-loop extras."""
+    (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the real-loop extras. No two
+    flights start within ``start_gap_s`` of each other (``START_GAP_S``)."""
     t0 = time.perf_counter()
     cpu0 = cpu_seconds()
     instances: queue.Queue[int] = queue.Queue()
@@ -99,9 +109,17 @@ def run_real_table(
         for i in range(runs)
     ]
 
+    gate = threading.Lock()
+    last_start = [-math.inf]
+
     def one(spec: FlightSpec) -> FlightResult:
         n = instances.get()
         try:
+            with gate:  # one start at a time, start_gap_s apart
+                wait_s = last_start[0] + start_gap_s - time.monotonic()
+                if wait_s > 0:
+                    time.sleep(wait_s)
+                last_start[0] = time.monotonic()
             return fly(replace(spec, instance=n))
         finally:
             instances.put(n)

@@ -644,3 +644,30 @@ def test_the_table_counts_the_cpu_of_the_processes_it_waited_for() -> None:
     }
     last = format_real_table(table).splitlines()[-1]
     assert last == "(120 s wall, 50 CPU s: 25.0 a flight)"
+
+
+def test_no_two_flights_of_a_table_start_within_the_gap(monkeypatch: pytest.MonkeyPatch) -> None:
+    import itertools
+    import threading
+    import time
+
+    import ofpilot.sitl.table as table_module
+
+    starts: list[float] = []
+    lock = threading.Lock()
+
+    def fly(spec: FlightSpec) -> FlightResult:  # the scheduler's view of a flight: its start
+        with lock:
+            starts.append(time.monotonic())
+        time.sleep(0.5)
+        return FlightResult(
+            RunSummary(spec.world, spec.seed, "goal", 0.8, 25.0, 0, 0.0, 0.5), spec.autopilot
+        )
+
+    monkeypatch.setattr(table_module, "fly", fly)
+    table = table_module.run_real_table(
+        autopilot="fake", runs=4, worlds=["l-shape"], parallel=4, start_gap_s=0.3
+    )
+    assert len(table["flights"]) == 4
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
+    assert min(gaps) >= 0.29, gaps
