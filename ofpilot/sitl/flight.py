@@ -509,10 +509,14 @@ class Flight:
         clear_m = self.engage_clearance_m(pose)
         for _ in range(3):
             rest = Rest(for_s=2.0, spread_m=0.2)
-            if tight:
-                self.settle(gcs, for_s=2.0, net_m=0.2, rest=rest)
-            else:
-                self.settle(gcs)
+            try:
+                if tight:
+                    self.settle(gcs, for_s=2.0, net_m=0.2, rest=rest)
+                else:
+                    self.settle(gcs)
+            except GroundStationError:  # still swinging after 30 s: sent to the start again
+                self.fly_to_start(gcs, pose)
+                continue
             # The hold wanders (SIH: 0.25 m SD per axis, over seconds): a vehicle at rest
             # near the start passes within the test soon; one that does not is sent back.
             end = time.monotonic() + 5.0

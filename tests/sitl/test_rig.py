@@ -543,20 +543,21 @@ def test_sitl_start_leaves_px4s_startup_as_it_is_and_flights_are_lean(
     assert Flight(FlightSpec(world="l-shape", seed=0, autopilot="px4"), tmp_path).autopilot.lean
 
 
+@pytest.mark.parametrize("periods", [3, 7])
 def test_a_hold_swinging_through_the_start_is_not_engaged_on_relayed_truth(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    periods: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # PX4 SIH's hold on a loaded machine (L seed 13): +-0.35 m east-west, a 5.6 s period,
-    # here for 3 periods and then at rest on the start. The 2 s around each turning point
-    # move 0.13 m and end at 0.3 m/s, and the swing passes the start at 0.4 m/s: the switch
-    # waits for the rest.
+    # here for 3 or 7 periods and then at rest on the start. The 2 s around each turning
+    # point move 0.13 m and end at 0.3 m/s, and the swing passes the start at 0.4 m/s: the
+    # switch waits for the rest (past 30 s of it, after a fly back to the start).
     import ofpilot.sitl.flight as flight_module
 
     class Swing(_DriftingVehicle):
         def _update(self) -> None:
             n0, e0 = self.start
             w = 2 * math.pi / 5.6
-            if self.t < 3 * 5.6:
+            if self.t < periods * 5.6:
                 e, ve = e0 + 0.35 * math.sin(w * self.t), 0.35 * w * math.cos(w * self.t)
             else:
                 e, ve = e0, 0.0
@@ -566,9 +567,11 @@ def test_a_hold_swinging_through_the_start_is_not_engaged_on_relayed_truth(
     start = (-0.8, 0.0, -1.5, 0.0)
     vehicle = Swing(start[:2])
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
-    monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: None)
+    flown: list[float] = []
+    monkeypatch.setattr(flight, "fly_to_start", lambda *a, **k: flown.append(vehicle.t))
     flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
-    assert vehicle.t > 3 * 5.6  # not during the swing
+    assert vehicle.t > periods * 5.6  # not during the swing
+    assert len(flown) == (periods * 5.6 > 30.0)
     assert vehicle.pose.ve_m_s == 0.0
 
 
