@@ -247,7 +247,9 @@ class Rest:
     and over the last ``recent_s`` it moved at under ``speed_m_s`` on average. The spread
     alone passes a slow swing as it turns (±0.35 m over 5 s: 0.13 m in the 2 s around a
     turning point, at 0.3 m/s at the end of them); the mean over ``recent_s``, unlike the
-    instantaneous speed, passes a hover's jitter (0.1-0.3 m/s going nowhere)."""
+    instantaneous speed, passes a hover's jitter (0.1-0.3 m/s going nowhere). ``strict``
+    False: only the net motion over ``for_s`` (first pose to last) under ``spread_m``, for a
+    pose that wanders more than that (the fake's estimate)."""
 
     def __init__(
         self,
@@ -256,9 +258,11 @@ class Rest:
         spread_m: float,
         recent_s: float = 0.5,
         speed_m_s: float = 0.2,
+        strict: bool = True,
     ) -> None:
         self.for_s, self.spread_m = for_s, spread_m
         self.recent_s, self.speed_m_s = recent_s, speed_m_s
+        self.strict = strict
         self._track: deque[tuple[float, float, float, float]] = deque()
 
     def still(self, now_s: float, pose: Any) -> bool:
@@ -269,6 +273,8 @@ class Rest:
             tr.popleft()
         if now_s - tr[0][0] < self.for_s:
             return False
+        if not self.strict:
+            return math.dist(tr[0][1:], tr[-1][1:]) < self.spread_m
         spread = math.hypot(*(max(q[i] for q in tr) - min(q[i] for q in tr) for i in (1, 2, 3)))
         then = next(q for q in reversed(tr) if q[0] <= now_s - self.recent_s)
         moved = math.dist(then[1:], tr[-1][1:])
@@ -502,13 +508,15 @@ class Flight:
         passed the start engaged it at 0.5 m/s toward the wall (L seed 13, a collision 0.1 s
         in). On GPS the hold's own wander (~0.5 m) sets the looser test. A vehicle that
         settles elsewhere is sent back. The fake starts on the pose, but its takeoff drifts as
-        SIH's hover does (0.3-1 m, measured): it is held to the tight test, its estimate being
-        its truth within ~0.1 m."""
-        tight = self.spec.pose == "truth" or self.autopilot.starts_on_pose
+        SIH's hover does (0.3-1 m, measured): it is held to 0.3 m and to the net motion over
+        2 s alone, its estimate wandering as SIH's GPS estimate does (+-0.3 m, 0.23 m from its
+        truth, median): the rest and height tests left 5 of its first 50 flights unflown."""
+        strict = self.spec.pose == "truth"
+        tight = strict or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
         clear_m = self.engage_clearance_m(pose)
         for _ in range(3):
-            rest = Rest(for_s=2.0, spread_m=0.2)
+            rest = Rest(for_s=2.0, spread_m=0.2, strict=strict)
             try:
                 if tight:
                     self.settle(gcs, for_s=2.0, net_m=0.2, rest=rest)
@@ -523,10 +531,10 @@ class Flight:
             while time.monotonic() < end:
                 p = gcs.pose
                 near = math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m
-                # The start's height too where the pose is good to it: the fake engaged up
-                # to 0.5 m above the seeded 1.5 m, which the lockstep start never is.
-                near = near and (not tight or abs(p.down_m - pose[2]) < near_m)
-                still = rest.still(time.monotonic(), p) or not tight
+                # The start's height too where the pose is good to it, as the lockstep
+                # start's is 1.5 m (the fake engaged up to 0.5 m above it).
+                near = near and (not strict or abs(p.down_m - pose[2]) < near_m)
+                still = rest.still(time.monotonic(), p) or not strict
                 if near and still and self._judged_clearance_m(gcs) >= clear_m:
                     return
                 gcs.poll(0.1)

@@ -592,7 +592,7 @@ def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() ->
     assert not run(lambda t: 0.12 * t, 3.0)  # a steady creep: 0.24 m in 2 s
 
 
-def test_the_fake_at_rest_above_its_start_is_flown_down_to_it(
+def test_a_vehicle_at_rest_above_its_start_on_relayed_truth_is_flown_down_to_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import ofpilot.sitl.flight as flight_module
@@ -603,7 +603,7 @@ def test_the_fake_at_rest_above_its_start_is_flown_down_to_it(
             up = 1.5 if self.returned_at is not None else 2.0
             self.pose = Pose(self.t, n0, e0, -up, 0.0, 0.0, 0.0, 0.0)
 
-    flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="fake"), tmp_path)
+    flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="px4", pose="truth"), tmp_path)
     start = (-0.8, -0.4, -1.5, 0.0)
     vehicle = High(start[:2])
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
