@@ -304,20 +304,12 @@ class _DriftingVehicle:
         self.pose = Pose(self.t, n0, e, -1.5, 0.0, ve, 0.0, 0.0)
 
 
-@pytest.mark.parametrize(
-    ("autopilot", "pose", "returns"), [("px4", "truth", 1), ("px4", "gps", 0), ("fake", "gps", 1)]
-)
-def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
-    autopilot: str, pose: str, returns: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    # The fake starts on its pose, but its takeoff drifts as SIH's hover does: it is held to
-    # the tight test of relayed truth and sent back too.
+def _settle_flown(
+    flight: Flight, vehicle: Any, start: Any, monkeypatch: pytest.MonkeyPatch
+) -> list[float]:
+    """``settle_at_start`` on ``vehicle``, on its own clock; the times it was flown back."""
     import ofpilot.sitl.flight as flight_module
 
-    spec = FlightSpec(world="l-shape", seed=3, autopilot=autopilot, pose=pose)  # type: ignore[arg-type]
-    flight = Flight(spec, tmp_path)
-    start = (2.0, 0.0, -1.5, 0.0)  # mid-corridor: the drift stays clear of the walls
-    vehicle = _DriftingVehicle(start[:2])
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
     flown: list[float] = []
 
@@ -326,7 +318,24 @@ def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
         vehicle.returned_at = vehicle.t
 
     monkeypatch.setattr(flight, "fly_to_start", fly_to_start)
-    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
+    flight.settle_at_start(vehicle, start)
+    return flown
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "pose", "returns"), [("px4", "truth", 1), ("px4", "gps", 0), ("fake", "gps", 1)]
+)
+def test_the_switch_waits_for_a_vehicle_still_at_its_start_pose(
+    autopilot: str, pose: str, returns: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The fake starts on its pose, but its takeoff drifts as SIH's hover does: it is held to
+    # the tight test of relayed truth and sent back too.
+
+    spec = FlightSpec(world="l-shape", seed=3, autopilot=autopilot, pose=pose)  # type: ignore[arg-type]
+    flight = Flight(spec, tmp_path)
+    start = (2.0, 0.0, -1.5, 0.0)  # mid-corridor: the drift stays clear of the walls
+    vehicle = _DriftingVehicle(start[:2])
+    flown = _settle_flown(flight, vehicle, start, monkeypatch)
     p = vehicle.pose
     off = math.hypot(p.north_m - start[0], p.east_m - start[1])
     if returns:
@@ -595,7 +604,6 @@ def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() ->
 def test_a_vehicle_at_rest_above_its_start_on_relayed_truth_is_flown_down_to_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import ofpilot.sitl.flight as flight_module
 
     class High(_DriftingVehicle):  # at rest on the start, 0.5 m above it, until flown back
         def _update(self) -> None:
@@ -606,16 +614,7 @@ def test_a_vehicle_at_rest_above_its_start_on_relayed_truth_is_flown_down_to_it(
     flight = Flight(FlightSpec(world="l-shape", seed=5, autopilot="px4", pose="truth"), tmp_path)
     start = (-0.8, -0.4, -1.5, 0.0)
     vehicle = High(start[:2])
-    monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
-    flown: list[float] = []
-
-    def fly_to_start(gcs: Any, p: Any) -> None:
-        flown.append(vehicle.t)
-        vehicle.returned_at = vehicle.t
-
-    monkeypatch.setattr(flight, "fly_to_start", fly_to_start)
-    flight.settle_at_start(vehicle, start)  # type: ignore[arg-type]
-    assert len(flown) == 1
+    assert len(_settle_flown(flight, vehicle, start, monkeypatch)) == 1
     assert vehicle.pose.down_m == -1.5
 
 
