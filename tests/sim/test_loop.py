@@ -110,12 +110,13 @@ def test_wall_ahead_hands_over_to_the_frontal_strategy_before_the_collision_boun
 def test_the_wall_ahead_ticks_guidance_on_the_samples_that_see_it() -> None:
     # guidance.onset_tick: a frontal turn can start off the 1 Hz grid, on the flow samples
     # that see the wall, and the period restarts there; switched off, every tick is on it.
-    w = parse_world_toml(WALL_AHEAD)
-    start = StartPose(north_m=0.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
+    # The L's far wall, with the shipped defaults (in WALL_AHEAD's symmetric box the wall's
+    # EOF crosses on a grid tick since the 0.05 deadband).
+    w = load_world("l-shape")
     grid = CFG.with_overrides({"guidance": {"onset_tick": False}})
-    off = run_flight(w, seed=0, config=grid, start=start)
+    off = run_flight(w, seed=0, config=grid)
     assert all(abs(tk.time_s - round(tk.time_s)) < 1e-9 for tk in off.ticks)
-    ticks = run_flight(w, seed=0, config=CFG, start=start).ticks
+    ticks = run_flight(w, seed=0, config=CFG).ticks
     onsets = [i for i, tk in enumerate(ticks) if abs(tk.time_s - round(tk.time_s)) > 1e-6]
     assert onsets, [tk.time_s for tk in ticks]
     first = onsets[0]
