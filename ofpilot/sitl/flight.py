@@ -469,23 +469,19 @@ class Flight:
         *,
         speed_m_s: float = 0.25,
         for_s: float = 1.0,
-        net_m: float | None = None,
         rest: Rest | None = None,
     ) -> None:
         """Until the vehicle has been still for ``for_s``: its 3-D speed under ``speed_m_s``
-        throughout, or (``net_m``) ``Rest.still`` over ``for_s`` within ``net_m``, whatever
-        its hover's jitter (``rest``: that test, its track kept for the caller). An operator
-        engages a hovering vehicle, not one still coasting from its takeoff or reposition
-        (the law starts as the simulator starts, at rest)."""
+        throughout, or (``rest``) until ``rest.still``, whatever its hover's jitter (its track
+        kept for the caller). An operator engages a hovering vehicle, not one still coasting
+        from its takeoff or reposition (the law starts as the simulator starts, at rest)."""
         still_since: float | None = None
-        if rest is None:
-            rest = Rest(for_s=for_s, spread_m=net_m or 0.0)
         end = time.monotonic() + 30.0
         while True:
             gcs.poll(0.1)
             p = gcs.pose
             now = time.monotonic()
-            if net_m is not None:
+            if rest is not None:
                 if rest.still(now, p):
                     return
             elif math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
@@ -519,7 +515,7 @@ class Flight:
             rest = Rest(for_s=2.0, spread_m=0.2, strict=strict)
             try:
                 if tight:
-                    self.settle(gcs, for_s=2.0, net_m=0.2, rest=rest)
+                    self.settle(gcs, rest=rest)
                 else:
                     self.settle(gcs)
             except GroundStationError:  # still swinging after 30 s: sent to the start again
@@ -534,7 +530,7 @@ class Flight:
                 # The start's height too where the pose is good to it, as the lockstep
                 # start's is 1.5 m (the fake engaged up to 0.5 m above it).
                 near = near and (not strict or abs(p.down_m - pose[2]) < near_m)
-                still = rest.still(time.monotonic(), p) or not strict
+                still = not strict or rest.still(time.monotonic(), p)
                 if near and still and self._judged_clearance_m(gcs) >= clear_m:
                     return
                 gcs.poll(0.1)

@@ -21,6 +21,7 @@ from ofpilot.sitl.flight import (
     Flight,
     FlightResult,
     FlightSpec,
+    Rest,
     daemon_config,
     start_pose,
     write_toml,
@@ -362,7 +363,7 @@ def test_a_jittering_hover_with_no_net_motion_is_still_on_relayed_truth(
 
     vehicle = Jitter((0.0, 0.0))
     monkeypatch.setattr(flight_module, "time", SimpleNamespace(monotonic=vehicle.monotonic))
-    Flight.settle(vehicle, for_s=2.0, net_m=0.2)  # type: ignore[arg-type]
+    Flight.settle(vehicle, rest=Rest(for_s=2.0, spread_m=0.2))  # type: ignore[arg-type]
     assert vehicle.t == pytest.approx(2.0, abs=0.15)
     # The instantaneous-speed test (GPS's) never calls it still.
     with pytest.raises(GroundStationError, match="did not come to rest"):
@@ -585,8 +586,6 @@ def test_a_hold_swinging_through_the_start_is_not_engaged_on_relayed_truth(
 
 
 def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() -> None:
-    from ofpilot.sitl.flight import Rest
-
     def run(e_of_t: Any, until_s: float) -> bool:
         rest, still, t = Rest(for_s=2.0, spread_m=0.2), False, 0.0
         while t <= until_s + 1e-9:
