@@ -35,12 +35,19 @@ def register(sub: Any) -> None:
     )
     ss = s.add_subparsers(dest="sitl_command", metavar="SUBCOMMAND", required=True)
 
-    def common(p: argparse.ArgumentParser) -> None:
+    def common(p: argparse.ArgumentParser, *, whole: bool = False) -> None:
         p.add_argument(
             "--autopilot",
-            choices=["fake", "px4", "ardupilot"],
+            choices=["fake", "px4", "ardupilot", *(["all"] if whole else [])],
             default="fake",
-            help=AUTOPILOT_HELP + " (default: fake)",
+            help=AUTOPILOT_HELP
+            + (
+                "; all = the whole real-flight table in one pool of --parallel flights: PX4 "
+                "(on --pose) and the fake on --worlds, ArduCopter on the L and the T of them"
+                if whole
+                else ""
+            )
+            + " (default: fake)",
         )
         p.add_argument(
             "--time-limit",
@@ -117,13 +124,17 @@ def register(sub: Any) -> None:
     )
     t.add_argument("--seed0", type=int, default=0, help="flight i uses seed SEED0 + i (default 0)")
     t.add_argument(
-        "--parallel", type=int, default=2, help="autopilot instances side by side (default 2)"
+        "--parallel",
+        type=int,
+        default=2,
+        help="flights side by side (default 2); each autopilot takes instances INSTANCE0 .. "
+        "INSTANCE0 + PARALLEL - 1",
     )
     t.add_argument(
         "--instance0", type=int, default=0, help="first instance number, for the ports (default 0)"
     )
     t.add_argument("--out", metavar="DIR", help="keep every flight's logs and table.json here")
-    common(t)
+    common(t, whole=True)
     t.set_defaults(func=table_cmd)
 
 
@@ -134,21 +145,28 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 
 def _check(args: argparse.Namespace, worlds: list[str]) -> str | None:
-    from ofpilot.sitl.autopilots import available, px4_instance_problem
+    from ofpilot.sitl.autopilots import AutopilotName, available, px4_instance_problem
 
     for w in worlds:
         try:
             load_world(w)
         except WorldError as e:
             return f"invalid world:\n{e}"
-    if args.pose == "truth" and args.autopilot != "px4":
+    if args.pose == "truth" and args.autopilot not in ("px4", "all"):
         return "--pose truth flies PX4 SIH only (its ground truth): add --autopilot px4"
-    if args.autopilot == "px4":
+    names: list[AutopilotName] = (
+        ["px4", "fake", "ardupilot"] if args.autopilot == "all" else [args.autopilot]
+    )
+    if "px4" in names:
         first = getattr(args, "instance0", getattr(args, "instance", 0))
         problem = px4_instance_problem(first, first + getattr(args, "parallel", 1) - 1)
         if problem:
             return problem
-    return available(args.autopilot)
+    for name in names:
+        why = available(name)
+        if why:
+            return why
+    return None
 
 
 def _clean(value: Any) -> Any:
@@ -200,29 +218,40 @@ def table_cmd(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from ofpilot.sitl.table import format_real_table, run_real_table
+    from ofpilot.sitl.table import (
+        Part,
+        format_real_table,
+        format_real_tables,
+        run_real_tables,
+        whole_table,
+    )
 
     why = _check(args, args.worlds)
     if why:
         print(f"ofpilot sitl: {why}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else None
+    if args.autopilot == "all":
+        parts = whole_table(args.worlds, px4_pose=args.pose)
+    else:
+        parts = [Part(args.autopilot, tuple(args.worlds), args.pose)]
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # as Ctrl-C
     try:
         with tqdm(
-            total=args.runs * len(args.worlds), unit="flight", file=sys.stderr, desc="sitl table"
+            total=args.runs * sum(len(p.worlds) for p in parts),
+            unit="flight",
+            file=sys.stderr,
+            desc="sitl table",
         ) as bar:
-            table = run_real_table(
-                autopilot=args.autopilot,
+            result = run_real_tables(
+                parts,
                 runs=args.runs,
-                worlds=args.worlds,
                 seed0=args.seed0,
                 parallel=args.parallel,
                 out_dir=out,
                 instance0=args.instance0,
                 time_limit_s=args.time_limit,
                 daemon_overrides=_overrides(args),
-                pose=args.pose,
                 on_done=lambda r: bar.update(1),
             )
     except KeyboardInterrupt:
@@ -235,14 +264,26 @@ def table_cmd(args: argparse.Namespace) -> int:
         # The flights' threads end in errors of their own, up to their waits' timeouts; the
         # processes they drove are gone, so they are not waited for.
         os._exit(130)
+    if len(parts) == 1:  # one autopilot: the table itself, in sim table's shape
+        table = result["tables"][parts[0].autopilot]
+        result = {**table, "seconds": result["seconds"], "cpu_seconds": result["cpu_seconds"]}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table.json").write_text(json.dumps(_clean(table), indent=2))
+        (out / "table.json").write_text(json.dumps(_clean(result), indent=2))
     if args.json:
-        print(json.dumps(_clean({k: v for k, v in table.items() if k != "flights"})))
+        print(json.dumps(_clean(_without_flights(result))))
+    elif len(parts) == 1:
+        print(format_real_table(result))
     else:
-        print(format_real_table(table))
+        print(format_real_tables(result))
     return 0
+
+
+def _without_flights(result: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in result.items() if k != "flights"}
+    if "tables" in out:
+        out["tables"] = {k: _without_flights(v) for k, v in out["tables"].items()}
+    return out
 
 
 def start_cmd(args: argparse.Namespace) -> int:

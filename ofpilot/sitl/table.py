@@ -10,6 +10,7 @@ autopilot's ground truth, or the pose it reports) and which the camera rendered 
 
 from __future__ import annotations
 
+import itertools
 import math
 import queue
 import resource
@@ -18,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -72,48 +73,105 @@ the costliest seconds of a flight: four PX4 SIH booting at once beside four daem
 start pose."""
 
 
+@dataclass(frozen=True, slots=True)
+class Part:
+    """One autopilot's share of a table: the worlds it flies, and what PX4 estimates from."""
+
+    autopilot: AutopilotName
+    worlds: tuple[str, ...] = PAPER_WORLDS
+    pose: PoseSourceName = "gps"
+
+
+ARDUPILOT_WORLDS = ("l-shape", "t-junction")
+"""The worlds ArduCopter flies in the whole table (``whole_table``): its targets name the L
+and the T."""
+
+
+def whole_table(worlds: Sequence[str] = PAPER_WORLDS, *, px4_pose: PoseSourceName) -> list[Part]:
+    """The whole real-flight table: PX4 SIH and the fake autopilot on ``worlds``, ArduCopter
+    on those of them in ``ARDUPILOT_WORLDS``."""
+    parts = [Part("px4", tuple(worlds), px4_pose), Part("fake", tuple(worlds))]
+    apm = tuple(w for w in worlds if w in ARDUPILOT_WORLDS)
+    if apm:
+        parts.append(Part("ardupilot", apm))
+    return parts
+
+
 def run_real_table(
     *,
     autopilot: AutopilotName,
     runs: int = 20,
     worlds: Sequence[str] = PAPER_WORLDS,
+    pose: PoseSourceName = "gps",
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """Fly ``runs`` seeded flights per world against one autopilot; the table as a dict shaped
+    like ``run_table``'s (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the
+    real-loop extras. Keywords: as ``run_real_tables``."""
+    out = run_real_tables([Part(autopilot, tuple(worlds), pose)], runs=runs, **kwargs)
+    table: dict[str, Any] = out["tables"][autopilot]
+    return {**table, "seconds": out["seconds"], "cpu_seconds": out["cpu_seconds"]}
+
+
+def run_real_tables(
+    parts: Sequence[Part],
+    *,
+    runs: int = 20,
     seed0: int = 0,
     parallel: int = 2,
     out_dir: Path | None = None,
     instance0: int = 0,
     time_limit_s: float | None = None,
     daemon_overrides: dict[str, dict[str, Any]] | None = None,
-    pose: PoseSourceName = "gps",
     on_done: Callable[[FlightResult], None] | None = None,
     start_gap_s: float = START_GAP_S,
 ) -> dict[str, Any]:
-    """Fly ``runs`` seeded flights per world; the table as a dict shaped like ``run_table``'s
-    (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the real-loop extras. No two
-    flights start within ``start_gap_s`` of each other (``START_GAP_S``)."""
+    """Fly ``runs`` seeded flights per world of every part, ``parallel`` at a time in one
+    pool: ``{"tables": {autopilot: table}, "seconds", "cpu_seconds"}``. The parts' flights
+    take turns in the queue, so a heavy autopilot's (PX4's) run beside light ones rather
+    than all at once. Each autopilot has instances ``instance0`` .. ``instance0 + parallel
+    - 1`` (their ports differ from the others'). No two flights start within
+    ``start_gap_s`` of each other (``START_GAP_S``). With more than one part every flight's
+    logs go to ``out_dir/AUTOPILOT/WORLD-SEED``, else to ``out_dir/WORLD-SEED``."""
     t0 = time.perf_counter()
     cpu0 = cpu_seconds()
-    instances: queue.Queue[int] = queue.Queue()
-    for i in range(parallel):
-        instances.put(instance0 + i)
-    specs = [
-        FlightSpec(
-            world=w,
-            seed=seed0 + i,
-            autopilot=autopilot,
-            out_dir=None if out_dir is None else out_dir / f"{w}-{seed0 + i}",
-            time_limit_s=time_limit_s,
-            daemon_overrides=daemon_overrides or {},
-            pose=pose,
-        )
-        for w in worlds
-        for i in range(runs)
+    instances: dict[str, queue.Queue[int]] = {}
+    for part in parts:
+        instances[part.autopilot] = queue.Queue()
+        for i in range(parallel):
+            instances[part.autopilot].put(instance0 + i)
+
+    def folder(part: Part, world: str, seed: int) -> Path | None:
+        if out_dir is None:
+            return None
+        base = out_dir / part.autopilot if len(parts) > 1 else out_dir
+        return base / f"{world}-{seed}"
+
+    per_part = [
+        [
+            FlightSpec(
+                world=w,
+                seed=seed0 + i,
+                autopilot=part.autopilot,
+                out_dir=folder(part, w, seed0 + i),
+                time_limit_s=time_limit_s,
+                daemon_overrides=daemon_overrides or {},
+                pose=part.pose,
+            )
+            for w in part.worlds
+            for i in range(runs)
+        ]
+        for part in parts
     ]
+    # Round robin over the parts: the queue mixes the autopilots from the first flight on.
+    specs = [s for turn in itertools.zip_longest(*per_part) for s in turn if s is not None]
 
     gate = threading.Lock()
     last_start = [-math.inf]
 
     def one(spec: FlightSpec) -> FlightResult:
-        n = instances.get()
+        pool = instances[spec.autopilot]
+        n = pool.get()
         try:
             with gate:  # one start at a time, start_gap_s apart
                 wait_s = last_start[0] + start_gap_s - time.monotonic()
@@ -122,7 +180,7 @@ def run_real_table(
                 last_start[0] = time.monotonic()
             return fly(replace(spec, instance=n))
         finally:
-            instances.put(n)
+            pool.put(n)
 
     results: list[FlightResult | None] = [None] * len(specs)
     ex = ThreadPoolExecutor(max_workers=parallel)
@@ -139,13 +197,24 @@ def run_real_table(
         raise
     ex.shutdown()
     done = [r for r in results if r is not None]
+    return {
+        "tables": {
+            part.autopilot: _table(part, [r for r in done if r.autopilot == part.autopilot])
+            for part in parts
+        },
+        "seconds": time.perf_counter() - t0,
+        "cpu_seconds": cpu_seconds() - cpu0,
+    }
+
+
+def _table(part: Part, done: Sequence[FlightResult]) -> dict[str, Any]:
     maps: dict[str, Any] = {}
-    for w in worlds:
+    for w in part.worlds:
         m = real_map_stats([r for r in done if r.summary.world == w])
         m["paper"] = paper_row(w)
         maps[w] = m
     return {
-        "autopilot": autopilot,
+        "autopilot": part.autopilot,
         "judged_pose": _one_of(r.judged_pose for r in done),
         "camera_pose": _one_of(r.camera_pose for r in done),
         "autopilot_pose": _one_of(r.autopilot_pose for r in done),
@@ -154,8 +223,6 @@ def run_real_table(
             {**asdict(r.summary), **{k: v for k, v in asdict(r).items() if k != "summary"}}
             for r in done
         ],
-        "seconds": time.perf_counter() - t0,
-        "cpu_seconds": cpu_seconds() - cpu0,
     }
 
 
@@ -228,3 +295,18 @@ def format_real_table(table: dict[str, Any]) -> str:
         lines.append("flights not flown as scripted:")
         lines.extend(f"  {e}" for e in errors)
     return "\n".join(lines)
+
+
+def format_real_tables(out: dict[str, Any]) -> str:
+    """Every part's table (``format_real_table``), then one line with the wall time and CPU
+    of them all: the parts shared the pool, so neither is any one part's."""
+    texts = []
+    n = 0
+    for table in out["tables"].values():
+        n += len(table["flights"])
+        text = format_real_table({**table, "seconds": out["seconds"]})
+        texts.append(text.replace(f"\n({out['seconds']:.0f} s wall)", "", 1))
+    cpu = out["cpu_seconds"]
+    per = f": {cpu / n:.1f} a flight" if n else ""
+    tail = f"(all {n} flights: {out['seconds']:.0f} s wall, {cpu:.0f} CPU s{per})"
+    return "\n\n".join(texts) + "\n\n" + tail

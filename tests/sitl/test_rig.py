@@ -672,3 +672,74 @@ def test_no_two_flights_of_a_table_start_within_the_gap(monkeypatch: pytest.Monk
     assert len(table["flights"]) == 4
     gaps = [b - a for a, b in itertools.pairwise(starts)]
     assert min(gaps) >= 0.29, gaps
+
+
+def test_the_whole_table_shares_one_pool_and_keeps_a_table_per_autopilot(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import threading
+    import time
+
+    import ofpilot.sitl.table as table_module
+
+    order: list[str] = []
+    live: dict[str, set[int]] = {}
+    most = [0]
+    lock = threading.Lock()
+
+    def fly(spec: FlightSpec) -> FlightResult:
+        with lock:
+            order.append(spec.autopilot)
+            mine = live.setdefault(spec.autopilot, set())
+            assert spec.instance not in mine, "one instance flown twice at once"
+            mine.add(spec.instance)
+            most[0] = max(most[0], sum(len(v) for v in live.values()))
+        time.sleep(0.05)
+        with lock:
+            live[spec.autopilot].discard(spec.instance)
+        status = "collision" if spec.autopilot == "fake" else "goal"
+        assert spec.out_dir == tmp_path / spec.autopilot / f"{spec.world}-{spec.seed}"
+        return FlightResult(
+            RunSummary(spec.world, spec.seed, status, 0.8, 25.0, 0, 0.0, 0.5), spec.autopilot
+        )
+
+    monkeypatch.setattr(table_module, "fly", fly)
+    parts = table_module.whole_table(["l-shape", "ramp"], px4_pose="truth")
+    assert [(p.autopilot, p.worlds, p.pose) for p in parts] == [
+        ("px4", ("l-shape", "ramp"), "truth"),
+        ("fake", ("l-shape", "ramp"), "gps"),
+        ("ardupilot", ("l-shape",), "gps"),
+    ]
+    out = table_module.run_real_tables(
+        parts, runs=3, parallel=3, instance0=4, out_dir=tmp_path, start_gap_s=0.0
+    )
+    assert most[0] <= 3
+    assert order[:3] == ["px4", "fake", "ardupilot"]  # the parts take turns from the first
+    tables = out["tables"]
+    assert {k: len(t["flights"]) for k, t in tables.items()} == {
+        "px4": 6,
+        "fake": 6,
+        "ardupilot": 3,
+    }
+    assert tables["px4"]["maps"]["ramp"]["success_rate"] == 1.0
+    assert tables["fake"]["maps"]["l-shape"]["success_rate"] == 0.0
+    assert list(tables["ardupilot"]["maps"]) == ["l-shape"]
+    text = table_module.format_real_tables(out)
+    assert text.count("real flights through the daemon against:") == 3
+    assert text.count(" s wall") == 1
+    assert text.splitlines()[-1].startswith("(all 15 flights: ")
+
+
+def test_the_cli_asks_for_every_build_the_whole_table_flies(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ofpilot.cli import main
+
+    monkeypatch.setenv("PX4_DIR", str(Path(__file__).parent))  # no PX4 build there
+    rc = main(["sitl", "table", "--autopilot", "all", "--pose", "truth"])
+    assert rc == 2
+    assert "no " in capsys.readouterr().err
+    monkeypatch.delenv("PX4_DIR")
+    rc = main(["sitl", "table", "--autopilot", "all"])
+    assert rc == 2
+    assert "PX4_DIR is not set" in capsys.readouterr().err
