@@ -191,9 +191,7 @@ def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
                 p.wait(5.0)
 
 
-def fly_phase(
-    *, world: str, seed: int, cpu: int, workdir: Path, nice: int = 0
-) -> dict[str, Any]:
+def fly_phase(*, world: str, seed: int, cpu: int, workdir: Path, nice: int = 0) -> dict[str, Any]:
     """One flight with ``cpu`` busy workers beside it (0: idle), the daemon at ``nice``; its
     figures by name."""
     from ofpilot.record import LogReader

@@ -310,10 +310,6 @@ class FakeAutopilot:
         self._sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self._endpoints: list[Endpoint] = []
         self._tasks: list[asyncio.Task[None]] = []
-        self._intervals: dict[int, float] = (
-            dict(_PX4_STREAM_INTERVALS_S) if cfg.personality == "px4" else {}
-        )
-        self._next_send: dict[int, float] = {}
         self._next_heartbeat = 0.0
         self._fault_until: dict[str, float] = {}  # injected faults: until when they last
 
@@ -342,15 +338,28 @@ class FakeAutopilot:
 
     # -- lifecycle -------------------------------------------------------------------------
 
+    def streams(self, endpoint: str) -> dict[int, float]:
+        """What the link named ``endpoint`` streams: message id -> interval, s."""
+        return {
+            k: v for ep in self._endpoints if ep.name == endpoint for k, v in ep.intervals.items()
+        }
+
     def attach(self, endpoint: Endpoint) -> None:
         """Serve ``endpoint`` too (it hands messages to ``on_message``); for lockstep drivers,
         whose endpoints need no start."""
+        self._serve(endpoint)
+
+    def _serve(self, endpoint: Endpoint) -> None:
+        """``endpoint`` streams at the personality's defaults (PX4's; ArduPilot: nothing
+        until asked)."""
+        if self.personality == "px4":
+            endpoint.intervals = dict(_PX4_STREAM_INTERVALS_S)
         self._endpoints.append(endpoint)
 
     async def __aenter__(self) -> FakeAutopilot:
         cfg = self.config
         if cfg.personality == "px4":
-            self._endpoints.append(
+            self._serve(
                 UdpEndpoint(
                     self.on_message,
                     local=cfg.offboard_local,
@@ -359,15 +368,13 @@ class FakeAutopilot:
                 )
             )
             if cfg.gcs_local is not None:
-                self._endpoints.append(
+                self._serve(
                     UdpEndpoint(
                         self.on_message, local=cfg.gcs_local, remote=cfg.gcs_remote, name="gcs"
                     )
                 )
         else:
-            self._endpoints.append(
-                TcpServerEndpoint(self.on_message, local=cfg.tcp_local, name="serial0")
-            )
+            self._serve(TcpServerEndpoint(self.on_message, local=cfg.tcp_local, name="serial0"))
         for ep in self._endpoints:
             await ep.start()
         self._t0 = self._clock()
@@ -491,8 +498,9 @@ class FakeAutopilot:
             # The landed state leaves TAKEOFF now: report it on this tick (one phase of PX4's
             # 5 Hz stream), not after the mode change a heartbeat may already carry.
             ess = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-            if ess in self._next_send:
-                self._next_send[ess] = now
+            for ep in self._endpoints:
+                if ess in ep.next_send:
+                    ep.next_send[ess] = now
             log.info("takeoff_done")
         if c.landed(now_s=now, land_detected_s=v.land_detected_s):
             v.takeoff_down_m = None
@@ -736,13 +744,14 @@ class FakeAutopilot:
                 return
             msg_id, interval_us = int(msg.param1), msg.param2
             default = (_PX4_STREAM_INTERVALS_S if self.personality == "px4" else {}).get(msg_id)
+            # On the link it came in on, as PX4's and ArduPilot's MAVLink instances do.
             if interval_us < 0:
-                self._intervals.pop(msg_id, None)
+                ep.intervals.pop(msg_id, None)
             elif interval_us > 0:
-                self._intervals[msg_id] = interval_us / 1e6
+                ep.intervals[msg_id] = interval_us / 1e6
             elif default is not None:  # 0: the default rate (PX4's own streams)
-                self._intervals[msg_id] = default
-            self._next_send.pop(msg_id, None)
+                ep.intervals[msg_id] = default
+            ep.next_send.pop(msg_id, None)
             self._ack(ep, cmd, mavlink.MAV_RESULT_ACCEPTED, src)
         elif cmd in (
             mavlink.MAV_CMD_REQUEST_MESSAGE,
@@ -1017,21 +1026,26 @@ class FakeAutopilot:
             self._broadcast(self._message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, now))
         stalled = self._faulted("telemetry_stall", now)
         truth_stalled = self._faulted("ground_truth_stall", now)
-        for msg_id, interval in list(self._intervals.items()):
-            if stalled and msg_id in _TELEMETRY_IDS:
-                continue
-            if truth_stalled and msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                continue
-            if now >= self._next_send.get(msg_id, 0.0):
-                if (
-                    msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE
-                    and not self.commander.take_status()
-                ):
-                    continue  # PX4 sends it on a fresh vehicle_status only
-                self._next_send[msg_id] = now + interval
-                msg = self._message(msg_id, now)
-                if msg is not None:
-                    self._broadcast(msg)
+        built: dict[int, bytes | None] = {}  # one message per id and tick, for every link
+        for ep in self._endpoints:
+            for msg_id, interval in list(ep.intervals.items()):
+                if stalled and msg_id in _TELEMETRY_IDS:
+                    continue
+                if truth_stalled and msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                    continue
+                if now < ep.next_send.get(msg_id, 0.0):
+                    continue
+                if msg_id == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
+                    if ep.status_sent == self.commander.status_count:
+                        continue  # PX4 sends it on a fresh vehicle_status only
+                    ep.status_sent = self.commander.status_count
+                ep.next_send[msg_id] = now + interval
+                if msg_id not in built:
+                    msg = self._message(msg_id, now)
+                    built[msg_id] = None if msg is None else msg.pack(self._sender)
+                data = built[msg_id]
+                if data is not None:
+                    ep.send(data)
 
 
 def _quaternion(tr: TruthState) -> list[float]:

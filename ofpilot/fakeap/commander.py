@@ -79,7 +79,8 @@ class Commander:
         self.arm_refusals = 0
         self.reject_modes: dict[str, int] = {}
         """Injected refusals: the next this many requests into the mode are denied."""
-        self._status_fresh = True  # a vehicle_status not yet taken
+        self.status_count = 1
+        """vehicle_status publications so far (PX4 sends CURRENT_MODE on a fresh one only)."""
         self._next_status_s = 0.0
 
     @property
@@ -99,12 +100,6 @@ class Commander:
         """An accepted setpoint within COM_OF_LOSS_T (PX4's offboard signal)."""
         return now_s - self.last_setpoint_s <= self._param("COM_OF_LOSS_T")
 
-    def take_status(self) -> bool:
-        """Whether a vehicle_status was published since the last call (PX4 sends
-        CURRENT_MODE on a fresh one only)."""
-        fresh, self._status_fresh = self._status_fresh, False
-        return fresh
-
     # -- transitions -----------------------------------------------------------------------
 
     def set_mode(self, mode: str, *, now_s: float, by: SwitchBy) -> bool:
@@ -112,12 +107,12 @@ class Commander:
         takeoff_done (the user's intention follows), failsafe / offboard_resume (it stays)."""
         if by in ("operator", "command", "takeoff_done") and mode != self.intended_mode:
             self.intended_mode = mode
-            self._status_fresh = True
+            self.status_count += 1
         if mode == self.mode:
             return False
         if by in ("operator", "command") or (self.personality == "px4" and mode == "OFFBOARD"):
             self.failsafe_since_s = None
-        self._status_fresh = True
+        self.status_count += 1
         self.mode = mode
         self.mode_history.append((now_s, mode))
         log.info("mode_changed", mode=mode, by=by)
@@ -181,7 +176,7 @@ class Commander:
         the mode changed."""
         if now_s >= self._next_status_s:
             self._next_status_s = now_s + PX4_STATUS_PERIOD_S
-            self._status_fresh = True
+            self.status_count += 1
         if self.personality != "px4":
             return False
         loss_t = self._param("COM_OF_LOSS_T") + PX4_FAILSAFE_LATENCY_S

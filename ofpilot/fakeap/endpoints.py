@@ -36,6 +36,13 @@ class Endpoint:
         self._on_message = on_message
         self.bad_frames = 0
         self.enabled = True  # False while a link drop is injected
+        # What this link streams: PX4 and ArduPilot set a message's interval per link (the
+        # MAVLink instance SET_MESSAGE_INTERVAL came in on).
+        self.intervals: dict[int, float] = {}
+        """Message id -> interval, s."""
+        self.next_send: dict[int, float] = {}
+        self.status_sent = 0
+        """The commander's ``status_count`` this link last sent CURRENT_MODE for."""
 
     def _parse(self, parser: Any, data: bytes) -> None:
         if not self.enabled:

@@ -152,6 +152,13 @@ class LinkConfig(BaseModel):
     telemetry_rate_hz: float = Field(
         30.0, gt=0, description="Rate requested for LOCAL_POSITION_NED and ATTITUDE, Hz."
     )
+    stop_unused_streams: bool = Field(
+        False,
+        description="PX4, backend 'pymavlink': ask PX4 to stop sending on this link what "
+        "ofpilot never reads (ATTITUDE_QUATERNION, HIGHRES_IMU, ODOMETRY and 8 more: ~230 of "
+        "the ~400 messages a second of PX4's onboard link, each parsed in Python). Off: they "
+        "stay, for other programs that share the link (a MAVLink router).",
+    )
     final_hold_count: int = Field(
         5, ge=1, description="How many hold-here setpoints the link sends as its last act."
     )
@@ -166,6 +173,11 @@ class LinkConfig(BaseModel):
     def _backend_fits_autopilot(self) -> LinkConfig:
         if self.backend == "mavsdk" and self.autopilot == "ardupilot":
             raise ValueError("backend 'mavsdk' drives PX4 only; use 'pymavlink' for ardupilot")
+        if self.stop_unused_streams and self.backend != "pymavlink":
+            raise ValueError(
+                "stop_unused_streams needs backend = 'pymavlink' (MAVSDK reads some of those "
+                "streams itself)"
+            )
         if self.stale_setpoint_s <= 1.0 / self.setpoint_rate_hz:
             raise ValueError("stale_setpoint_s must exceed one setpoint period")
         return self

@@ -92,6 +92,22 @@ _NOT_AUTOPILOT_TYPES = {
 CURRENT_MODE_RATE_HZ = 5.0
 # ArduPilot streams nothing unasked: GLOBAL_POSITION_INT shows when an origin sent took effect.
 GLOBAL_POSITION_RATE_HZ = 2.0
+PX4_UNUSED_STREAMS = (
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+)
+"""What PX4 v1.16's onboard link streams (measured on SIH: 49 + 49 + 30 + 10 + 10 + 10 + 10
++ 10 + 10 + 8 + 49 a second) that the daemon never reads: ``link.stop_unused_streams``
+stops them (GLOBAL_POSITION_INT only where nothing asks for it)."""
 # ODOMETRY of an external pose: an earth-fixed frame whose heading is the positioning system's
 # own (MAV_FRAME_LOCAL_FRD: PX4 takes it as such, ArduPilot takes no other), body FRD.
 ODOMETRY_FRAME = mavlink.MAV_FRAME_LOCAL_FRD
@@ -279,24 +295,38 @@ class MavlinkLink(TelemetryTopics):
             if self.kind == "ardupilot"
             else ((mavlink.MAVLINK_MSG_ID_CURRENT_MODE, CURRENT_MODE_RATE_HZ),)
         )
-        if self._want_global_position and self.kind == "ardupilot":
+        if self._want_global_position and self._global_position_asked:
             streams += ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, GLOBAL_POSITION_RATE_HZ),)
         if self.ground_truth:
             streams += ((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, GROUND_TRUTH_RATE_HZ),)
             await self._request_origin()
         for msg_id, hz in streams:
             await self._request_stream(msg_id, hz)
+        if self.config.stop_unused_streams and self.kind == "px4":
+            for msg_id in PX4_UNUSED_STREAMS:
+                if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and (
+                    self._want_global_position
+                ):
+                    continue
+                await self._request_stream(msg_id, None)
 
-    async def _request_stream(self, msg_id: int, hz: float) -> None:
-        """SET_MESSAGE_INTERVAL: ``msg_id`` at ``hz``; a refusal is logged, not raised."""
+    async def _request_stream(self, msg_id: int, hz: float | None) -> None:
+        """SET_MESSAGE_INTERVAL: ``msg_id`` at ``hz`` (None: not at all); a refusal is
+        logged, not raised."""
         try:
             await self._command_long(
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (float(msg_id), 1e6 / hz),
+                (float(msg_id), -1.0 if hz is None else 1e6 / hz),
                 origin=f"set_message_interval({msg_id})",
             )
         except LinkError as e:
             log.warning("stream_request_failed", msg_id=msg_id, result=e.result)
+
+    @property
+    def _global_position_asked(self) -> bool:
+        """GLOBAL_POSITION_INT comes only when asked for: ArduPilot's streams, and PX4's
+        with ``stop_unused_streams``."""
+        return self.kind == "ardupilot" or self.config.stop_unused_streams
 
     async def _request_origin(self) -> None:
         """MAV_CMD_REQUEST_MESSAGE(GPS_GLOBAL_ORIGIN): PX4 sends it by itself only when the
@@ -681,7 +711,7 @@ class MavlinkLink(TelemetryTopics):
             # From now on GLOBAL_POSITION_INT is asked for with the other streams (again after
             # an autopilot reboot): it shows whether the origin took effect.
             self._want_global_position = True
-            if self.kind == "ardupilot":
+            if self._global_position_asked:
                 msg_id = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
                 await self._request_stream(msg_id, GLOBAL_POSITION_RATE_HZ)
 

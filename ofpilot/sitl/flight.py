@@ -215,6 +215,8 @@ def daemon_config(
     if spec.pose == "truth":
         lat, lon, alt = SIH_ORIGIN
         sections["link"]["backend"] = "pymavlink"  # it sends PX4 the origin
+        # The daemon is the link's only reader: ~230 of PX4's ~400 messages a second unparsed.
+        sections["link"]["stop_unused_streams"] = True
         sections["pose"] = {
             "source": "autopilot-truth",
             "frame": "ned",

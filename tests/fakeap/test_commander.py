@@ -128,17 +128,26 @@ def test_an_operator_switch_changes_the_intention_and_ends_the_failsafe() -> Non
 
 def test_vehicle_status_is_fresh_at_2_hz_and_on_every_change() -> None:
     c = px4()
+    seen = c.status_count
+    published: list[bool] = []
+
+    def fresh() -> bool:  # as one link sees it: a publication since it last looked
+        nonlocal seen
+        out, seen = c.status_count != seen, c.status_count
+        return out
+
     c.tick(0.0)
-    assert c.take_status()
-    assert not c.take_status()
+    published.append(fresh())
+    published.append(fresh())
     c.tick(0.3)
-    assert not c.take_status()
+    published.append(fresh())
     c.tick(0.5)
-    assert c.take_status()
+    published.append(fresh())
     c.set_mode("AUTO.LOITER", now_s=0.6, by="command")
-    assert c.take_status()
+    published.append(fresh())
     c.set_mode("AUTO.LOITER", now_s=0.7, by="command")  # no change: nothing published
-    assert not c.take_status()
+    published.append(fresh())
+    assert published == [True, False, False, True, True, False]
 
 
 def test_an_injected_rejection_denies_that_many_requests() -> None:

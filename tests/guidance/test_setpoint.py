@@ -167,9 +167,7 @@ def test_reprojection_without_what_it_needs_sends_the_command_unchanged(missing:
     if missing == "period":
         c = dataclasses.replace(c, terms={})
     if missing == "pose_at_write":  # needed only by a command without its decided speed
-        c = dataclasses.replace(
-            c, terms={k: v for k, v in c.terms.items() if k != "speed_cmd_m_s"}
-        )
+        c = dataclasses.replace(c, terms={k: v for k, v in c.terms.items() if k != "speed_cmd_m_s"})
     now = state(1.2, north=0.3)
     if missing == "non_finite_pose":
         now = dataclasses.replace(now, east_m=math.nan)

@@ -258,3 +258,50 @@ async def test_ardupilot_guided_takeoff_and_targets_never_expire(ardupilot_rig: 
         )
         await asyncio.sleep(3.5)  # longer than GUID_TIMEOUT: a position target still holds
         assert abs(ap.truth.north_m - 0.6) < 0.1
+
+
+async def test_stopping_unused_streams_quiets_the_daemons_link_alone(px4_rig: Rig) -> None:
+    from ofpilot.link.mavlink_backend import PX4_UNUSED_STREAMS, MavlinkLink
+
+    odometry = mavlink.MAVLINK_MSG_ID_ODOMETRY
+    global_position = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    before = px4_rig.ap.streams("offboard")
+    assert odometry in before
+    assert global_position in before
+    cfg = px4_rig.link_config(backend="pymavlink", stop_unused_streams=True)
+    async with px4_rig.operator() as op, MavlinkLink(cfg) as link:
+        await wait_until(
+            lambda: odometry not in px4_rig.ap.streams("offboard"), 5.0, "ODOMETRY off"
+        )
+        await wait_until(
+            lambda: global_position not in px4_rig.ap.streams("offboard"), 5.0, "GPI off"
+        )
+        offboard = px4_rig.ap.streams("offboard")
+        assert not set(PX4_UNUSED_STREAMS) & set(offboard)
+        # What the daemon reads still flows to it; the ground station's link keeps all.
+        assert mavlink.MAVLINK_MSG_ID_ATTITUDE in offboard
+        assert mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in offboard
+        state = await asyncio.wait_for(anext(aiter(link.vehicle_states())), 3.0)
+        assert state.is_finite()
+        assert px4_rig.ap.streams("gcs") == before
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.sleep(1.0)
+        assert len(op.of_type("ODOMETRY", t0)) >= 5
+
+
+async def test_unused_streams_stay_unless_asked(px4_rig: Rig) -> None:
+    from ofpilot.link.mavlink_backend import MavlinkLink
+
+    async with MavlinkLink(px4_rig.link_config(backend="pymavlink")) as link:
+        await asyncio.wait_for(anext(aiter(link.vehicle_states())), 3.0)
+        await asyncio.sleep(0.5)
+        assert mavlink.MAVLINK_MSG_ID_ODOMETRY in px4_rig.ap.streams("offboard")
+
+
+def test_stopping_unused_streams_needs_the_pymavlink_backend() -> None:
+    import pytest
+
+    from ofpilot.link import LinkConfig
+
+    with pytest.raises(ValueError, match="stop_unused_streams needs backend = 'pymavlink'"):
+        LinkConfig(url="udp://:14540", backend="auto", stop_unused_streams=True)

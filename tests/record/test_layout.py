@@ -45,9 +45,7 @@ def _message_paths(panels: dict[str, Any]) -> Iterator[tuple[str, str]]:
 
 
 def test_the_file_is_a_layout_the_app_imports(layout: dict[str, Any]) -> None:
-    assert {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"} <= set(
-        layout
-    )
+    assert {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"} <= set(layout)
     leaves = list(_leaves(layout["layout"]))
     assert len(leaves) == len(set(leaves)), "a panel shown twice"
     assert set(leaves) == set(layout["configById"]), "panels without a place, or places without"
