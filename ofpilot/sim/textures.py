@@ -8,8 +8,12 @@ from aliasing into spurious flow at a distance).
 
 from __future__ import annotations
 
+import hashlib
+import os
+import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -94,10 +98,49 @@ def _checker(spec: TextureSpec, rng: np.random.Generator) -> tuple[np.ndarray, f
     return img, tile_m
 
 
+TILE_CACHE_VERSION = 1
+"""Part of every cached tile's key: raise it when a tile's generator changes."""
+
+
+def tile_cache_dir() -> Path:
+    """Where built tiles are kept between processes: ``$XDG_CACHE_HOME/ofpilot/textures``
+    (``~/.cache`` without it)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "ofpilot" / "textures"
+
+
+def _cache_path(spec: TextureSpec) -> Path:
+    key = f"{TILE_CACHE_VERSION}:{TILE_PX}:{MIP_LEVELS}:{spec.model_dump_json()}"
+    return tile_cache_dir() / f"{hashlib.sha256(key.encode()).hexdigest()[:32]}.npz"
+
+
 @lru_cache(maxsize=64)
 def make_tile(spec: TextureSpec) -> TextureTile:
-    """The texture tile of ``spec``: deterministic in ``spec.seed`` (cached per process; the
-    tile is read-only)."""
+    """The texture tile of ``spec``: deterministic in ``spec.seed``, built once and kept on
+    disk (``tile_cache_dir``; building a world's tiles costs a daemon ~0.2 CPU s each) and
+    per process; the tile is read-only. A cache that cannot be read or written is rebuilt
+    or skipped."""
+    path = _cache_path(spec)
+    try:
+        with np.load(path) as f:
+            levels, tile_m = f["levels"], float(f["tile_m"])
+        if levels.shape == (MIP_LEVELS, TILE_PX, TILE_PX) and levels.dtype == np.uint8:
+            levels.flags.writeable = False
+            return TextureTile(levels, tile_m)
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile):
+        pass  # not built yet, or unreadable: built again below
+    tile = _build_tile(spec)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+        np.savez(tmp, levels=tile.levels, tile_m=tile.tile_m)
+        tmp.replace(path)  # whole or not at all, whoever else builds it at the same time
+    except OSError:
+        pass  # a read-only home: every process builds its own
+    return tile
+
+
+def _build_tile(spec: TextureSpec) -> TextureTile:
     rng = np.random.default_rng(spec.seed)
     maker = {"brick": _brick, "noise": _noise, "checker": _checker}[spec.kind]
     img, tile_m = maker(spec, rng)
