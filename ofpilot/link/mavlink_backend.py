@@ -137,6 +137,17 @@ def autopilot_kind_of(autopilot: int) -> AutopilotKind | None:
     return None
 
 
+def unknown_frame_source(msg: Any) -> tuple[int, int, int] | None:
+    """(system id, component id, message id) from the header of a frame whose message id
+    pymavlink's dialect does not know (``MAVLink_unknown`` carries no parsed header)."""
+    buf = bytes(msg.get_msgbuf())
+    if len(buf) >= 10 and buf[0] == mavlink.PROTOCOL_MARKER_V2:
+        return buf[5], buf[6], buf[7] | buf[8] << 8 | buf[9] << 16
+    if len(buf) >= 6 and buf[0] == mavlink.PROTOCOL_MARKER_V1:
+        return buf[3], buf[4], buf[5]
+    return None
+
+
 class MavlinkLink(TelemetryTopics):
     """An ``AutopilotLink`` over pymavlink on asyncio sockets.
 
@@ -177,6 +188,10 @@ class MavlinkLink(TelemetryTopics):
         self._remote_clock = RemoteClock()
         self._acks: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self.bad_frames = 0
+        self.unknown_messages = 0
+        """Frames from the autopilot whose message id this pymavlink does not know (PX4
+        v1.16 sends ids 8, 380, 410 and 411, ~2 a second): not bad frames, ignored."""
+        self._unknown_ids: set[int] = set()
         self._backlog: deque[tuple[float, str | None, bytes, int]] = deque()
         """Received, not yet parsed: (arrival time, sender, bytes, offset parsed up to)."""
         self._backlog_bytes = 0
@@ -405,6 +420,8 @@ class MavlinkLink(TelemetryTopics):
             log.debug("mavlink_parse_error", error=str(e))
             return
         for msg in msgs:
+            if isinstance(msg, mavlink.MAVLink_unknown) and self._autopilots_unknown(msg, sender):
+                continue
             if isinstance(msg, mavlink.MAVLink_bad_data | mavlink.MAVLink_unknown):
                 self.bad_frames += 1
                 continue
@@ -413,6 +430,28 @@ class MavlinkLink(TelemetryTopics):
             except Exception as e:  # e.g. a field pymavlink decoded into something odd
                 self.bad_frames += 1
                 log.warning("mavlink_message_rejected", type=msg.get_type(), error=str(e))
+
+    def _autopilots_unknown(self, msg: Any, sender: str | None) -> bool:
+        """Whether ``msg`` (an id the dialect lacks) came whole from the autopilot: counted
+        and said once per id. Its CRC cannot be checked, so a frame of another source (a
+        burst of garbage reads as many) is a bad frame. Before the first heartbeat there is
+        no autopilot to vouch for: ignored uncounted, as every other frame then is."""
+        src = unknown_frame_source(msg)
+        if self._target is None:
+            return src is not None
+        if src is None or src[:2] != self._target:
+            return False
+        if not self._latch.accepts(sender, src[0]):
+            return False
+        self.unknown_messages += 1
+        if src[2] not in self._unknown_ids:
+            self._unknown_ids.add(src[2])
+            log.info(
+                "mavlink_unknown_message",
+                msg_id=src[2],
+                said="the autopilot sends a message this pymavlink does not know: ignored",
+            )
+        return True
 
     def _spoofed(self, sender: str | None, msg: Any) -> None:
         now = self._clock()

@@ -141,3 +141,44 @@ async def test_a_burst_that_takes_long_to_parse_is_late_input_not_a_fault() -> N
             )
     finally:
         await ap.__aexit__(None, None, None)
+
+
+def test_a_real_px4s_messages_this_dialect_lacks_are_not_bad_frames() -> None:
+    from pymavlink import mavutil
+
+    from ofpilot.link.mavlink_backend import unknown_frame_source
+
+    from ..fakeap.recordings import TRACE, recordings_dir
+
+    # A real PX4 v1.16 SIH's traffic to a companion, as recorded: its unknown ids (8, 380,
+    # 410, 411) came ~2 a second, every one of them a "bad frame" before.
+    tlog = mavutil.mavlink_connection(str(recordings_dir() / TRACE))
+    frames: list[bytes] = []
+    while (msg := tlog.recv_match()) is not None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            decoded = unknown_frame_source(msg)
+            assert decoded is not None
+            src = decoded[:2]
+        if src == (1, 1):  # the autopilot's own; the tlog has the companion's too
+            frames.append(bytes(msg.get_msgbuf()))
+    link = MavlinkLink(LinkConfig(url="udp://:14540", autopilot="px4", backend="pymavlink"))
+    with capture_logs() as logs:
+        for frame in frames:
+            link._parse(frame, "127.0.0.1:14580", 0.0)
+    assert link.unknown_messages >= 100
+    assert link.bad_frames == 0
+    said = sorted(e["msg_id"] for e in logs if e["event"] == "mavlink_unknown_message")
+    assert said == [8, 380, 410, 411]  # once per id
+    # The same frames from another system are bad frames: nothing vouches for them.
+    stranger = MavlinkLink(LinkConfig(url="udp://:14540", autopilot="px4", backend="pymavlink"))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    px4_heartbeat = mav.heartbeat_encode(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4
+    ).pack(mav)
+    stranger._parse(px4_heartbeat, "127.0.0.1:14580", 0.0)  # latched on system 1
+    spoof = bytearray(frames[next(i for i, f in enumerate(frames) if f[7] == 154 and f[8] == 1)])
+    spoof[5] = 42  # system id 42
+    stranger._parse(bytes(spoof), "127.0.0.1:14580", 0.0)
+    assert stranger.unknown_messages == 0
+    assert stranger.bad_frames == 1
