@@ -222,6 +222,7 @@ def table_cmd(args: argparse.Namespace) -> int:
         Part,
         format_real_table,
         format_real_tables,
+        one_table,
         run_real_tables,
         whole_table,
     )
@@ -265,8 +266,7 @@ def table_cmd(args: argparse.Namespace) -> int:
         # processes they drove are gone, so they are not waited for.
         os._exit(130)
     if len(parts) == 1:  # one autopilot: the table itself, in sim table's shape
-        table = result["tables"][parts[0].autopilot]
-        result = {**table, "seconds": result["seconds"], "cpu_seconds": result["cpu_seconds"]}
+        result = one_table(result, parts[0].autopilot)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "table.json").write_text(json.dumps(_clean(result), indent=2))

@@ -318,12 +318,10 @@ class MavlinkLink(TelemetryTopics):
         for msg_id, hz in streams:
             await self._request_stream(msg_id, hz)
         if self.config.stop_unused_streams and self.kind == "px4":
+            asked = {msg_id for msg_id, _ in streams}  # GLOBAL_POSITION_INT, where wanted
             for msg_id in PX4_UNUSED_STREAMS:
-                if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and (
-                    self._want_global_position
-                ):
-                    continue
-                await self._request_stream(msg_id, None)
+                if msg_id not in asked:
+                    await self._request_stream(msg_id, None)
 
     async def _request_stream(self, msg_id: int, hz: float | None) -> None:
         """SET_MESSAGE_INTERVAL: ``msg_id`` at ``hz`` (None: not at all); a refusal is

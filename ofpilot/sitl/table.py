@@ -109,6 +109,12 @@ def run_real_table(
     like ``run_table``'s (``maps``, ``flights``, ``seconds``) with ``autopilot`` and the
     real-loop extras. Keywords: as ``run_real_tables``."""
     out = run_real_tables([Part(autopilot, tuple(worlds), pose)], runs=runs, **kwargs)
+    return one_table(out, autopilot)
+
+
+def one_table(out: dict[str, Any], autopilot: str) -> dict[str, Any]:
+    """``autopilot``'s table of a ``run_real_tables`` result with the run's wall time and
+    CPU: the shape of one autopilot's table (``run_real_table``)."""
     table: dict[str, Any] = out["tables"][autopilot]
     return {**table, "seconds": out["seconds"], "cpu_seconds": out["cpu_seconds"]}
 
@@ -252,8 +258,9 @@ POSE_NAMES = {
 }
 
 
-def format_real_table(table: dict[str, Any]) -> str:
-    """``sim table``'s text, headed by the autopilot, with the real-loop rows under it."""
+def format_real_table(table: dict[str, Any], *, wall: bool = True) -> str:
+    """``sim table``'s text, headed by the autopilot, with the real-loop rows under it;
+    ``wall`` False: without the wall-time line (the run's, when the table is one of many)."""
     maps: dict[str, Any] = table["maps"]
     names = list(maps)
     w = 13
@@ -289,7 +296,7 @@ def format_real_table(table: dict[str, Any]) -> str:
     n = len(table.get("flights", []))
     if cpu is not None and n:
         body[-1] = body[-1][:-1] + f", {cpu:.0f} CPU s: {cpu / n:.1f} a flight)"
-    lines[-1] = "\n".join(body[:-1] + extra + body[-1:])
+    lines[-1] = "\n".join(body[:-1] + extra + (body[-1:] if wall else []))
     errors = [e for m in maps.values() for e in m["errors"]]
     if errors:
         lines.append("flights not flown as scripted:")
@@ -304,8 +311,7 @@ def format_real_tables(out: dict[str, Any]) -> str:
     n = 0
     for table in out["tables"].values():
         n += len(table["flights"])
-        text = format_real_table({**table, "seconds": out["seconds"]})
-        texts.append(text.replace(f"\n({out['seconds']:.0f} s wall)", "", 1))
+        texts.append(format_real_table({**table, "seconds": out["seconds"]}, wall=False))
     cpu = out["cpu_seconds"]
     per = f": {cpu / n:.1f} a flight" if n else ""
     tail = f"(all {n} flights: {out['seconds']:.0f} s wall, {cpu:.0f} CPU s{per})"
