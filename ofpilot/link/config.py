@@ -120,13 +120,14 @@ class LinkConfig(BaseModel):
         "fresh operator engage resumes). 0: off.",
     )
     hold_leash_m: float = Field(
-        0.3,
+        0.05,
         ge=0,
         description="Outside OFFBOARD/GUIDED the hold-here point stays put while the vehicle "
         "is within this distance, m (and 0.2 rad of its heading), and moves to the vehicle "
-        "beyond it. The autopilot switches before ofpilot hears of it (up to a heartbeat "
-        "period): a point that followed the estimate every tick kept a drifting vehicle "
-        "drifting that long. 0: follow the vehicle every tick.",
+        "beyond it. The autopilot switches up to a heartbeat before ofpilot hears of it and "
+        "flies to the point meanwhile: a longer leash moves the vehicle that far at the "
+        "switch (0.3 m: 0.12 m median, 0.25 m p90, measured against PX4 SIH). 0: follow the "
+        "vehicle every tick.",
     )
     heartbeat_rate_hz: float = Field(1.0, gt=0, description="Companion heartbeat rate, Hz.")
     system_id: int = Field(1, ge=1, le=255, description="Our MAVLink system id.")

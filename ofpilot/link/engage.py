@@ -132,8 +132,9 @@ class EngageSettings:
     allow_ground_engage: bool = False
     """Engage while the vehicle is on the ground (the ``auto`` policy only: otherwise guidance
     would take off on its own)."""
-    hold_leash_m: float = 0.3
-    """The heading half of the leash is ``HOLD_LEASH_YAW_RAD``."""
+    hold_leash_m: float = 0.05
+    """The heading half of the leash is ``HOLD_LEASH_YAW_RAD`` (``LinkConfig.hold_leash_m``
+    says why the leash is short)."""
     pose_jump_m: float = 2.0
     """On top of the distance, what ``POSE_JUMP_SPEED_M_S`` covers between two poses."""
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
+from ofpilot.link.config import LinkConfig
 from ofpilot.link.engage import EngageMachine, EngageSettings
 from ofpilot.link.types import LandedStatus, ModeStatus
 from ofpilot.messages import Command, Hold, Setpoint, VehicleState
@@ -404,7 +406,7 @@ def test_stale_cell_and_hold_turn_into_a_frozen_hold() -> None:
 
 
 def test_takeover_stops_guidance_and_holds_here() -> None:
-    m = machine()
+    m = machine(hold_leash_m=0.3)
     ready(m)
     engage(m)
     m.on_guidance(Setpoint(2.0, 3.0, 0.0, 0.0, 0.0), time_s=2.0)
@@ -438,15 +440,32 @@ def test_hold_here_before_the_switch_does_not_chase_a_drifting_vehicle() -> None
     # PX4 switches to OFFBOARD before ofpilot hears of it: the target it then flies to must
     # not move with a vehicle that drifts at 0.4 m/s.
     drift = [0.02 * k for k in range(1, 21)]  # 1 s at 0.4 m/s
-    leashed = _hold_norths(machine(), drift)
+    leashed = _hold_norths(machine(hold_leash_m=0.3), drift)
     assert max(abs(h - n) for h, n in zip(leashed, drift, strict=True)) <= 0.3 + 1e-9
     assert len(set(leashed)) <= 3  # re-anchored at most twice in 0.4 m
     following = _hold_norths(machine(hold_leash_m=0.0), drift)
     assert following == drift
 
 
-def test_hold_here_leash_covers_heading_and_height() -> None:
+def test_a_hovering_vehicle_is_held_where_it_is_at_an_unheard_switch() -> None:
+    # A hover wandering +-0.15 m over 2 s (PX4 SIH's): wherever it is when PX4 takes
+    # OFFBOARD unheard, the point it then flies to is within the default leash of it (the
+    # 0.3 m leash left it 0.12 m away at the median, 0.25 m at p90, measured on SIH).
+    rng = np.random.default_rng(7)
+    wander = list(0.15 * np.sin(np.linspace(0.0, 2.0 * np.pi, 40)) + rng.normal(0, 0.01, 40))
     m = machine()
+    ready(m)
+    held = _hold_norths(m, wander)
+    gaps = [abs(h - n) for h, n in zip(held, wander, strict=True)]
+    assert max(gaps) <= EngageSettings(offboard_mode=OFF).hold_leash_m + 1e-9
+    assert EngageSettings(offboard_mode=OFF).hold_leash_m == LinkConfig().hold_leash_m == 0.05
+    assert len(set(held)) < len(held), "a still point between re-anchors, not one per tick"
+    wide = _hold_norths(machine(hold_leash_m=0.3), wander)
+    assert max(abs(h - n) for h, n in zip(wide, wander, strict=True)) > 0.1
+
+
+def test_hold_here_leash_covers_heading_and_height() -> None:
+    m = machine(hold_leash_m=0.3)
     ready(m)
     m.on_pose(pose(2.05, n=1.0, d=-2.0, yaw=0.0))
     first, _ = m.tick(time_s=2.05)
