@@ -34,6 +34,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -99,6 +100,15 @@ sends PX4 when it flies on the truth, so that the world sits where the vehicle s
 GPS."""
 
 
+SETUP_PHASES = ("boot", "takeoff", "to_start", "daemon", "settle", "engage")
+"""The set-up's phases, in order (``FlightResult.setup_phases_s``): ``boot``, the autopilot
+up and heard (with PX4 the daemon starts here too); ``takeoff``, the parameters, arming and
+the climb; ``to_start``, the flight to the start pose; ``daemon``, the daemon streaming
+(ArduCopter's starts here) for a second; ``settle``, at rest at the start and clear of the
+walls, re-flights to the start included; ``engage``, the switch until the autopilot reports
+the offboard mode."""
+
+
 @dataclass(frozen=True, slots=True)
 class FlightSpec:
     """What to fly: world, seed, autopilot and instance (ports), where to keep the logs."""
@@ -140,6 +150,8 @@ class FlightResult:
     """Set when the flight could not be flown as scripted (the status is then ``error``)."""
     log_path: str | None = None
     setup_s: float = 0.0
+    setup_phases_s: dict[str, float] = field(default_factory=dict)
+    """Wall seconds of each set-up phase that ran (``SETUP_PHASES``)."""
     judged_pose: str = "estimate"
     """What the referee judged: ``truth`` (the autopilot's ground truth) or ``estimate`` (the
     pose it reports)."""
@@ -300,6 +312,8 @@ class Flight:
         self.result_error: str | None = None
         self.engage_altitude_m = math.nan
         self.ports: Ports | None = None
+        self.phases: dict[str, float] = {}
+        """Wall seconds of each set-up phase so far (``SETUP_PHASES``)."""
         self.judged_pose = "truth" if self.autopilot.ground_truth else "estimate"
         self.camera_pose = "estimate"
         if spec.pose == "truth":
@@ -574,34 +588,49 @@ class Flight:
         self.engaged_s = time.monotonic()
         self.engage_altitude_m = -gcs.pose.down_m
 
+    @contextlib.contextmanager
+    def _phase(self, name: str) -> Iterator[None]:
+        t0 = time.monotonic()
+        try:
+            yield
+        finally:
+            self.phases[name] = self.phases.get(name, 0.0) + time.monotonic() - t0
+
     def begin(self) -> GroundStation:
         """Everything up to the operator's engage: autopilot, daemon, ground station, takeoff,
-        the start pose, at rest, the switch. Raises ``GroundStationError`` (or ``OSError``,
-        ``RuntimeError``) when it cannot be done as scripted."""
+        the start pose, at rest, the switch (each phase timed, ``SETUP_PHASES``). Raises
+        ``GroundStationError`` (or ``OSError``, ``RuntimeError``) when it cannot be done as
+        scripted."""
         pose = start_pose(self.world, self.spec.seed)
         _check_not_stopping()
-        ports = self.autopilot.start(
-            north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=self.spec.seed
-        )
-        self.ports = ports
-        if self.autopilot.kind == "px4":
-            # PX4 takes OFFBOARD only while setpoints flow: the daemon streams hold-here
-            # from the start (ignored outside OFFBOARD).
-            self.start_daemon(ports.daemon_url)
-        gcs = self.connect(ports)
-        self.take_off(gcs, -pose[2])
-        self.fly_to_start(gcs, pose)
-        if self.daemon is None:
-            # ArduCopter: started once the vehicle waits in BRAKE (its hold-here stream in
-            # GUIDED would cancel the ground station's takeoff and its "fly to here").
-            self.start_daemon(ports.daemon_url)
-        self.wait_daemon_ready()
-        gcs.poll(1.0)  # let the daemon's stream run before the switch
-        self.settle_at_start(gcs, pose)
-        if self.judged_pose == "truth":
-            # The referee needs it from the first instant of the flight.
-            gcs.wait("the autopilot's ground truth", gcs.truth_fresh, 10.0)
-        self.engage(gcs)
+        with self._phase("boot"):
+            ports = self.autopilot.start(
+                north_m=pose[0], east_m=pose[1], yaw_rad=pose[3], seed=self.spec.seed
+            )
+            self.ports = ports
+            if self.autopilot.kind == "px4":
+                # PX4 takes OFFBOARD only while setpoints flow: the daemon streams hold-here
+                # from the start (ignored outside OFFBOARD).
+                self.start_daemon(ports.daemon_url)
+            gcs = self.connect(ports)
+        with self._phase("takeoff"):
+            self.take_off(gcs, -pose[2])
+        with self._phase("to_start"):
+            self.fly_to_start(gcs, pose)
+        with self._phase("daemon"):
+            if self.daemon is None:
+                # ArduCopter: started once the vehicle waits in BRAKE (its hold-here stream in
+                # GUIDED would cancel the ground station's takeoff and its "fly to here").
+                self.start_daemon(ports.daemon_url)
+            self.wait_daemon_ready()
+            gcs.poll(1.0)  # let the daemon's stream run before the switch
+        with self._phase("settle"):
+            self.settle_at_start(gcs, pose)
+            if self.judged_pose == "truth":
+                # The referee needs it from the first instant of the flight.
+                gcs.wait("the autopilot's ground truth", gcs.truth_fresh, 10.0)
+        with self._phase("engage"):
+            self.engage(gcs)
         return gcs
 
     def end(self) -> int | None:
@@ -813,6 +842,7 @@ def fly(spec: FlightSpec) -> FlightResult:
         error=error,
         log_path=log_path if spec.out_dir is not None else None,
         setup_s=setup_s,
+        setup_phases_s={k: round(v, 3) for k, v in f.phases.items()},
         judged_pose=f.judged_pose,
         camera_pose=f.camera_pose,
         autopilot_pose=spec.pose,

@@ -26,7 +26,14 @@ from typing import Any
 from ofpilot.sim.config import PAPER_WORLDS
 from ofpilot.sim.table import format_table, map_stats, paper_row
 from ofpilot.sitl.autopilots import AutopilotName
-from ofpilot.sitl.flight import FlightResult, FlightSpec, PoseSourceName, fly, stop_all_flights
+from ofpilot.sitl.flight import (
+    SETUP_PHASES,
+    FlightResult,
+    FlightSpec,
+    PoseSourceName,
+    fly,
+    stop_all_flights,
+)
 
 
 def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
@@ -49,6 +56,7 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
         for k, v in r.holds.items():
             holds[k] = holds.get(k, 0) + v
     jitter = [r.stream_jitter_p99_ms for r in results if math.isfinite(r.stream_jitter_p99_ms)]
+    setups = [r.setup_s for r in results if r.setup_s > 0]
     stats.update(
         holds=holds,
         stream_jitter_p99_ms_mean=statistics.fmean(jitter) if jitter else math.nan,
@@ -56,6 +64,12 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
         autopilot_clock_slow_flights=sum(r.autopilot_clock_slow_s > 0 for r in results),
         autopilot_clock_slow_s_max=max((r.autopilot_clock_slow_s for r in results), default=0.0),
         errors=[f"seed {r.summary.seed}: {r.error}" for r in results if r.error],
+        setup_s_median=statistics.median(setups) if setups else math.nan,
+        setup_phases_s_median={
+            p: statistics.median(r.setup_phases_s[p] for r in results if p in r.setup_phases_s)
+            for p in SETUP_PHASES
+            if any(p in r.setup_phases_s for r in results)
+        },
         engage_altitude_mean_m=statistics.fmean(
             r.engage_altitude_m for r in results if math.isfinite(r.engage_altitude_m)
         )
@@ -283,6 +297,15 @@ def format_real_table(table: dict[str, Any], *, wall: bool = True) -> str:
     row("stream jitter p99 [ms] max", lambda m: f"{m['stream_jitter_p99_ms_max']:.1f}")
     row("autopilot clock slow: flights", lambda m: str(m["autopilot_clock_slow_flights"]))
     row("autopilot clock slow [s] max", lambda m: f"{m['autopilot_clock_slow_s_max']:.1f}")
+    row("set-up [s] median", lambda m: f"{m.get('setup_s_median', math.nan):.1f}")
+    for phase in SETUP_PHASES:
+        if not any(phase in m.get("setup_phases_s_median", {}) for m in maps.values()):
+            continue
+
+        def took(m: dict[str, Any], p: str = phase) -> str:
+            return f"{m.get('setup_phases_s_median', {}).get(p, math.nan):.1f}"
+
+        row(f"  {phase} [s] median", took)
     reasons = sorted({k for m in maps.values() for k in m["holds"]})
     for reason in reasons:
 

@@ -26,7 +26,7 @@ import pytest
 from ofpilot.messages import Setpoint, VehicleState
 from ofpilot.record.reader import Event, GuidanceRecord, LogReader
 from ofpilot.sitl.autopilots import available
-from ofpilot.sitl.flight import Flight, FlightSpec
+from ofpilot.sitl.flight import SETUP_PHASES, Flight, FlightSpec
 from ofpilot.sitl.ground import GroundStation, GroundStationError
 
 pytestmark = pytest.mark.sitl
@@ -117,7 +117,14 @@ def test_engage_by_mode_switch_flies_and_the_final_hold_takes_effect(
     autopilot: str, tmp_path: Path
 ) -> None:
     _need(autopilot)
+    t0 = time.monotonic()
     f, gcs = _begin(autopilot, tmp_path)
+    setup_s = time.monotonic() - t0
+    # Every phase of the set-up ran and was timed, and they account for it (a retried
+    # set-up's first attempt is not in the second's phases).
+    assert list(f.phases) == list(SETUP_PHASES)
+    assert all(v >= 0.0 for v in f.phases.values())
+    assert sum(f.phases.values()) <= setup_s
     try:
         if autopilot == "ardupilot":
             gcs.request_interval(85, 5.0)  # POSITION_TARGET_LOCAL_NED: what it flies to

@@ -18,6 +18,7 @@ from ofpilot.sim.table import RunSummary, paper_row
 from ofpilot.sim.world import load_world
 from ofpilot.sitl.autopilots import make
 from ofpilot.sitl.flight import (
+    SETUP_PHASES,
     Flight,
     FlightResult,
     FlightSpec,
@@ -456,6 +457,39 @@ def test_the_fake_knows_every_parameter_the_rig_sets_on_px4() -> None:
 
     names = [name for name, _ in PX4_RIG_PARAMS] + ["MIS_TAKEOFF_ALT"]
     assert [n for n in names if n not in PX4_DEFAULT_PARAMS] == []
+
+
+def test_the_table_says_where_the_set_up_time_went() -> None:
+    runs = [
+        FlightResult(
+            RunSummary("l-shape", seed, "goal", 0.8, 25.0, 0, 0.0, 60.0),
+            "px4",
+            setup_s=20.0 + seed,
+            setup_phases_s={"boot": 4.0 + seed, "takeoff": 10.0, "settle": 2.0 * seed},
+        )
+        for seed in range(3)
+    ]
+    runs.append(  # not flown as scripted, before any phase ended
+        FlightResult(RunSummary("l-shape", 3, "error", math.nan, 0.0, 0, 0.0, 5.0), "px4")
+    )
+    stats = real_map_stats(runs)
+    assert stats["setup_s_median"] == 21.0
+    assert stats["setup_phases_s_median"] == {"boot": 5.0, "takeoff": 10.0, "settle": 2.0}
+    stats["paper"] = paper_row("l-shape")
+    table = {"autopilot": "px4", "maps": {"l-shape": stats}, "flights": [], "seconds": 99.0}
+    lines = format_real_table(table).splitlines()
+    rows = {ln[:34].strip(): ln[34:].strip() for ln in lines if "median" in ln[:34]}
+    assert rows == {
+        "set-up [s] median": "21.0",
+        "boot [s] median": "5.0",
+        "takeoff [s] median": "10.0",
+        "settle [s] median": "2.0",
+    }
+    assert [p for p in SETUP_PHASES if p in stats["setup_phases_s_median"]] == [
+        "boot",
+        "takeoff",
+        "settle",
+    ]
 
 
 def test_the_fake_is_flown_to_its_start_after_its_takeoff(tmp_path: Path) -> None:
