@@ -201,14 +201,7 @@ def fly_cmd(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_clean(asdict(r))))
     else:
-        s = r.summary
-        print(
-            f"{s.world} seed {s.seed} against {r.autopilot}: {s.status} after "
-            f"{s.flight_time_s:.1f} s, min distance {s.min_distance_m:.2f} m, engaged at "
-            f"{r.engage_altitude_m:.2f} m, holds {r.holds or 'none'}, stream jitter p99 "
-            f"{r.stream_jitter_p99_ms:.1f} ms; log {r.log_path}"
-            + (f"; {r.error}" if r.error else "")
-        )
+        print(r.describe())
     return 0 if r.summary.status != "error" else 1
 
 
@@ -218,6 +211,7 @@ def table_cmd(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from ofpilot.sitl.flight import FlightResult
     from ofpilot.sitl.table import (
         Part,
         format_real_table,
@@ -244,6 +238,11 @@ def table_cmd(args: argparse.Namespace) -> int:
             file=sys.stderr,
             desc="sitl table",
         ) as bar:
+
+            def done(r: FlightResult) -> None:  # a line per flight as it ends
+                bar.write(r.describe(), file=sys.stderr)
+                bar.update(1)
+
             result = run_real_tables(
                 parts,
                 runs=args.runs,
@@ -253,7 +252,7 @@ def table_cmd(args: argparse.Namespace) -> int:
                 instance0=args.instance0,
                 time_limit_s=args.time_limit,
                 daemon_overrides=_overrides(args),
-                on_done=lambda r: bar.update(1),
+                on_done=done,
             )
     except KeyboardInterrupt:
         print(

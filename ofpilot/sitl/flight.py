@@ -160,6 +160,18 @@ class FlightResult:
     autopilot_pose: str = "gps"
     """What the autopilot estimated its pose from (``FlightSpec.pose``)."""
 
+    def describe(self) -> str:
+        """One line: where, against what, the verdict and what the real loop adds."""
+        s = self.summary
+        return (
+            f"{s.world} seed {s.seed} against {self.autopilot}: {s.status} after "
+            f"{s.flight_time_s:.1f} s, min distance {s.min_distance_m:.2f} m, engaged at "
+            f"{self.engage_altitude_m:.2f} m, holds {self.holds or 'none'}, stream jitter p99 "
+            f"{self.stream_jitter_p99_ms:.1f} ms, set-up {self.setup_s:.0f} s"
+            + (f"; log {self.log_path}" if self.log_path else "")
+            + (f"; {self.error}" if self.error else "")
+        )
+
 
 def start_pose(world: World, seed: int) -> tuple[float, float, float, float]:
     """(north_m, east_m, down_m, yaw_rad) of run ``seed``, drawn as ``sim table`` does."""

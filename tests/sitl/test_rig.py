@@ -777,3 +777,40 @@ def test_the_cli_asks_for_every_build_the_whole_table_flies(
     rc = main(["sitl", "table", "--autopilot", "all"])
     assert rc == 2
     assert "PX4_DIR is not set" in capsys.readouterr().err
+
+
+def test_the_table_prints_a_line_per_flight_as_it_ends(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ofpilot.cli import main
+    from ofpilot.sitl import table as table_mod
+
+    done = [
+        FlightResult(
+            RunSummary("t-junction", 1, "goal", 0.81, 24.5, 0, 0.0, 50.0), "fake", setup_s=14.2
+        ),
+        FlightResult(
+            RunSummary("t-junction", 2, "collision", 0.49, 7.0, 0, 0.0, 30.0),
+            "fake",
+            setup_s=12.0,
+            holds={"no flow samples": 1},
+        ),
+    ]
+
+    def flights(parts: Any, **kw: Any) -> dict[str, Any]:
+        for r in done:
+            kw["on_done"](r)
+        return {
+            "tables": {"fake": table_mod._table(parts[0], done)},
+            "seconds": 80.0,
+            "cpu_seconds": 40.0,
+        }
+
+    monkeypatch.setattr(table_mod, "run_real_tables", flights)
+    rc = main(["sitl", "table", "--autopilot", "fake", "--worlds", "t-junction", "--runs", "2"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "t-junction seed 1 against fake: goal after 24.5 s, min distance 0.81 m" in err
+    assert "t-junction seed 2 against fake: collision after 7.0 s, min distance 0.49 m" in err
+    assert "holds {'no flow samples': 1}" in err
+    assert "set-up 14 s" in err
