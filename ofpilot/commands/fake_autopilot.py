@@ -240,7 +240,13 @@ async def serve(cfg: FakeAutopilotConfig, *, duration_s: float) -> None:
         judged = {}
         if cfg.judge_world is not None:
             r = ap.referee
-            judged = {"collisions": r.collisions, "min_distance_m": round(r.min_distance_m, 3)}
+            judged = {
+                "collisions": r.collisions,
+                "min_distance_m": round(r.min_distance_m, 3),
+                # From the switch to the offboard mode on, as the real-flight table judges.
+                "collisions_in_offboard": r.collisions_offboard,
+                "min_distance_in_offboard_m": round(r.min_distance_offboard_m, 3),
+            }
     log.info("fake_autopilot_stopped", **judged)
 
 

@@ -510,12 +510,15 @@ class FakeAutopilot:
     def _judge(self, now: float) -> None:
         """The referee's verdict on this step, told as a log line and a STATUSTEXT."""
         tr, w = self.truth, self.referee.world
-        d = self.referee.judge(tr, flying=self.armed and self.mode not in LANDING_MODES)
+        offboard = self.mode == ("OFFBOARD" if self.personality == "px4" else "GUIDED")
+        flying = self.armed and self.mode not in LANDING_MODES
+        d = self.referee.judge(tr, flying=flying, offboard=offboard)
         if d is None or w is None:
             return
         log.warning(
             "collision",
             world=w.name,
+            mode=self.mode,
             distance_m=round(d, 3),
             north_m=round(tr.north_m, 2),
             east_m=round(tr.east_m, 2),

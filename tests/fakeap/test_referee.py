@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from pymavlink.dialects.v20 import all as mavlink
 
 from ofpilot.fakeap.autopilot import FakeAutopilotConfig
@@ -67,3 +68,29 @@ def test_without_a_world_nothing_is_judged() -> None:
     _fly_east(fake, 1.4, 14.0)
     assert fake.ap.referee.collisions == 0
     assert math.isinf(fake.ap.referee.min_distance_m)
+
+
+def test_contacts_in_the_offboard_mode_are_counted_apart() -> None:
+    # A real-flight table judges from the engage on: a brush with the wall during the
+    # operator's takeoff and hover is a collision, but not one ofpilot flew.
+    from ofpilot.fakeap.referee import Referee
+    from ofpilot.sim.vehicle import TruthState
+    from ofpilot.sim.world import load_world
+
+    r = Referee(load_world("l-shape"))
+    track = [  # east of the corridor's centre line, at 1.5 m; the east wall is at 1.5 m
+        (0.0, False),
+        (1.2, False),  # 0.3 m from the wall: a contact in Hold
+        (0.0, False),
+        (0.0, True),  # switched to the offboard mode
+        (0.8, True),  # 0.7 m: clear
+        (1.1, True),  # 0.4 m: a contact ofpilot flew
+        (1.2, True),  # the same contact
+    ]
+    for k, (east, offboard) in enumerate(track):
+        r.judge(TruthState(0.1 * k, 2.0, east, -1.5), flying=True, offboard=offboard)
+    assert r.collisions == 2
+    assert r.collisions_offboard == 1
+    assert r.min_distance_m == pytest.approx(0.3)
+    assert r.min_distance_offboard_m == pytest.approx(0.3)
+    assert Referee(None).collisions_offboard == 0
