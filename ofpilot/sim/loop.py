@@ -222,7 +222,11 @@ def run_flight(
     # PX4 SIH's hold wanders ~0.3 m and its attitude jitters (the recordings): the same seeded
     # process as the fake autopilot's, added to the target the vehicle tracks and to the
     # attitude the camera sees and reports.
-    hover = HoverNoise(PX4_SIH_NOISE, seed=seed + 1) if cfg.sim.autopilot == "px4-sih" else None
+    hover = (
+        HoverNoise(PX4_SIH_NOISE, seed=seed + 1, wander_from_rest=True)
+        if cfg.sim.autopilot == "px4-sih"
+        else None
+    )
     noise = NoiseSample()
     source = cfg.sim.velocity_source
     if source == "auto":

@@ -549,9 +549,18 @@ def _ned(fwd: float, right: float, yaw_rad: float) -> tuple[float, float]:
 
 
 class _Wander:
-    """A second-order Gauss-Markov process with SD ``sd`` (stationary from the start)."""
+    """A second-order Gauss-Markov process with SD ``sd``: stationary from the start, or
+    (``from_rest``) starting at zero and growing to its SD over its correlation time."""
 
-    def __init__(self, rng: random.Random, sd: float, tau_s: float, smooth_s: float) -> None:
+    def __init__(
+        self,
+        rng: random.Random,
+        sd: float,
+        tau_s: float,
+        smooth_s: float,
+        *,
+        from_rest: bool = False,
+    ) -> None:
         self._rng = rng
         self._tau = tau_s
         self._smooth = smooth_s
@@ -563,6 +572,8 @@ class _Wander:
             self.x2 = k * self.x1 + rng.gauss(0.0, spread)
         else:
             self.x2 = self.x1  # no low-pass: first order
+        if from_rest:  # the draws above still made: the rest of the seed's noise is unchanged
+            self.x1 = self.x2 = 0.0
 
     def step(self, dt: float) -> float:
         if self._sd1 == 0.0:
@@ -606,12 +617,21 @@ class _Jitter:
 class HoverNoise:
     """Seeded ``HoverNoiseParams`` in time: ``step(dt_s)`` -> ``NoiseSample``."""
 
-    def __init__(self, params: HoverNoiseParams, seed: int = 0) -> None:
+    def __init__(
+        self, params: HoverNoiseParams, seed: int = 0, *, wander_from_rest: bool = False
+    ) -> None:
+        """``wander_from_rest``: the hold's wander starts at zero, as for a vehicle engaged at
+        rest on the target it was just given (the lockstep start; the real-flight rig
+        switches only on a vehicle at rest at its start, and the daemon's first hold is the
+        pose it reports there). Stationary from the start, the wander's first value, 0.25 m
+        SD a side, was a step of the held point at the engage: the vehicle flew it within a
+        second (0.28 m/s toward the wall for seed 13 of the L, 0.58 m from it)."""
         self.params = p = params
         rng = random.Random(seed)
-        self._n = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s)
-        self._e = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s)
-        self._d = _Wander(rng, p.wander_z_sd_m, p.wander_z_tau_s, p.wander_smooth_s)
+        rest = wander_from_rest
+        self._n = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s, from_rest=rest)
+        self._e = _Wander(rng, p.wander_xy_sd_m, p.wander_tau_s, p.wander_smooth_s, from_rest=rest)
+        self._d = _Wander(rng, p.wander_z_sd_m, p.wander_z_tau_s, p.wander_smooth_s, from_rest=rest)
         f, z = p.jitter_freq_hz, p.jitter_damping
         self._roll = _Jitter(rng, p.roll_rate_lf_sd_rad_s, p.roll_rate_hf_sd_rad_s, f, z)
         self._pitch = _Jitter(rng, p.pitch_rate_lf_sd_rad_s, p.pitch_rate_hf_sd_rad_s, f, z)

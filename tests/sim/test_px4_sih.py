@@ -4,6 +4,8 @@ flights against PX4 SIH."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ofpilot.sim.config import SimConfig
@@ -96,3 +98,34 @@ def test_px4_sih_velocity_estimate_errs_as_recorded_and_the_vehicle_moves_by_it(
     assert 0.06 < float(np.std(p_err)) < 0.14
     # The truth wanders more than the estimate the controller holds: by the error it cannot see.
     assert float(np.std(h["true_e"])) > 1.2 * float(np.std(h["est_e"]))
+
+
+def test_the_lockstep_hold_wanders_from_rest_not_from_a_step_at_the_engage() -> None:
+    # The daemon's first hold is the pose the vehicle reports at rest: the hold's wander
+    # (0.25 m SD a side, 4 s correlation) must grow from there, not begin as a step of the
+    # held point that the vehicle then flies within a second.
+    from ofpilot.sim.vehicle import PX4_SIH_NOISE, HoverNoise
+
+    starts, later = [], []
+    for seed in range(200):
+        rest = HoverNoise(PX4_SIH_NOISE, seed=seed, wander_from_rest=True)
+        first = rest.step(0.01)
+        starts.append(math.hypot(first.north_m, first.east_m))
+        for _ in range(3000):  # 30 s: as wide as the stationary wander by then
+            w = rest.step(0.01)
+        later.append(w.east_m)
+        same = HoverNoise(PX4_SIH_NOISE, seed=seed)
+        other = same.step(0.01)
+        assert (other.roll_rad, other.v_err_right_m_s) == (first.roll_rad, first.v_err_right_m_s)
+        assert math.hypot(other.north_m, other.east_m) > 0.0
+    assert max(starts) < 0.01
+    assert 0.18 < float(np.std(later)) < 0.32
+
+
+def test_a_start_near_a_wall_is_not_stepped_into_it() -> None:
+    # L seed 13 starts 0.58 m from the west wall (boundary 0.499 m): the wander's first value
+    # used to move it 0.1 m west in 0.55 s, a collision 0.7 s in, before any guidance.
+    cfg = SimConfig().with_overrides({"sim": {"autopilot": "px4-sih"}})
+    r = run_flight(load_world("l-shape"), seed=13, config=cfg, time_limit_s=2.0)
+    assert r.status.value != "collision"
+    assert r.min_distance_m > 0.53
