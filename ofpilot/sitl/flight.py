@@ -34,7 +34,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -498,11 +498,13 @@ class Flight:
         speed_m_s: float = 0.25,
         for_s: float = 1.0,
         rest: Rest | None = None,
+        pose_of: Callable[[], Any] | None = None,
     ) -> None:
         """Until the vehicle has been still for ``for_s``: its 3-D speed under ``speed_m_s``
-        throughout, or (``rest``) until ``rest.still``, whatever its hover's jitter (its track
-        kept for the caller). An operator engages a hovering vehicle, not one still coasting
-        from its takeoff or reposition (the law starts as the simulator starts, at rest)."""
+        throughout, or (``rest``) until ``rest.still`` of ``pose_of()`` (default: the pose it
+        reports), whatever its hover's jitter (its track kept for the caller). An operator
+        engages a hovering vehicle, not one still coasting from its takeoff or reposition
+        (the law starts as the simulator starts, at rest)."""
         still_since: float | None = None
         end = time.monotonic() + 30.0
         while True:
@@ -510,7 +512,7 @@ class Flight:
             p = gcs.pose
             now = time.monotonic()
             if rest is not None:
-                if rest.still(now, p):
+                if rest.still(now, p if pose_of is None else pose_of()):
                     return
             elif math.hypot(p.vn_m_s, p.ve_m_s, p.vd_m_s) < speed_m_s:
                 still_since = now if still_since is None else still_since
@@ -539,11 +541,16 @@ class Flight:
         tight = strict or self.autopilot.starts_on_pose
         near_m = 0.3 if tight else 0.4
         clear_m = self.engage_clearance_m(pose)
+        # On relayed truth the vehicle is judged at rest, and near the start, by the pose the
+        # referee judges: PX4's estimate can sit 0.1 m off its truth and lag its drift (T
+        # seed 3: the estimate still, the truth 0.11 m/s toward the wall, into its boundary
+        # before the switch was heard).
+        judged = (lambda: self._judged(gcs)) if strict else (lambda: gcs.pose)
         for _ in range(3):
             rest = Rest(for_s=2.0, spread_m=0.2, strict=strict)
             try:
                 if tight:
-                    self.settle(gcs, rest=rest)
+                    self.settle(gcs, rest=rest, pose_of=judged)
                 else:
                     self.settle(gcs)
             except GroundStationError:  # still swinging after 30 s: sent to the start again
@@ -553,7 +560,7 @@ class Flight:
             # near the start passes within the test soon; one that does not is sent back.
             end = time.monotonic() + 5.0
             while time.monotonic() < end:
-                p = gcs.pose
+                p = judged()
                 near = math.hypot(p.north_m - pose[0], p.east_m - pose[1]) < near_m
                 # The start's height too where the pose is good to it, as the lockstep
                 # start's is 1.5 m (the fake engaged up to 0.5 m above it).
@@ -575,12 +582,16 @@ class Flight:
         start_m = self.world.distance_m(pose[0], pose[1], pose[2])
         return min(start_m, self.world.collision_radius_m + ENGAGE_CLEARANCE_M)
 
-    def _judged_clearance_m(self, gcs: GroundStation) -> float:
-        """The distance to the walls of the pose the referee will judge (the ground truth
-        where the autopilot sends one, else its reported pose)."""
-        p: Any = gcs.pose
+    def _judged(self, gcs: GroundStation) -> Any:
+        """The pose the referee will judge: the ground truth where the autopilot sends one
+        (once it has come), else the pose it reports."""
         if self.judged_pose == "truth" and gcs.truth is not None:
-            p = gcs.truth
+            return gcs.truth
+        return gcs.pose
+
+    def _judged_clearance_m(self, gcs: GroundStation) -> float:
+        """The distance to the walls of the pose the referee will judge (``_judged``)."""
+        p = self._judged(gcs)
         return self.world.distance_m(p.north_m, p.east_m, p.down_m)
 
     def engage(self, gcs: GroundStation) -> None:

@@ -619,6 +619,33 @@ def test_a_hold_swinging_through_the_start_is_not_engaged_on_relayed_truth(
     assert vehicle.pose.ve_m_s == 0.0
 
 
+def test_on_relayed_truth_the_truth_must_be_at_rest_not_only_the_estimate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # PX4 T seed 3 on a loaded machine: its estimate still, its truth drifting at 0.11 m/s
+    # toward the wall, 0.12 m off the estimate; switched, it was inside the boundary before
+    # the switch was heard. The switch waits for the truth the referee judges to rest.
+
+    class Drifting(_DriftingVehicle):
+        def _update(self) -> None:
+            n0, e0 = self.start
+            self.pose = Pose(self.t, n0, e0, -1.5, 0.0, 0.0, 0.0, 0.0)
+            e = e0 + 0.25 - 0.11 * min(self.t, 4.5)
+            ve = -0.11 if self.t < 4.5 else 0.0
+            self.truth = Pose(self.t, n0, e, -1.5, 0.0, ve, 0.0, 0.0)
+
+    spec = FlightSpec(world="l-shape", seed=3, autopilot="px4", pose="truth")
+    flight = Flight(spec, tmp_path)
+    assert flight.judged_pose == "truth"
+    start = (2.0, 0.0, -1.5, 0.0)
+    vehicle = Drifting(start[:2])
+    flown = _settle_flown(flight, vehicle, start, monkeypatch)
+    assert flown == []
+    assert vehicle.t > 4.5  # not while the truth drifted (on the estimate: 2 s in)
+    assert vehicle.truth is not None
+    assert vehicle.truth.ve_m_s == 0.0
+
+
 def test_the_rest_test_passes_jitter_and_fails_a_swing_at_its_turning_point() -> None:
     def run(e_of_t: Any, until_s: float) -> bool:
         rest, still, t = Rest(for_s=2.0, spread_m=0.2), False, 0.0
