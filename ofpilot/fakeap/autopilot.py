@@ -73,6 +73,7 @@ from ofpilot.link.modes import (
     COPTER_MODES,
     copter_mode_name,
     mode_name,
+    offboard_mode,
     px4_custom_mode,
     px4_mode_of,
 )
@@ -510,7 +511,7 @@ class FakeAutopilot:
     def _judge(self, now: float) -> None:
         """The referee's verdict on this step, told as a log line and a STATUSTEXT."""
         tr, w = self.truth, self.referee.world
-        offboard = self.mode == ("OFFBOARD" if self.personality == "px4" else "GUIDED")
+        offboard = self.mode == offboard_mode(self.personality)
         flying = self.armed and self.mode not in LANDING_MODES
         d = self.referee.judge(tr, flying=flying, offboard=offboard)
         if d is None or w is None:

@@ -4,7 +4,9 @@ A flight is judged from when it is first clear of every obstacle, armed (the tak
 floor), until it lands or disarms: standing on the floor is no collision. Each contact counts
 once, until the vehicle is clear again; those that begin in the offboard mode (OFFBOARD /
 GUIDED: where ofpilot may be flying it) are counted apart too, as a real-flight table judges
-from the engage on, not the operator's takeoff and hover. Pure: the caller hands it the truth.
+from the engage on, not the operator's takeoff and hover (as PX4 flies them; ArduCopter's
+GUIDED is also its takeoff's mode, so there the offboard count includes the takeoff). Pure:
+the caller hands it the truth.
 """
 
 from __future__ import annotations

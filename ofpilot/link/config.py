@@ -126,7 +126,9 @@ class LinkConfig(BaseModel):
         "is within this distance, m (and 0.2 rad of its heading), and moves to the vehicle "
         "beyond it. The autopilot switches up to a heartbeat before ofpilot hears of it and "
         "flies to the point meanwhile: a longer leash moves the vehicle that far at the "
-        "switch (0.3 m: 0.12 m median, 0.25 m p90, measured against PX4 SIH). 0: follow the "
+        "switch (0.3 m: 0.12 m median, 0.25 m p90, measured against PX4 SIH and the fake). "
+        "The short leash follows a drifting vehicle (it brakes where it is switched, not up "
+        "to a leash back) and a GPS estimate's wander nearly every tick. 0: follow the "
         "vehicle every tick.",
     )
     heartbeat_rate_hz: float = Field(1.0, gt=0, description="Companion heartbeat rate, Hz.")

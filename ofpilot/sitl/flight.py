@@ -42,6 +42,7 @@ from typing import Any, Literal
 import numpy as np
 import structlog
 
+from ofpilot.link.modes import offboard_mode
 from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
 from ofpilot.sim.table import RunSummary
@@ -105,8 +106,9 @@ SETUP_PHASES = ("boot", "takeoff", "to_start", "daemon", "settle", "engage")
 up and heard (with PX4 the daemon starts here too); ``takeoff``, the parameters, arming and
 the climb; ``to_start``, the flight to the start pose; ``daemon``, the daemon streaming
 (ArduCopter's starts here) for a second; ``settle``, at rest at the start and clear of the
-walls, re-flights to the start included; ``engage``, the switch until the autopilot reports
-the offboard mode."""
+walls, re-flights to the start and the wait for a fresh ground truth included; ``engage``,
+the switch until the autopilot reports the offboard mode. A phase that raised is timed too
+(the flight was then not flown as scripted)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,7 +169,8 @@ class FlightResult:
             f"{s.world} seed {s.seed} against {self.autopilot}: {s.status} after "
             f"{s.flight_time_s:.1f} s, min distance {s.min_distance_m:.2f} m, engaged at "
             f"{self.engage_altitude_m:.2f} m, holds {self.holds or 'none'}, stream jitter p99 "
-            f"{self.stream_jitter_p99_ms:.1f} ms, set-up {self.setup_s:.0f} s"
+            f"{self.stream_jitter_p99_ms:.1f} ms, "
+            + (f"set-up {self.setup_s:.0f} s" if self.setup_s > 0 else "set-up not completed")
             + (f"; log {self.log_path}" if self.log_path else "")
             + (f"; {self.error}" if self.error else "")
         )
@@ -584,8 +587,8 @@ class Flight:
 
     def _judged(self, gcs: GroundStation) -> Any:
         """The pose the referee will judge: the ground truth where the autopilot sends one
-        (once it has come), else the pose it reports."""
-        if self.judged_pose == "truth" and gcs.truth is not None:
+        (while it is fresh: a stalled one would look still), else the pose it reports."""
+        if self.judged_pose == "truth" and gcs.truth is not None and gcs.truth_fresh():
             return gcs.truth
         return gcs.pose
 
@@ -595,7 +598,7 @@ class Flight:
         return self.world.distance_m(p.north_m, p.east_m, p.down_m)
 
     def engage(self, gcs: GroundStation) -> None:
-        offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
+        offboard = offboard_mode(gcs.kind)
         end = time.monotonic() + 30.0
         while gcs.mode != offboard:
             if time.monotonic() > end:
@@ -668,7 +671,7 @@ class Flight:
 
     def watch(self, gcs: GroundStation) -> None:
         limit = self.spec.time_limit_s or self.world.time_limit_s
-        offboard = "OFFBOARD" if gcs.kind == "px4" else "GUIDED"
+        offboard = offboard_mode(gcs.kind)
 
         def judge(p: Any) -> None:
             self.judge.update(

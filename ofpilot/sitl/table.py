@@ -56,7 +56,8 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
         for k, v in r.holds.items():
             holds[k] = holds.get(k, 0) + v
     jitter = [r.stream_jitter_p99_ms for r in results if math.isfinite(r.stream_jitter_p99_ms)]
-    setups = [r.setup_s for r in results if r.setup_s > 0]
+    completed = [r for r in results if r.setup_s > 0]
+    setups = [r.setup_s for r in completed]
     stats.update(
         holds=holds,
         stream_jitter_p99_ms_mean=statistics.fmean(jitter) if jitter else math.nan,
@@ -65,10 +66,10 @@ def real_map_stats(results: Sequence[FlightResult]) -> dict[str, Any]:
         autopilot_clock_slow_s_max=max((r.autopilot_clock_slow_s for r in results), default=0.0),
         errors=[f"seed {r.summary.seed}: {r.error}" for r in results if r.error],
         setup_s_median=statistics.median(setups) if setups else math.nan,
-        setup_phases_s_median={
-            p: statistics.median(r.setup_phases_s[p] for r in results if p in r.setup_phases_s)
+        setup_phases_s_median={  # over the set-ups that completed, as the set-up median
+            p: statistics.median(r.setup_phases_s[p] for r in completed if p in r.setup_phases_s)
             for p in SETUP_PHASES
-            if any(p in r.setup_phases_s for r in results)
+            if any(p in r.setup_phases_s for r in completed)
         },
         engage_altitude_mean_m=statistics.fmean(
             r.engage_altitude_m for r in results if math.isfinite(r.engage_altitude_m)

@@ -80,7 +80,7 @@ def test_contacts_in_the_offboard_mode_are_counted_apart() -> None:
     r = Referee(load_world("l-shape"))
     track = [  # east of the corridor's centre line, at 1.5 m; the east wall is at 1.5 m
         (0.0, False),
-        (1.2, False),  # 0.3 m from the wall: a contact in Hold
+        (1.3, False),  # 0.2 m from the wall: a contact in Hold
         (0.0, False),
         (0.0, True),  # switched to the offboard mode
         (0.8, True),  # 0.7 m: clear
@@ -91,6 +91,6 @@ def test_contacts_in_the_offboard_mode_are_counted_apart() -> None:
         r.judge(TruthState(0.1 * k, 2.0, east, -1.5), flying=True, offboard=offboard)
     assert r.collisions == 2
     assert r.collisions_offboard == 1
-    assert r.min_distance_m == pytest.approx(0.3)
+    assert r.min_distance_m == pytest.approx(0.2)
     assert r.min_distance_offboard_m == pytest.approx(0.3)
     assert Referee(None).collisions_offboard == 0

@@ -460,8 +460,22 @@ def test_a_hovering_vehicle_is_held_where_it_is_at_an_unheard_switch() -> None:
     assert max(gaps) <= EngageSettings(offboard_mode=OFF).hold_leash_m + 1e-9
     assert EngageSettings(offboard_mode=OFF).hold_leash_m == LinkConfig().hold_leash_m == 0.05
     assert len(set(held)) < len(held), "a still point between re-anchors, not one per tick"
-    wide = _hold_norths(machine(hold_leash_m=0.3), wander)
+    wide_m = machine(hold_leash_m=0.3)
+    ready(wide_m)
+    wide = _hold_norths(wide_m, wander)
     assert max(abs(h - n) for h, n in zip(wide, wander, strict=True)) > 0.1
+
+
+def test_the_default_leash_follows_a_drifting_vehicle_closely() -> None:
+    # The short leash's trade-off: a vehicle drifting at 0.4 m/s when PX4 takes OFFBOARD
+    # unheard is held where it is then (it brakes there), not pulled back up to a leash.
+    drift = [0.02 * k for k in range(1, 21)]  # 1 s at 0.4 m/s
+    m = machine()
+    ready(m)
+    held = _hold_norths(m, drift)
+    assert max(n - h for h, n in zip(held, drift, strict=True)) <= 0.05 + 1e-9
+    assert held[-1] > 0.3, "the point moved on with the vehicle"
+    assert len(set(held)) > 5
 
 
 def test_hold_here_leash_covers_heading_and_height() -> None:

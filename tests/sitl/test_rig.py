@@ -291,6 +291,9 @@ class _DriftingVehicle:
     def monotonic(self) -> float:
         return self.t
 
+    def truth_fresh(self) -> bool:
+        return self.truth is not None
+
     def poll(self, dt_s: float) -> None:
         self.t += dt_s
         self._update()
@@ -469,8 +472,12 @@ def test_the_table_says_where_the_set_up_time_went() -> None:
         )
         for seed in range(3)
     ]
-    runs.append(  # not flown as scripted, before any phase ended
-        FlightResult(RunSummary("l-shape", 3, "error", math.nan, 0.0, 0, 0.0, 5.0), "px4")
+    runs.append(  # not flown as scripted: its settle timed out, and is left out
+        FlightResult(
+            RunSummary("l-shape", 3, "error", math.nan, 0.0, 0, 0.0, 5.0),
+            "px4",
+            setup_phases_s={"boot": 9.0, "takeoff": 40.0, "settle": 90.0},
+        )
     )
     stats = real_map_stats(runs)
     assert stats["setup_s_median"] == 21.0
@@ -485,11 +492,10 @@ def test_the_table_says_where_the_set_up_time_went() -> None:
         "takeoff [s] median": "10.0",
         "settle [s] median": "2.0",
     }
-    assert [p for p in SETUP_PHASES if p in stats["setup_phases_s_median"]] == [
-        "boot",
-        "takeoff",
-        "settle",
-    ]
+    assert list(stats["setup_phases_s_median"]) == [
+        p for p in SETUP_PHASES if p in ("boot", "takeoff", "settle")
+    ], "in the set-up's order"
+    assert "set-up not completed" in runs[-1].describe()
 
 
 def test_the_fake_is_flown_to_its_start_after_its_takeoff(tmp_path: Path) -> None:
