@@ -147,13 +147,16 @@ def test_collision_is_detected_and_ends_the_flight() -> None:
 
 
 def test_reprojection_keeps_the_cruise_speed_and_eq30_alone_does_not() -> None:
+    # Over four seeds: one seed's 3 s of hover wander moves its mean speed by 0.05-0.1 m/s.
     w = load_world("l-shape")
     start = StartPose(north_m=-2.0, east_m=0.0, down_m=-1.5, yaw_rad=0.0)
-    on = run_flight(w, seed=0, config=CFG, start=start, time_limit_s=6.0)
     off_cfg = CFG.with_overrides({"sim": {"reproject_setpoints": False}})
-    off = run_flight(w, seed=0, config=off_cfg, start=start, time_limit_s=6.0)
-    speed_on = on.trajectory[on.trajectory[:, 0] > 3.0, 6].mean()
-    speed_off = off.trajectory[off.trajectory[:, 0] > 3.0, 6].mean()
+
+    def speed(cfg: SimConfig) -> float:
+        runs = [run_flight(w, seed=s, config=cfg, start=start, time_limit_s=6.0) for s in range(4)]
+        return float(np.mean([r.trajectory[r.trajectory[:, 0] > 3.0, 6].mean() for r in runs]))
+
+    speed_on, speed_off = speed(CFG), speed(off_cfg)
     assert speed_on == pytest.approx(CFG.guidance.cruise_speed_m_s, rel=0.15)
     assert speed_off < 0.85 * speed_on
 
