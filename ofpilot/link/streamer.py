@@ -14,7 +14,6 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 
-import numpy as np
 import structlog
 
 from ofpilot.link.config import LinkConfig
@@ -99,8 +98,18 @@ def phase_correction_s(
     for d in decided_s:
         e = (d + margin_s - next_slot_s) % period_s
         errors.append(e - period_s if e > period_s / 2 else e)
-    error = float(np.quantile(errors, quantile))
+    error = _quantile(errors, quantile)
     return max(-max_step_s, min(max_step_s, error))
+
+
+def _quantile(values: Sequence[float], q: float) -> float:
+    """``numpy.quantile``'s default (linear) estimate, in plain Python: this runs for every
+    setpoint (20 Hz) on a handful of values, where numpy's call costs ~40x more."""
+    ordered = sorted(values)
+    h = (len(ordered) - 1) * q
+    i = min(int(h), len(ordered) - 1)
+    upper = ordered[min(i + 1, len(ordered) - 1)]
+    return ordered[i] + (h - i) * (upper - ordered[i])
 
 
 class SetpointStreamer:

@@ -9,6 +9,7 @@ transforms, annotations) travel as protobuf, encoded by foxglove-sdk.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -70,6 +71,13 @@ def time_ns(t_s: float) -> int:
     return round(t_s * 1e9)
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """A dataclass's field names, looked up once per class (telemetry is encoded at its
+    stream's rate, tens of messages a second)."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
 def _clean(value: Any) -> Any:
     """JSON-safe copy: non-finite floats -> None, tuples -> lists, dataclasses -> dicts."""
     if isinstance(value, float):
@@ -78,9 +86,12 @@ def _clean(value: Any) -> Any:
         return value
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         out: dict[str, Any] = {}
-        for f in dataclasses.fields(value):
-            v = getattr(value, f.name)
-            out.update(_clean(v) if isinstance(v, _FLAT) else {f.name: _clean(v)})
+        for name in _field_names(type(value)):
+            v = getattr(value, name)
+            if isinstance(v, _FLAT):
+                out.update(_clean(v))
+            else:
+                out[name] = _clean(v)
         return out
     if isinstance(value, Mapping):
         return {str(k): _clean(v) for k, v in value.items()}

@@ -5,10 +5,25 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from ofpilot.link.streamer import PHASE_LOCK_MARGIN_S, PHASE_LOCK_STEP_S, phase_correction_s
+from ofpilot.link.streamer import (
+    PHASE_LOCK_MARGIN_S,
+    PHASE_LOCK_STEP_S,
+    _quantile,
+    phase_correction_s,
+)
 
 PERIOD = 0.05
+
+
+@given(
+    values=st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=12),
+    q=st.floats(0.0, 1.0),
+)
+def test_the_quantile_is_numpys_linear_estimate(values: list[float], q: float) -> None:
+    assert _quantile(values, q) == pytest.approx(float(np.quantile(values, q)), abs=1e-12)
 
 
 def test_a_slot_moves_toward_just_after_the_decision_by_at_most_a_step() -> None:
