@@ -74,9 +74,13 @@ def command_in(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    prefer_512_bit_vectors()  # before a command's modules create the first numba kernel
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = command_in(args_list)
+    if command != "run":
+        # Before a command's modules create the first numba kernel. The daemon's own process
+        # runs none unless its camera is the simulator's (``load_checked_config`` chooses then,
+        # and the flow worker in its own process): llvmlite alone is ~100 MB resident.
+        prefer_512_bit_vectors()
     parser = build_parser(() if command is None else (command,))
     args = parser.parse_args(args_list)
     from ofpilot.logs import configure_logging

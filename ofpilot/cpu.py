@@ -2,16 +2,20 @@
 
 The numba code generator is process-wide and fixes its CPU features when the first ``njit``
 function is created, so the choice is made before any kernel module is imported: by the
-``ofpilot`` command, ``python -m ofpilot.warmup`` and a sweep's Dask workers. The flow worker's
-and a sweep pool's processes inherit the environment, hence the choice, from the process that
-starts them; numba's on-disk cache is keyed by the features, so each process loads what the
-warm-up compiled.
+``ofpilot`` command, ``python -m ofpilot.warmup`` and a sweep's Dask workers. ``ofpilot run``
+is the exception: the daemon's own process runs no kernel unless its camera is the
+simulator's, so it chooses only then (``load_checked_config``), and its flow worker chooses in
+its own process; a process started by one that chose inherits the environment, hence the
+choice. numba's on-disk cache is keyed by the features, so each process loads what the warm-up
+compiled.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import platform
+import re
 import sys
 
 
@@ -31,6 +35,8 @@ def prefer_512_bit_vectors() -> bool:
     """
     if os.environ.get("NUMBA_CPU_FEATURES") or "numba" in sys.modules:
         return False
+    if not _may_have_avx512():
+        return False  # without loading LLVM (~100 MB resident) to ask
     from llvmlite import binding  # type: ignore[import-untyped]
 
     features = binding.get_host_cpu_features()
@@ -38,3 +44,16 @@ def prefer_512_bit_vectors() -> bool:
         return False
     os.environ["NUMBA_CPU_FEATURES"] = features.flatten() + ",-prefer-256-bit"
     return True
+
+
+def _may_have_avx512() -> bool:
+    """False where the host surely has no AVX-512: not x86-64 (a Raspberry Pi, a Jetson), or
+    Linux's /proc/cpuinfo without the ``avx512f`` flag; True where LLVM must be asked."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            cpuinfo = f.read()
+    except OSError:
+        return True
+    return re.search(r"^flags\s*:.*\bavx512f\b", cpuinfo, flags=re.MULTILINE) is not None

@@ -75,6 +75,9 @@ def load_checked_config(path: Path | str | None) -> OfpilotConfig:
     config = load_config(path)
     source = config.camera.source
     if source.startswith("sim:"):
+        from ofpilot.cpu import prefer_512_bit_vectors
+
+        prefer_512_bit_vectors()  # the rendered camera's kernels run in this process
         from ofpilot.sim.world import world_problem
 
         if (problem := world_problem(source.removeprefix("sim:"))) is not None:

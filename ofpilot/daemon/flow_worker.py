@@ -26,15 +26,19 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import structlog
 
+from ofpilot.cpu import prefer_512_bit_vectors
 from ofpilot.errors import OfpilotError
 from ofpilot.flow.arrows import FlowArrows, flow_arrows
 from ofpilot.flow.config import FlowConfig
-from ofpilot.flow.sample import FlowEstimator
 from ofpilot.messages import Attitude, BodyRates, BodyVelocity, CameraIntrinsics, FlowSample
+
+if TYPE_CHECKING:
+    from ofpilot.flow.sample import FlowEstimator
 
 log = structlog.get_logger("ofpilot.flow_worker")
 
@@ -68,6 +72,13 @@ def _init_worker(
     arrows_step_px: int | None = None,
 ) -> None:
     global _estimator, _arrows_step_px
+    # The estimator (and numba, ~120 MB resident and ~0.4 s to import) only here, in the
+    # worker: the daemon's own process needs neither unless its camera is the simulator's.
+    # The CPU features as every other process chooses them (numba's cache is keyed by them);
+    # a no-op where the parent chose already (the variable is inherited).
+    prefer_512_bit_vectors()
+    from ofpilot.flow.sample import FlowEstimator
+
     # Ctrl-C reaches the terminal's whole process group: the daemon stops this worker in its
     # ordered shutdown; a KeyboardInterrupt here would only print a traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
