@@ -847,3 +847,70 @@ def test_the_table_prints_a_line_per_flight_as_it_ends(
     assert "t-junction seed 2 against fake: collision after 7.0 s, min distance 0.49 m" in err
     assert "holds {'no flow samples': 1}" in err
     assert "set-up 14 s" in err
+
+
+def _fake_px4_with_a_ground_station() -> tuple[Any, GroundStation, Any]:
+    """A fake PX4 serving its ground-station link on a free port in a thread of its own, and
+    the rig's ground station connected to it; the third item stops the fake."""
+    import asyncio
+    import threading
+
+    from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
+
+    gcs_port = _free_port()
+    cfg = FakeAutopilotConfig(
+        offboard_local=("127.0.0.1", 0),
+        offboard_remote=("127.0.0.1", _free_port()),
+        gcs_local=("127.0.0.1", 0),
+        gcs_remote=("127.0.0.1", gcs_port),
+    )
+    stop = threading.Event()
+
+    async def serve() -> None:
+        async with FakeAutopilot(cfg):
+            await asyncio.to_thread(stop.wait)
+
+    thread = threading.Thread(target=asyncio.run, args=(serve(),), daemon=True)
+    thread.start()
+    gcs = GroundStation(f"udpin:127.0.0.1:{gcs_port}", kind="px4")
+    gcs.wait("a heartbeat", lambda: gcs.heartbeat_s > 0, 10.0)
+
+    def close() -> None:
+        stop.set()
+        thread.join(5.0)
+        gcs.conn.close()
+
+    return thread, gcs, close
+
+
+def _types_for(gcs: GroundStation, seconds: float) -> set[str]:
+    seen: set[str] = set()
+    handle = gcs._handle
+
+    def counting(msg: Any) -> None:
+        seen.add(msg.get_type())
+        handle(msg)
+
+    gcs._handle = counting  # type: ignore[method-assign]
+    end = gcs.clock() + seconds
+    while gcs.clock() < end:
+        gcs.poll(0.05)
+    gcs._handle = handle  # type: ignore[method-assign]
+    return seen
+
+
+def test_the_ground_station_stops_what_px4_streams_and_it_never_reads() -> None:
+    from ofpilot.sitl.flight import PX4_UNREAD_STREAMS
+
+    _, gcs, close = _fake_px4_with_a_ground_station()
+    try:
+        before = _types_for(gcs, 1.0)
+        assert {"ODOMETRY", "SYS_STATUS", "LOCAL_POSITION_NED"} <= before
+        results = {m: gcs.stop_stream(m) for m in PX4_UNREAD_STREAMS}
+        assert set(results.values()) == {mavlink.MAV_RESULT_ACCEPTED}
+        after = _types_for(gcs, 1.0)
+        names = {mavlink.mavlink_map[m].msgname for m in PX4_UNREAD_STREAMS}
+        assert after & names == set()
+        assert {"LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT"} <= after  # what it reads
+    finally:
+        close()
