@@ -43,6 +43,7 @@ import numpy as np
 import structlog
 from pymavlink.dialects.v20 import common as mavlink
 
+from ofpilot.link.mavlink_backend import PX4_UNUSED_STREAMS
 from ofpilot.link.modes import offboard_mode
 from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
@@ -56,22 +57,17 @@ log = structlog.get_logger("ofpilot.sitl")
 
 EARTH_RADIUS_M = 6_378_137.0
 
+_RIG_READS_TOO = (
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+)
 PX4_UNREAD_STREAMS = (
-    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    *(m for m in PX4_UNUSED_STREAMS if m not in _RIG_READS_TOO),  # the daemon's own list
     mavlink.MAVLINK_MSG_ID_TIMESYNC,
-    mavlink.MAVLINK_MSG_ID_ALTITUDE,
-    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS,
 )
 """What PX4 v1.16 SITL streams on the ground station's link at 5-50 Hz and the ground station
-never reads (measured: 400 messages a second in all before, LOCAL_POSITION_NED and ATTITUDE
-among them)."""
+never reads (measured: 400 messages a second in all before, 85 after)."""
 
 PoseSourceName = Literal["gps", "truth"]
 """What PX4 estimates its pose from in a flight: ``gps``, SIH's simulated GPS (and IMU,
