@@ -41,9 +41,7 @@ from typing import Any, Literal
 
 import numpy as np
 import structlog
-from pymavlink.dialects.v20 import common as mavlink
 
-from ofpilot.link.mavlink_backend import PX4_UNUSED_STREAMS
 from ofpilot.link.modes import offboard_mode
 from ofpilot.sim.config import SimConfig
 from ofpilot.sim.metrics import yaw_rate_sign_changes_per_min
@@ -56,18 +54,6 @@ from ofpilot.sitl.judge import Judge, clock_slow_s
 log = structlog.get_logger("ofpilot.sitl")
 
 EARTH_RADIUS_M = 6_378_137.0
-
-_RIG_READS_TOO = (
-    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-)
-PX4_UNREAD_STREAMS = (
-    *(m for m in PX4_UNUSED_STREAMS if m not in _RIG_READS_TOO),  # the daemon's own list
-    mavlink.MAVLINK_MSG_ID_TIMESYNC,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS,
-)
-"""What PX4 v1.16 SITL streams on the ground station's link at 5-50 Hz and the ground station
-never reads (measured: 400 messages a second in all before, 85 after)."""
 
 PoseSourceName = Literal["gps", "truth"]
 """What PX4 estimates its pose from in a flight: ``gps``, SIH's simulated GPS (and IMU,
@@ -419,16 +405,10 @@ class Flight:
         gcs.wait("the autopilot's heartbeat", lambda: gcs.heartbeat_s > 0, self.spec.boot_timeout_s)
         for msg_id, hz in ((32, 30.0), (30, 30.0), (245, 5.0), (33, 5.0), (85, 5.0)):
             # LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT,
-            # POSITION_TARGET_LOCAL_NED: all the ground station reads
+            # POSITION_TARGET_LOCAL_NED: all the ground station reads (its link streams
+            # nothing else)
             with contextlib.suppress(GroundStationError):
                 gcs.request_interval(msg_id, hz)
-        if gcs.kind == "px4":
-            # ArduPilot streams nothing unasked; PX4 streams its own set on every link,
-            # ~400 messages a second on SITL's, which the ground station parsed and dropped
-            # (~2 CPU s a flight) and PX4 paid to send.
-            for msg_id in PX4_UNREAD_STREAMS:
-                with contextlib.suppress(GroundStationError):
-                    gcs.stop_stream(msg_id)
         if self.judged_pose == "truth":
             gcs.request_ground_truth()
         return gcs

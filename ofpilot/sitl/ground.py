@@ -350,11 +350,6 @@ class GroundStation:
         """SET_MESSAGE_INTERVAL (ArduPilot streams nothing until asked)."""
         self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
 
-    def stop_stream(self, msg_id: int) -> int:
-        """SET_MESSAGE_INTERVAL -1: the autopilot stops sending ``msg_id`` on this link; the
-        MAV_RESULT (PX4 refuses a message it does not stream)."""
-        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), -1.0)
-
     def request_ground_truth(self) -> None:
         """Ask for HIL_STATE_QUATERNION (PX4 streams it on no link of ours by itself) and for
         the local frame's origin it is mapped with; ``GroundStationError`` if refused."""
