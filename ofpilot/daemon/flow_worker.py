@@ -54,7 +54,7 @@ _arrows_step_px: int | None = None
 
 
 def _exit_with_parent(parent_pid: int, period_s: float = 0.5) -> None:
-    """A worker whose daemon died (SIGKILL, OOM) must not live on holding ~190 MB: exit as
+    """A worker whose daemon died (SIGKILL, OOM) must not live on holding ~250 MB: exit as
     soon as the parent is gone (the worker is re-parented)."""
 
     def watch() -> None:
@@ -72,6 +72,10 @@ def _init_worker(
     arrows_step_px: int | None = None,
 ) -> None:
     global _estimator, _arrows_step_px
+    # Ctrl-C reaches the terminal's whole process group: the daemon stops this worker in its
+    # ordered shutdown; a KeyboardInterrupt here would only print a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent(os.getppid())
     # The estimator (and numba, ~120 MB resident and ~0.4 s to import) only here, in the
     # worker: the daemon's own process needs neither unless its camera is the simulator's.
     # The CPU features as every other process chooses them (numba's cache is keyed by them);
@@ -79,10 +83,6 @@ def _init_worker(
     prefer_512_bit_vectors()
     from ofpilot.flow.sample import FlowEstimator
 
-    # Ctrl-C reaches the terminal's whole process group: the daemon stops this worker in its
-    # ordered shutdown; a KeyboardInterrupt here would only print a traceback.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _exit_with_parent(os.getppid())
     _estimator = FlowEstimator(
         FlowConfig.model_validate_json(config_json), intrinsics, mount_pitch_rad=mount_pitch_rad
     )

@@ -103,8 +103,10 @@ def phase_correction_s(
 
 
 def _quantile(values: Sequence[float], q: float) -> float:
-    """``numpy.quantile``'s default (linear) estimate, in plain Python: this runs for every
-    setpoint (20 Hz) on a handful of values, where numpy's call costs ~40x more."""
+    """``numpy.quantile``'s default (linear) estimate, q in [0, 1], in plain Python: this runs
+    for every setpoint (20 Hz) on a handful of values, where numpy's call costs ~40x more."""
+    if not 0.0 <= q <= 1.0:
+        raise ValueError(f"quantile must be in [0, 1], got {q!r}")
     ordered = sorted(values)
     h = (len(ordered) - 1) * q
     i = min(int(h), len(ordered) - 1)
