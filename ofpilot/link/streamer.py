@@ -109,7 +109,7 @@ def _quantile(values: Sequence[float], q: float) -> float:
         raise ValueError(f"quantile must be in [0, 1], got {q!r}")
     ordered = sorted(values)
     h = (len(ordered) - 1) * q
-    i = min(int(h), len(ordered) - 1)
+    i = int(h)
     upper = ordered[min(i + 1, len(ordered) - 1)]
     return ordered[i] + (h - i) * (upper - ordered[i])
 

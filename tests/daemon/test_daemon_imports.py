@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from ofpilot.cpu import _may_have_avx512
 
 # `ofpilot run` as the command line starts it (cli.main: the parser, the CPU-feature choice),
 # its command swapped for one that does what the real one does before connecting (the config
@@ -72,14 +73,6 @@ def _config(tmp_path: Path, source: str) -> Path:
     return path
 
 
-def _has_avx512() -> bool:
-    try:
-        cpuinfo = Path("/proc/cpuinfo").read_text(errors="replace")
-    except OSError:
-        return False
-    return re.search(r"^flags\s*:.*\bavx512f\b", cpuinfo, flags=re.MULTILINE) is not None
-
-
 def test_a_daemon_with_a_real_camera_loads_no_numba_and_no_llvm(tmp_path: Path) -> None:
     loaded = json.loads(_python(_DAEMON_START, str(_config(tmp_path, "/dev/video0"))))
     assert loaded == {
@@ -100,7 +93,7 @@ def test_a_daemon_with_the_simulated_camera_chooses_the_features_its_kernels_nee
 
 
 @pytest.mark.skipif(
-    not _has_avx512(), reason="no AVX-512 here: every process keeps numba's default features"
+    not _may_have_avx512(), reason="no AVX-512 here: every process keeps numba's default features"
 )
 def test_the_flow_worker_chooses_the_cpu_features_the_command_does() -> None:
     # Started by a daemon that did not choose (a real camera), the worker chooses itself,
