@@ -14,8 +14,9 @@ first heartbeat came from count (``SourceLatch``): a second sender claiming its 
 dropped, counted (``spoofed_frames``) and never answered.
 
 Parsing is pymavlink's pure Python, on the event loop: the bytes a transport delivers are
-queued (stamped with their arrival) and parsed ``PARSE_SLICE_BYTES`` at a time, the loop free
-between two slices. A 64 KiB read of garbage parsed in one go stalled the loop for a quarter of
+queued (stamped with their arrival: on UDP the kernel's, however late the loop read them)
+and parsed ``PARSE_SLICE_BYTES`` at a time for ``PARSE_BUDGET_S`` per loop step, the loop
+free between two steps. A 64 KiB read of garbage parsed in one go stalled the loop for a quarter of
 a second on a busy machine (the setpoint stream, the watchdog pings and the telemetry stamps
 with it); in slices the stream and the stale checks go on while it drains. While bytes wait
 to be parsed (queued, or still in the socket behind a burst) the link says so
@@ -122,8 +123,15 @@ ORIGIN_REQUEST_PERIOD_S = 2.0
 _MAX_PARSERS = 8  # senders with a parser of their own (the autopilot's is never evicted)
 _SPOOF_LOG_PERIOD_S = 5.0
 PARSE_SLICE_BYTES = 2048
-"""At most this many received bytes are parsed in one go before the event loop runs its other
-tasks (about 0.2 ms of pymavlink on an idle core, a few ms on a busy one)."""
+"""Received bytes are parsed this many at a time (about 0.2 ms of pymavlink on an idle core, a
+few ms on a busy one)."""
+PARSE_BUDGET_S = 0.005
+"""Slices are parsed for this long before the event loop runs its other tasks. A fixed number
+of bytes per loop step tied the parser's pace to the loop's: on a loaded machine (steps of 0.1
+-0.3 s, the GIL shared with the renderer and the recorder) 2 KB a step fell behind PX4's
+stream, and the backlog grew to 30 s of telemetry (measured: the truth relayed to PX4's
+estimator up to 31 s after it came, PX4's failsafe landing it)."""
+_budget_clock = time.perf_counter
 MAX_BACKLOG_BYTES = 1 << 20
 """Received bytes waiting to be parsed beyond this are dropped, the oldest first (counted in
 ``bytes_dropped``): a flood the parser cannot keep up with must not grow without bound."""
@@ -382,11 +390,14 @@ class MavlinkLink(TelemetryTopics):
         return p
 
     def _on_bytes(self, data: bytes) -> None:
-        """The transport's callback: queue ``data`` for ``_parse_loop``, stamped now."""
+        """The transport's callback: queue ``data`` for ``_parse_loop``, stamped with its
+        arrival (now, less the age the transport knows it has: a datagram that waited in the
+        kernel while the process was starved dates from when it came)."""
         if not data:
             return
-        sender = self._transport.sender if self._transport is not None else None
-        self._backlog.append((self._clock(), sender, data, 0))
+        tr = self._transport
+        sender, age_s = (tr.sender, tr.arrival_age_s) if tr is not None else (None, 0.0)
+        self._backlog.append((self._clock() - age_s, sender, data, 0))
         self._backlog_bytes += len(data)
         while self._backlog_bytes > MAX_BACKLOG_BYTES and len(self._backlog) > 1:
             _, _, old, done = self._backlog.popleft()
@@ -395,10 +406,12 @@ class MavlinkLink(TelemetryTopics):
         self._bytes_waiting.set()
 
     async def _parse_loop(self) -> None:
-        """Parse the queued bytes a slice (``PARSE_SLICE_BYTES``) per loop step."""
+        """Parse the queued bytes a slice (``PARSE_SLICE_BYTES``) at a time, for at most
+        ``PARSE_BUDGET_S`` per loop step."""
         while True:
             await self._bytes_waiting.wait()
             self._bytes_waiting.clear()
+            step_end = _budget_clock() + PARSE_BUDGET_S
             while self._backlog:
                 received_s, sender, data, done = self._backlog[0]
                 end = min(len(data), done + PARSE_SLICE_BYTES)
@@ -408,7 +421,9 @@ class MavlinkLink(TelemetryTopics):
                     self._backlog.popleft()
                 self._backlog_bytes -= end - done
                 self._parse(data[done:end], sender, received_s)
-                await asyncio.sleep(0)  # the loop's other tasks run between two slices
+                if self._backlog and _budget_clock() >= step_end:
+                    await asyncio.sleep(0)  # the loop's other tasks run, then the next slices
+                    step_end = _budget_clock() + PARSE_BUDGET_S
 
     def _parse(self, data: bytes, sender: str | None, received_s: float) -> None:
         try:

@@ -7,6 +7,11 @@ While bytes are delivered, ``Transport.sender`` names where they came from (the 
 for the life of the link, frames claiming its system id from anywhere else are spoofed, and
 the transport is told once which sender to answer (``adopt_sender``, naming it as ``sender``
 did: the backend may parse the bytes after the delivery), never again.
+
+Each delivery also says how long ago the bytes arrived (``Transport.arrival_age_s``). On UDP
+(Linux) the kernel stamps every datagram as it arrives (``SO_TIMESTAMPNS``), so a datagram
+that waited in the socket while the process was starved of CPU is known to be as old as it
+is: the backend dates its messages from their arrival, not from when the loop got to them.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ import contextlib
 import fcntl
 import socket
 import struct
+import sys
 import termios
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -72,20 +79,23 @@ class SourceLatch:
 
 class Transport:
     """A byte pipe to one autopilot. ``send`` never blocks; received bytes go to ``on_bytes``,
-    with ``sender`` naming their origin during the call."""
+    with ``sender`` naming their origin and ``arrival_age_s`` their age during the call."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         self.endpoint = endpoint
         self._on_bytes = on_bytes
         self.sender: str | None = None
         """Where the bytes being delivered come from (None: the link's one fixed peer)."""
+        self.arrival_age_s = 0.0
+        """How long before this delivery the bytes being delivered reached the machine, s (0:
+        not known, i.e. just now)."""
 
-    def _deliver(self, data: bytes, sender: str | None = None) -> None:
-        self.sender = sender
+    def _deliver(self, data: bytes, sender: str | None = None, age_s: float = 0.0) -> None:
+        self.sender, self.arrival_age_s = sender, age_s
         try:
             self._on_bytes(data)
         finally:
-            self.sender = None
+            self.sender, self.arrival_age_s = None, 0.0
 
     def send(self, data: bytes) -> None:
         raise NotImplementedError
@@ -125,26 +135,63 @@ def udp_socket_bound(host: str, port: int) -> socket.socket:
     return sock
 
 
-def read_waiting_datagrams(
-    sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int]], None]
-) -> None:
-    """Hand ``on_datagram`` every datagram ``sock`` holds now (at most ``UDP_READ_LIMIT``).
+SO_TIMESTAMPNS = 35
+"""Linux's socket option (and control-message type) for the kernel's arrival stamp of each
+datagram, a ``struct timespec`` on the real-time clock (``asm-generic/socket.h``: x86 and ARM
+alike; Python's ``socket`` does not name it)."""
+_TIMESPEC = struct.Struct("@ll")
+_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
+MAX_ARRIVAL_AGE_S = 3.0
+"""An arrival stamp older than this is not believed (the real-time clock stepped, e.g. at an
+NTP or GPS time fix, between the arrival and the read): the datagram counts as just arrived."""
 
-    asyncio's datagram transport reads one datagram per event-loop step. Behind a burst (a
-    flood of garbage; a backlog after the process was starved of CPU) the rest wait in the
-    kernel's receive buffer, one more per step however long a step takes on a busy machine,
-    and once that buffer is full the kernel drops whatever comes next: the autopilot's
-    telemetry with the garbage. Called after each datagram asyncio delivers, this takes all
-    that waits at once (``on_datagram`` runs for each in this call: keep it short)."""
+
+def stamp_arrivals(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram ``sock`` receives with its arrival; False where
+    it cannot (not Linux), and the arrivals then count as read."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def arrival_age_s(ancillary: list[tuple[int, int, bytes]], now_s: float) -> float:
+    """How long before ``now_s`` (real-time clock, s) a datagram arrived, by the kernel's stamp
+    in ``ancillary`` (``recvmsg``'s control messages); 0 without one or past
+    ``MAX_ARRIVAL_AGE_S``."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            age = now_s - (sec + nsec * 1e-9)
+            return age if 0.0 < age <= MAX_ARRIVAL_AGE_S else 0.0
+    return 0.0
+
+
+def read_waiting_datagrams(
+    sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int], float], None]
+) -> None:
+    """Hand ``on_datagram`` every datagram ``sock`` holds now (at most ``UDP_READ_LIMIT``), with
+    its sender and how long ago it arrived (``arrival_age_s``, 0 on a socket not stamped).
+
+    Reading one datagram per event-loop step (as asyncio's datagram transport does), behind a
+    burst (a flood of garbage; a backlog after the process was starved of CPU) the rest wait in
+    the kernel's receive buffer, one more per step however long a step takes on a busy
+    machine, and once that buffer is full the kernel drops whatever comes next: the
+    autopilot's telemetry with the garbage. This takes all that waits at once (``on_datagram``
+    runs for each in this call: keep it short)."""
     for _ in range(UDP_READ_LIMIT):
         try:
-            data, addr = sock.recvfrom(65536)
+            data, ancillary, _flags, addr = sock.recvmsg(65536, _ANCILLARY_BYTES)
         except (BlockingIOError, InterruptedError):
             return
         except OSError as e:  # an ICMP error on the socket, or it closed meanwhile
             log.debug("udp_error", error=str(e))
             return
-        on_datagram(data, (str(addr[0]), int(addr[1])))
+        age = arrival_age_s(ancillary, time.time()) if ancillary else 0.0
+        on_datagram(data, (str(addr[0]), int(addr[1])), age)
 
 
 CLOSE_LINGER_S = 0.3
@@ -152,62 +199,51 @@ CLOSE_LINGER_S = 0.3
 connection up for the peer to act on them (s)."""
 
 
-class _Datagram(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpTransport) -> None:
-        self.owner = owner
-        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.closed.done():
-            self.closed.set_result(None)
-
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self.owner._datagram(data, (str(addr[0]), int(addr[1])))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while the peer is down: expected during a link drop.
-        log.debug("udp_error", error=str(exc))
-
-
 class UdpTransport(Transport):
     """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it -- once: a
     datagram from anyone else, even a valid heartbeat claiming the autopilot's system id,
-    never redirects our setpoints. ``udpout``: send to a fixed address."""
+    never redirects our setpoints. ``udpout``: send to a fixed address.
+
+    The socket is the event loop's to watch (``add_reader``), read with ``recvmsg`` for the
+    kernel's arrival stamps (``stamp_arrivals``), which asyncio's datagram transport drops."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
-        self._tr: asyncio.DatagramTransport | None = None
         self._sock: socket.socket | None = None
-        self._proto: _Datagram
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._peer: tuple[str, int] | None = None
+        self.stamped = False
+        """Whether the kernel stamps the datagrams' arrivals (``arrival_age_s``)."""
+        self.sends_dropped = 0
+        """Datagrams not sent: the socket's send buffer full (never on loopback)."""
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
         host, port = (ep.host, ep.port) if ep.kind == "udpin" else ("0.0.0.0", 0)
         sock = udp_socket_bound(host, port)
+        self.stamped = stamp_arrivals(sock)
         try:
-            tr, proto = await loop.create_datagram_endpoint(lambda: _Datagram(self), sock=sock)
+            loop.add_reader(sock.fileno(), self._readable)
         except BaseException:
             sock.close()
             raise
         if ep.kind != "udpin":
             self._peer = (ep.host, ep.port)
-        self._tr, self._sock, self._proto = tr, sock, proto
+        self._sock, self._loop = sock, loop
 
     @property
     def local_port(self) -> int:
-        assert self._tr is not None
-        return int(self._tr.get_extra_info("sockname")[1])
+        assert self._sock is not None
+        return int(self._sock.getsockname()[1])
 
-    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        self._deliver(data, f"{addr[0]}:{addr[1]}")
-        if self._sock is not None and self._tr is not None:
-            read_waiting_datagrams(self._sock, self._more)
+    def _readable(self) -> None:
+        if self._sock is not None:
+            read_waiting_datagrams(self._sock, self._datagram)
 
-    def _more(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self._tr is not None:  # not closed by a callback meanwhile
-            self._deliver(data, f"{addr[0]}:{addr[1]}")
+    def _datagram(self, data: bytes, addr: tuple[str, int], age_s: float) -> None:
+        if self._sock is not None:  # not closed by a callback meanwhile
+            self._deliver(data, f"{addr[0]}:{addr[1]}", age_s)
 
     def adopt_sender(self, sender: str | None) -> None:
         if self.endpoint.kind != "udpin" or sender is None:
@@ -223,21 +259,24 @@ class UdpTransport(Transport):
         self._peer = addr
 
     def send(self, data: bytes) -> None:
-        if self._tr is None or self._peer is None:
+        if self._sock is None or self._peer is None:
             return  # udpin with no peer heard yet: nobody to send to
-        self._tr.sendto(data, self._peer)
+        try:
+            self._sock.sendto(data, self._peer)
+        except (BlockingIOError, InterruptedError):
+            self.sends_dropped += 1
+        except OSError as e:  # ICMP port unreachable while the peer is down: a link drop
+            log.debug("udp_error", error=str(e))
 
     def input_waiting(self) -> bool:
-        return self._tr is not None and _unread_bytes(self._sock) > 0
+        return _unread_bytes(self._sock) > 0
 
     async def close(self) -> None:
-        if self._tr is not None:
-            self._tr.close()
-            self._tr = None
-            self._sock = None  # the transport closes it
-            # The socket really closes a loop iteration later; wait, so the port is free for
-            # whoever binds it next (e.g. MAVSDK after the autopilot-detection probe).
-            await self._proto.closed
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(sock.fileno())
+            sock.close()
 
 
 class TcpClientTransport(Transport):

@@ -1,16 +1,20 @@
-"""Malformed MAVLink: parsed in slices with the event loop free between them, counted, and
+"""Malformed MAVLink: parsed in slices for a time budget a loop step, the event loop free
+between the steps, counted, and
 said in one line per burst (SPEC §6)."""
 
 from __future__ import annotations
 
 import asyncio
+import itertools
+import math
 import random
 import time
 
+import pytest
 from pymavlink.dialects.v20 import all as mavlink
 from structlog.testing import capture_logs
 
-from ofpilot.link import LinkConfig
+from ofpilot.link import LinkConfig, mavlink_backend
 from ofpilot.link.mavlink_backend import MavlinkLink
 from ofpilot.messages import Setpoint
 
@@ -25,7 +29,15 @@ def _heartbeat() -> bytes:
     ).pack(mav)
 
 
-async def test_a_garbage_burst_is_parsed_in_slices_and_the_loop_runs_between() -> None:
+async def test_a_garbage_burst_is_parsed_for_a_budget_per_loop_step_and_the_loop_runs_between(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Each slice parsed "takes" 1 ms on the parser's budget clock: 5 slices a loop step, then
+    # the loop's other tasks run. A fixed 2 KB a step fell behind PX4's stream on a loaded
+    # machine, whose loop steps take 0.1-0.3 s; in one go the loop would stall.
+    ticks = itertools.count()
+    monkeypatch.setattr(mavlink_backend, "_budget_clock", lambda: next(ticks) * 1e-3)
+    monkeypatch.setattr(mavlink_backend, "PARSE_BUDGET_S", 0.005)
     now = [5.0]
     link = MavlinkLink(
         LinkConfig(url="tcp://127.0.0.1:5760", autopilot="ardupilot"), clock=lambda: now[0]
@@ -52,9 +64,9 @@ async def test_a_garbage_burst_is_parsed_in_slices_and_the_loop_runs_between() -
         for t in (parser, other):
             t.cancel()
         await asyncio.gather(parser, other, return_exceptions=True)
-    # The other task ran between the slices: at least once per 5 KB parsed (in one go it
-    # would not have run at all until the heartbeat was in).
-    assert steps >= len(burst) // 5_000
+    slices = math.ceil(len(burst) / mavlink_backend.PARSE_SLICE_BYTES)
+    # 5 slices a step, and a few steps of waking up (the event, the wait) around them
+    assert slices / 5 - 1 <= steps <= slices / 5 + 4
     assert link.bad_frames > 0
     assert link._last_heartbeat_s == 5.0, "stamped when it came, not when it was parsed"
 

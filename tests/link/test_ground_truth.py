@@ -6,9 +6,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
+import sys
+import threading
+import time
 from typing import Any
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ofpilot.fakeap.autopilot import FakeAutopilot, FakeAutopilotConfig
 from ofpilot.link import open_link
@@ -133,3 +138,74 @@ async def test_the_truth_follows_the_moving_vehicle_and_stops_with_its_stream() 
             stalled, states = await _collect(link, 0.6)
     assert not stalled
     assert states, "the estimate flows on"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel stamps: Linux only")
+async def test_a_truth_read_late_is_dated_from_its_arrival() -> None:
+    # HIL_STATE_QUATERNION carries no time of its own (PX4 leaves time_usec 0): the truth is
+    # dated by its arrival, and the relay stamps the autopilot's vision with that. A daemon
+    # starved of CPU reads it late; dated from the read, a pose 0.4 s old went to the
+    # estimator as new. Each truth sent carries its number in vx, and its send time is kept.
+    port = free_udp_port()
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    sent_at: dict[int, float] = {}
+    stop = threading.Event()
+
+    def autopilot() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            k = 0
+            while not stop.is_set():
+                if k % 25 == 0:
+                    for m in (
+                        mav.heartbeat_encode(
+                            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4
+                        ),
+                        mav.gps_global_origin_encode(473977432, 85455942, 0),
+                    ):
+                        s.sendto(m.pack(mav), ("127.0.0.1", port))
+                hil = mav.hil_state_quaternion_encode(
+                    0, (1, 0, 0, 0), 0, 0, 0, 473977432, 85455942, 0, k, 0, 0, 0, 0, 0, 0, 0
+                )
+                sent_at[k] = time.monotonic()
+                s.sendto(hil.pack(mav), ("127.0.0.1", port))
+                k += 1
+                time.sleep(0.02)
+
+    thread = threading.Thread(target=autopilot, daemon=True)
+    thread.start()
+    try:
+        cfg = LinkConfig(
+            url=f"udpin://127.0.0.1:{port}",
+            autopilot="px4",
+            backend="pymavlink",
+            connect_timeout_s=5.0,
+        )
+        async with open_link(cfg, ground_truth=True) as link:
+            await wait_until(
+                lambda: link._truths.latest is not None,  # type: ignore[attr-defined]
+                5.0,
+                "the first ground truth",
+            )
+            truths: list[VehicleState] = []
+
+            async def pull() -> None:
+                async for x in link.ground_truths():
+                    truths.append(x)
+
+            puller = asyncio.create_task(pull())
+            await asyncio.sleep(0.2)
+            stalled_from = time.monotonic()
+            time.sleep(0.4)  # noqa: ASYNC251 -- the stall under test: the truths wait
+            stalled_to = time.monotonic()
+            await asyncio.sleep(0.3)
+            puller.cancel()
+            await asyncio.gather(puller, return_exceptions=True)
+    finally:
+        stop.set()
+        thread.join()
+    waited = [
+        t for t in truths if stalled_from + 0.05 < sent_at[round(t.vn_m_s * 100)] < stalled_to
+    ]
+    assert len(waited) >= 10
+    for t in waited:
+        assert t.time_s == pytest.approx(sent_at[round(t.vn_m_s * 100)], abs=0.05)

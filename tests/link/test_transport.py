@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import os
+import socket
+import struct
+import sys
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -14,7 +19,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from ofpilot.link import LinkConfig
 from ofpilot.link.config import parse_url
 from ofpilot.link.mavlink_backend import MavlinkLink
-from ofpilot.link.transport import SerialTransport, TcpClientTransport, UdpTransport
+from ofpilot.link.transport import (
+    MAX_ARRIVAL_AGE_S,
+    SO_TIMESTAMPNS,
+    SerialTransport,
+    TcpClientTransport,
+    UdpTransport,
+    arrival_age_s,
+)
 from ofpilot.messages import Setpoint
 
 from .conftest import free_udp_port, received_messages, udp_socket, wait_until
@@ -40,6 +52,48 @@ async def test_a_udp_burst_is_taken_off_the_socket_at_once_and_said_waiting_unti
             assert not udp.input_waiting()
     finally:
         await udp.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel stamps: Linux only")
+async def test_a_datagram_that_waited_in_the_kernel_is_delivered_with_its_age() -> None:
+    # A process starved of CPU reads its socket late; the kernel stamped each datagram as it
+    # came, and the transport says how long ago that was: what the link dates its messages by.
+    port = free_udp_port()
+    got: list[tuple[bytes, float]] = []
+    udp: UdpTransport
+
+    def on_bytes(data: bytes) -> None:
+        got.append((data, udp.arrival_age_s))
+
+    udp = UdpTransport(parse_url(f"udpin://127.0.0.1:{port}"), on_bytes)
+    await udp.start()
+    try:
+        assert udp.stamped
+        with contextlib.closing(udp_socket()) as sender:
+            sender.sendto(b"old", ("127.0.0.1", port))
+            time.sleep(0.3)  # noqa: ASYNC251 -- the stall under test: nothing reads
+            sender.sendto(b"new", ("127.0.0.1", port))
+            await wait_until(lambda: len(got) == 2, 2.0, "both datagrams")
+        (old, old_age), (new, new_age) = got
+        assert (old, new) == (b"old", b"new")
+        assert 0.3 <= old_age < 1.0
+        assert new_age < 0.1
+        assert udp.arrival_age_s == 0.0, "an age only while its bytes are delivered"
+    finally:
+        await udp.close()
+
+
+def test_an_arrival_stamp_from_before_a_clock_step_is_not_believed() -> None:
+    def stamp(t_s: float) -> list[tuple[int, int, bytes]]:
+        sec = math.floor(t_s)
+        return [
+            (socket.SOL_SOCKET, SO_TIMESTAMPNS, struct.pack("@ll", sec, round((t_s - sec) * 1e9)))
+        ]
+
+    assert arrival_age_s(stamp(1000.0), 1000.25) == pytest.approx(0.25, abs=1e-6)
+    assert arrival_age_s(stamp(1000.0), 1000.0 + MAX_ARRIVAL_AGE_S + 1) == 0.0  # clock stepped on
+    assert arrival_age_s(stamp(1000.0), 999.0) == 0.0  # stepped back
+    assert arrival_age_s([], 1000.0) == 0.0
 
 
 async def test_udpin_answers_the_autopilot_and_no_other_sender() -> None:
