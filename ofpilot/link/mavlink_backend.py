@@ -126,7 +126,8 @@ PARSE_SLICE_BYTES = 2048
 """Received bytes are parsed this many at a time (about 0.2 ms of pymavlink on an idle core, a
 few ms on a busy one)."""
 PARSE_BUDGET_S = 0.005
-"""Slices are parsed for this long before the event loop runs its other tasks. A fixed number
+"""Slices are parsed until this long has passed (and the slice under way is done) before the
+event loop runs its other tasks. A fixed number
 of bytes per loop step tied the parser's pace to the loop's: on a loaded machine (steps of 0.1
 -0.3 s, the GIL shared with the renderer and the recorder) 2 KB a step fell behind PX4's
 stream, and the backlog grew to 30 s of telemetry (measured: the truth relayed to PX4's
@@ -203,6 +204,7 @@ class MavlinkLink(TelemetryTopics):
         self._backlog: deque[tuple[float, str | None, bytes, int]] = deque()
         """Received, not yet parsed: (arrival time, sender, bytes, offset parsed up to)."""
         self._backlog_bytes = 0
+        self._last_queued_s = -math.inf  # the stamp of the bytes queued last
         self._bytes_waiting = asyncio.Event()
         self.bytes_dropped = 0
         """Received bytes dropped unparsed (``MAX_BACKLOG_BYTES``)."""
@@ -397,7 +399,11 @@ class MavlinkLink(TelemetryTopics):
             return
         tr = self._transport
         sender, age_s = (tr.sender, tr.arrival_age_s) if tr is not None else (None, 0.0)
-        self._backlog.append((self._clock() - age_s, sender, data, 0))
+        # Never before the bytes queued ahead of these (two clocks read apart can disagree by
+        # a thread switch): the link's stamps run forward, as its messages came.
+        received_s = max(self._clock() - age_s, self._last_queued_s)
+        self._last_queued_s = received_s
+        self._backlog.append((received_s, sender, data, 0))
         self._backlog_bytes += len(data)
         while self._backlog_bytes > MAX_BACKLOG_BYTES and len(self._backlog) > 1:
             _, _, old, done = self._backlog.popleft()

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import fcntl
+import math
 import socket
 import struct
 import sys
@@ -102,8 +103,7 @@ class Transport:
 
     def input_waiting(self) -> bool:
         """Whether bytes have reached this transport that it has not delivered yet (in the
-        kernel's receive buffer: after an event-loop stall, or behind a burst that a UDP
-        socket hands over one datagram per loop step)."""
+        kernel's receive buffer: after an event-loop stall, or behind a burst)."""
         return False
 
     def adopt_sender(self, sender: str | None) -> None:
@@ -137,13 +137,10 @@ def udp_socket_bound(host: str, port: int) -> socket.socket:
 
 SO_TIMESTAMPNS = 35
 """Linux's socket option (and control-message type) for the kernel's arrival stamp of each
-datagram, a ``struct timespec`` on the real-time clock (``asm-generic/socket.h``: x86 and ARM
-alike; Python's ``socket`` does not name it)."""
+datagram: the kernel's old ``struct timespec``, two C longs, on the real-time clock
+(``asm-generic/socket.h``: x86, ARM, RISC-V alike; Python's ``socket`` does not name it)."""
 _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
-MAX_ARRIVAL_AGE_S = 3.0
-"""An arrival stamp older than this is not believed (the real-time clock stepped, e.g. at an
-NTP or GPS time fix, between the arrival and the read): the datagram counts as just arrived."""
 
 
 def stamp_arrivals(sock: socket.socket) -> bool:
@@ -158,23 +155,30 @@ def stamp_arrivals(sock: socket.socket) -> bool:
     return True
 
 
-def arrival_age_s(ancillary: list[tuple[int, int, bytes]], now_s: float) -> float:
+def arrival_age_s(
+    ancillary: list[tuple[int, int, bytes]], now_s: float, *, max_age_s: float = math.inf
+) -> float:
     """How long before ``now_s`` (real-time clock, s) a datagram arrived, by the kernel's stamp
-    in ``ancillary`` (``recvmsg``'s control messages); 0 without one or past
-    ``MAX_ARRIVAL_AGE_S``."""
+    in ``ancillary`` (``recvmsg``'s control messages), within [0, ``max_age_s``]; 0 without a
+    stamp. ``max_age_s`` is how long the socket has held datagrams (since a read last found
+    it empty, on the monotonic clock): a real-time clock that stepped between the arrival and
+    the read (an NTP or GPS time fix) cannot date a datagram before that."""
     for level, kind, data in ancillary:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
             sec, nsec = _TIMESPEC.unpack_from(data)
-            age = now_s - (sec + nsec * 1e-9)
-            return age if 0.0 < age <= MAX_ARRIVAL_AGE_S else 0.0
+            return min(max(now_s - (sec + nsec * 1e-9), 0.0), max_age_s)
     return 0.0
 
 
 def read_waiting_datagrams(
-    sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int], float], None]
-) -> None:
+    sock: socket.socket,
+    on_datagram: Callable[[bytes, tuple[str, int], float], None],
+    *,
+    max_age_s: float = math.inf,
+) -> bool:
     """Hand ``on_datagram`` every datagram ``sock`` holds now (at most ``UDP_READ_LIMIT``), with
-    its sender and how long ago it arrived (``arrival_age_s``, 0 on a socket not stamped).
+    its sender and how long ago it arrived (``arrival_age_s`` within ``max_age_s``; 0 on a
+    socket not stamped). True if it read the socket empty.
 
     Reading one datagram per event-loop step (as asyncio's datagram transport does), behind a
     burst (a flood of garbage; a backlog after the process was starved of CPU) the rest wait in
@@ -186,12 +190,17 @@ def read_waiting_datagrams(
         try:
             data, ancillary, _flags, addr = sock.recvmsg(65536, _ANCILLARY_BYTES)
         except (BlockingIOError, InterruptedError):
-            return
+            return True
         except OSError as e:  # an ICMP error on the socket, or it closed meanwhile
             log.debug("udp_error", error=str(e))
-            return
-        age = arrival_age_s(ancillary, time.time()) if ancillary else 0.0
+            return False
+        age = arrival_age_s(ancillary, time.time(), max_age_s=max_age_s) if ancillary else 0.0
         on_datagram(data, (str(addr[0]), int(addr[1])), age)
+    return False
+
+
+SEND_DROPS_LOG_PERIOD_S = 1.0
+"""Datagrams not sent (the send buffer full) are said at most this often."""
 
 
 CLOSE_LINGER_S = 0.3
@@ -215,7 +224,10 @@ class UdpTransport(Transport):
         self.stamped = False
         """Whether the kernel stamps the datagrams' arrivals (``arrival_age_s``)."""
         self.sends_dropped = 0
-        """Datagrams not sent: the socket's send buffer full (never on loopback)."""
+        """Datagrams not sent: the socket's send buffer was full (logged, ``udp_send_dropped``)."""
+        self._drained_at = time.monotonic()
+        """When a read last found the socket empty: no datagram waiting is older."""
+        self._drops_said_at = -math.inf
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -238,8 +250,11 @@ class UdpTransport(Transport):
         return int(self._sock.getsockname()[1])
 
     def _readable(self) -> None:
-        if self._sock is not None:
-            read_waiting_datagrams(self._sock, self._datagram)
+        if self._sock is None:
+            return
+        held_s = time.monotonic() - self._drained_at
+        if read_waiting_datagrams(self._sock, self._datagram, max_age_s=held_s):
+            self._drained_at = time.monotonic()
 
     def _datagram(self, data: bytes, addr: tuple[str, int], age_s: float) -> None:
         if self._sock is not None:  # not closed by a callback meanwhile
@@ -265,6 +280,12 @@ class UdpTransport(Transport):
             self._sock.sendto(data, self._peer)
         except (BlockingIOError, InterruptedError):
             self.sends_dropped += 1
+            now = time.monotonic()
+            if now - self._drops_said_at >= SEND_DROPS_LOG_PERIOD_S:
+                self._drops_said_at = now
+                log.warning(
+                    "udp_send_dropped", dropped=self.sends_dropped, reason="send buffer full"
+                )
         except OSError as e:  # ICMP port unreachable while the peer is down: a link drop
             log.debug("udp_error", error=str(e))
 

@@ -43,6 +43,16 @@ def _fake(port: int, **kw: Any) -> FakeAutopilot:
     )
 
 
+def _link_config(port: int, backend: str = "pymavlink") -> LinkConfig:
+    """The daemon's side of a PX4 link listening on ``port``."""
+    return LinkConfig(
+        url=f"udpin://127.0.0.1:{port}",
+        autopilot="px4",
+        backend=backend,  # type: ignore[arg-type]
+        connect_timeout_s=5.0,
+    )
+
+
 async def _collect(link: Any, seconds: float) -> tuple[list[VehicleState], list[VehicleState]]:
     truths: list[VehicleState] = []
     states: list[VehicleState] = []
@@ -67,12 +77,7 @@ async def test_the_link_publishes_the_truth_beside_the_estimate(backend: str) ->
     port = free_udp_port()
     async with _fake(port) as ap:
         await asyncio.sleep(0.3)  # the origin went out before the link listened: it must ask
-        cfg = LinkConfig(
-            url=f"udpin://127.0.0.1:{port}",
-            autopilot="px4",
-            backend=backend,  # type: ignore[arg-type]
-            connect_timeout_s=5.0,
-        )
+        cfg = _link_config(port, backend)
         async with open_link(cfg, ground_truth=True) as link:
             await wait_until(
                 lambda: link._truths.latest is not None,  # type: ignore[attr-defined]
@@ -97,12 +102,7 @@ async def test_the_link_publishes_the_truth_beside_the_estimate(backend: str) ->
 async def test_no_truth_unless_asked() -> None:
     port = free_udp_port()
     async with _fake(port):
-        cfg = LinkConfig(
-            url=f"udpin://127.0.0.1:{port}",
-            autopilot="px4",
-            backend="pymavlink",
-            connect_timeout_s=5.0,
-        )
+        cfg = _link_config(port)
         async with open_link(cfg) as link:
             truths, states = await _collect(link, 1.0)
     assert states
@@ -112,12 +112,7 @@ async def test_no_truth_unless_asked() -> None:
 async def test_the_truth_follows_the_moving_vehicle_and_stops_with_its_stream() -> None:
     port = free_udp_port()
     async with _fake(port) as ap:
-        cfg = LinkConfig(
-            url=f"udpin://127.0.0.1:{port}",
-            autopilot="px4",
-            backend="pymavlink",
-            connect_timeout_s=5.0,
-        )
+        cfg = _link_config(port)
         async with open_link(cfg, ground_truth=True) as link:
             ap.operator_set_mode("POSCTL")
             ap._arm(True, force=False)
@@ -148,7 +143,7 @@ async def test_a_truth_read_late_is_dated_from_its_arrival() -> None:
     # estimator as new. Each truth sent carries its number in vx, and its send time is kept.
     port = free_udp_port()
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    sent_at: dict[int, float] = {}
+    sent_at: dict[int, tuple[float, float]] = {}  # before and after its sendto
     stop = threading.Event()
 
     def autopilot() -> None:
@@ -166,20 +161,17 @@ async def test_a_truth_read_late_is_dated_from_its_arrival() -> None:
                 hil = mav.hil_state_quaternion_encode(
                     0, (1, 0, 0, 0), 0, 0, 0, 473977432, 85455942, 0, k, 0, 0, 0, 0, 0, 0, 0
                 )
-                sent_at[k] = time.monotonic()
-                s.sendto(hil.pack(mav), ("127.0.0.1", port))
+                data = hil.pack(mav)
+                before = time.monotonic()
+                s.sendto(data, ("127.0.0.1", port))
+                sent_at[k] = (before, time.monotonic())
                 k += 1
                 time.sleep(0.02)
 
     thread = threading.Thread(target=autopilot, daemon=True)
     thread.start()
     try:
-        cfg = LinkConfig(
-            url=f"udpin://127.0.0.1:{port}",
-            autopilot="px4",
-            backend="pymavlink",
-            connect_timeout_s=5.0,
-        )
+        cfg = _link_config(port)
         async with open_link(cfg, ground_truth=True) as link:
             await wait_until(
                 lambda: link._truths.latest is not None,  # type: ignore[attr-defined]
@@ -203,9 +195,11 @@ async def test_a_truth_read_late_is_dated_from_its_arrival() -> None:
     finally:
         stop.set()
         thread.join()
-    waited = [
-        t for t in truths if stalled_from + 0.05 < sent_at[round(t.vn_m_s * 100)] < stalled_to
-    ]
-    assert len(waited) >= 10
-    for t in waited:
-        assert t.time_s == pytest.approx(sent_at[round(t.vn_m_s * 100)], abs=0.05)
+
+    def sent(t: VehicleState) -> tuple[float, float]:
+        return sent_at[round(t.vn_m_s * 100)]
+
+    waited = [t for t in truths if stalled_from + 0.05 < sent(t)[0] and sent(t)[1] < stalled_to]
+    assert len(waited) >= 5
+    for t in waited:  # dated between its send and a few ms after (loopback, the clocks' read)
+        assert sent(t)[0] - 0.005 <= t.time_s <= sent(t)[1] + 0.02

@@ -20,7 +20,6 @@ from ofpilot.link import LinkConfig
 from ofpilot.link.config import parse_url
 from ofpilot.link.mavlink_backend import MavlinkLink
 from ofpilot.link.transport import (
-    MAX_ARRIVAL_AGE_S,
     SO_TIMESTAMPNS,
     SerialTransport,
     TcpClientTransport,
@@ -33,8 +32,8 @@ from .conftest import free_udp_port, received_messages, udp_socket, wait_until
 
 
 async def test_a_udp_burst_is_taken_off_the_socket_at_once_and_said_waiting_until() -> None:
-    # asyncio reads one datagram per loop step; behind a burst the rest waited in the kernel,
-    # whose buffer overflowed and dropped the telemetry that came next. All that waits is
+    # Read one datagram per loop step (as asyncio does), behind a burst the rest waited in the
+    # kernel, whose buffer overflowed and dropped the telemetry that came next. All that waits is
     # taken at the first wakeup, and until then the transport says bytes are waiting.
     port = free_udp_port()
     got: list[bytes] = []
@@ -47,7 +46,7 @@ async def test_a_udp_burst_is_taken_off_the_socket_at_once_and_said_waiting_unti
                 sender.sendto(bytes([k]) * 1000, ("127.0.0.1", port))
             assert udp.input_waiting()
             await asyncio.sleep(0)  # this step resumes us before the loop reads the socket,
-            await asyncio.sleep(0)  # the next one reads: one datagram, and all the rest
+            await asyncio.sleep(0)  # the next one reads all that waits, in one callback
             assert [d[0] for d in got] == list(range(50))
             assert not udp.input_waiting()
     finally:
@@ -59,31 +58,37 @@ async def test_a_datagram_that_waited_in_the_kernel_is_delivered_with_its_age() 
     # A process starved of CPU reads its socket late; the kernel stamped each datagram as it
     # came, and the transport says how long ago that was: what the link dates its messages by.
     port = free_udp_port()
-    got: list[tuple[bytes, float]] = []
+    got: list[tuple[bytes, float, float]] = []  # (data, its age, read at)
     udp: UdpTransport
 
     def on_bytes(data: bytes) -> None:
-        got.append((data, udp.arrival_age_s))
+        got.append((data, udp.arrival_age_s, time.monotonic()))
 
     udp = UdpTransport(parse_url(f"udpin://127.0.0.1:{port}"), on_bytes)
     await udp.start()
     try:
-        assert udp.stamped
+        if not udp.stamped:
+            pytest.skip("this kernel does not stamp datagrams (SO_TIMESTAMPNS refused)")
         with contextlib.closing(udp_socket()) as sender:
+            sent_old = time.monotonic()
             sender.sendto(b"old", ("127.0.0.1", port))
             time.sleep(0.3)  # noqa: ASYNC251 -- the stall under test: nothing reads
+            sent_new = time.monotonic()
             sender.sendto(b"new", ("127.0.0.1", port))
             await wait_until(lambda: len(got) == 2, 2.0, "both datagrams")
-        (old, old_age), (new, new_age) = got
+        (old, old_age, old_read), (new, new_age, new_read) = got
         assert (old, new) == (b"old", b"new")
-        assert 0.3 <= old_age < 1.0
-        assert new_age < 0.1
+        # As old as it waited, however late the loop got to it (a busy machine): from before
+        # the stall to the read, within the clocks' resolution.
+        assert 0.3 <= old_age <= old_read - sent_old + 0.01
+        assert 0.0 <= new_age <= new_read - sent_new + 0.01
+        assert new_age < old_age - 0.25
         assert udp.arrival_age_s == 0.0, "an age only while its bytes are delivered"
     finally:
         await udp.close()
 
 
-def test_an_arrival_stamp_from_before_a_clock_step_is_not_believed() -> None:
+def test_an_arrival_stamp_is_bounded_by_how_long_the_socket_held_datagrams() -> None:
     def stamp(t_s: float) -> list[tuple[int, int, bytes]]:
         sec = math.floor(t_s)
         return [
@@ -91,7 +96,9 @@ def test_an_arrival_stamp_from_before_a_clock_step_is_not_believed() -> None:
         ]
 
     assert arrival_age_s(stamp(1000.0), 1000.25) == pytest.approx(0.25, abs=1e-6)
-    assert arrival_age_s(stamp(1000.0), 1000.0 + MAX_ARRIVAL_AGE_S + 1) == 0.0  # clock stepped on
+    # The real-time clock stepped on by an hour between the arrival and the read (a time fix):
+    # the datagram is no older than the socket has held datagrams.
+    assert arrival_age_s(stamp(1000.0), 4600.0, max_age_s=0.4) == 0.4
     assert arrival_age_s(stamp(1000.0), 999.0) == 0.0  # stepped back
     assert arrival_age_s([], 1000.0) == 0.0
 
