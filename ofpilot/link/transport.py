@@ -199,6 +199,43 @@ def read_waiting_datagrams(
     return False
 
 
+class DatagramReader:
+    """Watches a bound UDP socket on the running loop (``add_reader``) and hands every
+    datagram that waits to ``on_datagram(data, (host, port), age_s)`` at each wakeup, its age
+    by the kernel's arrival stamp (``stamp_arrivals``; asyncio's datagram transport drops it),
+    bounded by how long the socket has held datagrams. ``close`` closes the socket."""
+
+    def __init__(
+        self, sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int], float], None]
+    ) -> None:
+        self.sock = sock
+        self.stamped = stamp_arrivals(sock)
+        """Whether the kernel stamps the datagrams' arrivals."""
+        self._on_datagram = on_datagram
+        self._drained_at = time.monotonic()
+        """When a read last found the socket empty: no datagram waiting is older."""
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._readable)
+        self._open = True
+
+    def _readable(self) -> None:
+        if not self._open:
+            return
+        held_s = time.monotonic() - self._drained_at
+        if read_waiting_datagrams(self.sock, self._deliver, max_age_s=held_s):
+            self._drained_at = time.monotonic()
+
+    def _deliver(self, data: bytes, addr: tuple[str, int], age_s: float) -> None:
+        if self._open:  # not closed by a callback meanwhile
+            self._on_datagram(data, addr, age_s)
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self._loop.remove_reader(self.sock.fileno())
+            self.sock.close()
+
+
 SEND_DROPS_LOG_PERIOD_S = 1.0
 """Datagrams not sent (the send buffer full) are said at most this often."""
 
@@ -211,54 +248,45 @@ connection up for the peer to act on them (s)."""
 class UdpTransport(Transport):
     """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it -- once: a
     datagram from anyone else, even a valid heartbeat claiming the autopilot's system id,
-    never redirects our setpoints. ``udpout``: send to a fixed address.
-
-    The socket is the event loop's to watch (``add_reader``), read with ``recvmsg`` for the
-    kernel's arrival stamps (``stamp_arrivals``), which asyncio's datagram transport drops."""
+    never redirects our setpoints. ``udpout``: send to a fixed address. Read by a
+    ``DatagramReader``: each delivery with its arrival's age."""
 
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         super().__init__(endpoint, on_bytes)
-        self._sock: socket.socket | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reader: DatagramReader | None = None
         self._peer: tuple[str, int] | None = None
-        self.stamped = False
-        """Whether the kernel stamps the datagrams' arrivals (``arrival_age_s``)."""
         self.sends_dropped = 0
         """Datagrams not sent: the socket's send buffer was full (logged, ``udp_send_dropped``)."""
-        self._drained_at = time.monotonic()
-        """When a read last found the socket empty: no datagram waiting is older."""
         self._drops_said_at = -math.inf
 
+    @property
+    def stamped(self) -> bool:
+        """Whether the kernel stamps the datagrams' arrivals (``arrival_age_s``)."""
+        return self._reader is not None and self._reader.stamped
+
+    @property
+    def _sock(self) -> socket.socket | None:
+        return self._reader.sock if self._reader is not None else None
+
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
         ep = self.endpoint
         host, port = (ep.host, ep.port) if ep.kind == "udpin" else ("0.0.0.0", 0)
         sock = udp_socket_bound(host, port)
-        self.stamped = stamp_arrivals(sock)
         try:
-            loop.add_reader(sock.fileno(), self._readable)
+            self._reader = DatagramReader(sock, self._datagram)
         except BaseException:
             sock.close()
             raise
         if ep.kind != "udpin":
             self._peer = (ep.host, ep.port)
-        self._sock, self._loop = sock, loop
 
     @property
     def local_port(self) -> int:
         assert self._sock is not None
         return int(self._sock.getsockname()[1])
 
-    def _readable(self) -> None:
-        if self._sock is None:
-            return
-        held_s = time.monotonic() - self._drained_at
-        if read_waiting_datagrams(self._sock, self._datagram, max_age_s=held_s):
-            self._drained_at = time.monotonic()
-
     def _datagram(self, data: bytes, addr: tuple[str, int], age_s: float) -> None:
-        if self._sock is not None:  # not closed by a callback meanwhile
-            self._deliver(data, f"{addr[0]}:{addr[1]}", age_s)
+        self._deliver(data, f"{addr[0]}:{addr[1]}", age_s)
 
     def adopt_sender(self, sender: str | None) -> None:
         if self.endpoint.kind != "udpin" or sender is None:
@@ -293,11 +321,9 @@ class UdpTransport(Transport):
         return _unread_bytes(self._sock) > 0
 
     async def close(self) -> None:
-        sock, self._sock = self._sock, None
-        if sock is not None:
-            if self._loop is not None:
-                self._loop.remove_reader(sock.fileno())
-            sock.close()
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.close()
 
 
 class TcpClientTransport(Transport):

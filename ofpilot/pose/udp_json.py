@@ -1,13 +1,12 @@
 """``source = "udp-json"``: poses as JSON objects, one per UDP datagram (schema in
 ``UdpJsonConfig``). A datagram that is no pose is dropped and counted by reason; it never
-stops the source."""
+stops the source. Each is dated from its arrival (the kernel's stamp: ``DatagramReader``), and
+all that wait are read at each wakeup."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
-import socket
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -15,6 +14,7 @@ from typing import Any
 
 import structlog
 
+from ofpilot.link.transport import DatagramReader, udp_socket_bound
 from ofpilot.messages import ExternalPose
 from ofpilot.pose.config import PoseFrame, UdpJsonConfig
 from ofpilot.pose.frames import Quat, normalized
@@ -99,17 +99,6 @@ def parse_pose_json(data: bytes, *, fields: UdpJsonConfig) -> ParsedPose | str:
     return ParsedPose(t, x, y, z, q)
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes], None]) -> None:
-        self._on_datagram = on_datagram
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._on_datagram(data)
-
-    def error_received(self, exc: Exception) -> None:
-        log.debug("pose_udp_error", error=str(exc))
-
-
 class UdpJsonSource:
     """Binds ``config.host:config.port`` while ``poses()`` is iterated.
 
@@ -126,6 +115,7 @@ class UdpJsonSource:
         self._mailbox = Mailbox()
         self.rejected: Counter[str] = Counter()
         self.received = 0
+        self._last_received_s = -math.inf
         self.local_port: int | None = None
         """The port bound (config.port; the one picked when that is 0)."""
 
@@ -133,8 +123,12 @@ class UdpJsonSource:
     def dropped(self) -> int:
         return self._mailbox.dropped
 
-    def _datagram(self, data: bytes) -> None:
-        now = self._clock()
+    def _datagram(self, data: bytes, _addr: tuple[str, int], age_s: float) -> None:
+        # Dated from its arrival (the kernel's stamp): a pose that waited in the socket while
+        # the daemon was starved is as old as it is, not as new as the read. Never before the
+        # one ahead of it (two clocks read apart can disagree by a thread switch).
+        now = max(self._clock() - age_s, self._last_received_s)
+        self._last_received_s = now
         self.received += 1
         parsed = parse_pose_json(data, fields=self.config)
         if isinstance(parsed, str):
@@ -152,19 +146,19 @@ class UdpJsonSource:
         )
 
     async def poses(self) -> AsyncIterator[ExternalPose]:
-        loop = asyncio.get_running_loop()
         try:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(self._datagram),
-                local_addr=(self.config.host, self.config.port),
-                family=socket.AF_INET,
-            )
+            sock = udp_socket_bound(self.config.host, self.config.port)
         except OSError as e:
             raise PoseError(
                 f"pose source udp-json: cannot bind {self.config.host}:{self.config.port}: "
                 f"{e.strerror or e}"
             ) from e
-        self.local_port = int(transport.get_extra_info("sockname")[1])
+        try:
+            reader = DatagramReader(sock, self._datagram)
+        except BaseException:
+            sock.close()
+            raise
+        self.local_port = int(sock.getsockname()[1])
         log.info(
             "pose_source_listening", source=self.name, host=self.config.host, port=self.local_port
         )
@@ -173,4 +167,4 @@ class UdpJsonSource:
                 for pose in await self._mailbox.get_all():
                     yield pose
         finally:
-            transport.close()
+            reader.close()

@@ -1,14 +1,21 @@
-"""The UDP JSON schema: what is a pose and why the rest is not."""
+"""The UDP JSON schema: what is a pose and why the rest is not; and when it came."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
+import socket
+import sys
+import time
 
 import pytest
 
+from ofpilot.messages import ExternalPose
 from ofpilot.pose.config import UdpJsonConfig
-from ofpilot.pose.udp_json import MAX_DATAGRAM_BYTES, ParsedPose, parse_pose_json
+from ofpilot.pose.udp_json import MAX_DATAGRAM_BYTES, ParsedPose, UdpJsonSource, parse_pose_json
+
+from ..link.conftest import free_udp_port, wait_until
 
 GOOD = {"t": 12.5, "x": 1.0, "y": 2.0, "z": 0.5, "qw": 1.0, "qx": 0.0, "qy": 0.0, "qz": 0.0}
 
@@ -87,3 +94,37 @@ def test_a_quaternion_a_little_off_unit_is_normalised() -> None:
 )
 def test_what_is_no_pose_and_why(data: bytes, reason: str) -> None:
     assert parse_pose_json(data, fields=UdpJsonConfig()) == reason
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel stamps: Linux only")
+async def test_a_pose_that_waited_in_the_socket_is_dated_from_its_arrival() -> None:
+    # A pose with no time of its own is dated when it came: a daemon starved of CPU read it
+    # late, and dated from the read it went to the estimator as new.
+    src = UdpJsonSource(
+        UdpJsonConfig(port=free_udp_port(), time_field=""), frame="ned", clock=time.monotonic
+    )
+    got: list[ExternalPose] = []
+
+    async def pull() -> None:
+        async for p in src.poses():
+            got.append(p)
+
+    puller = asyncio.create_task(pull())
+    try:
+        await wait_until(lambda: src.local_port is not None, 5.0, "the source's socket")
+        assert src.local_port is not None
+        pose = {k: v for k, v in GOOD.items() if k != "t"}
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            sent: list[tuple[float, float]] = []
+            for x in (1.0, 2.0):
+                data = json.dumps({**pose, "x": x}).encode()
+                before = time.monotonic()
+                s.sendto(data, ("127.0.0.1", src.local_port))
+                sent.append((before, time.monotonic()))
+                time.sleep(0.3)  # noqa: ASYNC251 -- the stall under test: nothing reads
+            await wait_until(lambda: len(got) == 2, 2.0, "both poses")
+    finally:
+        puller.cancel()
+        await asyncio.gather(puller, return_exceptions=True)
+    for p, (before, after) in zip(got, sent, strict=True):
+        assert before - 0.005 <= p.received_s <= after + 0.02
