@@ -47,7 +47,7 @@ from ofpilot.link.modes import (
 )
 from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
-from ofpilot.link.transport import SourceLatch, Transport, make_transport
+from ofpilot.link.transport import ArrivalStamps, SourceLatch, Transport, make_transport
 from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
 from ofpilot.link.types import (
     LandedKind,
@@ -204,7 +204,7 @@ class MavlinkLink(TelemetryTopics):
         self._backlog: deque[tuple[float, str | None, bytes, int]] = deque()
         """Received, not yet parsed: (arrival time, sender, bytes, offset parsed up to)."""
         self._backlog_bytes = 0
-        self._last_queued_s = -math.inf  # the stamp of the bytes queued last
+        self._arrivals = ArrivalStamps(clock)
         self._bytes_waiting = asyncio.Event()
         self.bytes_dropped = 0
         """Received bytes dropped unparsed (``MAX_BACKLOG_BYTES``)."""
@@ -399,11 +399,7 @@ class MavlinkLink(TelemetryTopics):
             return
         tr = self._transport
         sender, age_s = (tr.sender, tr.arrival_age_s) if tr is not None else (None, 0.0)
-        # Never before the bytes queued ahead of these (two clocks read apart can disagree by
-        # a thread switch): the link's stamps run forward, as its messages came.
-        received_s = max(self._clock() - age_s, self._last_queued_s)
-        self._last_queued_s = received_s
-        self._backlog.append((received_s, sender, data, 0))
+        self._backlog.append((self._arrivals(age_s), sender, data, 0))
         self._backlog_bytes += len(data)
         while self._backlog_bytes > MAX_BACKLOG_BYTES and len(self._backlog) > 1:
             _, _, old, done = self._backlog.popleft()

@@ -199,11 +199,41 @@ def read_waiting_datagrams(
     return False
 
 
+class ArrivalStamps:
+    """Arrival times on ``clock`` from the ages deliveries carry (``arrival_age_s``), never
+    before the last one handed out: two clocks read apart (the kernel's real-time stamp, the
+    loop's monotonic clock) can disagree by a thread switch, and stamps run forward as the
+    datagrams came."""
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self._clock = clock
+        self._last_s = -math.inf
+
+    def __call__(self, age_s: float) -> float:
+        self._last_s = max(self._clock() - age_s, self._last_s)
+        return self._last_s
+
+
 class DatagramReader:
     """Watches a bound UDP socket on the running loop (``add_reader``) and hands every
     datagram that waits to ``on_datagram(data, (host, port), age_s)`` at each wakeup, its age
     by the kernel's arrival stamp (``stamp_arrivals``; asyncio's datagram transport drops it),
     bounded by how long the socket has held datagrams. ``close`` closes the socket."""
+
+    @classmethod
+    def bound(
+        cls,
+        host: str,
+        port: int,
+        on_datagram: Callable[[bytes, tuple[str, int], float], None],
+    ) -> DatagramReader:
+        """A reader of a new socket bound to ``host:port`` (``OSError`` if it cannot bind)."""
+        sock = udp_socket_bound(host, port)
+        try:
+            return cls(sock, on_datagram)
+        except BaseException:
+            sock.close()
+            raise
 
     def __init__(
         self, sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int], float], None]
@@ -271,12 +301,7 @@ class UdpTransport(Transport):
     async def start(self) -> None:
         ep = self.endpoint
         host, port = (ep.host, ep.port) if ep.kind == "udpin" else ("0.0.0.0", 0)
-        sock = udp_socket_bound(host, port)
-        try:
-            self._reader = DatagramReader(sock, self._datagram)
-        except BaseException:
-            sock.close()
-            raise
+        self._reader = DatagramReader.bound(host, port, self._datagram)
         if ep.kind != "udpin":
             self._peer = (ep.host, ep.port)
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import structlog
 
-from ofpilot.link.transport import DatagramReader, udp_socket_bound
+from ofpilot.link.transport import ArrivalStamps, DatagramReader
 from ofpilot.messages import ExternalPose
 from ofpilot.pose.config import PoseFrame, UdpJsonConfig
 from ofpilot.pose.frames import Quat, normalized
@@ -115,7 +115,7 @@ class UdpJsonSource:
         self._mailbox = Mailbox()
         self.rejected: Counter[str] = Counter()
         self.received = 0
-        self._last_received_s = -math.inf
+        self._arrivals = ArrivalStamps(clock)
         self.local_port: int | None = None
         """The port bound (config.port; the one picked when that is 0)."""
 
@@ -125,10 +125,8 @@ class UdpJsonSource:
 
     def _datagram(self, data: bytes, _addr: tuple[str, int], age_s: float) -> None:
         # Dated from its arrival (the kernel's stamp): a pose that waited in the socket while
-        # the daemon was starved is as old as it is, not as new as the read. Never before the
-        # one ahead of it (two clocks read apart can disagree by a thread switch).
-        now = max(self._clock() - age_s, self._last_received_s)
-        self._last_received_s = now
+        # the daemon was starved is as old as it is, not as new as the read.
+        now = self._arrivals(age_s)
         self.received += 1
         parsed = parse_pose_json(data, fields=self.config)
         if isinstance(parsed, str):
@@ -147,18 +145,13 @@ class UdpJsonSource:
 
     async def poses(self) -> AsyncIterator[ExternalPose]:
         try:
-            sock = udp_socket_bound(self.config.host, self.config.port)
+            reader = DatagramReader.bound(self.config.host, self.config.port, self._datagram)
         except OSError as e:
             raise PoseError(
                 f"pose source udp-json: cannot bind {self.config.host}:{self.config.port}: "
                 f"{e.strerror or e}"
             ) from e
-        try:
-            reader = DatagramReader(sock, self._datagram)
-        except BaseException:
-            sock.close()
-            raise
-        self.local_port = int(sock.getsockname()[1])
+        self.local_port = int(reader.sock.getsockname()[1])
         log.info(
             "pose_source_listening", source=self.name, host=self.config.host, port=self.local_port
         )
