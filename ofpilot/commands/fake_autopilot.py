@@ -232,7 +232,8 @@ async def serve(cfg: FakeAutopilotConfig, *, duration_s: float) -> None:
         try:
             timeout = None if math.isinf(duration_s) else duration_s
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), timeout)
+                async with asyncio.timeout(timeout):
+                    await stop.wait()
         finally:
             faults.cancel()
             with contextlib.suppress(asyncio.CancelledError):

@@ -76,6 +76,10 @@ HOLD_LOG_REPEAT_S = 10.0
 """A hold for the same reason within this long, s, of the last one logged is counted, not
 logged again (a gate that flickers at the tick rate must not flood the log)."""
 
+SHUTDOWN_GRACE_S = 2.0
+"""After ``daemon.shutdown_timeout_s`` the daemon's tree is cancelled and given this long, s,
+to end; then the daemon exits all the same (its log closed), naming what it waited for."""
+
 
 class RecorderLike(Protocol):
     """The recorder methods the daemon writes (``ThreadedRecorder`` in production)."""
@@ -323,7 +327,8 @@ class Daemon:
             self.stats.attitude_waits += 1
             self._attitude_arrived.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._attitude_arrived.wait(), remaining)
+                async with asyncio.timeout(remaining):
+                    await self._attitude_arrived.wait()
             a = self.attitudes.at(t_s)
         if a is None:
             n = self.stats.attitude_missing = self.stats.attitude_missing + 1
@@ -429,9 +434,8 @@ class Daemon:
         (guidance's own age checks hold on stale samples)."""
         self._sample_arrived.clear()
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(
-                self._sample_arrived.wait(), 1.0 / self.config.camera.fps_hz + 0.05
-            )
+            async with asyncio.timeout(1.0 / self.config.camera.fps_hz + 0.05):
+                await self._sample_arrived.wait()
 
     def _vetoed(self, now: float, state: VehicleState | None) -> str | None:
         """Reasons to hold that guidance cannot see: stale pose, outside the fence (measured
@@ -494,7 +498,8 @@ class Daemon:
         while (left := t_s - self.clock()) > 0.0:
             self._sample_arrived.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._sample_arrived.wait(), left)
+                async with asyncio.timeout(left):
+                    await self._sample_arrived.wait()
             if self.streamer.machine.engaged and self.guidance.onset(
                 t_s=self.clock(), samples=self._samples
             ):
@@ -699,26 +704,41 @@ class Daemon:
 
 
 async def _bounded(daemon: Daemon, shutdown: Awaitable[object], *, timeout_s: float) -> int:
-    """``daemon.run``, with the ordered shutdown that follows the trigger bounded in time."""
+    """``daemon.run``, with the ordered shutdown that follows the trigger bounded in time. Past
+    the bound the tree is cancelled, and given ``SHUTDOWN_GRACE_S`` more: a stage that will not
+    end never keeps the log from being closed."""
     task = asyncio.create_task(daemon.run(shutdown), name="daemon")
     stopping = asyncio.create_task(daemon.stopping.wait(), name="daemon-stopping")
     try:
         await asyncio.wait({task, stopping}, return_when=asyncio.FIRST_COMPLETED)
         if not task.done():
-            try:
-                return await asyncio.wait_for(asyncio.shield(task), timeout_s)
-            except TimeoutError:
-                log.error("shutdown_timeout", timeout_s=timeout_s)
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-                return 1
+            await asyncio.wait({task}, timeout=timeout_s)
+        if not task.done():
+            log.error("shutdown_timeout", timeout_s=timeout_s, waiting=_waiting_tasks())
+            task.cancel()
+            await asyncio.wait({task}, timeout=SHUTDOWN_GRACE_S)
+            if not task.done():
+                log.error("shutdown_stuck", grace_s=SHUTDOWN_GRACE_S, waiting=_waiting_tasks())
+            return 1
         return task.result()
     finally:
         for t in (task, stopping):
             if not t.done():
                 t.cancel()  # we are being cancelled ourselves: take the tree down with us
-        await asyncio.gather(task, stopping, return_exceptions=True)
+        await asyncio.wait({task, stopping}, timeout=SHUTDOWN_GRACE_S)
+
+
+def _waiting_tasks() -> list[str]:
+    """The loop's unfinished tasks, each with the line it waits at: what a shutdown waits for."""
+    me = asyncio.current_task()
+    out = []
+    for t in asyncio.all_tasks():
+        if t is me or t.done():
+            continue
+        frames = t.get_stack()
+        where = f"{frames[-1].f_code.co_name}:{frames[-1].f_lineno}" if frames else "?"
+        out.append(f"{t.get_name()}@{where}")
+    return sorted(out)
 
 
 def wants_ground_truth(config: OfpilotConfig) -> bool:

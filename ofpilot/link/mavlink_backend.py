@@ -268,7 +268,8 @@ class MavlinkLink(TelemetryTopics):
         self._spawn(self._heartbeat_loop(), name="link-heartbeat")
         self._spawn(self._health_loop(), name="link-health")
         try:
-            await asyncio.wait_for(self._heard.wait(), self.config.connect_timeout_s)
+            async with asyncio.timeout(self.config.connect_timeout_s):
+                await self._heard.wait()
         except TimeoutError:
             await self._shutdown()
             raise LinkError(
@@ -783,7 +784,8 @@ class MavlinkLink(TelemetryTopics):
                 )
             )
             try:
-                result, _ = await asyncio.wait_for(fut, self.config.command_timeout_s)
+                async with asyncio.timeout(self.config.command_timeout_s):
+                    result, _ = await fut
             except TimeoutError:
                 continue
             finally:

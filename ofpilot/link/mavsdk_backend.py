@@ -331,7 +331,8 @@ class MavsdkLink(TelemetryTopics):
         # Asynchronous, so that closing the link never waits for (or races) a blocked call.
         direct.send_command_async(message, on_ack)
         try:
-            result, ack = await asyncio.wait_for(done, 10.0)
+            async with asyncio.timeout(10.0):
+                result, ack = await done
             ok = result == MavlinkDirectResult.SUCCESS  # a final COMMAND_ACK came
             mav_result = json.loads(ack.fields_json).get("result") if ok else None
         except (TimeoutError, ValueError, TypeError, AttributeError) as e:

@@ -379,7 +379,8 @@ class SetpointStreamer:
         await self._retry(lambda: self.set_mode(link.offboard_mode), deadline_s=deadline)
         await self._retry(link.arm, deadline_s=deadline)
         try:
-            await asyncio.wait_for(self._engaged.wait(), AUTO_ENGAGE_WAIT_S)
+            async with asyncio.timeout(AUTO_ENGAGE_WAIT_S):
+                await self._engaged.wait()
         except TimeoutError:
             raise LinkError(
                 "NOT_ENGAGED",

@@ -424,7 +424,8 @@ class TcpClientTransport(Transport):
             # right behind the data lets ArduCopter's SITL drop the unread bytes with the
             # connection: either way it kept flying to its last guidance target.
             with contextlib.suppress(OSError, TimeoutError, RuntimeError):
-                await asyncio.wait_for(w.drain(), CLOSE_LINGER_S)
+                async with asyncio.timeout(CLOSE_LINGER_S):
+                    await w.drain()
                 await asyncio.sleep(CLOSE_LINGER_S)
         if self._task is not None:
             self._task.cancel()
