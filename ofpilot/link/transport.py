@@ -275,6 +275,16 @@ CLOSE_LINGER_S = 0.3
 connection up for the peer to act on them (s)."""
 
 
+async def _ipv4_address(host: str, port: int) -> tuple[str, int]:
+    """``host:port`` as the numeric IPv4 address a UDP socket sends to (``socket.gaierror``,
+    an ``OSError``, when it does not resolve)."""
+    infos = await asyncio.get_running_loop().getaddrinfo(
+        host, port, family=socket.AF_INET, type=socket.SOCK_DGRAM
+    )
+    address = infos[0][4]
+    return str(address[0]), int(address[1])
+
+
 class UdpTransport(Transport):
     """``udpin``: bind and answer the autopilot once ``adopt_sender`` names it -- once: a
     datagram from anyone else, even a valid heartbeat claiming the autopilot's system id,
@@ -301,9 +311,12 @@ class UdpTransport(Transport):
     async def start(self) -> None:
         ep = self.endpoint
         host, port = (ep.host, ep.port) if ep.kind == "udpin" else ("0.0.0.0", 0)
-        self._reader = DatagramReader.bound(host, port, self._datagram)
         if ep.kind != "udpin":
-            self._peer = (ep.host, ep.port)
+            # Resolved once: a host name given to every sendto is looked up on every send (a
+            # read of /etc/hosts at 70 setpoints and poses a second), and one that does not
+            # resolve would fail each send, quietly, instead of the connect, loudly.
+            self._peer = await _ipv4_address(ep.host, ep.port)
+        self._reader = DatagramReader.bound(host, port, self._datagram)
 
     @property
     def local_port(self) -> int:

@@ -12,6 +12,7 @@ import struct
 import sys
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -26,6 +27,7 @@ from ofpilot.link.transport import (
     UdpTransport,
     arrival_age_s,
 )
+from ofpilot.link.types import LinkError
 from ofpilot.messages import Setpoint
 
 from .conftest import free_udp_port, received_messages, udp_socket, wait_until
@@ -255,3 +257,47 @@ async def test_unplugged_serial_port_is_closed_and_reopened(tmp_path: object) ->
             await wait_until(lambda: b"".join(received) == b"abcxyz", 2.0, "bytes through pty 2")
         finally:
             await tr.close()
+
+
+async def test_udpout_to_a_host_name_resolves_it_once_and_sends_there(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    lookups: list[str] = []
+    real = socket.getaddrinfo
+
+    def counted(host: Any, *args: Any, **kwargs: Any) -> Any:
+        lookups.append(str(host))
+        return real(host, *args, **kwargs)
+
+    monkeypatch.setattr(socket, "getaddrinfo", counted)
+    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_DGRAM)) as autopilot:
+        autopilot.bind(("127.0.0.1", 0))
+        autopilot.settimeout(5.0)
+        port = autopilot.getsockname()[1]
+        udp = UdpTransport(parse_url(f"udpout://localhost:{port}"), lambda _data: None)
+        await udp.start()
+        try:
+            for k in range(20):
+                udp.send(bytes([k]))
+            got = [autopilot.recv(16)[0] for _ in range(20)]
+        finally:
+            await udp.close()
+    assert got == list(range(20))
+    assert lookups.count("localhost") == 1  # at the start, not per send
+
+
+async def test_a_udpout_host_that_does_not_resolve_fails_the_connect_and_names_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    real = socket.getaddrinfo
+
+    def no_such_host(host: Any, *args: Any, **kwargs: Any) -> Any:
+        if host == "autopilot.example":  # no name service here: its answer, as glibc gives it
+            raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+        return real(host, *args, **kwargs)
+
+    monkeypatch.setattr(socket, "getaddrinfo", no_such_host)
+    cfg = LinkConfig(url="udpout://autopilot.example:14580", backend="pymavlink")
+    with pytest.raises(LinkError, match=r"autopilot\.example.*Name or service not known"):
+        async with MavlinkLink(cfg):
+            pass
