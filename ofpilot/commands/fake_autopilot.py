@@ -79,6 +79,13 @@ def register(sub: Any) -> None:
     ):
         _hostport_arg(p, flag, port, what)
     p.add_argument("--no-gcs", action="store_true", help="PX4: no ground-station link")
+    p.add_argument(
+        "--gcs-mode",
+        choices=["normal", "minimal"],
+        default="normal",
+        help="PX4: what the ground-station link streams unasked, as PX4's MAVLink mode of "
+        "that name (default normal, as SITL's 18570 link; minimal: `mavlink start -m minimal`)",
+    )
     _hostport_arg(p, "--tcp", 5760, "ArduCopter: TCP HOST:PORT to serve")
     p.add_argument(
         "--world",
@@ -151,6 +158,7 @@ def build_config(args: argparse.Namespace) -> FakeAutopilotConfig:
         offboard_remote=args.remote,
         gcs_local=None if args.no_gcs else args.gcs_listen,
         gcs_remote=args.gcs_remote,
+        gcs_mode=args.gcs_mode,
         tcp_local=args.tcp,
         start_north_m=north,
         start_east_m=east,

@@ -60,7 +60,7 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import structlog
 from pymavlink.dialects.v20 import all as mavlink  # "all": ardupilotmega + CURRENT_MODE (436)
@@ -115,6 +115,9 @@ COPTER_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "WPNAV_SPEED": (200.0, mavlink.MAV_PARAM_TYPE_REAL32),
 }
 
+GcsMode = Literal["normal", "minimal"]
+"""PX4 MAVLink modes a ground-station link may run in (``FakeAutopilotConfig.gcs_mode``)."""
+
 _NO_FRAME_START = bytes.maketrans(b"\xfd\xfe", b"\x00\x00")
 """``send_garbage``: MAVLink 2 and 1 frame starts made zero bytes."""
 # type_mask bits (POSITION_TARGET_TYPEMASK)
@@ -129,6 +132,27 @@ _PX4_STREAM_INTERVALS_S = {
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: 2.0,  # PX4's 0.5 Hz default
     mavlink.MAVLINK_MSG_ID_TIMESYNC: 0.1,  # requests, 10 Hz on PX4's onboard link
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.02,  # 48 Hz in the recorded onboard link
+}
+"""The offboard-API link (PX4's ``onboard`` MAVLink mode, as recorded)."""
+_PX4_GCS_STREAM_INTERVALS_S: dict[GcsMode, dict[int, float]] = {
+    # PX4 v1.16's ``configure_streams_to_default`` (mavlink_main.cpp), of what the fake
+    # builds: SITL's ground-station link on 18570 runs ``normal``; `mavlink start -m minimal`
+    # (a telemetry radio, or the sitl rig's link) ``minimal``. Neither sends TIMESYNC
+    # requests or ODOMETRY.
+    "normal": {
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / 15.0,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        mavlink.MAVLINK_MSG_ID_CURRENT_MODE: 2.0,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
+    },
+    "minimal": {
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS: 10.0,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
+    },
 }
 # CURRENT_MODE.standard_mode of PX4 modes (MAV_STANDARD_MODE; LOITER and OFFBOARD report 0).
 _PX4_STANDARD_MODES = {
@@ -156,6 +180,9 @@ class FakeAutopilotConfig:
     offboard_remote: tuple[str, int] = ("127.0.0.1", 14540)
     gcs_local: tuple[str, int] | None = ("127.0.0.1", 18570)
     gcs_remote: tuple[str, int] = ("127.0.0.1", 14550)
+    gcs_mode: GcsMode = "normal"
+    """What the ground-station link streams unasked: PX4's ``normal`` MAVLink mode (SITL's
+    link on 18570) or ``minimal`` (``mavlink start -m minimal``)."""
     tcp_local: tuple[str, int] = ("127.0.0.1", 5760)
     start_north_m: float = 0.0
     start_east_m: float = 0.0
@@ -350,11 +377,13 @@ class FakeAutopilot:
         whose endpoints need no start."""
         self._serve(endpoint)
 
-    def _serve(self, endpoint: Endpoint) -> None:
-        """``endpoint`` streams at the personality's defaults (PX4's; ArduPilot: nothing
-        until asked)."""
+    def _serve(self, endpoint: Endpoint, defaults: dict[int, float] | None = None) -> None:
+        """``endpoint`` streams ``defaults`` (message id -> interval, s; PX4's onboard set
+        unless named; ArduPilot: nothing until asked), and SET_MESSAGE_INTERVAL's "default
+        rate" on it is the one there."""
         if self.personality == "px4":
-            endpoint.intervals = dict(_PX4_STREAM_INTERVALS_S)
+            endpoint.defaults = dict(_PX4_STREAM_INTERVALS_S if defaults is None else defaults)
+            endpoint.intervals = dict(endpoint.defaults)
         self._endpoints.append(endpoint)
 
     async def __aenter__(self) -> FakeAutopilot:
@@ -372,7 +401,8 @@ class FakeAutopilot:
                 self._serve(
                     UdpEndpoint(
                         self.on_message, local=cfg.gcs_local, remote=cfg.gcs_remote, name="gcs"
-                    )
+                    ),
+                    _PX4_GCS_STREAM_INTERVALS_S[cfg.gcs_mode],
                 )
         else:
             self._serve(TcpServerEndpoint(self.on_message, local=cfg.tcp_local, name="serial0"))
@@ -747,7 +777,7 @@ class FakeAutopilot:
                 self._ack(ep, cmd, mavlink.MAV_RESULT_DENIED, src)
                 return
             msg_id, interval_us = int(msg.param1), msg.param2
-            default = (_PX4_STREAM_INTERVALS_S if self.personality == "px4" else {}).get(msg_id)
+            default = ep.defaults.get(msg_id)
             # On the link it came in on, as PX4's and ArduPilot's MAVLink instances do.
             if interval_us < 0:
                 ep.intervals.pop(msg_id, None)

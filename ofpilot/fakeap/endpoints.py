@@ -40,6 +40,8 @@ class Endpoint:
         # MAVLink instance SET_MESSAGE_INTERVAL came in on).
         self.intervals: dict[int, float] = {}
         """Message id -> interval, s."""
+        self.defaults: dict[int, float] = {}
+        """What the link streams unasked: SET_MESSAGE_INTERVAL's "default rate" (0)."""
         self.next_send: dict[int, float] = {}
         self.status_sent = 0
         """The commander's ``status_count`` this link last sent CURRENT_MODE for."""

@@ -191,6 +191,8 @@ class FakeProcess(AutopilotProcess):
                 f"127.0.0.1:{gcs_local}",
                 "--gcs-remote",
                 f"127.0.0.1:{gcs_remote}",
+                "--gcs-mode",  # as the rig's link to PX4 runs
+                "minimal",
                 f"--start={north_m!r},{east_m!r},{yaw_rad!r}",  # "=": a negative north
                 "--world",
                 self.world,

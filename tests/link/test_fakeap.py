@@ -36,8 +36,13 @@ def hold_target(op: object, rig: Rig) -> object:
     )
 
 
+def _rates_hz(op: Operator, t0: float, seconds: float, *names: str) -> dict[str, float]:
+    return {k: len(op.of_type(k, t0)) / seconds for k in names}
+
+
 async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -> None:
-    async with px4_rig.operator() as op:
+    # On the offboard-API link, where the daemon listens (PX4's onboard MAVLink mode).
+    async with Operator(px4_rig.link_url, "px4") as op:
         await asyncio.sleep(0.3)
         t0 = asyncio.get_running_loop().time()
         await asyncio.sleep(2.0)
@@ -64,6 +69,48 @@ async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -
         hb = op.of_type("HEARTBEAT")[-1]
         assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         assert hb.custom_mode == 196608  # POSCTL
+
+
+async def test_px4s_ground_station_link_streams_its_normal_mode_set(px4_rig: Rig) -> None:
+    # PX4 SITL's 18570 link runs MAVLink's "normal" mode: ATTITUDE 15 Hz, GLOBAL_POSITION_INT
+    # 5 Hz, LOCAL_POSITION_NED 1 Hz; no ODOMETRY, no TIMESYNC requests.
+    async with px4_rig.operator() as op:
+        await asyncio.sleep(0.3)
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.sleep(2.0)
+        names = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ODOMETRY", "TIMESYNC")
+        rate = _rates_hz(op, t0, 2.0, *names)
+        assert rate["ODOMETRY"] == 0.0
+        assert rate["TIMESYNC"] == 0.0
+        assert rate["GLOBAL_POSITION_INT"] >= 2.0
+        assert 2.0 <= rate["ATTITUDE"] / rate["GLOBAL_POSITION_INT"] <= 4.0
+        assert rate["LOCAL_POSITION_NED"] <= 1.5
+
+
+async def test_a_minimal_ground_station_link_streams_what_px4s_minimal_mode_does() -> None:
+    from .conftest import start_rig
+
+    ap, rig = await start_rig("px4", gcs_mode="minimal")
+    try:
+        async with rig.operator() as op:
+            await asyncio.sleep(0.3)
+            t0 = asyncio.get_running_loop().time()
+            await asyncio.sleep(2.0)
+            names = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "HEARTBEAT")
+            rate = _rates_hz(op, t0, 2.0, *names)
+            assert rate["LOCAL_POSITION_NED"] == 0.0  # only when asked
+            assert rate["HEARTBEAT"] >= 0.5
+            assert 1.2 <= rate["ATTITUDE"] / rate["GLOBAL_POSITION_INT"] <= 3.0  # 10 / 5 Hz
+            # Asked for at the default rate (interval 0), it is the link's default: none.
+            acked = await op.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 0)
+            assert acked == ACCEPTED
+            assert mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED not in ap.streams("gcs")
+            acked = await op.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 33_333)
+            assert acked == ACCEPTED
+            assert ap.streams("gcs")[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] < 0.04
+        assert ap.streams("offboard")[mavlink.MAVLINK_MSG_ID_ATTITUDE] == 0.01  # onboard's
+    finally:
+        await ap.__aexit__(None, None, None)
 
 
 class Px4Operator(Operator):
@@ -266,6 +313,7 @@ async def test_stopping_unused_streams_quiets_the_daemons_link_alone(px4_rig: Ri
     odometry = mavlink.MAVLINK_MSG_ID_ODOMETRY
     global_position = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
     before = px4_rig.ap.streams("offboard")
+    gcs_before = px4_rig.ap.streams("gcs")
     assert odometry in before
     assert global_position in before
     cfg = px4_rig.link_config(backend="pymavlink", stop_unused_streams=True)
@@ -278,15 +326,15 @@ async def test_stopping_unused_streams_quiets_the_daemons_link_alone(px4_rig: Ri
         )
         offboard = px4_rig.ap.streams("offboard")
         assert not set(PX4_UNUSED_STREAMS) & set(offboard)
-        # What the daemon reads still flows to it; the ground station's link keeps all.
+        # What the daemon reads still flows to it; the ground station's link keeps its own.
         assert mavlink.MAVLINK_MSG_ID_ATTITUDE in offboard
         assert mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in offboard
         state = await asyncio.wait_for(anext(aiter(link.vehicle_states())), 3.0)
         assert state.is_finite()
-        assert px4_rig.ap.streams("gcs") == before
+        assert px4_rig.ap.streams("gcs") == gcs_before
         t0 = asyncio.get_running_loop().time()
         await asyncio.sleep(1.0)
-        assert len(op.of_type("ODOMETRY", t0)) >= 5
+        assert len(op.of_type("GLOBAL_POSITION_INT", t0)) >= 3
 
 
 async def test_unused_streams_stay_unless_asked(px4_rig: Rig) -> None:
