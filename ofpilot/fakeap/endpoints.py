@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 from collections.abc import Callable
 from typing import Any
 
 import structlog
 from pymavlink.dialects.v20 import all as mavlink  # ardupilotmega + CURRENT_MODE (436)
+
+from ofpilot.link.transport import DatagramReader
 
 log = structlog.get_logger("ofpilot.fakeap")
 
@@ -105,20 +106,12 @@ class LoopbackEndpoint(Endpoint):
         pass
 
 
-class _Datagram(asyncio.DatagramProtocol):
-    def __init__(self, owner: UdpEndpoint) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.owner._datagram(data, (str(addr[0]), int(addr[1])))
-
-    def error_received(self, exc: Exception) -> None:
-        pass  # nobody listening at the remote port yet: PX4 keeps sending too
-
-
 class UdpEndpoint(Endpoint):
     """Like PX4's mavlink UDP instance: binds ``local``, sends to ``remote`` and, once it hears
-    a peer, answers that peer's address instead."""
+    a peer, answers that peer's address instead. Every datagram waiting is read at each
+    wakeup, as PX4's receiver thread reads them as they come: one per event-loop step (as
+    asyncio's datagram transport reads) let a busy machine queue setpoints in the kernel, and
+    the fake fly them late."""
 
     def __init__(
         self, on_message: OnMessage, *, local: tuple[str, int], remote: tuple[str, int], name: str
@@ -127,30 +120,32 @@ class UdpEndpoint(Endpoint):
         self.local = local
         self.remote = remote
         self.name = name
-        self._tr: asyncio.DatagramTransport | None = None
+        self._reader: DatagramReader | None = None
         self._parser = _parser()
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
-        self._tr, _ = await loop.create_datagram_endpoint(
-            lambda: _Datagram(self), local_addr=self.local, family=socket.AF_INET
-        )
-        self.local = self._tr.get_extra_info("sockname")[:2]
+        self._reader = DatagramReader.bound(*self.local, self._datagram)
+        host, port = self._reader.sock.getsockname()[:2]
+        self.local = (str(host), int(port))
 
-    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _datagram(self, data: bytes, addr: tuple[str, int], _age_s: float) -> None:
         if not self.enabled:
             return
         self.remote = addr
         self._parse(self._parser, data)
 
     def send(self, data: bytes) -> None:
-        if self._tr is not None and self.enabled:
-            self._tr.sendto(data, self.remote)
+        if self._reader is None or not self.enabled:
+            return
+        with contextlib.suppress(OSError):
+            # A full send buffer, or nobody listening at the remote port yet: PX4 keeps
+            # sending too.
+            self._reader.sock.sendto(data, self.remote)
 
     async def close(self) -> None:
-        if self._tr is not None:
-            self._tr.close()
-            self._tr = None
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.close()
 
 
 class TcpServerEndpoint(Endpoint):

@@ -353,3 +353,27 @@ def test_stopping_unused_streams_needs_the_pymavlink_backend() -> None:
 
     with pytest.raises(ValueError, match="stop_unused_streams needs backend = 'pymavlink'"):
         LinkConfig(url="udp://:14540", backend="auto", stop_unused_streams=True)
+
+
+async def test_setpoints_queued_while_the_fake_was_starved_are_all_taken_at_its_next_wakeup(
+    px4_rig: Rig,
+) -> None:
+    # PX4's receiver thread reads each datagram as it comes. The fake shares a loop that a busy
+    # machine starves; all that waited in its socket is read at the next wakeup, never one a
+    # loop step (which left setpoints in the kernel, flown late).
+    import socket
+
+    ap = px4_rig.ap
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    n, e, d, yaw = ap.reported_pose()
+    target = mav.set_position_target_local_ned_encode(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0
+    ).pack(mav)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as daemon:
+        await asyncio.sleep(0.1)
+        before = len(ap.setpoints)
+        for _ in range(30):  # into the fake's socket: its loop (ours) does not run meanwhile
+            daemon.sendto(target, ap.addresses["offboard"])
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)  # the wakeup that reads the socket
+        assert len(ap.setpoints) - before == 30
