@@ -6,6 +6,7 @@ import contextlib
 import enum
 import logging
 import sys
+import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 
@@ -68,3 +69,27 @@ def configure_logging(*, level: str = "info", json: bool = False) -> None:
         logger_factory=_stderr_logger,
         cache_logger_on_first_use=False,
     )
+
+
+class RepeatLimiter:
+    """Says whether a line may be logged: the first of its text, then at most once per
+    ``period_s``; the repeats held back in between are counted and handed to the next one
+    logged. Thread-safe (MAVSDK logs from its own threads); time is an argument."""
+
+    def __init__(self, *, period_s: float, max_lines: int = 256) -> None:
+        self.period_s = period_s
+        self.max_lines = max_lines
+        self._lines: dict[str, tuple[float, int]] = {}  # text -> (logged at, held back since)
+        self._lock = threading.Lock()
+
+    def admit(self, line: str, *, now_s: float) -> int | None:
+        """None: hold ``line`` back; else log it, with this many repeats held back before."""
+        with self._lock:
+            seen = self._lines.get(line)
+            if seen is not None and now_s - seen[0] < self.period_s:
+                self._lines[line] = (seen[0], seen[1] + 1)
+                return None
+            if seen is None and len(self._lines) >= self.max_lines:
+                self._lines.pop(next(iter(self._lines)))
+            self._lines[line] = (now_s, 0)
+            return 0 if seen is None else seen[1]

@@ -23,7 +23,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -37,6 +36,7 @@ from ofpilot.link.timesync import RemoteClock
 from ofpilot.link.topic import TelemetryTopics, check_setpoint_finite
 from ofpilot.link.truth import GROUND_TRUTH_RATE_HZ, GlobalOrigin, GroundTruthTrack
 from ofpilot.link.types import LandedKind, LandedStatus, LinkError, ModeReports, ModeStatus
+from ofpilot.logs import RepeatLimiter
 from ofpilot.messages import Attitude, ExternalPose, PoseMessage, Setpoint, VehicleState
 
 log = structlog.get_logger("ofpilot.link.mavsdk")
@@ -83,30 +83,6 @@ ORIGIN_REQUEST_PERIOD_S = 2.0
 MAVSDK_LOG_REPEAT_S = 10.0
 """A MAVSDK warning repeated within this long, s, of the same one logged is counted, not
 logged (with the autopilot gone MAVSDK said "Sending message failed" 610 times in 25 s)."""
-
-
-class RepeatLimiter:
-    """Says whether a line may be logged: the first of its text, then at most once per
-    ``period_s``; the repeats held back in between are counted and handed to the next one
-    logged. Thread-safe (MAVSDK logs from its own threads); time is an argument."""
-
-    def __init__(self, *, period_s: float, max_lines: int = 256) -> None:
-        self.period_s = period_s
-        self.max_lines = max_lines
-        self._lines: dict[str, tuple[float, int]] = {}  # text -> (logged at, held back since)
-        self._lock = threading.Lock()
-
-    def admit(self, line: str, *, now_s: float) -> int | None:
-        """None: hold ``line`` back; else log it, with this many repeats held back before."""
-        with self._lock:
-            seen = self._lines.get(line)
-            if seen is not None and now_s - seen[0] < self.period_s:
-                self._lines[line] = (seen[0], seen[1] + 1)
-                return None
-            if seen is None and len(self._lines) >= self.max_lines:
-                self._lines.pop(next(iter(self._lines)))
-            self._lines[line] = (now_s, 0)
-            return 0 if seen is None else seen[1]
 
 
 def mavsdk_log_handler(

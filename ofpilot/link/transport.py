@@ -31,6 +31,7 @@ from typing import Any
 import structlog
 
 from ofpilot.link.config import Endpoint
+from ofpilot.logs import RepeatLimiter
 
 log = structlog.get_logger("ofpilot.link.transport")
 
@@ -297,7 +298,7 @@ class UdpTransport(Transport):
         self._peer: tuple[str, int] | None = None
         self.sends_dropped = 0
         """Datagrams not sent: the socket's send buffer was full (logged, ``udp_send_dropped``)."""
-        self._drops_said_at = -math.inf
+        self._drops_log = RepeatLimiter(period_s=SEND_DROPS_LOG_PERIOD_S)
 
     @property
     def stamped(self) -> bool:
@@ -346,9 +347,7 @@ class UdpTransport(Transport):
             self._sock.sendto(data, self._peer)
         except (BlockingIOError, InterruptedError):
             self.sends_dropped += 1
-            now = time.monotonic()
-            if now - self._drops_said_at >= SEND_DROPS_LOG_PERIOD_S:
-                self._drops_said_at = now
+            if self._drops_log.admit("send buffer full", now_s=time.monotonic()) is not None:
                 log.warning(
                     "udp_send_dropped", dropped=self.sends_dropped, reason="send buffer full"
                 )
