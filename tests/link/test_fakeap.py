@@ -46,16 +46,8 @@ async def test_px4_streams_heartbeat_and_telemetry_at_sitl_rates(px4_rig: Rig) -
         await asyncio.sleep(0.3)
         t0 = asyncio.get_running_loop().time()
         await asyncio.sleep(2.0)
-        rate = {
-            k: len(op.of_type(k, t0)) / 2.0
-            for k in (
-                "ATTITUDE",
-                "LOCAL_POSITION_NED",
-                "ODOMETRY",
-                "EXTENDED_SYS_STATE",
-                "HEARTBEAT",
-            )
-        }
+        names = ("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY", "EXTENDED_SYS_STATE", "HEARTBEAT")
+        rate = _rates_hz(op, t0, 2.0, *names)
         # Every stream flows, in PX4's proportions (ATTITUDE ~100 Hz, LOCAL_POSITION_NED and
         # ODOMETRY ~30 Hz, EXTENDED_SYS_STATE 5 Hz, HEARTBEAT 1 Hz). The absolute rates are
         # checked in lockstep (tests/fakeap); on a loaded machine the fake's ticks run late and
